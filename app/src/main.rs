@@ -1,0 +1,4 @@
+//! Workbench entry point.
+fn main() -> anyhow::Result<()> {
+    Ok(())
+}

@@ -1,0 +1,4 @@
+//! `mimic`: the headless command-line interface.
+fn main() -> anyhow::Result<()> {
+    Ok(())
+}

@@ -1,0 +1,647 @@
+//! The canonical human model: 23 Xsens MVN segments, world poses per frame.
+//!
+//! Conventions (see also `crate::spatial`):
+//! * metres, Z up, X forward, right-handed; time in seconds from the first kept frame;
+//! * `world_from_segment` has its origin at the segment's proximal joint (MVN convention:
+//!   the Foot origin is the ankle, the Toe origin the ball of the foot);
+//! * a segment a source does not provide is `None` (absent), one reconstructed from other
+//!   data is flagged in [`HumanFrame::derived`];
+//! * every frame also carries heel and toe ground-contact points per foot
+//!   ([`FootPoints`]), used by stance estimation. Skeleton sources derive them from the
+//!   Foot/Toe segments and end sites; marker sources (C3D/TRC) take them from markers.
+
+use crate::spatial::{Iso3, Quat, Vec3};
+use serde::{Deserialize, Serialize};
+
+/// Number of canonical segments.
+pub const SEGMENT_COUNT: usize = 23;
+
+/// The 23 Xsens MVN body segments, in MVN order (MVN segment id = index + 1).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+pub enum Segment {
+    Pelvis,
+    L5,
+    L3,
+    T12,
+    T8,
+    Neck,
+    Head,
+    RightShoulder,
+    RightUpperArm,
+    RightForeArm,
+    RightHand,
+    LeftShoulder,
+    LeftUpperArm,
+    LeftForeArm,
+    LeftHand,
+    RightUpperLeg,
+    RightLowerLeg,
+    RightFoot,
+    RightToe,
+    LeftUpperLeg,
+    LeftLowerLeg,
+    LeftFoot,
+    LeftToe,
+}
+
+impl Segment {
+    /// All segments in MVN order.
+    pub const ALL: [Segment; SEGMENT_COUNT] = [
+        Segment::Pelvis,
+        Segment::L5,
+        Segment::L3,
+        Segment::T12,
+        Segment::T8,
+        Segment::Neck,
+        Segment::Head,
+        Segment::RightShoulder,
+        Segment::RightUpperArm,
+        Segment::RightForeArm,
+        Segment::RightHand,
+        Segment::LeftShoulder,
+        Segment::LeftUpperArm,
+        Segment::LeftForeArm,
+        Segment::LeftHand,
+        Segment::RightUpperLeg,
+        Segment::RightLowerLeg,
+        Segment::RightFoot,
+        Segment::RightToe,
+        Segment::LeftUpperLeg,
+        Segment::LeftLowerLeg,
+        Segment::LeftFoot,
+        Segment::LeftToe,
+    ];
+
+    /// Index in [`Segment::ALL`] (0-based).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// MVN segment id (1-based, as in MVNX and the MXTP stream).
+    pub fn mvn_id(self) -> u32 {
+        self as u32 + 1
+    }
+
+    /// Segment from its 0-based index.
+    pub fn from_index(i: usize) -> Option<Segment> {
+        Segment::ALL.get(i).copied()
+    }
+
+    /// MVN label, e.g. `RightUpperLeg`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Segment::Pelvis => "Pelvis",
+            Segment::L5 => "L5",
+            Segment::L3 => "L3",
+            Segment::T12 => "T12",
+            Segment::T8 => "T8",
+            Segment::Neck => "Neck",
+            Segment::Head => "Head",
+            Segment::RightShoulder => "RightShoulder",
+            Segment::RightUpperArm => "RightUpperArm",
+            Segment::RightForeArm => "RightForeArm",
+            Segment::RightHand => "RightHand",
+            Segment::LeftShoulder => "LeftShoulder",
+            Segment::LeftUpperArm => "LeftUpperArm",
+            Segment::LeftForeArm => "LeftForeArm",
+            Segment::LeftHand => "LeftHand",
+            Segment::RightUpperLeg => "RightUpperLeg",
+            Segment::RightLowerLeg => "RightLowerLeg",
+            Segment::RightFoot => "RightFoot",
+            Segment::RightToe => "RightToe",
+            Segment::LeftUpperLeg => "LeftUpperLeg",
+            Segment::LeftLowerLeg => "LeftLowerLeg",
+            Segment::LeftFoot => "LeftFoot",
+            Segment::LeftToe => "LeftToe",
+        }
+    }
+
+    /// Segment from its MVN label (exact match).
+    pub fn from_name(name: &str) -> Option<Segment> {
+        Segment::ALL.iter().copied().find(|s| s.name() == name)
+    }
+
+    /// Parent segment in the MVN tree (`None` for the pelvis).
+    pub fn parent(self) -> Option<Segment> {
+        use Segment::*;
+        Some(match self {
+            Pelvis => return None,
+            L5 => Pelvis,
+            L3 => L5,
+            T12 => L3,
+            T8 => T12,
+            Neck => T8,
+            Head => Neck,
+            RightShoulder | LeftShoulder => T8,
+            RightUpperArm => RightShoulder,
+            RightForeArm => RightUpperArm,
+            RightHand => RightForeArm,
+            LeftUpperArm => LeftShoulder,
+            LeftForeArm => LeftUpperArm,
+            LeftHand => LeftForeArm,
+            RightUpperLeg | LeftUpperLeg => Pelvis,
+            RightLowerLeg => RightUpperLeg,
+            RightFoot => RightLowerLeg,
+            RightToe => RightFoot,
+            LeftLowerLeg => LeftUpperLeg,
+            LeftFoot => LeftLowerLeg,
+            LeftToe => LeftFoot,
+        })
+    }
+
+    /// Canonical child whose origin ends this segment (used for segment lengths).
+    pub fn distal_child(self) -> Option<Segment> {
+        use Segment::*;
+        Some(match self {
+            Pelvis => L5,
+            L5 => L3,
+            L3 => T12,
+            T12 => T8,
+            T8 => Neck,
+            Neck => Head,
+            RightShoulder => RightUpperArm,
+            RightUpperArm => RightForeArm,
+            RightForeArm => RightHand,
+            LeftShoulder => LeftUpperArm,
+            LeftUpperArm => LeftForeArm,
+            LeftForeArm => LeftHand,
+            RightUpperLeg => RightLowerLeg,
+            RightLowerLeg => RightFoot,
+            RightFoot => RightToe,
+            LeftUpperLeg => LeftLowerLeg,
+            LeftLowerLeg => LeftFoot,
+            LeftFoot => LeftToe,
+            Head | RightHand | LeftHand | RightToe | LeftToe => return None,
+        })
+    }
+}
+
+/// Body side.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Side {
+    Left,
+    Right,
+}
+
+impl Side {
+    /// Both sides, left first (index 0 = left, 1 = right everywhere in Mimic).
+    pub const BOTH: [Side; 2] = [Side::Left, Side::Right];
+
+    /// 0 for left, 1 for right.
+    pub fn index(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
+
+    /// The foot segment of this side.
+    pub fn foot(self) -> Segment {
+        match self {
+            Side::Left => Segment::LeftFoot,
+            Side::Right => Segment::RightFoot,
+        }
+    }
+
+    /// The toe segment of this side.
+    pub fn toe(self) -> Segment {
+        match self {
+            Side::Left => Segment::LeftToe,
+            Side::Right => Segment::RightToe,
+        }
+    }
+}
+
+/// Ground-contact points of one foot in the world frame.
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FootPoints {
+    /// Back of the foot (heel marker, or the ankle for skeletons without a heel).
+    pub heel_in_world: Vec3,
+    /// Front of the foot (toe marker, toe end site, or toe segment origin).
+    pub toe_in_world: Vec3,
+}
+
+impl FootPoints {
+    /// Height of the lowest contact point above the ground.
+    pub fn min_height_m(&self) -> f64 {
+        self.heel_in_world.z.min(self.toe_in_world.z)
+    }
+
+    /// Midpoint of heel and toe (the foot centre used for support).
+    pub fn centre_in_world(&self) -> Vec3 {
+        0.5 * (self.heel_in_world + self.toe_in_world)
+    }
+
+    fn translated(&self, d: &Vec3) -> FootPoints {
+        FootPoints {
+            heel_in_world: self.heel_in_world + d,
+            toe_in_world: self.toe_in_world + d,
+        }
+    }
+
+    fn lerp(&self, other: &FootPoints, a: f64) -> FootPoints {
+        FootPoints {
+            heel_in_world: self.heel_in_world.lerp(&other.heel_in_world, a),
+            toe_in_world: self.toe_in_world.lerp(&other.toe_in_world, a),
+        }
+    }
+}
+
+/// One timed frame of the canonical human.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HumanFrame {
+    /// Time since the first kept frame, seconds.
+    pub t_s: f64,
+    /// `world_from_segment` per canonical segment; `None` when absent.
+    pub segments: [Option<Iso3>; SEGMENT_COUNT],
+    /// Bit i set: segment i was reconstructed (e.g. a toe from a foot end site).
+    pub derived: u32,
+    /// Heel/toe points per foot (index 0 left, 1 right).
+    pub feet: [Option<FootPoints>; 2],
+}
+
+impl HumanFrame {
+    /// An empty frame at time `t_s`.
+    pub fn empty(t_s: f64) -> HumanFrame {
+        HumanFrame {
+            t_s,
+            segments: [None; SEGMENT_COUNT],
+            derived: 0,
+            feet: [None; 2],
+        }
+    }
+
+    /// Pose of a segment.
+    pub fn pose(&self, s: Segment) -> Option<&Iso3> {
+        self.segments.get(s.index()).and_then(|p| p.as_ref())
+    }
+
+    /// Origin of a segment in the world.
+    pub fn position(&self, s: Segment) -> Option<Vec3> {
+        self.pose(s).map(|p| p.translation.vector)
+    }
+
+    /// Foot points of one side.
+    pub fn foot(&self, side: Side) -> Option<&FootPoints> {
+        self.feet.get(side.index()).and_then(|f| f.as_ref())
+    }
+
+    /// Translates everything in the frame.
+    pub fn translate(&mut self, d: &Vec3) {
+        for p in self.segments.iter_mut().flatten() {
+            p.translation.vector += d;
+        }
+        for f in self.feet.iter_mut().flatten() {
+            *f = f.translated(d);
+        }
+    }
+
+    /// Applies a rotation about the world origin to everything in the frame.
+    pub fn rotate(&mut self, r: &Quat) {
+        let iso = Iso3::from_parts(nalgebra::Translation3::identity(), *r);
+        for p in self.segments.iter_mut().flatten() {
+            *p = iso * *p;
+        }
+        for f in self.feet.iter_mut().flatten() {
+            f.heel_in_world = r * f.heel_in_world;
+            f.toe_in_world = r * f.toe_in_world;
+        }
+    }
+
+    /// Multiplies every position by `k` (unit conversion).
+    pub fn scale(&mut self, k: f64) {
+        for p in self.segments.iter_mut().flatten() {
+            p.translation.vector *= k;
+        }
+        for f in self.feet.iter_mut().flatten() {
+            f.heel_in_world *= k;
+            f.toe_in_world *= k;
+        }
+    }
+
+    /// Interpolates two frames (linear positions, slerp rotations); segments absent in
+    /// either frame are absent in the result.
+    pub fn interpolate(&self, other: &HumanFrame, a: f64, t_s: f64) -> HumanFrame {
+        let mut out = HumanFrame::empty(t_s);
+        for i in 0..SEGMENT_COUNT {
+            if let (Some(p), Some(q)) = (self.segments[i], other.segments[i]) {
+                out.segments[i] = Some(p.lerp_slerp(&q, a));
+            }
+        }
+        for i in 0..2 {
+            if let (Some(p), Some(q)) = (self.feet[i], other.feet[i]) {
+                out.feet[i] = Some(p.lerp(&q, a));
+            }
+        }
+        out.derived = self.derived | other.derived;
+        out
+    }
+
+    /// Lowest foot contact point of the frame, if any foot is known.
+    pub fn lowest_foot_height_m(&self) -> Option<f64> {
+        self.feet
+            .iter()
+            .flatten()
+            .map(FootPoints::min_height_m)
+            .reduce(f64::min)
+    }
+}
+
+/// Length unit found in (or declared by) a source file.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LengthUnit {
+    Metres,
+    Centimetres,
+    Millimetres,
+    Inches,
+}
+
+impl LengthUnit {
+    /// Metres per unit.
+    pub fn to_metres(self) -> f64 {
+        match self {
+            LengthUnit::Metres => 1.0,
+            LengthUnit::Centimetres => 0.01,
+            LengthUnit::Millimetres => 0.001,
+            LengthUnit::Inches => 0.0254,
+        }
+    }
+
+    /// Short name (`m`, `cm`, `mm`, `in`).
+    pub fn symbol(self) -> &'static str {
+        match self {
+            LengthUnit::Metres => "m",
+            LengthUnit::Centimetres => "cm",
+            LengthUnit::Millimetres => "mm",
+            LengthUnit::Inches => "in",
+        }
+    }
+
+    /// Guesses the unit from a human's standing height in file units: the one that
+    /// makes the height closest to 1.0–2.1 m.
+    pub fn detect_from_height(height: f64) -> LengthUnit {
+        let candidates = [
+            LengthUnit::Metres,
+            LengthUnit::Centimetres,
+            LengthUnit::Millimetres,
+        ];
+        let score = |u: LengthUnit| {
+            let h = height.abs() * u.to_metres();
+            if (0.3..=2.5).contains(&h) {
+                (h.ln() - 1.5f64.ln()).abs()
+            } else {
+                f64::INFINITY
+            }
+        };
+        candidates
+            .into_iter()
+            .min_by(|a, b| score(*a).total_cmp(&score(*b)))
+            .unwrap_or(LengthUnit::Metres)
+    }
+}
+
+/// What was done to a clip on loading.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClipMeta {
+    /// Source format, e.g. `bvh`, `mvnx`, `c3d`, `trc`, `mvn-stream`.
+    pub format: String,
+    /// Source path or address.
+    pub source: String,
+    /// Length unit of the source.
+    pub unit: LengthUnit,
+    /// Whether a Y-up source was rotated to Z up.
+    pub converted_from_y_up: bool,
+    /// Height subtracted so the ground is at z = 0, metres (positive: clip was lifted).
+    pub ground_offset_m: f64,
+    /// Leading calibration (T-pose/identity) frames dropped.
+    pub dropped_calibration_frames: usize,
+    /// Skeleton naming convention recognised (e.g. `cmu-daz`, `mvn-bvh`, `mvnx`).
+    pub skeleton: String,
+}
+
+/// Per-frame foot contact flags given by the source (MVNX `footContacts`, force plates).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FootContact {
+    /// Index 0 left, 1 right.
+    pub contact: [bool; 2],
+}
+
+/// A clip of human motion in the canonical model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HumanClip {
+    pub meta: ClipMeta,
+    /// Frame rate, Hz (frames are uniformly spaced at `1 / rate_hz`).
+    pub rate_hz: f64,
+    pub frames: Vec<HumanFrame>,
+    /// Contacts given by the source, one per frame, when it has them.
+    pub contacts: Option<Vec<FootContact>>,
+}
+
+/// Options of [`HumanClip::normalise`].
+#[derive(Copy, Clone, Debug)]
+pub struct NormaliseOptions {
+    /// Drop leading calibration poses (T-pose with arms out, identity frames).
+    pub drop_calibration_frames: bool,
+    /// Move the ground (from the feet) to z = 0.
+    pub normalise_ground: bool,
+}
+
+impl Default for NormaliseOptions {
+    fn default() -> Self {
+        NormaliseOptions {
+            drop_calibration_frames: true,
+            normalise_ground: true,
+        }
+    }
+}
+
+impl HumanClip {
+    /// Duration from the first to the last frame, seconds.
+    pub fn duration_s(&self) -> f64 {
+        match (self.frames.first(), self.frames.last()) {
+            (Some(a), Some(b)) => b.t_s - a.t_s,
+            _ => 0.0,
+        }
+    }
+
+    /// Segments present in every frame.
+    pub fn present_segments(&self) -> Vec<Segment> {
+        Segment::ALL
+            .iter()
+            .copied()
+            .filter(|s| {
+                !self.frames.is_empty() && self.frames.iter().all(|f| f.pose(*s).is_some())
+            })
+            .collect()
+    }
+
+    /// Whether frame `i` is a calibration T-pose: both arms straight out sideways at
+    /// shoulder height and both legs straight down.
+    pub fn is_tpose(frame: &HumanFrame) -> bool {
+        let arm_out = |sh: Segment, el: Segment, hand: Segment| -> Option<bool> {
+            let s = frame.position(sh)?;
+            let e = frame.position(el)?;
+            let h = frame.position(hand)?;
+            let len = (e - s).norm() + (h - e).norm();
+            if len <= 1e-6 {
+                return Some(false);
+            }
+            let d = h - s;
+            let horizontal = (d.x * d.x + d.y * d.y).sqrt();
+            Some(d.z.abs() < 0.2 * len && horizontal > 0.85 * len)
+        };
+        let r = arm_out(
+            Segment::RightUpperArm,
+            Segment::RightForeArm,
+            Segment::RightHand,
+        );
+        let l = arm_out(
+            Segment::LeftUpperArm,
+            Segment::LeftForeArm,
+            Segment::LeftHand,
+        );
+        matches!((r, l), (Some(true), Some(true)))
+    }
+
+    /// Drops leading calibration frames, moves the ground to z = 0 and restarts time at 0.
+    pub fn normalise(&mut self, opts: NormaliseOptions) {
+        if opts.drop_calibration_frames {
+            let n = self
+                .frames
+                .iter()
+                .take(5)
+                .take_while(|f| HumanClip::is_tpose(f))
+                .count();
+            // Keep at least one frame.
+            let n = n.min(self.frames.len().saturating_sub(1));
+            if n > 0 {
+                self.frames.drain(..n);
+                if let Some(c) = self.contacts.as_mut() {
+                    c.drain(..n.min(c.len()));
+                }
+                self.meta.dropped_calibration_frames += n;
+            }
+        }
+        if let Some(t0) = self.frames.first().map(|f| f.t_s) {
+            for f in &mut self.frames {
+                f.t_s -= t0;
+            }
+        }
+        if opts.normalise_ground {
+            let mut lows: Vec<f64> = self
+                .frames
+                .iter()
+                .filter_map(HumanFrame::lowest_foot_height_m)
+                .filter(|h| h.is_finite())
+                .collect();
+            if !lows.is_empty() {
+                lows.sort_by(f64::total_cmp);
+                // A low percentile of the per-frame lowest foot point: robust to a few
+                // marker glitches, and on the support foot in every gait phase.
+                let k = ((lows.len() as f64) * 0.02).floor() as usize;
+                let ground = lows[k.min(lows.len() - 1)];
+                let d = Vec3::new(0.0, 0.0, -ground);
+                for f in &mut self.frames {
+                    f.translate(&d);
+                }
+                self.meta.ground_offset_m = -ground;
+            }
+        }
+    }
+
+    /// Frame at time `t_s` by interpolation (clamped to the clip).
+    pub fn sample(&self, t_s: f64) -> Option<HumanFrame> {
+        let first = self.frames.first()?;
+        let last = self.frames.last()?;
+        if t_s <= first.t_s || self.frames.len() == 1 {
+            let mut f = first.clone();
+            f.t_s = t_s;
+            return Some(f);
+        }
+        if t_s >= last.t_s {
+            let mut f = last.clone();
+            f.t_s = t_s;
+            return Some(f);
+        }
+        let x = (t_s - first.t_s) * self.rate_hz;
+        let i = (x.floor() as usize).min(self.frames.len() - 2);
+        let a = (x - i as f64).clamp(0.0, 1.0);
+        Some(self.frames[i].interpolate(&self.frames[i + 1], a, t_s))
+    }
+
+    /// The clip resampled to `rate_hz` (linear/slerp interpolation; contacts by nearest frame).
+    pub fn resample(&self, rate_hz: f64) -> HumanClip {
+        let mut out = HumanClip {
+            meta: self.meta.clone(),
+            rate_hz,
+            frames: Vec::new(),
+            contacts: None,
+        };
+        if !(rate_hz.is_finite() && rate_hz > 0.0) || self.frames.is_empty() {
+            return out;
+        }
+        let n = (self.duration_s() * rate_hz).floor() as usize + 1;
+        out.frames.reserve(n);
+        let mut contacts = self.contacts.as_ref().map(|_| Vec::with_capacity(n));
+        for k in 0..n {
+            let t = k as f64 / rate_hz;
+            if let Some(f) = self.sample(t) {
+                out.frames.push(f);
+            }
+            if let (Some(dst), Some(src)) = (contacts.as_mut(), self.contacts.as_ref()) {
+                let j = ((t * self.rate_hz).round() as usize).min(src.len().saturating_sub(1));
+                if let Some(c) = src.get(j) {
+                    dst.push(*c);
+                }
+            }
+        }
+        out.contacts = contacts;
+        out
+    }
+
+    /// Median length of every segment over the clip (origin to its distal child's
+    /// origin), metres; `None` where either end is absent.
+    pub fn segment_lengths_m(&self) -> [Option<f64>; SEGMENT_COUNT] {
+        let mut out = [None; SEGMENT_COUNT];
+        for s in Segment::ALL {
+            let Some(c) = s.distal_child() else {
+                continue;
+            };
+            let mut v: Vec<f64> = self
+                .frames
+                .iter()
+                .filter_map(|f| Some((f.position(c)? - f.position(s)?).norm()))
+                .collect();
+            if v.is_empty() {
+                continue;
+            }
+            v.sort_by(f64::total_cmp);
+            out[s.index()] = Some(v[v.len() / 2]);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segment_tree_is_consistent() {
+        for s in Segment::ALL {
+            assert_eq!(Segment::from_index(s.index()), Some(s));
+            assert_eq!(Segment::from_name(s.name()), Some(s));
+            if let Some(c) = s.distal_child() {
+                assert_eq!(c.parent(), Some(s), "{s:?}");
+            }
+        }
+        assert_eq!(Segment::LeftToe.mvn_id(), 23);
+    }
+
+    #[test]
+    fn unit_detection() {
+        assert_eq!(LengthUnit::detect_from_height(170.0), LengthUnit::Centimetres);
+        assert_eq!(LengthUnit::detect_from_height(1.7), LengthUnit::Metres);
+        assert_eq!(LengthUnit::detect_from_height(1700.0), LengthUnit::Millimetres);
+    }
+}
