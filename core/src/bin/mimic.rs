@@ -1,4 +1,128 @@
-//! `mimic`: the headless command-line interface.
-fn main() -> anyhow::Result<()> {
+//! `mimic`: the headless command-line interface. Thin: parses arguments, calls the
+//! library, prints human-readable text or JSON.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use mimic_core::mocap::load::load_clip;
+use mimic_core::mocap::stance::{estimate_clip, StanceParams};
+use serde_json::json;
+
+#[derive(Parser)]
+#[command(
+    name = "mimic",
+    version,
+    about = "Mimic: whole-body human motion imitation by NAO"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Summarise a motion file (format, frames, rate, segments, units, ground offset).
+    Inspect {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Per-frame foot stance (DS/LS/RS) and the stance changes of a motion file.
+    Stance {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Stance parameters (TOML, fields of StanceParams); defaults otherwise.
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Inspect { file, json } => inspect(&file, json),
+        Command::Stance { file, json, params } => stance(&file, json, params.as_deref()),
+    }
+}
+
+fn inspect(file: &std::path::Path, as_json: bool) -> Result<()> {
+    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    let segments: Vec<&str> = clip.present_segments().iter().map(|s| s.name()).collect();
+    let v = json!({
+        "file": file.display().to_string(),
+        "format": clip.meta.format,
+        "skeleton": clip.meta.skeleton,
+        "frames": clip.frames.len(),
+        "rate_hz": clip.rate_hz,
+        "duration_s": clip.duration_s(),
+        "segments": segments,
+        "units": clip.meta.unit.symbol(),
+        "converted_from_y_up": clip.meta.converted_from_y_up,
+        "ground_offset_m": clip.meta.ground_offset_m,
+        "dropped_calibration_frames": clip.meta.dropped_calibration_frames,
+        "has_contacts": clip.contacts.is_some(),
+    });
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{}: {} ({}), {} frames at {:.2} Hz = {:.3} s, {} segments, units {}, ground offset {:+.4} m, {} calibration frames dropped",
+            file.display(),
+            clip.meta.format,
+            clip.meta.skeleton,
+            clip.frames.len(),
+            clip.rate_hz,
+            clip.duration_s(),
+            segments.len(),
+            clip.meta.unit.symbol(),
+            clip.meta.ground_offset_m,
+            clip.meta.dropped_calibration_frames
+        );
+    }
+    Ok(())
+}
+
+fn load_stance_params(path: Option<&std::path::Path>) -> Result<StanceParams> {
+    match path {
+        None => Ok(StanceParams::default()),
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+        }
+    }
+}
+
+fn stance(file: &std::path::Path, as_json: bool, params: Option<&std::path::Path>) -> Result<()> {
+    let params = load_stance_params(params)?;
+    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    let track = estimate_clip(&clip, &params);
+    if as_json {
+        let frames: Vec<_> = track
+            .t_s
+            .iter()
+            .zip(&track.stance)
+            .map(|(t, s)| json!({"t_s": t, "stance": s.name()}))
+            .collect();
+        let changes: Vec<_> = track
+            .changes
+            .iter()
+            .map(|c| json!({"t_s": c.t_s, "from": c.from.name(), "to": c.to.name()}))
+            .collect();
+        let v = json!({"file": file.display().to_string(), "rate_hz": clip.rate_hz, "frames": frames, "changes": changes, "steps": track.step_count()});
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{}: {} frames, {} steps",
+            file.display(),
+            track.t_s.len(),
+            track.step_count()
+        );
+        for c in &track.changes {
+            println!("  {:8.3} s  {} -> {}", c.t_s, c.from.name(), c.to.name());
+        }
+    }
     Ok(())
 }

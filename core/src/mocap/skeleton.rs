@@ -469,9 +469,7 @@ impl HumanClip {
         Segment::ALL
             .iter()
             .copied()
-            .filter(|s| {
-                !self.frames.is_empty() && self.frames.iter().all(|f| f.pose(*s).is_some())
-            })
+            .filter(|s| !self.frames.is_empty() && self.frames.iter().all(|f| f.pose(*s).is_some()))
             .collect()
     }
 
@@ -512,6 +510,24 @@ impl HumanClip {
                 .take(5)
                 .take_while(|f| HumanClip::is_tpose(f))
                 .count();
+            // Converter frames that are not T-poses give themselves away by a jump of the
+            // pelvis to the first real frame no human can make (> 0.25 m between frames,
+            // i.e. > 7.5 m/s even at 30 Hz).
+            let mut n = n;
+            while n + 1 < self.frames.len().min(6) {
+                let jump = match (
+                    self.frames[n].position(Segment::Pelvis),
+                    self.frames[n + 1].position(Segment::Pelvis),
+                ) {
+                    (Some(a), Some(b)) => (a - b).norm(),
+                    _ => 0.0,
+                };
+                if jump > 0.25 {
+                    n += 1;
+                } else {
+                    break;
+                }
+            }
             // Keep at least one frame.
             let n = n.min(self.frames.len().saturating_sub(1));
             if n > 0 {
@@ -640,8 +656,14 @@ mod tests {
 
     #[test]
     fn unit_detection() {
-        assert_eq!(LengthUnit::detect_from_height(170.0), LengthUnit::Centimetres);
+        assert_eq!(
+            LengthUnit::detect_from_height(170.0),
+            LengthUnit::Centimetres
+        );
         assert_eq!(LengthUnit::detect_from_height(1.7), LengthUnit::Metres);
-        assert_eq!(LengthUnit::detect_from_height(1700.0), LengthUnit::Millimetres);
+        assert_eq!(
+            LengthUnit::detect_from_height(1700.0),
+            LengthUnit::Millimetres
+        );
     }
 }
