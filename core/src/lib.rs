@@ -10,5 +10,10 @@
 //! Conventions: SI units and radians, world Z up / X forward, right-handed, transforms
 //! named `a_from_b`, time in seconds (f64) from the start of a clip or session.
 
+pub mod balance;
+pub mod hmm;
+pub mod kinematics;
 pub mod mocap;
+pub mod retarget;
+pub mod robot;
 pub mod spatial;

@@ -327,7 +327,10 @@ mod tests {
             let s = r + b.transpose() * sol.x * b;
             let k = Lu::factor(&s).unwrap().solve(&(b.transpose() * sol.x * a));
             let rho = spectral_radius(&(a - b * k));
-            assert!(rho < 1.0, "N={N} M={M} case {case}: closed-loop radius {rho}");
+            assert!(
+                rho < 1.0,
+                "N={N} M={M} case {case}: closed-loop radius {rho}"
+            );
             // Positive semi-definite: x' X x >= 0 for random x.
             for _ in 0..4 {
                 let v: SMatrix<f64, N, 1> = rng.matrix(1.0);
@@ -362,7 +365,11 @@ mod tests {
         // b^2 x^2 + (r - a^2 r - q b^2) x - q r = 0
         let (qa, qb, qc) = (b * b, r - a * a * r - q * b * b, -q * r);
         let x = (-qb + (qb * qb - 4.0 * qa * qc).sqrt()) / (2.0 * qa);
-        assert!((sol.x[(0, 0)] - x).abs() < 1e-12 * x, "{} vs {x}", sol.x[(0, 0)]);
+        assert!(
+            (sol.x[(0, 0)] - x).abs() < 1e-12 * x,
+            "{} vs {x}",
+            sol.x[(0, 0)]
+        );
     }
 
     #[test]

@@ -37,6 +37,18 @@ enum Command {
         #[arg(long)]
         params: Option<PathBuf>,
     },
+    /// Compare the stance estimator with force-plate contact on gait trials (C3D, or TRC
+    /// with a `.forces` file beside it).
+    StanceEval {
+        files: Vec<PathBuf>,
+        #[arg(long)]
+        json: bool,
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Vertical force threshold of plate contact, newtons.
+        #[arg(long, default_value_t = 20.0)]
+        threshold_n: f64,
+    },
 }
 
 fn main() -> Result<()> {
@@ -44,6 +56,12 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Inspect { file, json } => inspect(&file, json),
         Command::Stance { file, json, params } => stance(&file, json, params.as_deref()),
+        Command::StanceEval {
+            files,
+            json,
+            params,
+            threshold_n,
+        } => stance_eval(&files, json, params.as_deref(), threshold_n),
     }
 }
 
@@ -123,6 +141,51 @@ fn stance(file: &std::path::Path, as_json: bool, params: Option<&std::path::Path
         for c in &track.changes {
             println!("  {:8.3} s  {} -> {}", c.t_s, c.from.name(), c.to.name());
         }
+    }
+    Ok(())
+}
+
+fn stance_eval(
+    files: &[PathBuf],
+    as_json: bool,
+    params: Option<&std::path::Path>,
+    threshold_n: f64,
+) -> Result<()> {
+    let params = load_stance_params(params)?;
+    let opts = mimic_core::mocap::forceplate::GroundTruthOptions {
+        threshold_n,
+        ..Default::default()
+    };
+    let paths: Vec<&std::path::Path> = files.iter().map(|p| p.as_path()).collect();
+    let s = mimic_core::mocap::stance_eval::evaluate(&paths, &params, &opts)?;
+    if as_json {
+        let v = json!({
+            "agreement": s.agreement,
+            "onset_error_s": {"mean": s.onset_error_mean_s, "max": s.onset_error_max_abs_s},
+            "onsets": s.onsets,
+            "missed_onsets": s.missed_onsets,
+            "trials": s.trials,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        for t in &s.trials {
+            println!(
+                "{}: agreement {:.1} % of {} foot-frames, onset errors {:?} s, missed {}",
+                t.file,
+                100.0 * t.agreement,
+                t.known_foot_frames,
+                t.onset_errors_s,
+                t.missed_onsets
+            );
+        }
+        println!(
+            "pooled: agreement {:.2} %, onset error mean {:+.3} s, max |{:.3}| s, {} onsets, {} missed",
+            100.0 * s.agreement,
+            s.onset_error_mean_s,
+            s.onset_error_max_abs_s,
+            s.onsets,
+            s.missed_onsets
+        );
     }
     Ok(())
 }

@@ -47,16 +47,18 @@ pub mod train;
 use std::path::PathBuf;
 
 pub use gmr::{
-    cycle_times_s, CovarianceConvention, Gmm, Gmr, GmrPrediction, Reproduction,
-    TemporalGaussians, WeightMode,
+    cycle_times_s, CovarianceConvention, Gmm, Gmr, GmrPrediction, Reproduction, TemporalGaussians,
+    WeightMode,
 };
 pub use infer::{OnlineFilter, Posteriors, ViterbiPath};
 pub use io::{
     fit_files, load_model, model_from_json_str, model_to_json_string, read_init_json,
     read_sequences_csv, save_model, FitOutcome, ModelFile, MODEL_FORMAT_VERSION,
 };
-pub use model::{DiscreteEmission, Hmm, Topology};
-pub use train::{CovarianceRegularisation, FitOptions, FitReport, ScatterPrior, SequenceSet, UpdateMask};
+pub use model::{DiscreteEmission, Hmm, Segmentation, Topology};
+pub use train::{
+    CovarianceRegularisation, FitOptions, FitReport, ScatterPrior, SequenceSet, UpdateMask,
+};
 
 /// Errors of the HMM module. Every variant names what was wrong and where.
 #[derive(Debug, thiserror::Error)]

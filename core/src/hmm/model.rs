@@ -50,7 +50,9 @@ impl Topology {
         if !(frames_per_cycle.is_finite() && frames_per_cycle > n_states as f64) {
             return Err(HmmError::InvalidParameter {
                 field: "frames_per_cycle".into(),
-                reason: format!("must exceed the number of states {n_states}, got {frames_per_cycle}"),
+                reason: format!(
+                    "must exceed the number of states {n_states}, got {frames_per_cycle}"
+                ),
             });
         }
         Ok(Topology::Periodic {
@@ -209,9 +211,18 @@ impl DiscreteEmission {
     }
 
     /// Uniform categorical over `n_categories` for every one of `n_states` states.
-    pub fn uniform(dim: usize, n_states: usize, n_categories: usize, smoothing: f64) -> Result<Self> {
+    pub fn uniform(
+        dim: usize,
+        n_states: usize,
+        n_categories: usize,
+        smoothing: f64,
+    ) -> Result<Self> {
         let p = 1.0 / n_categories.max(1) as f64;
-        Self::new(dim, DMatrix::from_element(n_states, n_categories, p), smoothing)
+        Self::new(
+            dim,
+            DMatrix::from_element(n_states, n_categories, p),
+            smoothing,
+        )
     }
 
     /// Index of the element in the full observation vector.
@@ -348,7 +359,11 @@ impl Hmm {
         if discrete.dim() > dc {
             return Err(HmmError::InvalidParameter {
                 field: "discrete.dim".into(),
-                reason: format!("index {} outside the observation of {} dims", discrete.dim(), dc + 1),
+                reason: format!(
+                    "index {} outside the observation of {} dims",
+                    discrete.dim(),
+                    dc + 1
+                ),
             });
         }
         Self::build(start, trans, means, covs, Some(discrete), dc + 1)
@@ -629,11 +644,17 @@ impl Hmm {
         }
         let mut lp = self.cache.log_norm[k] - 0.5 * q;
         if let Some(d) = &self.discrete {
-            let c = d.category_of(x[d.dim()]).ok_or_else(|| HmmError::InvalidObservation {
-                sequence: 0,
-                frame: 0,
-                reason: format!("discrete element {} = {} is not a category", d.dim(), x[d.dim()]),
-            })?;
+            let c = d
+                .category_of(x[d.dim()])
+                .ok_or_else(|| HmmError::InvalidObservation {
+                    sequence: 0,
+                    frame: 0,
+                    reason: format!(
+                        "discrete element {} = {} is not a category",
+                        d.dim(),
+                        x[d.dim()]
+                    ),
+                })?;
             lp += d.log_prob(k, c);
         }
         Ok(lp)
@@ -649,14 +670,21 @@ impl Hmm {
         discrete_probs: Option<DMatrix<f64>>,
         context: &str,
     ) -> Result<()> {
-        self.start = start;
-        self.trans = trans;
-        self.means = means;
-        self.covs = covs;
+        let old = (
+            std::mem::replace(&mut self.start, start),
+            std::mem::replace(&mut self.trans, trans),
+            std::mem::replace(&mut self.means, means),
+            std::mem::replace(&mut self.covs, covs),
+        );
+        if let Err(e) = self.refresh_cache(context) {
+            // keep the last valid parameters (and their cache, which was not replaced)
+            (self.start, self.trans, self.means, self.covs) = old;
+            return Err(e);
+        }
         if let (Some(d), Some(p)) = (self.discrete.as_mut(), discrete_probs) {
             d.set_probs(p);
         }
-        self.refresh_cache(context)
+        Ok(())
     }
 }
 
@@ -754,7 +782,10 @@ mod tests {
             vec![DVector::zeros(1)],
             vec![DMatrix::from_element(1, 1, -1.0)],
         );
-        assert!(matches!(r, Err(HmmError::NotPositiveDefinite { state: 0, .. })));
+        assert!(matches!(
+            r,
+            Err(HmmError::NotPositiveDefinite { state: 0, .. })
+        ));
         let r = Hmm::new(
             DVector::from_vec(vec![1.0]),
             DMatrix::identity(1, 1),

@@ -6,18 +6,27 @@ use std::path::Path;
 use thiserror::Error;
 
 use super::bvh::{self, BvhError};
+use super::c3d::{self, C3dError};
+use super::mvnx::{self, MvnxError};
 use super::skeleton::HumanClip;
+use super::trc::{self, TrcError};
 
 /// Errors of [`load_clip`]: the parser's own error, or an unknown format.
 #[derive(Debug, Error)]
 pub enum LoadError {
     #[error(transparent)]
     Bvh(#[from] BvhError),
-    #[error("{path}: unknown motion file format `{extension}` (known: bvh)")]
+    #[error(transparent)]
+    Mvnx(#[from] MvnxError),
+    #[error(transparent)]
+    C3d(#[from] C3dError),
+    #[error(transparent)]
+    Trc(#[from] TrcError),
+    #[error("{path}: unknown motion file format `{extension}` (known: bvh, mvnx, c3d, trc)")]
     UnknownFormat { path: String, extension: String },
 }
 
-/// Loads a motion file (BVH) as a normalised clip.
+/// Loads a motion file (BVH, MVNX, C3D, TRC) as a normalised clip.
 pub fn load_clip(path: &Path) -> Result<HumanClip, LoadError> {
     let ext = path
         .extension()
@@ -26,6 +35,9 @@ pub fn load_clip(path: &Path) -> Result<HumanClip, LoadError> {
         .to_ascii_lowercase();
     match ext.as_str() {
         "bvh" => Ok(bvh::load(path)?),
+        "mvnx" => Ok(mvnx::load(path)?),
+        "c3d" => Ok(c3d::load_clip(path)?),
+        "trc" => Ok(trc::load_clip(path)?),
         _ => Err(LoadError::UnknownFormat {
             path: path.display().to_string(),
             extension: ext,

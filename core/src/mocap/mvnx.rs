@@ -202,8 +202,8 @@ pub struct MvnxFile {
     pub calibration: Vec<MvnxFrame>,
 }
 
-/// Reads an MVNX file and returns its canonical [`HumanClip`] (normalised with
-/// [`NormaliseOptions::default`]).
+/// Reads an MVNX file and returns its canonical [`HumanClip`] (ground at z = 0, every
+/// motion frame kept; see [`MvnxFile::to_clip`]).
 pub fn load(path: impl AsRef<Path>) -> Result<HumanClip, MvnxError> {
     let file = read_file(path)?;
     Ok(file.to_clip())
@@ -252,7 +252,9 @@ pub fn parse_bytes(data: &[u8], source: &str) -> Result<MvnxFile, MvnxError> {
 
 /// 1-based line of a byte offset.
 fn line_of(data: &[u8], offset: u64) -> usize {
-    let end = usize::try_from(offset).unwrap_or(usize::MAX).min(data.len());
+    let end = usize::try_from(offset)
+        .unwrap_or(usize::MAX)
+        .min(data.len());
     data.get(..end)
         .map(|b| b.iter().filter(|&&c| c == b'\n').count() + 1)
         .unwrap_or(1)
@@ -387,11 +389,9 @@ impl State {
             "mvn" if self.parent_is(&["mvnx"]) => {
                 self.file.mvn_version = attr_string(e, b"version", offset)?;
             }
-            "comment" => {
-                if self.file.comment.is_none() {
-                    self.collect = Collect::Comment;
-                    self.text.clear();
-                }
+            "comment" if self.file.comment.is_none() => {
+                self.collect = Collect::Comment;
+                self.text.clear();
             }
             "subject" if self.parent_is(&["mvnx"]) => {
                 self.file.subject_label = attr_string(e, b"label", offset)?;
@@ -538,7 +538,7 @@ impl State {
                 }
                 Collect::PointPos => {
                     parse_numbers(&self.text, &name, &mut self.numbers, offset)?;
-                    if self.numbers.len() != 3 {
+                    let &[x, y, z] = self.numbers.as_slice() else {
                         return Err(kind_err(
                             offset,
                             MvnxErrorKind::WrongValueCount {
@@ -547,17 +547,13 @@ impl State {
                                 found: self.numbers.len(),
                             },
                         ));
-                    }
+                    };
                     if let (Some(seg), Some(label)) =
                         (self.file.segments.last_mut(), self.point_label.take())
                     {
                         seg.points.push(MvnxPoint {
                             label,
-                            pos_in_segment: Vec3::new(
-                                self.numbers[0],
-                                self.numbers[1],
-                                self.numbers[2],
-                            ),
+                            pos_in_segment: Vec3::new(x, y, z),
                         });
                     }
                 }
@@ -715,18 +711,14 @@ fn parse_reader<R: BufRead>(input: R, source: &str) -> RawResult<MvnxFile> {
                     break;
                 }
             }
-            Event::Text(t) => {
-                if st.collect != Collect::None {
-                    let s = t
-                        .unescape()
-                        .map_err(|e| kind_err(offset, MvnxErrorKind::Xml(e.to_string())))?;
-                    st.text.push_str(&s);
-                }
+            Event::Text(t) if st.collect != Collect::None => {
+                let s = t
+                    .unescape()
+                    .map_err(|e| kind_err(offset, MvnxErrorKind::Xml(e.to_string())))?;
+                st.text.push_str(&s);
             }
-            Event::CData(t) => {
-                if st.collect != Collect::None {
-                    st.text.push_str(&String::from_utf8_lossy(&t));
-                }
+            Event::CData(t) if st.collect != Collect::None => {
+                st.text.push_str(&String::from_utf8_lossy(&t));
             }
             Event::Eof => {
                 let element = st.stack.last().cloned();
@@ -894,11 +886,16 @@ impl MvnxFile {
         }
     }
 
-    /// The motion frames as a canonical clip, normalised with [`NormaliseOptions::default`]
-    /// (calibration frames are never among the motion frames, so only the ground moves).
+    /// The motion frames as a canonical clip with the ground moved to z = 0
+    /// ([`HumanClip::normalise`]). MVNX marks its calibration frames by type and they are
+    /// already kept out of the motion frames, so the heuristic calibration-frame dropping
+    /// of `normalise` (T-pose shape, pelvis jumps) is switched off: every motion frame stays.
     pub fn to_clip(&self) -> HumanClip {
         let mut clip = self.to_clip_raw();
-        clip.normalise(NormaliseOptions::default());
+        clip.normalise(NormaliseOptions {
+            drop_calibration_frames: false,
+            ..NormaliseOptions::default()
+        });
         clip
     }
 }
@@ -960,10 +957,15 @@ mod tests {
         let bad = TINY.replace("<position>0.1 0 1 0.1 0 1.1", "<position>0.1 0 1 0.1 0");
         match parse_bytes(bad.as_bytes(), "bad") {
             Err(MvnxError::Parse {
-                kind: MvnxErrorKind::WrongValueCount { expected: 6, found: 5, .. },
+                kind:
+                    MvnxErrorKind::WrongValueCount {
+                        expected: 6,
+                        found: 5,
+                        ..
+                    },
                 line,
                 ..
-            }) => assert_eq!(line, 8),
+            }) => assert_eq!(line, 9),
             other => panic!("{other:?}"),
         }
         let bad = TINY.replace("0.7071 0 0 0.7071", "0.7071 0 x 0.7071");
@@ -1036,7 +1038,10 @@ mod tests {
             ]
         );
         assert_eq!(f.foot_contact_labels, FOOT_CONTACT_LABELS.to_vec());
-        assert!(f.frames.iter().all(|fr| fr.foot_contacts.as_ref().map(Vec::len) == Some(4)));
+        assert!(f
+            .frames
+            .iter()
+            .all(|fr| fr.foot_contacts.as_ref().map(Vec::len) == Some(4)));
         assert_eq!(f.frames[0].index, Some(0));
         assert_eq!(f.frames[1].time_ms, Some(17.0));
         assert_eq!(f.frames[111].index, Some(111));
@@ -1057,7 +1062,11 @@ mod tests {
         assert_eq!(c.len(), 112);
         // Upper-body recording: the pelvis is at the origin and the feet ~0.85 m below;
         // the ground normalisation lifts the clip to put the feet on z = 0.
-        assert!(clip.meta.ground_offset_m > 0.8, "{}", clip.meta.ground_offset_m);
+        assert!(
+            clip.meta.ground_offset_m > 0.8,
+            "{}",
+            clip.meta.ground_offset_m
+        );
         let low = clip.frames[0].lowest_foot_height_m().unwrap();
         assert!(low.abs() < 0.02, "{low}");
         let pelvis_z = clip.frames[0].position(Segment::Pelvis).unwrap().z;
@@ -1098,6 +1107,29 @@ mod tests {
         assert!(clip.meta.ground_offset_m.abs() < 0.05);
         let head = clip.frames[0].position(Segment::Head).unwrap().z;
         assert!((1.3..2.0).contains(&head), "{head}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        /// Edits and truncation of the real v3 file.
+        #[test]
+        fn mutated_real_file_gives_typed_results(
+            edits in proptest::collection::vec((0usize..63_402, any::<u8>()), 1..6),
+            cut in proptest::option::of(0usize..63_402),
+        ) {
+            let mut d = std::fs::read(data_file("Meri-020.mvnx")).unwrap();
+            for (i, b) in edits {
+                if let Some(x) = d.get_mut(i) { *x = b; }
+            }
+            if let Some(c) = cut { d.truncate(c); }
+            match parse_bytes(&d, "Meri-020.mvnx") {
+                Ok(f) => prop_assert_eq!(f.to_clip().frames.len(), f.frames.len()),
+                Err(MvnxError::Parse { line, offset, .. }) => {
+                    prop_assert!(line >= 1 && offset <= d.len() as u64);
+                }
+                Err(MvnxError::Io { .. }) => prop_assert!(false, "io error from memory"),
+            }
+        }
     }
 
     proptest! {

@@ -552,9 +552,11 @@ impl HumanClip {
                 .collect();
             if !lows.is_empty() {
                 lows.sort_by(f64::total_cmp);
-                // A low percentile of the per-frame lowest foot point: robust to a few
-                // marker glitches, and on the support foot in every gait phase.
-                let k = ((lows.len() as f64) * 0.02).floor() as usize;
+                // The 10th percentile of the per-frame lowest foot point: the lower foot
+                // supports in nearly every frame of walking or standing, and a low
+                // percentile rather than the minimum ignores glitches (CMU feet dip 6 cm
+                // below the floor in a few frames).
+                let k = ((lows.len() as f64) * 0.10).floor() as usize;
                 let ground = lows[k.min(lows.len() - 1)];
                 let d = Vec3::new(0.0, 0.0, -ground);
                 for f in &mut self.frames {

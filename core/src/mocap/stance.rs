@@ -6,8 +6,9 @@
 //!     above [`StanceParams::max_support_height_m`] from the ground), and
 //! (b) its slowest contact point (heel or toe) has moved slower than
 //!     [`StanceParams::speed_threshold_m_s`] for at least [`StanceParams::min_still_s`].
-//! A supporting foot keeps supporting (hysteresis) until rule (a) fails or it moves faster
-//! than [`StanceParams::lift_speed_threshold_m_s`]. Both feet supporting → DS; one → LS or RS; neither (flight, or a foot still settling)
+//! A supporting foot keeps supporting (hysteresis) until rule (a) fails, it moves faster
+//! than [`StanceParams::lift_speed_threshold_m_s`], or its lowest point rises more than
+//! [`StanceParams::lift_height_m`] above where it stood (toe-off). Both feet supporting → DS; one → LS or RS; neither (flight, or a foot still settling)
 //! keeps the previous stance.
 //!
 //! [`StanceEstimator`] is the causal, per-frame form used in the control loop: a foot's
@@ -99,6 +100,9 @@ pub struct StanceParams {
     /// A supporting foot keeps supporting until it moves faster than this (hysteresis
     /// against flicker while the foot rolls over), m/s. Not below `speed_threshold_m_s`.
     pub lift_speed_threshold_m_s: f64,
+    /// A supporting foot stops supporting once its lowest point rises this far above the
+    /// lowest height it had while supporting (toe-off), metres.
+    pub lift_height_m: f64,
     /// Window of the backward-difference speed, seconds.
     pub speed_window_s: f64,
 }
@@ -111,6 +115,7 @@ impl Default for StanceParams {
             speed_threshold_m_s: 0.60,
             min_still_s: 0.02,
             lift_speed_threshold_m_s: 1.0,
+            lift_height_m: 0.01,
             speed_window_s: 0.025,
         }
     }
@@ -138,6 +143,7 @@ pub struct StanceEstimator {
     len: usize,
     still_s: [f64; 2],
     supporting: [bool; 2],
+    support_height_m: [f64; 2],
     stance: Stance,
     last_t_s: Option<f64>,
 }
@@ -163,6 +169,7 @@ impl StanceEstimator {
             len: 0,
             still_s: [0.0; 2],
             supporting: [false; 2],
+            support_height_m: [0.0; 2],
             stance: Stance::DS,
             last_t_s: None,
         }
@@ -247,7 +254,9 @@ impl StanceEstimator {
             } else {
                 self.params.speed_threshold_m_s
             };
-            if speed < threshold && !higher && low {
+            let lifted = self.supporting[side]
+                && h - self.support_height_m[side] > self.params.lift_height_m;
+            if speed < threshold && !higher && low && !lifted {
                 self.still_s[side] += dt;
             } else {
                 self.still_s[side] = 0.0;
@@ -255,7 +264,14 @@ impl StanceEstimator {
             // The very first frame has no history: trust rule (a) alone.
             let still_enough = self.still_s[side] + 1e-9 >= self.params.min_still_s
                 || (self.len == 1 && !higher && low);
-            support[side] = still_enough && !higher && low;
+            support[side] = still_enough && !higher && low && !lifted;
+            if support[side] {
+                self.support_height_m[side] = if self.supporting[side] {
+                    self.support_height_m[side].min(h)
+                } else {
+                    h
+                };
+            }
         }
         self.supporting = support;
         if let Some(s) = Stance::from_support(support) {

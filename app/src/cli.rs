@@ -1,0 +1,172 @@
+//! Command line of `mimic-workbench`:
+//!
+//! ```text
+//! mimic-workbench [--session DIR | --clip FILE]
+//!                 [--snapshot OUT.png [--time T] [--size WxH] [--view side-by-side|overlay|demo|ui]]
+//! ```
+//! Without `--snapshot` a window opens (needs a display: X11 or Wayland; under CI run
+//! it inside `Xvfb`). With it, one frame is rendered offscreen through the same renderer.
+
+use std::path::PathBuf;
+
+use clap::{Parser, ValueEnum};
+
+use crate::state::{Source, ViewLayout, WorkbenchState};
+
+/// Views `--snapshot` can render.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SnapshotView {
+    /// Human | robot.
+    SideBySide,
+    /// Human and robot in one view.
+    Overlay,
+    /// Demo mode: the large side-by-side views with the visitor overlay (whole window).
+    Demo,
+    /// The whole workbench window: panels, timeline, plots and the 3D views.
+    Ui,
+}
+
+/// Arguments.
+#[derive(Debug, Parser)]
+#[command(
+    name = "mimic-workbench",
+    about = "Mimic workbench: watch, tune and inspect imitation"
+)]
+pub struct Args {
+    /// Session folder (reads `clip = "..."` from its session.toml).
+    #[arg(long, conflicts_with = "clip")]
+    pub session: Option<PathBuf>,
+    /// A motion file (BVH …).
+    #[arg(long)]
+    pub clip: Option<PathBuf>,
+    /// Render one frame to this PNG without a window, then exit.
+    #[arg(long)]
+    pub snapshot: Option<PathBuf>,
+    /// Session time of the snapshot, seconds.
+    #[arg(long, default_value_t = 0.0)]
+    pub time: f64,
+    /// Snapshot size in pixels, WxH.
+    #[arg(long, default_value = "1280x720", value_parser = parse_size)]
+    pub size: [u32; 2],
+    /// What the snapshot shows.
+    #[arg(long, value_enum, default_value_t = SnapshotView::SideBySide)]
+    pub view: SnapshotView,
+}
+
+/// Parses `WxH`.
+pub fn parse_size(s: &str) -> Result<[u32; 2], String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("size `{s}` is not WxH"))?;
+    let w: u32 = w.trim().parse().map_err(|e| format!("width `{w}`: {e}"))?;
+    let h: u32 = h.trim().parse().map_err(|e| format!("height `{h}`: {e}"))?;
+    if !(16..=8192).contains(&w) || !(16..=8192).contains(&h) {
+        return Err(format!("size {w}x{h} out of range 16..8192"));
+    }
+    Ok([w, h])
+}
+
+impl Args {
+    /// The source the arguments name (default: the demo session or bundled clip).
+    pub fn source(&self) -> Source {
+        match (&self.session, &self.clip) {
+            (Some(s), _) => Source::Session(s.clone()),
+            (None, Some(c)) => Source::Clip(c.clone()),
+            (None, None) => Source::default_source(),
+        }
+    }
+}
+
+/// Runs the snapshot: loads, seeks, renders, writes the PNG.
+pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
+    let mut state = WorkbenchState::open(args.source());
+    if let Some(e) = state.load_error.as_ref() {
+        anyhow::bail!("{e}");
+    }
+    state.layout = match args.view {
+        SnapshotView::Overlay => ViewLayout::Overlay,
+        SnapshotView::SideBySide | SnapshotView::Demo | SnapshotView::Ui => ViewLayout::SideBySide,
+    };
+    state.demo_mode = args.view == SnapshotView::Demo;
+    state.seek(args.time);
+    let mut headless = crate::snapshot::HeadlessRenderer::new()?;
+    let image = match args.view {
+        SnapshotView::SideBySide | SnapshotView::Overlay => {
+            headless.render_state(&state, args.size)?
+        }
+        SnapshotView::Demo | SnapshotView::Ui => {
+            let mut app = crate::WorkbenchApp::from_state(state);
+            app.show_frame_time = false;
+            let image = headless.render_app(&mut app, args.size)?;
+            state = app.state;
+            image
+        }
+    };
+    crate::snapshot::save_png(&image, out)?;
+    println!(
+        "wrote {} ({}x{}, t = {:.3} s, adapter: {} / {:?})",
+        out.display(),
+        args.size[0],
+        args.size[1],
+        state.playback.t_s,
+        headless.adapter_info.name,
+        headless.adapter_info.backend
+    );
+    Ok(())
+}
+
+/// Opens the window.
+pub fn run_window(args: &Args) -> anyhow::Result<()> {
+    let state = WorkbenchState::open(args.source());
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([1280.0, 800.0])
+            .with_title("Mimic workbench"),
+        renderer: eframe::Renderer::Wgpu,
+        ..Default::default()
+    };
+    eframe::run_native(
+        "Mimic workbench",
+        options,
+        Box::new(|cc| Ok(Box::new(crate::app::WorkbenchApp::new(cc, state)))),
+    )
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "cannot open the workbench window ({e}); without a display, run it under Xvfb \
+             (`Xvfb :99 & DISPLAY=:99 mimic-workbench`) or render with --snapshot OUT.png"
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn size_parsing() {
+        assert_eq!(parse_size("1280x720"), Ok([1280, 720]));
+        assert!(parse_size("12x720").is_err());
+        assert!(parse_size("abc").is_err());
+    }
+
+    #[test]
+    fn args_parse() {
+        let a = Args::parse_from([
+            "mimic-workbench",
+            "--clip",
+            "x.bvh",
+            "--snapshot",
+            "o.png",
+            "--time",
+            "1.5",
+            "--size",
+            "640x360",
+            "--view",
+            "overlay",
+        ]);
+        assert_eq!(a.source(), Source::Clip(PathBuf::from("x.bvh")));
+        assert_eq!(a.size, [640, 360]);
+        assert_eq!(a.view, SnapshotView::Overlay);
+        assert!(Args::try_parse_from(["m", "--clip", "a", "--session", "b"]).is_err());
+    }
+}

@@ -1,0 +1,488 @@
+//! Builds the [`ViewScene`]s of the 3D area from the workbench state: the human
+//! skeleton (bones between segment origins, joint spheres, head), the robot's generated
+//! link shapes, contact patches of the supporting feet, the support polygon (convex hull
+//! of the supporting feet), ZMP/CoM markers with fading traces, and blob shadows.
+//!
+//! Colours come from [`crate::theme`]. Positions are world metres, Z up.
+
+use glam::Vec3;
+use mimic_core::mocap::skeleton::{FootPoints, HumanFrame, Segment, Side};
+
+use super::gpu::linear_from_srgba;
+use super::scene::{FrameSpec, SceneStyle, ViewScene, ViewSpec};
+use crate::robot_view::{link_shapes, LinkShape, RobotLinkPose, RobotView};
+use crate::state::{Trace, Traces, ViewLayout, WorkbenchState};
+use crate::theme;
+
+/// Foot half width used for contact patches and the support polygon, metres.
+pub const FOOT_HALF_WIDTH_M: f64 = 0.05;
+
+fn v3(p: &mimic_core::spatial::Vec3) -> Vec3 {
+    Vec3::new(p.x as f32, p.y as f32, p.z as f32)
+}
+
+fn segment_color(s: Segment) -> [u8; 4] {
+    let n = s.name();
+    if n.starts_with("Left") {
+        theme::HUMAN_LEFT
+    } else if n.starts_with("Right") {
+        theme::HUMAN_RIGHT
+    } else {
+        theme::HUMAN_CENTRE
+    }
+}
+
+/// Adds the human skeleton at `frame`, shifted by `offset` (overlay layouts).
+pub fn add_human(
+    scene: &mut ViewScene,
+    frame: &HumanFrame,
+    support: [bool; 2],
+    selected: Option<Segment>,
+    offset: Vec3,
+) {
+    let pos = |s: Segment| frame.position(s).map(|p| v3(&p) + offset);
+    for s in Segment::ALL {
+        let Some(p) = pos(s) else { continue };
+        let mut color = segment_color(s);
+        if selected == Some(s) {
+            color = theme::SELECTED;
+        }
+        let color = linear_from_srgba(color);
+        let spine = matches!(
+            s,
+            Segment::L5 | Segment::L3 | Segment::T12 | Segment::T8 | Segment::Neck
+        );
+        let radius = if spine { 0.04 } else { 0.03 };
+        // Bone to the nearest present ancestor (sources may lack L5, T12, …).
+        let mut up = s.parent();
+        while let Some(a) = up {
+            if let Some(parent) = pos(a) {
+                scene.bone(parent, p, radius, color);
+                break;
+            }
+            up = a.parent();
+        }
+        scene.sphere(p, radius * 1.25, linear_from_srgba(theme::HUMAN_JOINT));
+    }
+    // Ends the skeleton does not carry as segments: head, hands, toes, heels.
+    let extend = |from: Segment, to: Segment, len_m: f32| -> Option<(Vec3, Vec3)> {
+        let a = pos(from)?;
+        let b = pos(to)?;
+        let d = (b - a).try_normalize()?;
+        Some((b, b + d * len_m))
+    };
+    if let Some((neck, dir_end)) = extend(Segment::Neck, Segment::Head, 0.11) {
+        scene.sphere(dir_end, 0.1, linear_from_srgba(theme::HUMAN_CENTRE));
+        scene.bone(neck, dir_end, 0.035, linear_from_srgba(theme::HUMAN_CENTRE));
+    }
+    for (fore, hand) in [
+        (Segment::LeftForeArm, Segment::LeftHand),
+        (Segment::RightForeArm, Segment::RightHand),
+    ] {
+        if let Some((a, b)) = extend(fore, hand, 0.09) {
+            scene.bone(a, b, 0.028, linear_from_srgba(segment_color(hand)));
+        }
+    }
+    for side in Side::BOTH {
+        let Some(f) = frame.foot(side) else { continue };
+        let c = linear_from_srgba(segment_color(side.foot()));
+        let heel = v3(&f.heel_in_world) + offset;
+        let toe = v3(&f.toe_in_world) + offset;
+        if let Some(t) = pos(side.toe()) {
+            if (toe - t).length() > 0.01 {
+                scene.bone(t, toe, 0.025, c);
+            }
+        }
+        if let Some(ankle) = pos(side.foot()) {
+            if (heel - ankle).length() > 0.01 {
+                scene.bone(ankle, heel, 0.025, c);
+            }
+        }
+    }
+    // Shadows and contact patches.
+    if let Some(p) = pos(Segment::Pelvis) {
+        scene.blob([p.x, p.y], 0.38, 0.35);
+    }
+    for side in Side::BOTH {
+        let Some(f) = frame.foot(side) else { continue };
+        let c = f.centre_in_world();
+        let h = f.min_height_m().max(0.0) as f32;
+        scene.blob(
+            [c.x as f32 + offset.x, c.y as f32 + offset.y],
+            0.14 + h * 0.3,
+            (0.55 * (1.0 - h / 0.4)).max(0.1),
+        );
+        if support[side.index()] {
+            let color = match side {
+                Side::Left => theme::CONTACT_LEFT,
+                Side::Right => theme::CONTACT_RIGHT,
+            };
+            let corners = foot_corners(f, offset);
+            scene.ground_polygon(&corners, 0.001, linear_from_srgba(color));
+        }
+    }
+    let mut hull = Vec::with_capacity(8);
+    support_polygon(frame, support, offset, &mut hull);
+    if hull.len() >= 3 {
+        scene.ground_polygon(&hull, 0.0, linear_from_srgba(theme::SUPPORT_FILL));
+        scene.ground_outline(&hull, 0.012, 0.002, linear_from_srgba(theme::SUPPORT_EDGE));
+    }
+}
+
+/// Corners of a foot's ground rectangle (heel→toe with [`FOOT_HALF_WIDTH_M`]).
+pub fn foot_corners(f: &FootPoints, offset: Vec3) -> [[f32; 2]; 4] {
+    let heel = v3(&f.heel_in_world) + offset;
+    let toe = v3(&f.toe_in_world) + offset;
+    let d = Vec3::new(toe.x - heel.x, toe.y - heel.y, 0.0);
+    let d = d.try_normalize().unwrap_or(Vec3::X);
+    let s = Vec3::new(-d.y, d.x, 0.0) * FOOT_HALF_WIDTH_M as f32;
+    let heel = heel - d * 0.03;
+    let toe = toe + d * 0.02;
+    [
+        [heel.x - s.x, heel.y - s.y],
+        [toe.x - s.x, toe.y - s.y],
+        [toe.x + s.x, toe.y + s.y],
+        [heel.x + s.x, heel.y + s.y],
+    ]
+}
+
+/// Convex hull of the supporting feet's rectangles (counter-clockwise) into `out`.
+pub fn support_polygon(
+    frame: &HumanFrame,
+    support: [bool; 2],
+    offset: Vec3,
+    out: &mut Vec<[f32; 2]>,
+) {
+    out.clear();
+    let mut pts: Vec<[f32; 2]> = Vec::with_capacity(8);
+    for side in Side::BOTH {
+        if !support[side.index()] {
+            continue;
+        }
+        if let Some(f) = frame.foot(side) {
+            pts.extend_from_slice(&foot_corners(f, offset));
+        }
+    }
+    convex_hull(&mut pts, out);
+}
+
+/// Andrew's monotone chain; `out` gets the hull counter-clockwise without repeats.
+pub fn convex_hull(pts: &mut [[f32; 2]], out: &mut Vec<[f32; 2]>) {
+    out.clear();
+    if pts.len() < 3 {
+        out.extend_from_slice(pts);
+        return;
+    }
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    let cross = |o: [f32; 2], a: [f32; 2], b: [f32; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    for pass in 0..2 {
+        let start = out.len();
+        let iter: Box<dyn Iterator<Item = &[f32; 2]>> = if pass == 0 {
+            Box::new(pts.iter())
+        } else {
+            Box::new(pts.iter().rev())
+        };
+        for &p in iter {
+            while out.len() >= start + 2 {
+                let n = out.len();
+                if cross(out[n - 2], out[n - 1], p) <= 0.0 {
+                    out.pop();
+                } else {
+                    break;
+                }
+            }
+            out.push(p);
+        }
+        out.pop();
+    }
+}
+
+/// Adds the robot's generated geometry, shifted by `offset`.
+pub fn add_robot(
+    scene: &mut ViewScene,
+    robot: &RobotView,
+    offset: Vec3,
+    shapes: &mut Vec<(usize, LinkShape)>,
+) {
+    link_shapes(&robot.links, shapes);
+    let body = linear_from_srgba(theme::ROBOT_BODY);
+    let limb = linear_from_srgba(theme::ROBOT_LIMB);
+    for (i, shape) in shapes.iter() {
+        let Some(link) = robot.links.get(*i) else {
+            continue;
+        };
+        add_link_shape(scene, link, shape, offset, body, limb);
+    }
+    for l in &robot.links {
+        if l.movable && !l.name.contains("Finger") && !l.name.contains("Thumb") {
+            let p = v3(&l.world_from_link.translation.vector) + offset;
+            scene.sphere(p, 0.022, linear_from_srgba(theme::ROBOT_JOINT));
+        }
+    }
+    let c = robot.centre_in_world();
+    scene.blob([c[0] + offset.x, c[1] + offset.y], 0.16, 0.4);
+}
+
+fn add_link_shape(
+    scene: &mut ViewScene,
+    link: &RobotLinkPose,
+    shape: &LinkShape,
+    offset: Vec3,
+    body: [f32; 4],
+    limb: [f32; 4],
+) {
+    let iso = &link.world_from_link;
+    let axes_of = |r: &nalgebra::UnitQuaternion<f64>| {
+        let m = r.to_rotation_matrix();
+        let m = m.matrix();
+        [
+            Vec3::new(m[(0, 0)] as f32, m[(1, 0)] as f32, m[(2, 0)] as f32),
+            Vec3::new(m[(0, 1)] as f32, m[(1, 1)] as f32, m[(2, 1)] as f32),
+            Vec3::new(m[(0, 2)] as f32, m[(1, 2)] as f32, m[(2, 2)] as f32),
+        ]
+    };
+    match shape {
+        LinkShape::Box {
+            centre_in_link,
+            half_extents_m,
+        } => {
+            let c = iso * nalgebra::Point3::from(*centre_in_link);
+            scene.oriented_box(
+                v3(&c.coords) + offset,
+                axes_of(&iso.rotation),
+                v3(half_extents_m),
+                body,
+            );
+        }
+        LinkShape::Limb {
+            end_in_link,
+            half_width_m,
+        } => {
+            let a = v3(&iso.translation.vector) + offset;
+            let b = v3(&(iso * nalgebra::Point3::from(*end_in_link)).coords) + offset;
+            let d = b - a;
+            let len = d.length();
+            let Some(w) = d.try_normalize() else { return };
+            // Box axes: along the limb, and the link's axes made orthogonal to it.
+            let [lx, ly, _] = axes_of(&iso.rotation);
+            let helper = if lx.dot(w).abs() < 0.9 { lx } else { ly };
+            let u = (helper - w * helper.dot(w)).normalize();
+            let t = w.cross(u);
+            let hw = *half_width_m as f32;
+            scene.oriented_box((a + b) * 0.5, [u, t, w], Vec3::new(hw, hw, len * 0.5), limb);
+        }
+    }
+}
+
+/// Adds ZMP/CoM markers at the newest point and fading ground traces.
+pub fn add_traces(scene: &mut ViewScene, traces: &Traces, offset: Vec3) {
+    for (trace, color, marker_z) in [
+        (&traces.zmp_desired, theme::ZMP_DESIRED, None),
+        (&traces.zmp_measured, theme::ZMP_MEASURED, None),
+        (&traces.com, theme::COM, Some(())),
+    ] {
+        add_trace(
+            scene,
+            trace,
+            linear_from_srgba(color),
+            offset,
+            marker_z.is_some(),
+        );
+    }
+}
+
+fn add_trace(scene: &mut ViewScene, trace: &Trace, color: [f32; 4], offset: Vec3, marker_3d: bool) {
+    let n = trace.points.len();
+    if n == 0 {
+        return;
+    }
+    let fade = |i: usize| {
+        let a = (i + 1) as f32 / n as f32;
+        [
+            color[0],
+            color[1],
+            color[2],
+            color[3] * (0.15 + 0.85 * a * a),
+        ]
+    };
+    for (i, (a, b)) in trace
+        .points
+        .iter()
+        .zip(trace.points.iter().skip(1))
+        .enumerate()
+    {
+        scene.ground_segment(
+            [a[1] as f32 + offset.x, a[2] as f32 + offset.y],
+            [b[1] as f32 + offset.x, b[2] as f32 + offset.y],
+            0.025,
+            0.004,
+            fade(i),
+            fade(i + 1),
+        );
+    }
+    if let Some(last) = trace.points.back() {
+        let xy = [last[1] as f32 + offset.x, last[2] as f32 + offset.y];
+        scene.ground_disc(xy, 0.035, 0.005, color);
+        if marker_3d {
+            scene.sphere(
+                Vec3::new(xy[0], xy[1], last[3] as f32 + offset.z),
+                0.025,
+                color,
+            );
+        }
+    }
+}
+
+/// Fills the human view's scene (human, its contacts and support polygon; in overlay
+/// layout also the robot and traces).
+pub fn human_scene(
+    state: &WorkbenchState,
+    overlay: bool,
+    scene: &mut ViewScene,
+    shapes: &mut Vec<(usize, LinkShape)>,
+) {
+    scene.clear();
+    let mut centre = [0.0, 0.0];
+    if let Some(frame) = state.human_frame.as_ref() {
+        let support = state
+            .loaded
+            .as_ref()
+            .and_then(|l| l.observed_at(state.playback.t_s))
+            .map_or([false; 2], |(_, s)| s);
+        add_human(scene, frame, support, state.selected_segment, Vec3::ZERO);
+        if let Some(p) = frame.position(Segment::Pelvis) {
+            centre = [p.x as f32, p.y as f32];
+        }
+    }
+    if overlay {
+        // The robot stands beside the human; its traces move with it.
+        let mut off = Vec3::ZERO;
+        if let Some(r) = state.robot.as_ref() {
+            let c = r.centre_in_world();
+            off = Vec3::new(centre[0] - c[0], centre[1] - c[1] + 0.6, 0.0);
+            add_robot(scene, r, off, shapes);
+        }
+        add_traces(scene, &state.traces, off);
+    }
+    scene.ground_centre = snap(centre);
+}
+
+/// Fills the robot view's scene.
+pub fn robot_scene(
+    state: &WorkbenchState,
+    scene: &mut ViewScene,
+    shapes: &mut Vec<(usize, LinkShape)>,
+) {
+    scene.clear();
+    if let Some(r) = state.robot.as_ref() {
+        add_robot(scene, r, Vec3::ZERO, shapes);
+        scene.ground_centre = snap(r.centre_in_world());
+    }
+    add_traces(scene, &state.traces, Vec3::ZERO);
+}
+
+/// Gap between side-by-side views, pixels.
+pub const VIEW_GAP_PX: u32 = 2;
+
+/// Fills `frame` for a target of `size_px` from the state: two views (human | robot)
+/// side by side, or one overlay view. Reuses the frame's allocations.
+pub fn compose_frame(
+    state: &WorkbenchState,
+    size_px: [u32; 2],
+    frame: &mut FrameSpec,
+    shapes: &mut Vec<(usize, LinkShape)>,
+) {
+    frame.size_px = size_px;
+    frame.style = scene_style();
+    let [w, h] = size_px;
+    let n = match state.layout {
+        ViewLayout::SideBySide => 2,
+        ViewLayout::Overlay => 1,
+    };
+    frame.views.truncate(n);
+    while frame.views.len() < n {
+        frame.views.push(ViewSpec {
+            rect_px: [0, 0, 1, 1],
+            camera: state.cameras[frame.views.len()],
+            scene: ViewScene::default(),
+        });
+    }
+    match state.layout {
+        ViewLayout::SideBySide => {
+            let left_w = w.saturating_sub(VIEW_GAP_PX) / 2;
+            let right_x = left_w + VIEW_GAP_PX;
+            let right_w = w.saturating_sub(right_x).max(1);
+            if let [human, robot] = frame.views.as_mut_slice() {
+                human.rect_px = [0, 0, left_w.max(1), h];
+                human.camera = state.cameras[0];
+                human_scene(state, false, &mut human.scene, shapes);
+                robot.rect_px = [right_x.min(w.saturating_sub(1)), 0, right_w, h];
+                robot.camera = state.cameras[1];
+                robot_scene(state, &mut robot.scene, shapes);
+            }
+        }
+        ViewLayout::Overlay => {
+            if let Some(v) = frame.views.first_mut() {
+                v.rect_px = [0, 0, w, h];
+                v.camera = state.cameras[0];
+                human_scene(state, true, &mut v.scene, shapes);
+            }
+        }
+    }
+}
+
+/// The theme's colours for the 3D views.
+pub fn scene_style() -> SceneStyle {
+    SceneStyle {
+        background: linear_from_srgba(theme::BACKGROUND),
+        ground: linear_from_srgba(theme::GROUND),
+        grid_strength: theme::GRID_STRENGTH,
+        grid_cell_m: theme::GRID_CELL_M,
+    }
+}
+
+/// An empty frame to fill with [`compose_frame`].
+pub fn empty_frame() -> FrameSpec {
+    FrameSpec {
+        size_px: [1, 1],
+        style: scene_style(),
+        views: Vec::new(),
+    }
+}
+
+/// Snaps the grid centre to whole metres so the grid does not swim.
+fn snap(c: [f32; 2]) -> [f32; 2] {
+    [c[0].round(), c[1].round()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hull_of_two_rectangles() {
+        let mut pts = vec![
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [1.0, 1.0],
+            [0.0, 1.0],
+            [0.5, 0.5],
+            [2.0, 0.5],
+        ];
+        let mut out = Vec::new();
+        convex_hull(&mut pts, &mut out);
+        assert_eq!(out.len(), 5, "{out:?}");
+        assert!(!out.contains(&[0.5, 0.5]));
+        // Counter-clockwise: positive area.
+        let area: f32 = (0..out.len())
+            .map(|i| {
+                let a = out[i];
+                let b = out[(i + 1) % out.len()];
+                a[0] * b[1] - b[0] * a[1]
+            })
+            .sum();
+        assert!(area > 0.0);
+    }
+}

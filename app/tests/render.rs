@@ -1,0 +1,175 @@
+//! 3D viewport tests through the `--snapshot` path (headless wgpu device, software
+//! adapter allowed): fixed session times, side by side and overlay, with content
+//! assertions on the pixels (skeleton colours in the human half, grid on the ground,
+//! support polygon under the feet, traces when present), plus the binary itself.
+//! The PNGs are written under `target/tmp/render/` for review by eye.
+
+mod common;
+
+use common::test_state;
+use image::RgbaImage;
+use mimic_workbench::snapshot::HeadlessRenderer;
+use mimic_workbench::state::ViewLayout;
+use mimic_workbench::theme;
+
+const SIZE: [u32; 2] = [960, 540];
+
+fn out_dir() -> std::path::PathBuf {
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("render");
+    std::fs::create_dir_all(&d).expect("snapshot dir");
+    d
+}
+
+fn count(
+    img: &RgbaImage,
+    x0: u32,
+    x1: u32,
+    y0: u32,
+    y1: u32,
+    f: impl Fn([u8; 3]) -> bool,
+) -> usize {
+    let mut n = 0;
+    for y in y0..y1.min(img.height()) {
+        for x in x0..x1.min(img.width()) {
+            let p = img.get_pixel(x, y).0;
+            if f([p[0], p[1], p[2]]) {
+                n += 1;
+            }
+        }
+    }
+    n
+}
+
+fn is_blue(p: [u8; 3]) -> bool {
+    let [r, g, b] = p.map(i32::from);
+    b > 140 && b > r + 60 && b > g + 10
+}
+fn is_orange(p: [u8; 3]) -> bool {
+    let [r, g, b] = p.map(i32::from);
+    r > 150 && r > g + 30 && g > b + 30
+}
+fn is_background(p: [u8; 3]) -> bool {
+    let bg = theme::BACKGROUND;
+    p.iter()
+        .zip(bg)
+        .all(|(a, b)| (i32::from(*a) - i32::from(b)).abs() <= 3)
+}
+
+#[test]
+fn side_by_side_at_fixed_times() {
+    let mut r = HeadlessRenderer::new().expect("a wgpu adapter (Mesa llvmpipe/lavapipe)");
+    let mut state = test_state();
+    let half = SIZE[0] / 2;
+    let mut previous: Option<RgbaImage> = None;
+    for t in [0.5, 1.5, 2.5] {
+        state.seek(t);
+        let img = r.render_state(&state, SIZE).expect("render");
+        img.save(out_dir().join(format!("side_by_side_t{t}.png")))
+            .expect("png");
+        // Left and right limbs of the human, in the human half.
+        let blue = count(&img, 0, half, 0, SIZE[1], is_blue);
+        let orange = count(&img, 0, half, 0, SIZE[1], is_orange);
+        assert!(blue > 150, "t={t}: left-side (blue) bones visible: {blue}");
+        assert!(
+            orange > 150,
+            "t={t}: right-side (orange) bones visible: {orange}"
+        );
+        // The ground (grid) fills the lower part: hardly any background pixel there.
+        let low_bg = count(&img, 0, half, SIZE[1] * 3 / 4, SIZE[1], is_background);
+        let low_all = (half * SIZE[1] / 4) as usize;
+        assert!(
+            low_bg * 10 < low_all,
+            "t={t}: ground under the walker ({low_bg}/{low_all} background)"
+        );
+        // Above the horizon it is background or figure.
+        let top_bg = count(&img, 0, half, 0, SIZE[1] / 10, is_background);
+        assert!(
+            top_bg > (half * SIZE[1] / 10) as usize / 2,
+            "t={t}: sky is background"
+        );
+        if let Some(p) = previous.as_ref() {
+            let differing = img.pixels().zip(p.pixels()).filter(|(a, b)| a != b).count();
+            assert!(differing > 1000, "t={t}: the pose changed the picture");
+        }
+        previous = Some(img);
+    }
+}
+
+#[test]
+fn support_polygon_is_drawn_under_the_feet() {
+    let mut r = HeadlessRenderer::new().expect("adapter");
+    let mut state = test_state();
+    // A time with double support (both feet down).
+    let t_ds = state
+        .loaded
+        .as_ref()
+        .and_then(|l| {
+            l.observed
+                .support
+                .iter()
+                .position(|s| s[0] && s[1])
+                .and_then(|i| l.observed.t_s.get(i).copied())
+        })
+        .expect("a double-support frame");
+    state.seek(t_ds);
+    let img = r.render_state(&state, SIZE).expect("render");
+    img.save(out_dir().join("support_polygon.png"))
+        .expect("png");
+    let green = count(&img, 0, SIZE[0] / 2, 0, SIZE[1], |p| {
+        let [r, g, b] = p.map(i32::from);
+        g > r + 25 && g > b + 10 && g > 70
+    });
+    assert!(green > 300, "support polygon (green) visible: {green}");
+}
+
+#[test]
+fn overlay_shows_traces_when_present() {
+    let mut r = HeadlessRenderer::new().expect("adapter");
+    let mut state = test_state();
+    state.layout = ViewLayout::Overlay;
+    state.seek(1.0);
+    let plain = r.render_state(&state, SIZE).expect("render");
+    // A ZMP trace (test data: a straight line along the walking direction).
+    for k in 0..100 {
+        let a = f64::from(k) / 100.0;
+        state.traces.zmp_desired.push(a, [a, 0.3, 0.0]);
+    }
+    let img = r.render_state(&state, SIZE).expect("render");
+    img.save(out_dir().join("overlay_trace.png")).expect("png");
+    let yellow = |p: [u8; 3]| {
+        let [r, g, b] = p.map(i32::from);
+        r > 170 && g > 140 && b < 110
+    };
+    let before = count(&plain, 0, SIZE[0], 0, SIZE[1], yellow);
+    let after = count(&img, 0, SIZE[0], 0, SIZE[1], yellow);
+    assert!(
+        after > before + 100,
+        "trace drawn: {before} → {after} yellow pixels"
+    );
+}
+
+#[test]
+fn snapshot_binary_writes_a_png_with_content() {
+    let out = out_dir().join("cli_side_by_side.png");
+    let _ = std::fs::remove_file(&out);
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_mimic-workbench"))
+        .args(["--clip"])
+        .arg(common::clip_path())
+        .args(["--snapshot"])
+        .arg(&out)
+        .args([
+            "--time",
+            "1.0",
+            "--size",
+            "640x360",
+            "--view",
+            "side-by-side",
+        ])
+        .status()
+        .expect("run mimic-workbench");
+    assert!(status.success());
+    let img = image::open(&out).expect("png").to_rgba8();
+    assert_eq!(img.dimensions(), (640, 360));
+    let figure = count(&img, 0, 320, 0, 360, |p| is_blue(p) || is_orange(p));
+    assert!(figure > 100, "skeleton in the human half: {figure}");
+}

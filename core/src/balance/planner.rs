@@ -1,0 +1,1150 @@
+//! Stance-phase ZMP/CoM planner (issue 5 item 2, seed §3.3).
+//!
+//! Per control tick it takes the human's stance, the mapped CoM target (the human pelvis,
+//! scaled to the robot: x/y on the ground, z the desired CoM height), the robot's foot poses and,
+//! when a predictor runs, the predicted future human stance changes; it returns the desired ZMP,
+//! the desired CoM (position/velocity/acceleration) and the robot's own stance, i.e. when the
+//! robot may lift which foot.
+//!
+//! Phases:
+//! * **single support** (robot): desired ZMP at the centre of the support sole;
+//! * **double support**: the CoM target projected onto the segment between the two sole
+//!   centres, clamped to the nearer centre at its ends; ZMP = CoM (quasi-static). The CoM
+//!   follows this target *directly* (phase [`PlannerPhase::Direct`]) through a critically damped
+//!   third-order filter (bandwidth [`PlannerParams::direct_bandwidth_hz`]), so position, velocity
+//!   and acceleration stay continuous: SS→DS is imitated directly;
+//! * **DS→SS**: the ZMP must reach the new support foot *before* the robot lifts the other foot,
+//!   so the step goes through the preview controller ([`PlannerPhase::Preview`]): the
+//!   reference window (a preallocated [`ZmpRefRing`] of `N + 1` samples) holds the DS target until
+//!   `lift time - zmp_lead_s` and the support sole centre after it.
+//!
+//! Robot stance timeline (a small fixed-capacity queue of planned robot stance changes):
+//! * without prediction (switch 3), a human lift observed at `T` is planned for the robot at
+//!   `T + preview_s`: the preview controller then sees the whole ZMP step in its window, and
+//!   the delay equals the preview length;
+//! * with prediction (switch 2), a predicted DS→SS change at `t_s` within the preview horizon is
+//!   planned at `t_s` as soon as it enters the horizon, so the ZMP is over the new support foot
+//!   when the human lifts; the prediction is followed while it moves, dropped if it vanishes
+//!   (before the ZMP has started to move) and timed out after `ready_timeout_s` if the human
+//!   does not lift;
+//! * the robot lifts at the planned time only once the human has lifted that foot and the
+//!   model ZMP is at least `lift_margin_m` inside the new support sole; the human touchdown is
+//!   replayed with the same delay (delay 0: directly), so single-support durations are kept;
+//! * the CoM height of the cart-table model is reset at every robot stance change from the
+//!   current CoM target height above the support soles (gains are recomputed in place, without
+//!   allocation, when it moved by more than `com_height_tolerance_m`), so squats work.
+//!
+//! Times are seconds on the caller's clock (monotone, one call per `dt_s`). Deterministic and
+//! allocation-free per tick.
+
+use super::lipm::{CartState, CartTable};
+use super::preview::{Axis, PreviewController, PreviewError, PreviewParams, ZmpRefRing};
+use super::support::{SoleGeometry, SupportError, SupportPolygon};
+use super::{single_support, support_foot, Foot, Stance};
+use crate::spatial::{Iso3, Vec2, Vec3};
+
+/// Capacity of the planned robot stance-change queue.
+pub const PLAN_CAPACITY: usize = 32;
+const EPS_S: f64 = 1e-9;
+
+/// Planner parameters.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerParams {
+    /// The ZMP reference steps to the new support sole this long before the planned lift (s).
+    pub zmp_lead_s: f64,
+    /// Natural frequency of the critically damped CoM filter in direct phases (Hz).
+    pub direct_bandwidth_hz: f64,
+    /// The robot lifts only when the model ZMP is at least this far inside the new sole (m).
+    pub lift_margin_m: f64,
+    /// A predicted lift the human has not made is dropped this long after its time (s).
+    pub ready_timeout_s: f64,
+    /// Minimum duration of any planned robot stance phase (s).
+    pub min_phase_s: f64,
+    /// Gains are recomputed at a stance change when `z_c` moved by more than this (m).
+    pub com_height_tolerance_m: f64,
+    /// Lowest and highest cart-table CoM height accepted (m).
+    pub com_height_range_m: [f64; 2],
+    /// When the ZMP plan changes by more than this without having been previewed (an
+    /// unannounced change), the preview controller restarts bumplessly from its state (m).
+    pub replan_threshold_m: f64,
+}
+
+impl Default for PlannerParams {
+    fn default() -> Self {
+        Self {
+            zmp_lead_s: 0.1,
+            direct_bandwidth_hz: 1.0,
+            lift_margin_m: 0.01,
+            ready_timeout_s: 0.6,
+            min_phase_s: 0.05,
+            com_height_tolerance_m: 0.002,
+            com_height_range_m: [0.1, 0.4],
+            replan_threshold_m: 0.005,
+        }
+    }
+}
+
+/// A (predicted) human stance change: from `t_s` on the stance is `stance`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StanceChange {
+    /// Time of the change (s).
+    pub t_s: f64,
+    /// Stance from then on.
+    pub stance: Stance,
+}
+
+/// One tick of planner input.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerInput<'a> {
+    /// Time of this tick (s); must advance by `dt_s` per call.
+    pub t_s: f64,
+    /// The human's stance now.
+    pub human_stance: Stance,
+    /// CoM target from the motion mapping (world; z = desired CoM height).
+    pub com_target_in_world: Vec3,
+    /// Robot left foot (ankle frame) pose.
+    pub world_from_left_foot: Iso3,
+    /// Robot right foot (ankle frame) pose.
+    pub world_from_right_foot: Iso3,
+    /// Predicted future human stance changes, sorted by time; empty without prediction.
+    pub predicted_changes: &'a [StanceChange],
+}
+
+/// How the CoM is produced this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum PlannerPhase {
+    /// CoM follows the DS target through the third-order filter.
+    Direct,
+    /// CoM from the preview controller over the planned ZMP reference.
+    Preview,
+}
+
+/// A robot foot lift executed this tick.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LiftEvent {
+    /// Support foot of the new single support.
+    pub support: Foot,
+    /// When the human lifted the foot (s).
+    pub human_t_s: f64,
+    /// When the robot lifts it (this tick) (s).
+    pub robot_t_s: f64,
+    /// `robot_t_s - human_t_s` (s).
+    pub delay_s: f64,
+    /// Whether the lift was planned from a prediction.
+    pub predicted: bool,
+}
+
+/// One tick of planner output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerOutput {
+    /// Time of the tick (s).
+    pub t_s: f64,
+    /// Direct or preview.
+    pub phase: PlannerPhase,
+    /// The robot's stance: in `LS` it may lift the right foot, in `RS` the left.
+    pub robot_stance: Stance,
+    /// ZMP reference of this tick (world XY).
+    pub zmp_ref_in_world: Vec2,
+    /// Cart-table ZMP of the desired CoM, `c - (z_c/g) c''` (world XY); use as `p_d`.
+    pub zmp_in_world: Vec2,
+    /// Desired CoM (world).
+    pub com_in_world: Vec3,
+    /// Desired CoM velocity (m/s).
+    pub com_vel_m_s: Vec3,
+    /// Desired CoM acceleration (m/s²).
+    pub com_acc_m_s2: Vec3,
+    /// Cart-table CoM height in use (m).
+    pub model_com_height_m: f64,
+    /// Signed distance of `zmp_in_world` to the robot's support polygon (m, positive inside).
+    pub zmp_margin_m: f64,
+    /// Next planned robot lift: (time, support foot).
+    pub next_lift: Option<(f64, Foot)>,
+    /// Set on the tick the robot lifts a foot.
+    pub lift: Option<LiftEvent>,
+    /// Whether the preview gains were recomputed this tick (CoM height reset).
+    pub gains_recomputed: bool,
+}
+
+/// Planner errors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlannerError {
+    /// Preview controller failure.
+    #[error("planner: {0}")]
+    Preview(#[from] PreviewError),
+    /// Support geometry failure.
+    #[error("planner: {0}")]
+    Support(#[from] SupportError),
+    /// A parameter is out of range.
+    #[error("planner parameter {name} = {value} is out of range")]
+    InvalidParameter {
+        /// Name.
+        name: &'static str,
+        /// Value.
+        value: f64,
+    },
+    /// A non-finite input.
+    #[error("planner input {name} is not finite at t = {t_s} s")]
+    NonFiniteInput {
+        /// Field name.
+        name: &'static str,
+        /// Tick time.
+        t_s: f64,
+    },
+    /// Too many planned stance changes.
+    #[error("planner queue full ({PLAN_CAPACITY} planned stance changes) at t = {t_s} s")]
+    QueueFull {
+        /// Tick time.
+        t_s: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Planned {
+    t_s: f64,
+    stance: Stance,
+    predicted: bool,
+    /// Time of the corresponding human change, once observed.
+    human_t_s: Option<f64>,
+}
+
+const EMPTY: Planned = Planned {
+    t_s: 0.0,
+    stance: Stance::DS,
+    predicted: false,
+    human_t_s: None,
+};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Queue {
+    items: [Planned; PLAN_CAPACITY],
+    len: usize,
+}
+
+impl Queue {
+    fn as_slice(&self) -> &[Planned] {
+        &self.items[..self.len]
+    }
+    fn as_mut_slice(&mut self) -> &mut [Planned] {
+        &mut self.items[..self.len]
+    }
+    fn push(&mut self, p: Planned) -> bool {
+        if self.len >= PLAN_CAPACITY {
+            return false;
+        }
+        self.items[self.len] = p;
+        self.len += 1;
+        true
+    }
+    fn insert(&mut self, at: usize, p: Planned) -> bool {
+        if self.len >= PLAN_CAPACITY || at > self.len {
+            return false;
+        }
+        self.items.copy_within(at..self.len, at + 1);
+        self.items[at] = p;
+        self.len += 1;
+        true
+    }
+    fn pop_front(&mut self) {
+        if self.len > 0 {
+            self.items.copy_within(1..self.len, 0);
+            self.len -= 1;
+        }
+    }
+    fn truncate(&mut self, len: usize) {
+        self.len = self.len.min(len);
+    }
+    fn last_t_s(&self) -> Option<f64> {
+        self.as_slice().last().map(|p| p.t_s)
+    }
+}
+
+/// Stance-phase ZMP/CoM planner. Build once per parameter set, call
+/// [`StancePlanner::update`] once per tick.
+#[derive(Debug, Clone)]
+pub struct StancePlanner {
+    params: PlannerParams,
+    sole: SoleGeometry,
+    preview: PreviewController,
+    ring: ZmpRefRing,
+    phase: PlannerPhase,
+    /// CoM state per axis in direct phases (x, y) and the CoM height filter (always).
+    direct: [CartState; 2],
+    com_z: CartState,
+    robot_stance: Stance,
+    last_human: Stance,
+    queue: Queue,
+    /// Delay of the step the robot is in (robot lift - human lift).
+    current_delay_s: f64,
+    /// Support foot of the last robot single support, until the CoM returns to direct control.
+    last_support: Option<Foot>,
+    started: bool,
+}
+
+fn third_order_jerk(s: &CartState, target: f64, w: f64) -> f64 {
+    w * w * w * (target - s.pos_m) - 3.0 * w * w * s.vel_m_s - 3.0 * w * s.acc_m_s2
+}
+
+impl StancePlanner {
+    /// Builds the planner (computes the preview gains).
+    ///
+    /// # Errors
+    /// [`PlannerError`] for bad parameters.
+    pub fn new(
+        preview: &PreviewParams,
+        params: &PlannerParams,
+        sole: &SoleGeometry,
+    ) -> Result<Self, PlannerError> {
+        sole.validate()?;
+        let dt = preview.dt_s;
+        let nyquist = 0.5 / dt;
+        let checks = [
+            ("zmp_lead_s", params.zmp_lead_s, params.zmp_lead_s >= 0.0),
+            (
+                "direct_bandwidth_hz",
+                params.direct_bandwidth_hz,
+                params.direct_bandwidth_hz > 0.0 && params.direct_bandwidth_hz < 0.1 * nyquist,
+            ),
+            ("lift_margin_m", params.lift_margin_m, true),
+            (
+                "ready_timeout_s",
+                params.ready_timeout_s,
+                params.ready_timeout_s >= 0.0,
+            ),
+            ("min_phase_s", params.min_phase_s, params.min_phase_s >= 0.0),
+            (
+                "com_height_tolerance_m",
+                params.com_height_tolerance_m,
+                params.com_height_tolerance_m >= 0.0,
+            ),
+            (
+                "replan_threshold_m",
+                params.replan_threshold_m,
+                params.replan_threshold_m >= 0.0,
+            ),
+            (
+                "com_height_range_m",
+                params.com_height_range_m[0],
+                params.com_height_range_m[0] > 0.0
+                    && params.com_height_range_m[1] > params.com_height_range_m[0],
+            ),
+        ];
+        for (name, value, ok) in checks {
+            if !(value.is_finite() && ok) {
+                return Err(PlannerError::InvalidParameter { name, value });
+            }
+        }
+        let preview = PreviewController::new(preview)?;
+        let n = preview.n_preview();
+        Ok(Self {
+            params: *params,
+            sole: *sole,
+            ring: ZmpRefRing::new(n + 1, Vec2::zeros()),
+            preview,
+            phase: PlannerPhase::Direct,
+            direct: [CartState::default(); 2],
+            com_z: CartState::default(),
+            robot_stance: Stance::DS,
+            last_human: Stance::DS,
+            queue: Queue {
+                items: [EMPTY; PLAN_CAPACITY],
+                len: 0,
+            },
+            current_delay_s: 0.0,
+            last_support: None,
+            started: false,
+        })
+    }
+
+    /// Planner parameters.
+    pub fn params(&self) -> &PlannerParams {
+        &self.params
+    }
+
+    /// The preview controller (gains, model).
+    pub fn preview(&self) -> &PreviewController {
+        &self.preview
+    }
+
+    /// The ZMP reference window of the last preview tick.
+    pub fn zmp_ref_window(&self) -> &ZmpRefRing {
+        &self.ring
+    }
+
+    /// The robot's stance now.
+    pub fn robot_stance(&self) -> Stance {
+        self.robot_stance
+    }
+
+    fn preview_s(&self) -> f64 {
+        self.preview.n_preview() as f64 * self.preview.params().dt_s
+    }
+
+    fn dt_s(&self) -> f64 {
+        self.preview.params().dt_s
+    }
+
+    /// Time from which the ZMP reference shows a planned change.
+    fn switch_time(&self, p: &Planned) -> f64 {
+        match p.stance {
+            Stance::DS => p.t_s,
+            _ => p.t_s - self.params.zmp_lead_s,
+        }
+    }
+
+    fn push(&mut self, p: Planned, t_s: f64) -> Result<(), PlannerError> {
+        if self.queue.push(p) {
+            Ok(())
+        } else {
+            Err(PlannerError::QueueFull { t_s })
+        }
+    }
+
+    fn earliest_next(&self, t: f64) -> f64 {
+        self.queue
+            .last_t_s()
+            .map_or(t, |last| last + self.params.min_phase_s)
+    }
+
+    /// Index of the last planned lift the robot has not made yet.
+    fn pending_lift(&self) -> Option<usize> {
+        self.queue
+            .as_slice()
+            .iter()
+            .rposition(|p| p.stance != Stance::DS)
+    }
+
+    fn on_human_lift(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
+        let stance = single_support(foot);
+        if let Some(i) = self.pending_lift() {
+            let p = self.queue.as_slice()[i];
+            if p.human_t_s.is_none() {
+                if p.stance == stance {
+                    self.queue.as_mut_slice()[i].human_t_s = Some(t);
+                    return Ok(());
+                }
+                // A prediction for the other foot: drop it and what follows.
+                self.queue.truncate(i);
+            }
+        }
+        let t_plan = (t + self.preview_s()).max(self.earliest_next(t));
+        self.push(
+            Planned {
+                t_s: t_plan,
+                stance,
+                predicted: false,
+                human_t_s: Some(t),
+            },
+            t,
+        )
+    }
+
+    fn on_human_touchdown(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
+        let stance = single_support(foot);
+        // The step in progress: a planned lift of this foot the human has made, or the robot's
+        // current single support on it.
+        let planned_step = self
+            .queue
+            .as_slice()
+            .iter()
+            .rposition(|p| p.stance == stance && p.human_t_s.is_some());
+        let delay = match planned_step {
+            Some(i) => self.queue.as_slice()[i]
+                .human_t_s
+                .map(|h| self.queue.as_slice()[i].t_s - h),
+            None if self.robot_stance == stance => Some(self.current_delay_s),
+            None => None,
+        };
+        let Some(d) = delay else {
+            return Ok(());
+        };
+        // Insert before predicted lifts the human has not made yet (they follow this step).
+        let at = planned_step.map_or(0, |i| i + 1);
+        let floor = if at == 0 {
+            t
+        } else {
+            self.queue.as_slice()[at - 1].t_s + self.params.min_phase_s
+        };
+        let t_plan = (t + d.max(0.0)).max(floor);
+        let entry = Planned {
+            t_s: t_plan,
+            stance: Stance::DS,
+            predicted: false,
+            human_t_s: Some(t),
+        };
+        if !self.queue.insert(at, entry) {
+            return Err(PlannerError::QueueFull { t_s: t });
+        }
+        let min_phase = self.params.min_phase_s;
+        let mut prev = t_plan;
+        for p in self.queue.as_mut_slice().iter_mut().skip(at + 1) {
+            p.t_s = p.t_s.max(prev + min_phase);
+            prev = p.t_s;
+        }
+        Ok(())
+    }
+
+    fn refresh_prediction(
+        &mut self,
+        t: f64,
+        predicted: &[StanceChange],
+    ) -> Result<(), PlannerError> {
+        let horizon = t + self.preview_s();
+        // The next predicted lift; while the human is in single support, the one after the
+        // predicted touchdown.
+        let mut seen_ds = self.last_human == Stance::DS;
+        let next = predicted
+            .iter()
+            .filter(|c| c.t_s > t + EPS_S && c.t_s.is_finite())
+            .find(|c| {
+                if c.stance == Stance::DS {
+                    seen_ds = true;
+                    false
+                } else {
+                    seen_ds
+                }
+            });
+        if let Some(i) = self.pending_lift() {
+            let p = self.queue.as_slice()[i];
+            if !p.predicted || p.human_t_s.is_some() {
+                return Ok(());
+            }
+            let committed = t + EPS_S >= self.switch_time(&p);
+            match next {
+                Some(c) if c.stance == p.stance && c.t_s <= horizon + EPS_S && !committed => {
+                    let floor = if i == 0 {
+                        t
+                    } else {
+                        self.queue.as_slice()[i - 1].t_s + self.params.min_phase_s
+                    };
+                    self.queue.as_mut_slice()[i].t_s = c.t_s.max(floor);
+                }
+                Some(c) if c.stance == p.stance && c.t_s <= horizon + EPS_S => {}
+                _ if !committed => self.queue.truncate(i),
+                _ => {}
+            }
+            if committed && t > p.t_s + self.params.ready_timeout_s {
+                self.queue.truncate(i);
+            }
+            return Ok(());
+        }
+        if let Some(c) = next {
+            if c.t_s <= horizon + EPS_S {
+                let t_plan = c.t_s.max(self.earliest_next(t));
+                self.push(
+                    Planned {
+                        t_s: t_plan,
+                        stance: c.stance,
+                        predicted: true,
+                        human_t_s: None,
+                    },
+                    t,
+                )?;
+            }
+        }
+        Ok(())
+    }
+
+    fn current_com(&self) -> [CartState; 2] {
+        match self.phase {
+            PlannerPhase::Direct => self.direct,
+            PlannerPhase::Preview => [
+                self.preview.state(Axis::X).com,
+                self.preview.state(Axis::Y).com,
+            ],
+        }
+    }
+
+    fn model(&self) -> &CartTable {
+        self.preview.model()
+    }
+
+    /// The cart-table height for the CoM target height above the support soles, if it moved
+    /// by more than the tolerance.
+    fn new_com_height(&self, ground_z_m: f64) -> Option<f64> {
+        let [lo, hi] = self.params.com_height_range_m;
+        let z = (self.com_z.pos_m - ground_z_m).clamp(lo, hi);
+        let current = self.preview.params().com_height_m;
+        ((z - current).abs() > self.params.com_height_tolerance_m).then_some(z)
+    }
+
+    /// One control tick.
+    ///
+    /// # Errors
+    /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
+    pub fn update(&mut self, input: &PlannerInput<'_>) -> Result<PlannerOutput, PlannerError> {
+        let t = input.t_s;
+        let target = input.com_target_in_world;
+        if !t.is_finite() {
+            return Err(PlannerError::NonFiniteInput {
+                name: "t_s",
+                t_s: t,
+            });
+        }
+        if !(target.x.is_finite() && target.y.is_finite() && target.z.is_finite()) {
+            return Err(PlannerError::NonFiniteInput {
+                name: "com_target_in_world",
+                t_s: t,
+            });
+        }
+        let (wl, wr) = (&input.world_from_left_foot, &input.world_from_right_foot);
+        let centre_l = self.sole.centre_in_world(Foot::Left, wl);
+        let centre_r = self.sole.centre_in_world(Foot::Right, wr);
+        if !(centre_l
+            .iter()
+            .chain(centre_r.iter())
+            .all(|v| v.is_finite()))
+        {
+            return Err(PlannerError::NonFiniteInput {
+                name: "world_from_foot",
+                t_s: t,
+            });
+        }
+        let ds_target = project_on_segment(Vec2::new(target.x, target.y), centre_l, centre_r);
+        let sole_z =
+            |w: &Iso3, f: Foot| (w * nalgebra::Point3::from(self.sole.centre_in_foot(f))).z;
+        let ground = [sole_z(wl, Foot::Left), sole_z(wr, Foot::Right)];
+        let w_direct = 2.0 * std::f64::consts::PI * self.params.direct_bandwidth_hz;
+
+        if !self.started {
+            self.started = true;
+            self.direct = [
+                CartState::at_rest(ds_target.x),
+                CartState::at_rest(ds_target.y),
+            ];
+            self.com_z = CartState::at_rest(target.z);
+            self.phase = PlannerPhase::Direct;
+        } else {
+            let j = third_order_jerk(&self.com_z, target.z, w_direct);
+            self.com_z = self.model().step(&self.com_z, j);
+        }
+
+        // 1. Human stance changes.
+        let h = input.human_stance;
+        if h != self.last_human {
+            match (support_foot(self.last_human), support_foot(h)) {
+                (None, Some(f)) => self.on_human_lift(f, t)?,
+                (Some(f), None) => self.on_human_touchdown(f, t)?,
+                (Some(f), Some(g)) => {
+                    self.on_human_touchdown(f, t)?;
+                    self.on_human_lift(g, t)?;
+                }
+                (None, None) => {}
+            }
+            self.last_human = h;
+        }
+        // 2. Predictions.
+        self.refresh_prediction(t, input.predicted_changes)?;
+        // 3. Due robot stance changes.
+        let mut lift = None;
+        let mut new_height = None;
+        while let Some(&p) = self.queue.as_slice().first() {
+            if p.t_s > t + EPS_S {
+                break;
+            }
+            match support_foot(p.stance) {
+                Some(f) => {
+                    if self.robot_stance != Stance::DS {
+                        break;
+                    }
+                    let Some(human_t) = p.human_t_s else {
+                        if p.predicted && t > p.t_s + self.params.ready_timeout_s {
+                            self.queue.pop_front();
+                            continue;
+                        }
+                        break;
+                    };
+                    let com = self.current_com();
+                    let zmp = Vec2::new(self.model().zmp_m(&com[0]), self.model().zmp_m(&com[1]));
+                    let w = match f {
+                        Foot::Left => wl,
+                        Foot::Right => wr,
+                    };
+                    let sole = SupportPolygon::hull(&self.sole.corners_in_world(f, w))?;
+                    if sole.signed_distance_m(zmp) < self.params.lift_margin_m {
+                        break;
+                    }
+                    let delay = t - human_t;
+                    self.current_delay_s = delay.max(0.0);
+                    // The replayed touchdown keeps the human's single-support duration.
+                    if let Some(next) = self.queue.as_mut_slice().get_mut(1) {
+                        if let (Stance::DS, Some(h_td)) = (next.stance, next.human_t_s) {
+                            next.t_s = next.t_s.max(h_td + delay);
+                        }
+                    }
+                    lift = Some(LiftEvent {
+                        support: f,
+                        human_t_s: human_t,
+                        robot_t_s: t,
+                        delay_s: delay,
+                        predicted: p.predicted,
+                    });
+                    self.robot_stance = p.stance;
+                    self.last_support = Some(f);
+                    let g = match f {
+                        Foot::Left => ground[0],
+                        Foot::Right => ground[1],
+                    };
+                    new_height = self.new_com_height(g);
+                }
+                None => {
+                    self.robot_stance = Stance::DS;
+                    new_height = self.new_com_height(0.5 * (ground[0] + ground[1]));
+                }
+            }
+            self.queue.pop_front();
+        }
+
+        // 4. Phase, reference window and CoM.
+        let horizon = t + self.preview_s();
+        let needs_preview = self.robot_stance != Stance::DS
+            || self
+                .queue
+                .as_slice()
+                .iter()
+                .any(|p| p.stance != Stance::DS && self.switch_time(p) <= horizon + EPS_S);
+        // In double support after a single support the ZMP stays on the last support sole
+        // until the next step (any point of the polygon will do, and the plan then does not
+        // change at a touchdown); otherwise it is the DS target.
+        let last_support = self.last_support;
+        let value_of = |s: Stance, after: Option<Foot>| match s {
+            Stance::DS => match after {
+                Some(Foot::Left) => centre_l,
+                Some(Foot::Right) => centre_r,
+                None => ds_target,
+            },
+            Stance::LS => centre_l,
+            Stance::RS => centre_r,
+        };
+        let zmp_ref_in_world;
+        let mut gains_recomputed = false;
+        let (com, zmp_xy) = if needs_preview {
+            let dt = self.dt_s();
+            let mut stance = self.robot_stance;
+            let mut after = last_support;
+            let mut next = 0usize;
+            let plan = self.queue.as_slice();
+            let len = self.ring.len();
+            let mut replanned = false;
+            for k in 0..len {
+                let tau = t + k as f64 * dt;
+                while let Some(p) = plan.get(next) {
+                    if self.switch_time(p) <= tau + EPS_S {
+                        stance = p.stance;
+                        after = support_foot(p.stance).or(after);
+                        next += 1;
+                    } else {
+                        break;
+                    }
+                }
+                let v = value_of(stance, after);
+                // The previous tick's window, one sample on, is still intact at k + 1.
+                if let Some(old) = self.ring.get((k + 1).min(len - 1)) {
+                    replanned |= (old - v).amax() > self.params.replan_threshold_m;
+                }
+                self.ring.set(k, v);
+            }
+            if let Some(z) = new_height {
+                let mut p = *self.preview.params();
+                p.com_height_m = z;
+                gains_recomputed = self.preview.set_params(&p)?;
+            }
+            // Bumpless start of preview control, and after a gain change.
+            if self.phase == PlannerPhase::Direct {
+                self.preview
+                    .reset_from_ring(self.direct[0], self.direct[1], &self.ring);
+                self.phase = PlannerPhase::Preview;
+            } else if gains_recomputed || replanned {
+                let (x, y) = (
+                    self.preview.state(Axis::X).com,
+                    self.preview.state(Axis::Y).com,
+                );
+                self.preview.reset_from_ring(x, y, &self.ring);
+            }
+            zmp_ref_in_world = self.ring.get(0).unwrap_or(ds_target);
+            let [sx, sy] = self.preview.step_ring(&self.ring)?;
+            ([sx.com, sy.com], Vec2::new(sx.zmp_m, sy.zmp_m))
+        } else {
+            self.last_support = None;
+            if self.phase == PlannerPhase::Preview {
+                self.direct = [
+                    self.preview.state(Axis::X).com,
+                    self.preview.state(Axis::Y).com,
+                ];
+                self.phase = PlannerPhase::Direct;
+            }
+            zmp_ref_in_world = ds_target;
+            if let Some(z) = new_height {
+                let mut p = *self.preview.params();
+                p.com_height_m = z;
+                gains_recomputed = self.preview.set_params(&p)?;
+            }
+            let model = *self.model();
+            for (axis, goal) in self.direct.iter_mut().zip([ds_target.x, ds_target.y]) {
+                let j = third_order_jerk(axis, goal, w_direct);
+                *axis = model.step(axis, j);
+            }
+            let c = self.direct;
+            (c, Vec2::new(model.zmp_m(&c[0]), model.zmp_m(&c[1])))
+        };
+        let polygon = SupportPolygon::of_stance(self.robot_stance, &self.sole, wl, wr)?;
+        let next_lift = self
+            .queue
+            .as_slice()
+            .iter()
+            .find_map(|p| support_foot(p.stance).map(|f| (p.t_s, f)));
+        Ok(PlannerOutput {
+            t_s: t,
+            phase: self.phase,
+            robot_stance: self.robot_stance,
+            zmp_ref_in_world,
+            zmp_in_world: zmp_xy,
+            com_in_world: Vec3::new(com[0].pos_m, com[1].pos_m, self.com_z.pos_m),
+            com_vel_m_s: Vec3::new(com[0].vel_m_s, com[1].vel_m_s, self.com_z.vel_m_s),
+            com_acc_m_s2: Vec3::new(com[0].acc_m_s2, com[1].acc_m_s2, self.com_z.acc_m_s2),
+            model_com_height_m: self.preview.params().com_height_m,
+            zmp_margin_m: polygon.signed_distance_m(zmp_xy),
+            next_lift,
+            lift,
+            gains_recomputed,
+        })
+    }
+}
+
+/// `p` projected onto the segment `a`-`b`, clamped to its ends.
+pub fn project_on_segment(p: Vec2, a: Vec2, b: Vec2) -> Vec2 {
+    let d = b - a;
+    let len2 = d.norm_squared();
+    if len2 <= 0.0 {
+        return a;
+    }
+    let s = ((p - a).dot(&d) / len2).clamp(0.0, 1.0);
+    a + d * s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 0.01;
+
+    fn feet() -> (Iso3, Iso3) {
+        (
+            Iso3::translation(0.0, 0.05, 0.045_11),
+            Iso3::translation(0.0, -0.05, 0.045_11),
+        )
+    }
+
+    fn planner() -> StancePlanner {
+        StancePlanner::new(
+            &PreviewParams::default(),
+            &PlannerParams::default(),
+            &SoleGeometry::default(),
+        )
+        .unwrap()
+    }
+
+    /// Human stance timeline as (start time, stance) breakpoints.
+    fn stance_at(timeline: &[(f64, Stance)], t: f64) -> Stance {
+        timeline
+            .iter()
+            .rev()
+            .find(|(ts, _)| *ts <= t + 1e-9)
+            .map_or(Stance::DS, |(_, s)| *s)
+    }
+
+    struct Run {
+        out: Vec<PlannerOutput>,
+    }
+
+    fn run(
+        p: &mut StancePlanner,
+        timeline: &[(f64, Stance)],
+        duration_s: f64,
+        predict: bool,
+        com_target: &dyn Fn(f64) -> Vec3,
+    ) -> Run {
+        let (l, r) = feet();
+        let changes: Vec<StanceChange> = timeline
+            .iter()
+            .map(|&(t_s, stance)| StanceChange { t_s, stance })
+            .collect();
+        let mut out = vec![];
+        let n = (duration_s / DT).round() as usize;
+        for k in 0..n {
+            let t = k as f64 * DT;
+            let input = PlannerInput {
+                t_s: t,
+                human_stance: stance_at(timeline, t),
+                com_target_in_world: com_target(t),
+                world_from_left_foot: l,
+                world_from_right_foot: r,
+                predicted_changes: if predict { &changes } else { &[] },
+            };
+            out.push(p.update(&input).unwrap());
+        }
+        Run { out }
+    }
+
+    fn pelvis_mid(_t: f64) -> Vec3 {
+        Vec3::new(0.01, 0.0, 0.26)
+    }
+
+    #[test]
+    fn double_support_target_is_clamped_projection() {
+        let a = Vec2::new(0.02, 0.05);
+        let b = Vec2::new(0.02, -0.05);
+        assert!(
+            (project_on_segment(Vec2::new(0.3, 0.01), a, b) - Vec2::new(0.02, 0.01)).norm() < 1e-12
+        );
+        assert!((project_on_segment(Vec2::new(0.0, 0.2), a, b) - a).norm() < 1e-12);
+        assert!((project_on_segment(Vec2::new(0.0, -0.2), a, b) - b).norm() < 1e-12);
+    }
+
+    #[test]
+    fn without_prediction_lift_is_delayed_by_preview_length() {
+        let mut p = planner();
+        let timeline = [(0.0, Stance::DS), (1.0, Stance::LS), (3.0, Stance::DS)];
+        let r = run(&mut p, &timeline, 6.0, false, &pelvis_mid);
+        let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+        assert_eq!(lifts.len(), 1, "{lifts:?}");
+        let lift = lifts[0];
+        assert_eq!(lift.support, Foot::Left);
+        assert!(!lift.predicted);
+        assert!((lift.delay_s - 1.2).abs() < 1e-6, "delay {}", lift.delay_s);
+        // The robot stays in DS until then, stands on the left foot, and replays the
+        // touchdown with the same delay (3.0 + 1.2).
+        for o in &r.out {
+            let expect = if o.t_s < 2.2 - 1e-6 || o.t_s >= 4.2 - 1e-6 {
+                Stance::DS
+            } else {
+                Stance::LS
+            };
+            assert_eq!(o.robot_stance, expect, "t = {}", o.t_s);
+            assert!(
+                o.zmp_margin_m >= 0.005,
+                "t = {}: margin {}",
+                o.t_s,
+                o.zmp_margin_m
+            );
+        }
+        // At the lift the ZMP is over the left sole centre.
+        let at_lift = r.out.iter().find(|o| o.lift.is_some()).unwrap();
+        let centre = SoleGeometry::default().centre_in_world(Foot::Left, &feet().0);
+        assert!(
+            (at_lift.zmp_in_world - centre).norm() < 0.005,
+            "{}",
+            at_lift.zmp_in_world
+        );
+        // The ZMP starts to move only after the human lifted (no prediction).
+        let before = r.out.iter().find(|o| (o.t_s - 0.99).abs() < 1e-9).unwrap();
+        assert_eq!(before.phase, PlannerPhase::Direct);
+        assert!((before.zmp_in_world.y - 0.0).abs() < 1e-3);
+        // Back in direct double support at the end, CoM at the DS target.
+        let last = r.out.last().unwrap();
+        assert_eq!(last.phase, PlannerPhase::Direct);
+        assert!((last.com_in_world.y).abs() < 2e-3, "{}", last.com_in_world);
+    }
+
+    #[test]
+    fn with_prediction_zmp_reaches_support_foot_before_the_lift() {
+        let mut p = planner();
+        let timeline = [
+            (0.0, Stance::DS),
+            (2.0, Stance::RS),
+            (2.6, Stance::DS),
+            (4.0, Stance::LS),
+            (4.5, Stance::DS),
+        ];
+        let r = run(&mut p, &timeline, 6.0, true, &pelvis_mid);
+        let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+        assert_eq!(lifts.len(), 2, "{lifts:?}");
+        let (l, rt) = feet();
+        let sole = SoleGeometry::default();
+        for (lift, (t_h, foot, w)) in lifts
+            .iter()
+            .zip([(2.0, Foot::Right, rt), (4.0, Foot::Left, l)])
+        {
+            assert!(lift.predicted);
+            assert_eq!(lift.support, foot);
+            assert!(lift.delay_s.abs() < 1e-6, "delay {}", lift.delay_s);
+            // One tick before the human lifts, the model ZMP is already inside the new sole.
+            let before = r
+                .out
+                .iter()
+                .find(|o| (o.t_s - (t_h - DT)).abs() < 1e-9)
+                .unwrap();
+            let poly = SupportPolygon::hull(&sole.corners_in_world(foot, &w)).unwrap();
+            let m = poly.signed_distance_m(before.zmp_in_world);
+            assert!(m > 0.02, "t {t_h}: margin in new sole {m}");
+        }
+        for o in &r.out {
+            assert!(
+                o.zmp_margin_m >= 0.005,
+                "t = {}: margin {}",
+                o.t_s,
+                o.zmp_margin_m
+            );
+        }
+        // Touchdown imitated directly.
+        let td = r.out.iter().find(|o| (o.t_s - 2.6).abs() < 1e-9).unwrap();
+        assert_eq!(td.robot_stance, Stance::DS);
+        let ss = r.out.iter().find(|o| (o.t_s - 2.59).abs() < 1e-9).unwrap();
+        assert_eq!(ss.robot_stance, Stance::RS);
+    }
+
+    #[test]
+    fn walking_without_prediction_replays_every_step_with_the_preview_delay() {
+        let mut p = planner();
+        let mut timeline = vec![(0.0, Stance::DS)];
+        let mut t = 1.0;
+        for i in 0..6 {
+            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
+            timeline.push((t + 0.4, Stance::DS));
+            t += 0.6;
+        }
+        let r = run(&mut p, &timeline, 8.0, false, &pelvis_mid);
+        let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+        assert_eq!(lifts.len(), 6, "{lifts:?}");
+        for l in &lifts {
+            assert!((l.delay_s - 1.2).abs() < 1e-6, "{l:?}");
+        }
+        for o in &r.out {
+            assert!(
+                o.zmp_margin_m >= 0.0,
+                "t = {}: margin {}",
+                o.t_s,
+                o.zmp_margin_m
+            );
+        }
+    }
+
+    #[test]
+    fn gain_change_mid_walk_is_bumpless() {
+        // The CoM target is 4 cm above the initial model height: the first lift recomputes the
+        // gains while the CoM is moving; the ZMP must stay inside the support polygon.
+        let mut timeline = vec![(0.0, Stance::DS)];
+        let mut t = 1.0;
+        for i in 0..6 {
+            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
+            timeline.push((t + 0.4, Stance::DS));
+            t += 0.6;
+        }
+        for predict in [false, true] {
+            let mut p = planner();
+            let r = run(&mut p, &timeline, 8.0, predict, &|_| {
+                Vec3::new(0.01, 0.0, 0.30)
+            });
+            let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+            assert_eq!(lifts.len(), 6, "predict {predict}: {lifts:?}");
+            for l in &lifts {
+                let expect = if predict { 0.0 } else { 1.2 };
+                assert!(
+                    (l.delay_s - expect).abs() < 1e-6,
+                    "predict {predict}: {l:?}"
+                );
+                assert_eq!(l.predicted, predict);
+            }
+            assert!(r.out.iter().any(|o| o.gains_recomputed) || predict);
+            for o in &r.out {
+                assert!(
+                    o.zmp_margin_m >= 0.0,
+                    "predict {predict} t = {}: margin {}",
+                    o.t_s,
+                    o.zmp_margin_m
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn vanished_prediction_is_dropped_before_the_zmp_moves() {
+        let mut p = planner();
+        let (l, r) = feet();
+        let wrong = [StanceChange {
+            t_s: 1.5,
+            stance: Stance::LS,
+        }];
+        let mut saw_plan = false;
+        for k in 0..300 {
+            let t = k as f64 * DT;
+            let preds: &[StanceChange] = if t < 0.8 { &wrong } else { &[] };
+            let o = p
+                .update(&PlannerInput {
+                    t_s: t,
+                    human_stance: Stance::DS,
+                    com_target_in_world: pelvis_mid(t),
+                    world_from_left_foot: l,
+                    world_from_right_foot: r,
+                    predicted_changes: preds,
+                })
+                .unwrap();
+            saw_plan |= o.next_lift.is_some();
+            assert_eq!(o.robot_stance, Stance::DS);
+            if t > 0.8 {
+                assert!(o.next_lift.is_none(), "t {t}");
+            }
+            assert!(o.zmp_margin_m > 0.0);
+        }
+        assert!(saw_plan);
+    }
+
+    #[test]
+    fn squat_changes_com_height_and_gains_at_stance_change() {
+        let mut p = planner();
+        let timeline = [(0.0, Stance::DS), (3.0, Stance::RS), (6.0, Stance::DS)];
+        // Squat down by 4 cm between 0.5 and 2.5 s.
+        let target = |t: f64| {
+            let dz = -0.04 * ((t - 0.5) / 2.0).clamp(0.0, 1.0);
+            Vec3::new(0.0, 0.0, 0.26 + dz)
+        };
+        let r = run(&mut p, &timeline, 7.0, true, &target);
+        // The CoM follows the squat; the model height stays until the stance changes.
+        let at_2_9 = r.out.iter().find(|o| (o.t_s - 2.9).abs() < 1e-9).unwrap();
+        assert!(
+            (at_2_9.com_in_world.z - 0.22).abs() < 5e-3,
+            "{}",
+            at_2_9.com_in_world
+        );
+        assert!((at_2_9.model_com_height_m - 0.26).abs() < 1e-12);
+        let lift = r.out.iter().find(|o| o.lift.is_some()).unwrap();
+        assert!(lift.gains_recomputed);
+        assert!(
+            (lift.model_com_height_m - 0.22).abs() < 3e-3,
+            "{}",
+            lift.model_com_height_m
+        );
+        for o in &r.out {
+            assert!(
+                o.zmp_margin_m >= 0.005,
+                "t = {}: margin {}",
+                o.t_s,
+                o.zmp_margin_m
+            );
+        }
+    }
+
+    #[test]
+    fn non_finite_input_is_an_error() {
+        let mut p = planner();
+        let (l, r) = feet();
+        let err = p
+            .update(&PlannerInput {
+                t_s: 0.0,
+                human_stance: Stance::DS,
+                com_target_in_world: Vec3::new(f64::NAN, 0.0, 0.3),
+                world_from_left_foot: l,
+                world_from_right_foot: r,
+                predicted_changes: &[],
+            })
+            .unwrap_err();
+        assert!(matches!(err, PlannerError::NonFiniteInput { .. }));
+    }
+
+    #[test]
+    fn planner_params_deny_unknown_fields() {
+        let p: PlannerParams = toml::from_str("zmp_lead_s = 0.05").unwrap();
+        assert_eq!(p.zmp_lead_s, 0.05);
+        assert!(toml::from_str::<PlannerParams>("lead = 0.05").is_err());
+    }
+}

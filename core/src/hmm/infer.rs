@@ -1,0 +1,726 @@
+//! Inference: emission log-densities, scaled forward-backward, scoring, posteriors, Viterbi,
+//! and the allocation-free [`OnlineFilter`] for recognition.
+//!
+//! Scaling (see the module documentation of [`crate::hmm`]): for frame `t` with predicted state
+//! distribution `p_t` (`pi` at `t = 0`, else `alpha_{t-1} A`), `s_t = max_{k: p_t(k) > 0}
+//! ln b_t(k)`, `b~_t(k) = exp(ln b_t(k) - s_t)` (0 where `p_t(k) = 0`), `alpha_t = p_t .* b~_t /
+//! c_t` with `c_t` making it sum to 1, and `ln P(x_t | x_<t) = ln c_t + s_t`. The backward pass
+//! uses the same `b~_t` and `c_t`, so `gamma_t = alpha_t .* beta_t`. Because the largest
+//! reachable term is exactly `p_t(k*) > 0`, `c_t` never underflows to zero for finite
+//! emissions.
+
+use nalgebra::{DMatrixView, DMatrixViewMut};
+
+use super::model::{dims_eq, Hmm};
+use super::train::SequenceSet;
+use super::{HmmError, Result};
+
+/// Per-sequence scratch buffers, grown on demand and reused across sequences and iterations.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct Workspace {
+    /// `(N dc) x T` whitened frames.
+    pub(crate) z: Vec<f64>,
+    /// `N x T` log emission densities.
+    pub(crate) logb: Vec<f64>,
+    /// `N x T` scaled emissions `b~`.
+    pub(crate) bt: Vec<f64>,
+    /// `N x T` scaled forward vectors.
+    pub(crate) alpha: Vec<f64>,
+    /// `N x T` scaled backward vectors.
+    pub(crate) beta: Vec<f64>,
+    /// `T` scaling factors `c_t`.
+    pub(crate) c: Vec<f64>,
+    /// `(T-1) x N`: `v_t(j) = b~_{t+1}(j) beta_{t+1}(j) / c_{t+1}`.
+    pub(crate) vt: Vec<f64>,
+    /// `T x N` posteriors.
+    pub(crate) gamma: Vec<f64>,
+    /// `P x T` packed outer products of the continuous frame values.
+    pub(crate) oo: Vec<f64>,
+    /// `N` temporary.
+    pub(crate) tmp: Vec<f64>,
+}
+
+pub(crate) fn ensure(v: &mut Vec<f64>, n: usize) {
+    if v.len() < n {
+        v.resize(n, 0.0);
+    }
+}
+
+/// State posteriors of one sequence: `gamma[(k, t)] = P(state k at t | whole sequence)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Posteriors {
+    /// `N x T`.
+    pub gamma: nalgebra::DMatrix<f64>,
+    /// `ln P(sequence)`.
+    pub log_likelihood: f64,
+}
+
+/// Most likely state sequence of one sequence.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ViterbiPath {
+    /// State per frame.
+    pub states: Vec<usize>,
+    /// `ln P(sequence, states)`.
+    pub log_prob: f64,
+}
+
+/// Writes `N x T` log emission densities of sequence `x` (`D x T`) into `ws.logb`.
+pub(crate) fn log_emissions(
+    hmm: &Hmm,
+    x: &DMatrixView<'_, f64>,
+    seq: usize,
+    ws: &mut Workspace,
+) -> Result<()> {
+    let n = hmm.n_states();
+    let dc = hmm.continuous_dims().len();
+    let t_len = x.ncols();
+    let nd = n * dc;
+    dims_eq("observation dimension", hmm.dim(), x.nrows())?;
+    ensure(&mut ws.z, nd * t_len);
+    ensure(&mut ws.logb, n * t_len);
+    {
+        let mut z = DMatrixViewMut::from_slice(&mut ws.z[..nd * t_len], nd, t_len);
+        z.gemm(1.0, &hmm.cache.w_stack, x, 0.0);
+    }
+    let w_mu = hmm.cache.w_mu.as_slice();
+    let log_norm = &hmm.cache.log_norm;
+    for (zc, lb) in ws.z[..nd * t_len]
+        .chunks_exact(nd)
+        .zip(ws.logb[..n * t_len].chunks_exact_mut(n))
+    {
+        for (k, out) in lb.iter_mut().enumerate() {
+            let zk = &zc[k * dc..(k + 1) * dc];
+            let mk = &w_mu[k * dc..(k + 1) * dc];
+            let q: f64 = zk.iter().zip(mk).map(|(a, b)| (a - b) * (a - b)).sum();
+            *out = log_norm[k] - 0.5 * q;
+        }
+    }
+    if let Some(d) = hmm.discrete() {
+        for t in 0..t_len {
+            let v = x[(d.dim(), t)];
+            let c = d
+                .category_of(v)
+                .ok_or_else(|| HmmError::InvalidObservation {
+                    sequence: seq,
+                    frame: t,
+                    reason: format!(
+                        "discrete element {} = {v} is not a category 0..{}",
+                        d.dim(),
+                        d.n_categories()
+                    ),
+                })?;
+            for k in 0..n {
+                ws.logb[t * n + k] += d.log_prob(k, c);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Scaled forward pass over `ws.logb`; fills `ws.alpha`, `ws.bt`, `ws.c`; returns `ln P`.
+pub(crate) fn forward(hmm: &Hmm, t_len: usize, seq: usize, ws: &mut Workspace) -> Result<f64> {
+    let n = hmm.n_states();
+    let a = &hmm.cache.a_rm;
+    ensure(&mut ws.alpha, n * t_len);
+    ensure(&mut ws.bt, n * t_len);
+    ensure(&mut ws.c, t_len);
+    let mut ll = 0.0;
+    for t in 0..t_len {
+        let (done, rest) = ws.alpha.split_at_mut(t * n);
+        let cur = &mut rest[..n];
+        if t == 0 {
+            cur.copy_from_slice(hmm.start().as_slice());
+        } else {
+            let prev = &done[(t - 1) * n..];
+            cur.fill(0.0);
+            for (i, &ai) in prev.iter().enumerate() {
+                if ai == 0.0 {
+                    continue;
+                }
+                for (cj, aij) in cur.iter_mut().zip(&a[i * n..(i + 1) * n]) {
+                    *cj += ai * aij;
+                }
+            }
+        }
+        let lb = &ws.logb[t * n..(t + 1) * n];
+        let mut s = f64::NEG_INFINITY;
+        for (p, &l) in cur.iter().zip(lb) {
+            if *p > 0.0 && l > s {
+                s = l;
+            }
+        }
+        if s == f64::NEG_INFINITY {
+            return Err(HmmError::ZeroLikelihood {
+                sequence: seq,
+                frame: t,
+            });
+        }
+        let bt = &mut ws.bt[t * n..(t + 1) * n];
+        let mut sum = 0.0;
+        for ((p, &l), b) in cur.iter_mut().zip(lb).zip(bt.iter_mut()) {
+            *b = if *p > 0.0 { (l - s).exp() } else { 0.0 };
+            *p *= *b;
+            sum += *p;
+        }
+        if !(sum > 0.0 && sum.is_finite()) {
+            return Err(HmmError::ZeroLikelihood {
+                sequence: seq,
+                frame: t,
+            });
+        }
+        let inv = 1.0 / sum;
+        cur.iter_mut().for_each(|p| *p *= inv);
+        ws.c[t] = sum;
+        ll += sum.ln() + s;
+    }
+    Ok(ll)
+}
+
+/// Scaled backward pass; fills `ws.beta` (`N x T`) and `ws.vt` (`(T-1) x N`).
+pub(crate) fn backward(hmm: &Hmm, t_len: usize, ws: &mut Workspace) {
+    let n = hmm.n_states();
+    let a = &hmm.cache.a_rm;
+    ensure(&mut ws.beta, n * t_len);
+    ensure(&mut ws.vt, n * t_len.saturating_sub(1));
+    ensure(&mut ws.tmp, n);
+    if t_len == 0 {
+        return;
+    }
+    let tm1 = t_len - 1;
+    ws.beta[tm1 * n..t_len * n].fill(1.0);
+    for t in (0..tm1).rev() {
+        let inv = 1.0 / ws.c[t + 1];
+        for j in 0..n {
+            let v = ws.bt[(t + 1) * n + j] * ws.beta[(t + 1) * n + j] * inv;
+            ws.tmp[j] = v;
+            ws.vt[j * tm1 + t] = v;
+        }
+        for i in 0..n {
+            let row = &a[i * n..(i + 1) * n];
+            ws.beta[t * n + i] = row.iter().zip(&ws.tmp[..n]).map(|(x, y)| x * y).sum();
+        }
+    }
+}
+
+/// Posteriors into `ws.gamma` (`T x N`), each frame normalised to sum 1.
+pub(crate) fn posteriors_into(n: usize, t_len: usize, ws: &mut Workspace) {
+    ensure(&mut ws.gamma, n * t_len);
+    for t in 0..t_len {
+        let mut sum = 0.0;
+        for k in 0..n {
+            let g = ws.alpha[t * n + k] * ws.beta[t * n + k];
+            ws.gamma[k * t_len + t] = g;
+            sum += g;
+        }
+        if sum > 0.0 {
+            let inv = 1.0 / sum;
+            for k in 0..n {
+                ws.gamma[k * t_len + t] *= inv;
+            }
+        }
+    }
+}
+
+impl Hmm {
+    /// `ln P(x)` of one sequence (`D x T`, frames as columns).
+    pub fn log_likelihood_sequence(&self, x: &DMatrixView<'_, f64>) -> Result<f64> {
+        let mut ws = Workspace::default();
+        self.score_with(x, 0, &mut ws)
+    }
+
+    pub(crate) fn score_with(
+        &self,
+        x: &DMatrixView<'_, f64>,
+        seq: usize,
+        ws: &mut Workspace,
+    ) -> Result<f64> {
+        if x.ncols() == 0 {
+            return Ok(0.0);
+        }
+        log_emissions(self, x, seq, ws)?;
+        forward(self, x.ncols(), seq, ws)
+    }
+
+    /// `sum_s ln P(sequence s)` (hmmlearn's `score`).
+    pub fn log_likelihood(&self, data: &SequenceSet) -> Result<f64> {
+        let mut ws = Workspace::default();
+        let mut total = 0.0;
+        for s in 0..data.n_sequences() {
+            total += self.score_with(&data.sequence(s), s, &mut ws)?;
+        }
+        Ok(total)
+    }
+
+    /// State posteriors of every sequence.
+    pub fn posteriors(&self, data: &SequenceSet) -> Result<Vec<Posteriors>> {
+        let n = self.n_states();
+        let mut ws = Workspace::default();
+        let mut out = Vec::with_capacity(data.n_sequences());
+        for s in 0..data.n_sequences() {
+            let x = data.sequence(s);
+            let t_len = x.ncols();
+            let ll = self.score_with(&x, s, &mut ws)?;
+            backward(self, t_len, &mut ws);
+            posteriors_into(n, t_len, &mut ws);
+            let gamma = nalgebra::DMatrix::from_fn(n, t_len, |k, t| ws.gamma[k * t_len + t]);
+            out.push(Posteriors {
+                gamma,
+                log_likelihood: ll,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Viterbi path of one sequence (`D x T`). Ties go to the lowest state index (as hmmlearn).
+    pub fn viterbi(&self, x: &DMatrixView<'_, f64>) -> Result<ViterbiPath> {
+        let mut ws = Workspace::default();
+        self.viterbi_with(x, 0, &mut ws)
+    }
+
+    /// Viterbi paths of every sequence.
+    pub fn viterbi_all(&self, data: &SequenceSet) -> Result<Vec<ViterbiPath>> {
+        let mut ws = Workspace::default();
+        (0..data.n_sequences())
+            .map(|s| self.viterbi_with(&data.sequence(s), s, &mut ws))
+            .collect()
+    }
+
+    fn viterbi_with(
+        &self,
+        x: &DMatrixView<'_, f64>,
+        seq: usize,
+        ws: &mut Workspace,
+    ) -> Result<ViterbiPath> {
+        let n = self.n_states();
+        let t_len = x.ncols();
+        if t_len == 0 {
+            return Ok(ViterbiPath {
+                states: Vec::new(),
+                log_prob: 0.0,
+            });
+        }
+        log_emissions(self, x, seq, ws)?;
+        let log_a: Vec<f64> = self.cache.a_rm.iter().map(|v| v.ln()).collect();
+        let mut delta: Vec<f64> = self
+            .start()
+            .iter()
+            .zip(&ws.logb[..n])
+            .map(|(p, l)| p.ln() + l)
+            .collect();
+        let mut next = vec![0.0; n];
+        let mut bp = vec![0u32; n * t_len];
+        for t in 1..t_len {
+            for j in 0..n {
+                let mut best = f64::NEG_INFINITY;
+                let mut arg = 0usize;
+                for (i, d) in delta.iter().enumerate() {
+                    let v = d + log_a[i * n + j];
+                    if v > best {
+                        best = v;
+                        arg = i;
+                    }
+                }
+                next[j] = best + ws.logb[t * n + j];
+                bp[t * n + j] = arg as u32;
+            }
+            std::mem::swap(&mut delta, &mut next);
+        }
+        let (mut state, log_prob) = argmax(&delta);
+        if log_prob == f64::NEG_INFINITY {
+            return Err(HmmError::ZeroLikelihood {
+                sequence: seq,
+                frame: t_len - 1,
+            });
+        }
+        let mut states = vec![0usize; t_len];
+        for t in (0..t_len).rev() {
+            states[t] = state;
+            if t > 0 {
+                state = bp[t * n + state] as usize;
+            }
+        }
+        Ok(ViterbiPath { states, log_prob })
+    }
+}
+
+/// Index and value of the first maximum (`(0, -inf)` for an empty or all `-inf`/NaN slice).
+pub(crate) fn argmax(v: &[f64]) -> (usize, f64) {
+    let mut best = f64::NEG_INFINITY;
+    let mut arg = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > best {
+            best = x;
+            arg = i;
+        }
+    }
+    (arg, best)
+}
+
+/// Incremental (per-frame) HMM filtering for online recognition.
+///
+/// Per [`OnlineFilter::step`] it costs `O(N^2 + N D^2)` and allocates nothing:
+/// * the scaled forward vector `alpha_t = P(state at t | x_1..t)`;
+/// * `ln P(x_t | x_1..t-1)`, accumulated into the total and into a **sliding window** of the last
+///   `window` frames kept in a ring buffer, so the window log-likelihood
+///   `ln P(x_{t-W+1..t} | x_{1..t-W})` is updated by one addition and one subtraction (re-summed
+///   exactly once every `window` frames to bound rounding drift). It is the likelihood of the
+///   window *given the history*, not of a forward pass restarted at the window start;
+/// * online Viterbi: the log-delta vector (renormalised to max 0 each frame) and a ring of the last
+///   `history` frames of back-pointers, so the current best state and the best path over the
+///   last `history` frames can be read at any frame ([`OnlineFilter::viterbi_backtrack`]).
+///
+/// The filter copies what it needs from the model (packed inverse Cholesky factors), so it
+/// does not borrow the [`Hmm`].
+#[derive(Debug, Clone)]
+pub struct OnlineFilter {
+    n: usize,
+    d: usize,
+    dc: usize,
+    cont_dims: Vec<usize>,
+    l_inv_packed: Vec<f64>,
+    packed_len: usize,
+    mu: Vec<f64>,
+    log_norm: Vec<f64>,
+    discrete: Option<(usize, usize, Vec<f64>)>,
+    start: Vec<f64>,
+    a_rm: Vec<f64>,
+    log_start: Vec<f64>,
+    log_a_rm: Vec<f64>,
+    alpha: Vec<f64>,
+    pred: Vec<f64>,
+    logb: Vec<f64>,
+    diff: Vec<f64>,
+    frames: u64,
+    total_ll: f64,
+    last_ll: f64,
+    window: usize,
+    ring: Vec<f64>,
+    ring_head: usize,
+    ring_len: usize,
+    window_sum: f64,
+    since_resum: usize,
+    delta: Vec<f64>,
+    delta_next: Vec<f64>,
+    history: usize,
+    bp: Vec<u32>,
+    bp_head: usize,
+    vit_offset: f64,
+}
+
+impl OnlineFilter {
+    /// A filter for `hmm` with a log-likelihood window of `window` frames (>= 1) and a Viterbi
+    /// back-pointer history of `history` frames (>= 1).
+    pub fn new(hmm: &Hmm, window: usize, history: usize) -> Result<Self> {
+        if window == 0 || history == 0 {
+            return Err(HmmError::InvalidParameter {
+                field: "window/history".into(),
+                reason: "must be at least 1 frame".into(),
+            });
+        }
+        let n = hmm.n_states();
+        let d = hmm.dim();
+        let cont_dims = hmm.continuous_dims().to_vec();
+        let dc = cont_dims.len();
+        let packed_len = dc * (dc + 1) / 2;
+        let mut l_inv_packed = vec![0.0; n * packed_len];
+        let mut mu = vec![0.0; n * dc];
+        for k in 0..n {
+            let w = hmm.cache.w_stack.rows(k * dc, dc);
+            let mut idx = k * packed_len;
+            for i in 0..dc {
+                for &cj in cont_dims.iter().take(i + 1) {
+                    l_inv_packed[idx] = w[(i, cj)];
+                    idx += 1;
+                }
+            }
+            mu[k * dc..(k + 1) * dc].copy_from_slice(hmm.means()[k].as_slice());
+        }
+        let discrete = hmm.discrete().map(|de| {
+            let c = de.n_categories();
+            let mut lp = vec![0.0; n * c];
+            for k in 0..n {
+                for j in 0..c {
+                    lp[k * c + j] = de.log_prob(k, j);
+                }
+            }
+            (de.dim(), c, lp)
+        });
+        let start = hmm.start().as_slice().to_vec();
+        let a_rm = hmm.cache.a_rm.clone();
+        Ok(Self {
+            n,
+            d,
+            dc,
+            cont_dims,
+            l_inv_packed,
+            packed_len,
+            mu,
+            log_norm: hmm.cache.log_norm.clone(),
+            discrete,
+            log_start: start.iter().map(|p| p.ln()).collect(),
+            log_a_rm: a_rm.iter().map(|p| p.ln()).collect(),
+            start,
+            a_rm,
+            alpha: vec![0.0; n],
+            pred: vec![0.0; n],
+            logb: vec![0.0; n],
+            diff: vec![0.0; dc],
+            frames: 0,
+            total_ll: 0.0,
+            last_ll: 0.0,
+            window,
+            ring: vec![0.0; window],
+            ring_head: 0,
+            ring_len: 0,
+            window_sum: 0.0,
+            since_resum: 0,
+            delta: vec![0.0; n],
+            delta_next: vec![0.0; n],
+            history,
+            bp: vec![0; history * n],
+            bp_head: 0,
+            vit_offset: 0.0,
+        })
+    }
+
+    /// Forgets all frames (the next step starts from the start probabilities).
+    pub fn reset(&mut self) {
+        self.frames = 0;
+        self.total_ll = 0.0;
+        self.last_ll = 0.0;
+        self.ring_head = 0;
+        self.ring_len = 0;
+        self.window_sum = 0.0;
+        self.since_resum = 0;
+        self.bp_head = 0;
+        self.vit_offset = 0.0;
+    }
+
+    /// Log emission densities of all states for `x` into `self.logb`.
+    fn emissions(&mut self, x: &[f64]) -> Result<()> {
+        let dc = self.dc;
+        for k in 0..self.n {
+            let mu = &self.mu[k * dc..(k + 1) * dc];
+            for ((dst, &ci), m) in self.diff.iter_mut().zip(&self.cont_dims).zip(mu) {
+                *dst = x[ci] - m;
+            }
+            let lp = &self.l_inv_packed[k * self.packed_len..(k + 1) * self.packed_len];
+            let mut q = 0.0;
+            let mut off = 0;
+            for i in 0..dc {
+                let row = &lp[off..off + i + 1];
+                let z: f64 = row.iter().zip(&self.diff[..=i]).map(|(a, b)| a * b).sum();
+                q += z * z;
+                off += i + 1;
+            }
+            self.logb[k] = self.log_norm[k] - 0.5 * q;
+        }
+        if let Some((dim, c, lp)) = &self.discrete {
+            let v = x[*dim];
+            let r = v.round();
+            if (v - r).abs() > 1e-9 || r < 0.0 || r as usize >= *c {
+                return Err(HmmError::InvalidObservation {
+                    sequence: 0,
+                    frame: self.frames as usize,
+                    reason: format!("discrete element {dim} = {v} is not a category 0..{c}"),
+                });
+            }
+            let cat = r as usize;
+            for k in 0..self.n {
+                self.logb[k] += lp[k * c + cat];
+            }
+        }
+        Ok(())
+    }
+
+    /// Adds frame `x` (length [`Hmm::dim`]); returns `ln P(x_t | x_1..t-1)`.
+    ///
+    /// Errors (the filter is then unchanged): wrong length, non-finite values, an invalid
+    /// category, or zero likelihood under every reachable state.
+    pub fn step(&mut self, x: &[f64]) -> Result<f64> {
+        dims_eq("observation", self.d, x.len())?;
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(HmmError::InvalidObservation {
+                sequence: 0,
+                frame: self.frames as usize,
+                reason: format!("element {i} is not finite"),
+            });
+        }
+        self.emissions(x)?;
+        let n = self.n;
+        // forward
+        if self.frames == 0 {
+            self.pred.copy_from_slice(&self.start);
+        } else {
+            self.pred.fill(0.0);
+            for (i, &ai) in self.alpha.iter().enumerate() {
+                if ai == 0.0 {
+                    continue;
+                }
+                for (pj, aij) in self.pred.iter_mut().zip(&self.a_rm[i * n..(i + 1) * n]) {
+                    *pj += ai * aij;
+                }
+            }
+        }
+        let mut s = f64::NEG_INFINITY;
+        for (p, &l) in self.pred.iter().zip(&self.logb) {
+            if *p > 0.0 && l > s {
+                s = l;
+            }
+        }
+        let mut sum = 0.0;
+        if s > f64::NEG_INFINITY {
+            for (p, &l) in self.pred.iter_mut().zip(&self.logb) {
+                *p *= if *p > 0.0 { (l - s).exp() } else { 0.0 };
+                sum += *p;
+            }
+        }
+        if !(sum > 0.0 && sum.is_finite()) {
+            return Err(HmmError::ZeroLikelihood {
+                sequence: 0,
+                frame: self.frames as usize,
+            });
+        }
+        let inv = 1.0 / sum;
+        for (a, p) in self.alpha.iter_mut().zip(&self.pred) {
+            *a = p * inv;
+        }
+        let inc = sum.ln() + s;
+        // window ring
+        if self.ring_len == self.window {
+            self.window_sum -= self.ring[self.ring_head];
+        } else {
+            self.ring_len += 1;
+        }
+        self.ring[self.ring_head] = inc;
+        self.window_sum += inc;
+        self.ring_head = (self.ring_head + 1) % self.window;
+        self.since_resum += 1;
+        if self.since_resum >= self.window {
+            self.window_sum = self.ring[..self.ring_len].iter().sum();
+            self.since_resum = 0;
+        }
+        // online Viterbi
+        let slot = self.bp_head;
+        if self.frames == 0 {
+            for ((d, ls), l) in self.delta.iter_mut().zip(&self.log_start).zip(&self.logb) {
+                *d = ls + l;
+            }
+            for (j, b) in self.bp[slot * n..(slot + 1) * n].iter_mut().enumerate() {
+                *b = j as u32;
+            }
+        } else {
+            for j in 0..n {
+                let mut best = f64::NEG_INFINITY;
+                let mut arg = 0usize;
+                for (i, d) in self.delta.iter().enumerate() {
+                    let v = d + self.log_a_rm[i * n + j];
+                    if v > best {
+                        best = v;
+                        arg = i;
+                    }
+                }
+                self.delta_next[j] = best + self.logb[j];
+                self.bp[slot * n + j] = arg as u32;
+            }
+            std::mem::swap(&mut self.delta, &mut self.delta_next);
+        }
+        let (_, m) = argmax(&self.delta);
+        if m > f64::NEG_INFINITY {
+            self.delta.iter_mut().for_each(|d| *d -= m);
+            self.vit_offset += m;
+        }
+        self.bp_head = (self.bp_head + 1) % self.history;
+        self.frames += 1;
+        self.total_ll += inc;
+        self.last_ll = inc;
+        Ok(inc)
+    }
+
+    /// Number of states.
+    pub fn n_states(&self) -> usize {
+        self.n
+    }
+    /// Frames seen since construction or [`OnlineFilter::reset`].
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+    /// Filtered state distribution `P(state at t | x_1..t)` (sums to 1 after the first step).
+    pub fn state_distribution(&self) -> &[f64] {
+        &self.alpha
+    }
+    /// Most probable state under the filtered distribution.
+    pub fn filtered_state(&self) -> usize {
+        argmax(&self.alpha).0
+    }
+    /// `ln P(x_1..t)`.
+    pub fn total_log_likelihood(&self) -> f64 {
+        self.total_ll
+    }
+    /// `ln P(x_t | x_1..t-1)` of the latest frame.
+    pub fn last_log_likelihood(&self) -> f64 {
+        self.last_ll
+    }
+    /// Sum of the per-frame log-likelihoods of the last `min(window, frames)` frames.
+    pub fn window_log_likelihood(&self) -> f64 {
+        self.window_sum
+    }
+    /// Number of frames currently in the window.
+    pub fn window_frames(&self) -> usize {
+        self.ring_len
+    }
+    /// End state of the best (Viterbi) path up to the current frame.
+    pub fn viterbi_state(&self) -> usize {
+        argmax(&self.delta).0
+    }
+    /// `ln P(x_1..t, best path)`.
+    pub fn viterbi_log_prob(&self) -> f64 {
+        self.vit_offset
+    }
+    /// Writes the best path over the last `m = min(out.len(), frames, history)` frames into
+    /// `out[..m]` in time order (last entry = current frame); returns `m`. No allocation.
+    pub fn viterbi_backtrack(&self, out: &mut [usize]) -> usize {
+        let m = out
+            .len()
+            .min(self.history)
+            .min(usize::try_from(self.frames).unwrap_or(usize::MAX));
+        if m == 0 {
+            return 0;
+        }
+        let n = self.n;
+        let mut state = self.viterbi_state();
+        let mut slot = (self.bp_head + self.history - 1) % self.history;
+        for r in 0..m {
+            out[m - 1 - r] = state;
+            state = self.bp[slot * n + state] as usize;
+            slot = (slot + self.history - 1) % self.history;
+        }
+        m
+    }
+    /// State distribution `steps` frames ahead of the filtered one (`alpha A^steps`), into
+    /// `out` (length N); `scratch` must also have length N. No allocation.
+    pub fn predict_state_distribution(
+        &self,
+        steps: usize,
+        out: &mut [f64],
+        scratch: &mut [f64],
+    ) -> Result<()> {
+        dims_eq("prediction output", self.n, out.len())?;
+        dims_eq("prediction scratch", self.n, scratch.len())?;
+        out.copy_from_slice(&self.alpha);
+        let n = self.n;
+        for _ in 0..steps {
+            scratch.fill(0.0);
+            for (i, &ai) in out.iter().enumerate() {
+                if ai == 0.0 {
+                    continue;
+                }
+                for (sj, aij) in scratch.iter_mut().zip(&self.a_rm[i * n..(i + 1) * n]) {
+                    *sj += ai * aij;
+                }
+            }
+            out.copy_from_slice(scratch);
+        }
+        Ok(())
+    }
+}
