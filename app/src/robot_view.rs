@@ -158,9 +158,10 @@ pub fn named_shape(name: &str) -> Option<LinkShape> {
         half_extents_m: Vec3::new(h[0], h[1], h[2]),
     };
     match name {
-        "torso" => Some(b([-0.005, 0.0, 0.035], [0.048, 0.072, 0.085])),
+        "torso" => Some(b([-0.005, 0.0, 0.02], [0.048, 0.072, 0.1])),
         "Head" => Some(b([0.0, 0.0, 0.06], [0.058, 0.064, 0.058])),
         "l_sole" | "r_sole" => Some(b([0.025, 0.0, 0.012], [0.08, 0.045, 0.012])),
+        "l_wrist" | "r_wrist" => Some(b([0.035, 0.0, 0.0], [0.035, 0.018, 0.022])),
         _ => None,
     }
 }

@@ -16,4 +16,5 @@ pub mod kinematics;
 pub mod mocap;
 pub mod retarget;
 pub mod robot;
+pub mod sim;
 pub mod spatial;

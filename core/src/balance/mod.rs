@@ -22,6 +22,7 @@ pub mod lipm;
 pub mod planner;
 pub mod preview;
 pub mod support;
+pub mod wholebody;
 
 /// A foot of the robot (or the human).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]

@@ -49,6 +49,42 @@ enum Command {
         #[arg(long, default_value_t = 20.0)]
         threshold_n: f64,
     },
+    /// Replay a motion file as a live Xsens MVN (MXTP02) UDP stream in real time.
+    Stream {
+        file: PathBuf,
+        /// Destination HOST:PORT (the MVN default port is 9763).
+        #[arg(long, default_value = "127.0.0.1:9763")]
+        to: String,
+        /// Sample rate, Hz (default: the clip's own rate; other rates resample).
+        #[arg(long)]
+        rate: Option<f64>,
+        /// Loop the clip until interrupted.
+        #[arg(long = "loop")]
+        looping: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Retarget a motion file onto a robot: joint trajectories CSV (time + independent
+    /// joints in actuator order, rad) and a report (limit violations, tracking errors,
+    /// solve times).
+    Retarget {
+        file: PathBuf,
+        /// Robot URDF (default: the embedded NAO V50).
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// Mapping TOML file, or `auto` to infer one from the URDF (default: the shipped
+        /// mapping for NAO/OP3, auto otherwise).
+        #[arg(long)]
+        mapping: Option<String>,
+        /// Write the mapping used as TOML (e.g. an auto mapping to edit).
+        #[arg(long)]
+        write_mapping: Option<PathBuf>,
+        /// Joint trajectories CSV.
+        #[arg(short, long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> Result<()> {
@@ -56,6 +92,28 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Inspect { file, json } => inspect(&file, json),
         Command::Stance { file, json, params } => stance(&file, json, params.as_deref()),
+        Command::Retarget {
+            file,
+            robot,
+            mapping,
+            write_mapping,
+            out,
+            json,
+        } => retarget(
+            &file,
+            robot.as_deref(),
+            mapping.as_deref(),
+            write_mapping.as_deref(),
+            out.as_deref(),
+            json,
+        ),
+        Command::Stream {
+            file,
+            to,
+            rate,
+            looping,
+            json,
+        } => stream(&file, &to, rate, looping, json),
         Command::StanceEval {
             files,
             json,
@@ -186,6 +244,99 @@ fn stance_eval(
             s.onsets,
             s.missed_onsets
         );
+    }
+    Ok(())
+}
+
+fn stream(
+    file: &std::path::Path,
+    to: &str,
+    rate: Option<f64>,
+    looping: bool,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
+    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    let mut tx = MvnSender::connect(
+        to,
+        SenderConfig {
+            rate_hz: rate,
+            looping,
+            ..Default::default()
+        },
+    )
+    .with_context(|| format!("connecting to {to}"))?;
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let r = tx.stream_clip(&clip, &stop)?;
+    if as_json {
+        let v = json!({"samples": r.samples, "datagrams": r.datagrams, "bytes": r.bytes,
+            "loops": r.loops, "late_ticks": r.late_ticks, "duration_s": r.duration_s});
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "streamed {} samples ({} datagrams, {} bytes) to {to} in {:.2} s, {} late ticks",
+            r.samples, r.datagrams, r.bytes, r.duration_s, r.late_ticks
+        );
+    }
+    Ok(())
+}
+
+fn retarget(
+    file: &std::path::Path,
+    robot: Option<&std::path::Path>,
+    mapping: Option<&str>,
+    write_mapping: Option<&std::path::Path>,
+    out: Option<&std::path::Path>,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::retarget::retargeter::{
+        choose_mapping, load_robot, retarget_clip, MappingChoice, RetargetOptions,
+    };
+    let choice = match mapping {
+        None => MappingChoice::Default,
+        Some("auto") => MappingChoice::Auto,
+        Some(p) => MappingChoice::File(std::path::Path::new(p)),
+    };
+    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    let model = load_robot(robot)?;
+    let (map_file, map_name) = choose_mapping(&model, choice)?;
+    if let Some(p) = write_mapping {
+        std::fs::write(p, map_file.to_toml_string()?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    let resolved = map_file.resolve(&model)?;
+    let o = retarget_clip(
+        &model,
+        &resolved,
+        &map_name,
+        &clip,
+        &RetargetOptions::default(),
+    )?;
+    if let Some(p) = out {
+        o.trajectory.write_csv_file(p)?;
+    }
+    let r = &o.report;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(r)?);
+    } else {
+        println!(
+            "{}: {} frames onto {} ({}), {} joint-limit and {} velocity-limit violations, solve {:.0} us median / {:.0} us p99",
+            file.display(),
+            r.frames,
+            r.robot,
+            r.mapping,
+            r.joint_limit_violations,
+            r.velocity_limit_violations,
+            r.solve_time_us.median,
+            r.solve_time_us.p99
+        );
+        for (g, s) in &r.tracking_error_m {
+            let rad = r.tracking_error_rad.get(g).copied().unwrap_or_default();
+            println!(
+                "  {g:6} tracking error {:.4} m median, {:.4} m max; {:.3} rad median, {:.3} rad max",
+                s.median, s.max, rad.median, rad.max
+            );
+        }
     }
     Ok(())
 }

@@ -78,22 +78,37 @@ pub(crate) fn log_emissions(
     dims_eq("observation dimension", hmm.dim(), x.nrows())?;
     ensure(&mut ws.z, nd * t_len);
     ensure(&mut ws.logb, n * t_len);
-    {
-        let mut z = DMatrixViewMut::from_slice(&mut ws.z[..nd * t_len], nd, t_len);
-        z.gemm(1.0, &hmm.cache.w_stack, x, 0.0);
-    }
     let w_mu = hmm.cache.w_mu.as_slice();
     let log_norm = &hmm.cache.log_norm;
-    for (zc, lb) in ws.z[..nd * t_len]
-        .chunks_exact(nd)
-        .zip(ws.logb[..n * t_len].chunks_exact_mut(n))
+    for (lb, ln) in ws.logb[..n * t_len]
+        .chunks_exact_mut(n)
+        .zip(std::iter::repeat(log_norm))
     {
-        for (k, out) in lb.iter_mut().enumerate() {
-            let zk = &zc[k * dc..(k + 1) * dc];
-            let mk = &w_mu[k * dc..(k + 1) * dc];
-            let q: f64 = zk.iter().zip(mk).map(|(a, b)| (a - b) * (a - b)).sum();
-            *out = log_norm[k] - 0.5 * q;
+        lb.copy_from_slice(ln);
+    }
+    // block r holds rows r0..r0+h of every L_k^-1; its product with the first `width` rows of
+    // the frames is `(N h) x T`, stored after the previous blocks in ws.z
+    let mut offset = 0;
+    for blk in &hmm.cache.blocks {
+        let nh = n * blk.h;
+        let len = nh * t_len;
+        let zb = &mut ws.z[offset..offset + len];
+        {
+            let mut z = DMatrixViewMut::from_slice(zb, nh, t_len);
+            z.gemm(1.0, &blk.w, &x.rows(0, blk.width), 0.0);
         }
+        for (zc, lb) in zb
+            .chunks_exact(nh)
+            .zip(ws.logb[..n * t_len].chunks_exact_mut(n))
+        {
+            for (k, out) in lb.iter_mut().enumerate() {
+                let zk = &zc[k * blk.h..(k + 1) * blk.h];
+                let mk = &w_mu[k * dc + blk.r0..k * dc + blk.r0 + blk.h];
+                let q: f64 = zk.iter().zip(mk).map(|(a, b)| (a - b) * (a - b)).sum();
+                *out -= 0.5 * q;
+            }
+        }
+        offset += len;
     }
     if let Some(d) = hmm.discrete() {
         for t in 0..t_len {
@@ -722,5 +737,67 @@ impl OnlineFilter {
             out.copy_from_slice(scratch);
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hmm::model::DiscreteEmission;
+    use nalgebra::{DMatrix, DVector};
+
+    /// Batch (blocked GEMM) emissions equal the per-frame closed form, also with a discrete
+    /// element in the middle of the observation.
+    #[test]
+    fn blocked_batch_emissions_match_per_frame() {
+        let n = 3;
+        let dc = 19;
+        let mut seed = 1u64;
+        let mut rnd = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let means: Vec<DVector<f64>> = (0..n).map(|_| DVector::from_fn(dc, |_, _| rnd())).collect();
+        let covs: Vec<DMatrix<f64>> = (0..n)
+            .map(|_| {
+                let b = DMatrix::from_fn(dc, dc, |_, _| rnd());
+                &b * b.transpose() + DMatrix::identity(dc, dc) * 0.1
+            })
+            .collect();
+        let probs = DMatrix::from_row_slice(n, 3, &[0.2, 0.3, 0.5, 0.6, 0.3, 0.1, 0.1, 0.1, 0.8]);
+        let de = DiscreteEmission::new(7, probs, 0.0).unwrap();
+        let hmm = Hmm::new_with_discrete(
+            DVector::from_element(n, 1.0 / 3.0),
+            DMatrix::from_element(n, n, 1.0 / 3.0),
+            means,
+            covs,
+            de,
+        )
+        .unwrap();
+        assert!(hmm.cache.blocks.len() > 1);
+        let t_len = 11;
+        let d = dc + 1;
+        let mut data = vec![0.0; d * t_len];
+        for (i, v) in data.iter_mut().enumerate() {
+            *v = if i % d == 7 {
+                ((i / d) % 3) as f64
+            } else {
+                rnd()
+            };
+        }
+        let x = DMatrixView::from_slice(&data, d, t_len);
+        let mut ws = Workspace::default();
+        log_emissions(&hmm, &x, 0, &mut ws).unwrap();
+        for t in 0..t_len {
+            for k in 0..n {
+                let e = hmm.log_emission(k, &data[t * d..(t + 1) * d]).unwrap();
+                assert!(
+                    (ws.logb[t * n + k] - e).abs() < 1e-10 * (1.0 + e.abs()),
+                    "{t} {k}"
+                );
+            }
+        }
     }
 }

@@ -284,6 +284,19 @@ pub(crate) struct EmissionCache {
     pub(crate) log_norm: Vec<f64>,
     /// Transition matrix in row-major order (`a_rm[i * N + j] = A[(i, j)]`).
     pub(crate) a_rm: Vec<f64>,
+    /// Row blocks of the `L_k^{-1}` for the batch emission GEMM. `L^{-1}` is lower triangular,
+    /// so rows `r0..r0+h` only touch the first `width` observation columns: multiplying by
+    /// `width`-row slices of the frames skips most zeros (a third of the flops for 3 blocks).
+    pub(crate) blocks: Vec<WhiteningBlock>,
+}
+
+/// Rows `r0..r0 + h` of every state's `L_k^{-1}`, stacked by state: `(N h) x width`.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct WhiteningBlock {
+    pub(crate) r0: usize,
+    pub(crate) h: usize,
+    pub(crate) width: usize,
+    pub(crate) w: DMatrix<f64>,
 }
 
 /// A Gaussian-emission HMM (see the module documentation for conventions).
@@ -438,6 +451,7 @@ impl Hmm {
                 w_mu: DVector::zeros(0),
                 log_norm: Vec::new(),
                 a_rm: Vec::new(),
+                blocks: Vec::new(),
             },
         };
         hmm.refresh_cache("construction")?;
@@ -575,6 +589,24 @@ impl Hmm {
             let log_det_half: f64 = l.diagonal().iter().map(|d| d.ln()).sum();
             log_norm.push(-(dc as f64) * half_log_2pi - log_det_half);
         }
+        let n_blocks = (dc / 8).clamp(1, 4);
+        let mut blocks = Vec::with_capacity(n_blocks);
+        for b in 0..n_blocks {
+            let r0 = b * dc / n_blocks;
+            let r1 = (b + 1) * dc / n_blocks;
+            let h = r1 - r0;
+            let width = self
+                .cont_dims
+                .get(r1 - 1)
+                .map(|c| c + 1)
+                .unwrap_or(self.dim);
+            let mut w = DMatrix::zeros(n * h, width);
+            for k in 0..n {
+                w.view_mut((k * h, 0), (h, width))
+                    .copy_from(&w_stack.view((k * dc + r0, 0), (h, width)));
+            }
+            blocks.push(WhiteningBlock { r0, h, width, w });
+        }
         let mut a_rm = vec![0.0; n * n];
         for i in 0..n {
             for j in 0..n {
@@ -586,6 +618,7 @@ impl Hmm {
             w_mu,
             log_norm,
             a_rm,
+            blocks,
         };
         Ok(())
     }

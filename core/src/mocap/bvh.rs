@@ -834,3 +834,48 @@ mod tests {
         ));
     }
 }
+
+#[cfg(test)]
+mod proptests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn real_head() -> String {
+        include_str!("../../../assets/mocap/cmu/subject07/07_01.bvh")
+            .lines()
+            .take(290)
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
+
+        #[test]
+        fn arbitrary_text_never_panics(s in "\\PC{0,400}") {
+            let _ = parse_str(&s, "arb.bvh");
+        }
+
+        #[test]
+        fn mutated_real_file_gives_clip_or_typed_error(
+            pos in 0usize..20_000,
+            byte in any::<u8>(),
+            cut in 0usize..30_000,
+        ) {
+            let mut b = real_head().into_bytes();
+            if !b.is_empty() {
+                let i = pos % b.len();
+                b[i] = byte;
+                let c = cut.min(b.len());
+                b.truncate(c.max(1));
+            }
+            match parse_reader(&b[..], "mutated.bvh") {
+                Ok(clip) => prop_assert!(!clip.frames.is_empty()),
+                Err(e) => {
+                    // Every error names the file.
+                    prop_assert!(e.to_string().contains("mutated.bvh"), "{e}");
+                }
+            }
+        }
+    }
+}

@@ -155,8 +155,11 @@ pub enum TaskKind {
     Frame {
         /// Frame.
         frame: FrameId,
-        /// Target.
+        /// Target (its position part is for `point_in_frame`).
         target: FrameTarget,
+        /// Point of the frame whose position is controlled, in frame axes, m (the
+        /// origin by default; see [`Task::with_point_in_frame`]).
+        point_in_frame: Vec3,
     },
     /// The whole-body centre of mass.
     CenterOfMass {
@@ -208,6 +211,7 @@ impl Task {
             TaskKind::Frame {
                 frame,
                 target: FrameTarget::Pose(world_from_target),
+                point_in_frame: Vec3::zeros(),
             },
             priority,
         )
@@ -225,6 +229,7 @@ impl Task {
             TaskKind::Frame {
                 frame,
                 target: FrameTarget::Position(target_in_world),
+                point_in_frame: Vec3::zeros(),
             },
             priority,
         )
@@ -242,6 +247,7 @@ impl Task {
             TaskKind::Frame {
                 frame,
                 target: FrameTarget::Orientation(world_from_target),
+                point_in_frame: Vec3::zeros(),
             },
             priority,
         )
@@ -266,6 +272,19 @@ impl Task {
     /// Sets the gain.
     pub fn with_gain(mut self, gain: f64) -> Self {
         self.gain = gain;
+        self
+    }
+
+    /// Controls the position of a point fixed in the frame (in frame axes, m) instead of
+    /// the frame origin, e.g. a hand point beyond a robot's last link origin. No effect on
+    /// orientation, centre-of-mass or custom tasks.
+    pub fn with_point_in_frame(mut self, point_in_frame: Vec3) -> Self {
+        if let TaskKind::Frame {
+            point_in_frame: p, ..
+        } = &mut self.kind
+        {
+            *p = point_in_frame;
+        }
         self
     }
 
@@ -326,6 +345,10 @@ pub struct ClikParams {
     /// Default false: it shrinks the columns of joints near a limit, which lowers σ_min and
     /// slows convergence to exact solutions; the clamping alone keeps the limits.
     pub limit_avoidance: bool,
+    /// Saturate every joint that leaves its step box at once, then solve again, instead of
+    /// only the worst one per pass (SNS). Far fewer passes when many joints saturate
+    /// (a large step, or a slow speed limit); the limits hold either way. Default true.
+    pub batch_saturation: bool,
 }
 
 impl Default for ClikParams {
@@ -339,6 +362,7 @@ impl Default for ClikParams {
             max_rotation_step_rad: 0.3,
             velocity_scale: 1.0,
             limit_avoidance: false,
+            batch_saturation: true,
         }
     }
 }
@@ -723,7 +747,10 @@ impl ClikSolver {
             report.min_singular_value = smin;
             report.max_damping = lam;
             report.saturation_iterations = iteration;
-            // The worst violation among free joints.
+            // The worst violation among free joints (batch mode: saturate every violating
+            // joint at once).
+            let batch = self.params.batch_saturation;
+            let mut any = false;
             let mut worst: Option<(usize, f64, f64)> = None;
             for k in 0..n {
                 let (Some(&free), Some(&d), Some(&lo), Some(&hi)) = (
@@ -744,9 +771,21 @@ impl ClikSolver {
                 } else {
                     continue;
                 };
-                if worst.is_none_or(|(_, e, _)| excess > e) {
+                if batch {
+                    any = true;
+                    if let (Some(f), Some(s)) = (self.free.get_mut(k), self.dq_sat.get_mut(k)) {
+                        *f = false;
+                        *s = bound;
+                    }
+                } else if worst.is_none_or(|(_, e, _)| excess > e) {
                     worst = Some((k, excess, bound));
                 }
+            }
+            if batch {
+                if any {
+                    continue;
+                }
+                break;
             }
             let Some((k, _, bound)) = worst else { break };
             if let (Some(f), Some(s)) = (self.free.get_mut(k), self.dq_sat.get_mut(k)) {
@@ -908,9 +947,18 @@ impl ClikSolver {
             let mut err = TaskError::default();
             let p = &self.params;
             match &mut slot.task.kind {
-                TaskKind::Frame { frame, target } => {
+                TaskKind::Frame {
+                    frame,
+                    target,
+                    point_in_frame,
+                } => {
                     model.frame_jacobian(&self.kin, *frame, &mut self.jf)?;
                     let placement = self.kin.placement(*frame)?;
+                    let offset_in_world = placement.rotation * *point_in_frame;
+                    if offset_in_world != Vec3::zeros() {
+                        shift_jacobian_point(&mut self.jf, &offset_in_world);
+                    }
+                    let point_in_world = placement.translation.vector + offset_in_world;
                     let (pos, ori) = match target {
                         FrameTarget::Position(t) => (Some(*t), None),
                         FrameTarget::Orientation(o) => (None, Some(*o)),
@@ -919,7 +967,7 @@ impl ClikSolver {
                         }
                     };
                     if let Some(t) = pos {
-                        let mut ev = t - placement.translation.vector;
+                        let mut ev = t - point_in_world;
                         err.position_m = ev.norm();
                         clamp_norm(&mut ev, p.max_position_step_m);
                         for a in 0..3 {
@@ -1281,7 +1329,14 @@ fn check_task(model: &RobotModel, task: &Task) -> Result<(), ClikError> {
         return Err(bad("axis weight", w));
     }
     match &task.kind {
-        TaskKind::Frame { frame, target } => {
+        TaskKind::Frame {
+            frame,
+            target,
+            point_in_frame,
+        } => {
+            if !point_in_frame.iter().all(|v| v.is_finite()) {
+                return Err(bad("point in frame", f64::NAN));
+            }
             model.frame(*frame)?;
             check_target(&task.name, target)
         }
@@ -1318,6 +1373,18 @@ fn put_row(
     }
     if let Some(x) = e.get_mut(row) {
         *x = ev;
+    }
+}
+
+/// Turns the linear rows of a frame Jacobian into those of the point `origin + r` (r in
+/// world axes): `v_p = v_o + ω × r`.
+fn shift_jacobian_point(jf: &mut FrameJacobian, r: &Vec3) {
+    for mut col in jf.column_iter_mut() {
+        let w = Vec3::new(col[3], col[4], col[5]);
+        let d = w.cross(r);
+        col[0] += d.x;
+        col[1] += d.y;
+        col[2] += d.z;
     }
 }
 

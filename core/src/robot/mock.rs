@@ -983,4 +983,89 @@ mod tests {
                 > 0
         );
     }
+    #[test]
+    fn timeout_is_typed_and_the_loop_resumes() {
+        let path = temp_socket("timeout");
+        let mut cfg = MockConfig::new(&path);
+        cfg.max_cycles = Some(10);
+        cfg.faults = vec![ScheduledFault {
+            cycle: 5,
+            fault: MockFault::Late { delay_s: 0.3 },
+        }];
+        let server = MockLolaServer::start(cfg).unwrap();
+        let mut lola = LolaConfig::with_socket_path(&path);
+        lola.state_timeout_s = 0.2;
+        let mut backend = LolaBackend::connect(lola).unwrap();
+        let cmd = RobotCommand::default();
+        let mut cycles = Vec::new();
+        let mut timeouts = 0;
+        loop {
+            match backend.wait_for_state() {
+                Ok(s) => {
+                    cycles.push(s.cycle);
+                    backend.send_command(&cmd).unwrap();
+                }
+                Err(RobotError::Timeout { waited_s, .. }) => {
+                    assert_eq!(waited_s, 0.2);
+                    timeouts += 1;
+                }
+                Err(RobotError::Disconnected { .. }) => break,
+                Err(e) => panic!("unexpected {e}"),
+            }
+        }
+        assert_eq!(cycles, (0..10).collect::<Vec<_>>());
+        assert_eq!(timeouts, 1);
+        assert_eq!(backend.link_stats().timeouts, 1);
+        assert_eq!(backend.link_stats().auto_replies, 0);
+        drop(backend);
+        assert_eq!(server.stop().commands.len(), 10);
+    }
+
+    #[test]
+    fn connect_with_retry_waits_for_a_late_server() {
+        let path = temp_socket("retry");
+        let _ = std::fs::remove_file(&path);
+        let err = LolaBackend::connect_with_retry(LolaConfig::with_socket_path(&path), 2, 0.01);
+        assert!(matches!(err, Err(RobotError::Connect { .. })));
+        let p2 = path.clone();
+        let starter = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(60));
+            let mut cfg = MockConfig::new(&p2);
+            cfg.max_cycles = Some(3);
+            MockLolaServer::start(cfg).unwrap()
+        });
+        let mut backend =
+            LolaBackend::connect_with_retry(LolaConfig::with_socket_path(&path), 100, 0.01)
+                .unwrap();
+        let server = starter.join().unwrap();
+        assert_eq!(backend.wait_for_state().unwrap().cycle, 0);
+        backend.send_command(&RobotCommand::default()).unwrap();
+        drop(backend);
+        server.stop();
+    }
+
+    #[test]
+    fn hulks_battery_order_round_trips_through_the_socket() {
+        let path = temp_socket("battery");
+        let mut cfg = MockConfig::new(&path);
+        cfg.max_cycles = Some(2);
+        cfg.battery_layout = BatteryLayout::ChargeStatusCurrentTemperature;
+        let server = MockLolaServer::start(cfg).unwrap();
+        server.with_world(|w| {
+            w.battery.current_a = -2.5;
+            w.battery.status_raw = 128.0;
+        });
+        let mut lola = LolaConfig::with_socket_path(&path);
+        lola.battery_layout = BatteryLayout::ChargeStatusCurrentTemperature;
+        let mut backend = LolaBackend::connect(lola).unwrap();
+        let s = backend.wait_for_state().unwrap();
+        assert_eq!(s.battery.current_a, -2.5);
+        assert_eq!(s.battery.status_raw, 128.0);
+        assert!(s.battery.charging);
+        assert!((s.fsr.total_kg() - 5.3).abs() < 1e-5);
+        assert!((s.imu.accelerometer_mps2[2] - STANDARD_GRAVITY_MPS2).abs() < 1e-5);
+        backend.send_command(&RobotCommand::default()).unwrap();
+        drop(backend);
+        server.stop();
+    }
 }

@@ -23,6 +23,31 @@
 //!
 //! Nothing here allocates per cycle: states and commands are fixed-size arrays, and the only
 //! strings ([`RobotIdentity`]) are rewritten in place only when they change.
+//!
+//! A loop against the mock LoLA server (on the robot: `LolaConfig::default()`, which uses
+//! `/tmp/robocup`):
+//!
+//! ```
+//! use mimic_core::robot::lola::{LolaBackend, LolaConfig};
+//! use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+//! use mimic_core::robot::{RobotCommand, RobotInterface};
+//!
+//! let path = std::env::temp_dir().join(format!("mimic-doc-{}.sock", std::process::id()));
+//! let mut mock_config = MockConfig::new(&path);
+//! mock_config.max_cycles = Some(3);
+//! let server = MockLolaServer::start(mock_config)?;
+//! let mut robot = LolaBackend::connect(LolaConfig::with_socket_path(&path))?;
+//! for _ in 0..3 {
+//!     let state = robot.wait_for_state()?;
+//!     let mut command = RobotCommand::default();
+//!     command.position_rad = state.joints.position_rad;
+//!     robot.send_command(&command)?;
+//! }
+//! drop(robot);
+//! let report = server.stop();
+//! assert_eq!(report.commands.len(), 3);
+//! # Ok::<(), mimic_core::robot::RobotError>(())
+//! ```
 
 pub mod lola;
 pub mod mock;

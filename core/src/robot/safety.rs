@@ -1559,58 +1559,183 @@ mod tests {
             })
     }
 
+    /// Drive a fresh layer (NAO URDF limits) through `steps` and check the invariants of
+    /// every command: inside the position limits, moved at most `v_max × dt` (dt from the true
+    /// state times, capped at `max_dt_s`, 0 when the time is invalid), stiffness in range.
+    /// `action(i)`: 1 = start, 2 = stop, 3 = reset fall. Returns the number of commands checked.
+    fn run_and_check(
+        steps: impl Iterator<Item = Step>,
+        action: impl Fn(usize) -> u8,
+    ) -> Result<usize, TestCaseError> {
+        let cfg = config();
+        let limits = cfg.limits.clone();
+        let max_dt = cfg.max_dt_s;
+        let max_k = cfg.max_stiffness;
+        let mut layer = SafetyLayer::new(cfg).unwrap();
+        let mut out = RobotCommand::default();
+        let mut t = 0.0f64;
+        let mut prev_t: Option<f64> = None;
+        let mut prev_pos: Option<JointArray> = None;
+        let mut checked = 0;
+        for (i, st) in steps.enumerate() {
+            match action(i) {
+                1 => layer.start(),
+                2 => layer.stop(),
+                3 => layer.reset_fall(),
+                _ => {}
+            }
+            // The state clock advances by dt; a NaN dt gives a NaN time this tick.
+            let time_s = if st.dt.is_nan() { f64::NAN } else { t + st.dt };
+            let mut s = upright_state(time_s);
+            s.imu.torso_angles_rad = st.angles;
+            s.joints.position_rad = st.measured;
+            let c = ControllerOutput {
+                position_rad: st.target,
+                stiffness: st.stiffness,
+                input_fresh: st.fresh,
+            };
+            layer.apply(&s, &c, &mut out);
+            let dt_true = match (prev_t, time_s.is_finite()) {
+                (Some(p), true) => (time_s - p).clamp(0.0, max_dt),
+                _ => 0.0,
+            };
+            prop_assert!(
+                limits.contains(&out.position_rad),
+                "step {i}: {:?}",
+                out.position_rad
+            );
+            for j in 0..JOINT_COUNT {
+                let k = out.stiffness[j];
+                prop_assert!(k.is_finite() && (0.0..=max_k).contains(&k), "stiffness {k}");
+                if let Some(p) = prev_pos {
+                    let dv = (out.position_rad[j] - p[j]).abs();
+                    prop_assert!(
+                        dv <= limits.max_velocity_radps[j] * dt_true + 1e-12,
+                        "step {i} joint {j}: moved {dv} in {dt_true} s"
+                    );
+                }
+            }
+            if time_s.is_finite() {
+                prev_t = Some(time_s);
+                t = time_s;
+            }
+            prev_pos = Some(out.position_rad);
+            checked += 1;
+        }
+        Ok(checked)
+    }
+
+    /// xorshift64 source of wild values for the 10^5-output sweep.
+    struct Wild(u64);
+
+    impl Wild {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn unit(&mut self) -> f64 {
+            (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn value(&mut self) -> f64 {
+            match self.next() % 16 {
+                0 => f64::NAN,
+                1 => f64::INFINITY,
+                2 => f64::NEG_INFINITY,
+                3 => f64::from_bits(self.next()),
+                4 => (self.unit() - 0.5) * 2.0e300,
+                5 => (self.unit() - 0.5) * 2.0e3,
+                _ => (self.unit() - 0.5) * 6.0,
+            }
+        }
+        fn dt(&mut self) -> f64 {
+            match self.next() % 20 {
+                0 => f64::NAN,
+                1 => -self.unit(),
+                2 => 5.0 * self.unit(),
+                3 => 0.0,
+                _ => 0.024 * self.unit(),
+            }
+        }
+        fn step(&mut self, fresh: bool) -> Step {
+            let mut target = [0.0; JOINT_COUNT];
+            let mut stiffness = [0.0; JOINT_COUNT];
+            let mut measured = [0.0; JOINT_COUNT];
+            for j in 0..JOINT_COUNT {
+                target[j] = self.value();
+                stiffness[j] = self.value();
+                measured[j] = self.value();
+            }
+            let angles = if self.next().is_multiple_of(50) {
+                [self.value(), self.value()]
+            } else {
+                [0.2 * (self.unit() - 0.5), 0.2 * (self.unit() - 0.5)]
+            };
+            Step {
+                dt: self.dt(),
+                target,
+                stiffness,
+                fresh,
+                angles,
+                measured,
+            }
+        }
+    }
+
+    #[test]
+    fn sweep_1e5_random_controller_outputs_stay_within_limits() {
+        // 100 seeded sequences × 1000 ticks = 10^5 random controller outputs, with input
+        // dropouts in bursts, falls, start/stop and fall resets at random ticks.
+        let mut total = 0;
+        for seed in 1..=100u64 {
+            let mut wild = Wild(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+            let mut plan = Wild(seed ^ 0xdead_beef);
+            let actions: Vec<u8> = (0..1000)
+                .map(|i| {
+                    if i == 3 {
+                        1
+                    } else {
+                        match plan.next() % 200 {
+                            0 => 1,
+                            1 => 2,
+                            2 => 3,
+                            _ => 0,
+                        }
+                    }
+                })
+                .collect();
+            let mut fresh = true;
+            let steps: Vec<Step> = (0..1000)
+                .map(|_| {
+                    if wild.next().is_multiple_of(40) {
+                        fresh = !fresh;
+                    }
+                    wild.step(fresh)
+                })
+                .collect();
+            let checked = run_and_check(steps.into_iter(), |i| actions[i])
+                .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+            total += checked;
+        }
+        assert_eq!(total, 100_000);
+    }
+
     proptest! {
-        // 100 sequences × 1000 steps = 10^5 random controller outputs.
-        #![proptest_config(ProptestConfig::with_cases(100))]
+        // Shrinkable companion of the sweep: structured random sequences.
+        #![proptest_config(ProptestConfig::with_cases(48))]
 
         #[test]
         fn prop_commands_stay_within_position_and_velocity_limits(
-            steps in prop::collection::vec(step_strategy(), 1000),
-            start_at in 0usize..50,
-            stop_at in 500usize..1100,
+            steps in prop::collection::vec(step_strategy(), 150),
+            start_at in 0usize..20,
+            stop_at in 60usize..200,
+            reset_at in 0usize..150,
         ) {
-            let cfg = config();
-            let limits = cfg.limits.clone();
-            let max_dt = cfg.max_dt_s;
-            let max_k = cfg.max_stiffness;
-            let mut layer = SafetyLayer::new(cfg).unwrap();
-            let mut out = RobotCommand::default();
-            let mut t = 0.0f64;
-            let mut prev_t: Option<f64> = None;
-            let mut prev_pos: Option<JointArray> = None;
-            for (i, st) in steps.iter().enumerate() {
-                if i == start_at { layer.start(); }
-                if i == stop_at { layer.stop(); }
-                // The state clock: advances by dt; a NaN dt gives a NaN time this tick.
-                let time_s = if st.dt.is_nan() { f64::NAN } else { t + st.dt };
-                let mut s = upright_state(time_s);
-                s.imu.torso_angles_rad = st.angles;
-                s.joints.position_rad = st.measured;
-                let c = ControllerOutput { position_rad: st.target, stiffness: st.stiffness, input_fresh: st.fresh };
-                layer.apply(&s, &c, &mut out);
-                // Allowed motion from the true elapsed time.
-                let dt_true = match (prev_t, time_s.is_finite()) {
-                    (Some(p), true) => (time_s - p).clamp(0.0, max_dt),
-                    _ => 0.0,
-                };
-                prop_assert!(limits.contains(&out.position_rad), "step {i}: {:?}", out.position_rad);
-                for j in 0..JOINT_COUNT {
-                    let k = out.stiffness[j];
-                    prop_assert!(k.is_finite() && (0.0..=max_k).contains(&k), "stiffness {k}");
-                    if let Some(p) = prev_pos {
-                        let dv = (out.position_rad[j] - p[j]).abs();
-                        prop_assert!(
-                            dv <= limits.max_velocity_radps[j] * dt_true + 1e-12,
-                            "step {i} joint {j}: moved {dv} in {dt_true} s"
-                        );
-                    }
-                }
-                if time_s.is_finite() {
-                    prev_t = Some(time_s);
-                    t = time_s;
-                }
-                prev_pos = Some(out.position_rad);
-            }
+            let n = run_and_check(steps.into_iter(), |i| {
+                if i == start_at { 1 } else if i == stop_at { 2 } else if i == reset_at { 3 } else { 0 }
+            })?;
+            prop_assert_eq!(n, 150);
         }
     }
 }

@@ -1,0 +1,68 @@
+//! Simulated NAO benchmarks: one control tick of physics (10 physics steps of 1 ms; the real-time
+//! factor is 10 ms divided by the median) and one whole-body controller tick (PSEM + CLIK with
+//! the measured-CoM estimate).
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    reason = "test helpers: a panic is a test failure"
+)]
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use mimic_core::balance::wholebody::{WholeBodyController, WholeBodyInput, WholeBodyParams};
+use mimic_core::balance::Stance;
+use mimic_core::kinematics::{JointVec, RobotModel};
+use mimic_core::robot::{RobotCommand, RobotInterface, LOLA_JOINT_NAMES};
+use mimic_core::sim::{nao_stand_pose, SimConfig, SimulatedNao};
+use mimic_core::spatial::{Vec2, Vec3};
+
+fn bench_physics_tick(c: &mut Criterion) {
+    let mut sim = SimulatedNao::nao_v50(SimConfig::default()).unwrap();
+    let command = RobotCommand {
+        position_rad: nao_stand_pose(),
+        stiffness: [1.0; 25],
+        ..RobotCommand::default()
+    };
+    c.bench_function("sim_physics_control_tick_10ms", |b| {
+        b.iter(|| {
+            sim.wait_for_state().unwrap();
+            sim.send_command(&command).unwrap();
+        })
+    });
+}
+
+fn bench_wholebody_tick(c: &mut Criterion) {
+    let model = RobotModel::nao_v50().unwrap();
+    let stand = nao_stand_pose();
+    let mut q = JointVec::zeros(&model);
+    for (name, v) in LOLA_JOINT_NAMES.iter().zip(stand) {
+        q.set_by_name(&model, name, v).unwrap();
+    }
+    let left = mimic_core::spatial::Iso3::translation(0.0, 0.05, 0.04511);
+    let mut wb = WholeBodyController::nao(&model, WholeBodyParams::default(), &q, &left).unwrap();
+    let q_meas = q.clone();
+    let mut k = 0u32;
+    c.bench_function("wholebody_psem_clik_tick", |b| {
+        b.iter(|| {
+            k = k.wrapping_add(1);
+            let s = f64::from(k % 100) * 0.0002;
+            let c_meas = wb
+                .measured_com_in_world(&model, &q_meas, [0.0, 0.01], Vec2::new(0.01, 0.0))
+                .unwrap();
+            wb.step(
+                &model,
+                &WholeBodyInput {
+                    stance: Stance::DS,
+                    com_in_world: Vec3::new(0.0 + s, 0.01, c_meas.z),
+                    swing_target: None,
+                    torso_orientation: None,
+                    specified_rad: None,
+                },
+                0.01,
+            )
+            .unwrap()
+        })
+    });
+}
+
+criterion_group!(benches, bench_physics_tick, bench_wholebody_tick);
+criterion_main!(benches);

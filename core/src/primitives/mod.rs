@@ -1,0 +1,2 @@
+//! Motion primitives (placeholder while being written).
+pub mod features;

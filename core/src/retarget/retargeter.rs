@@ -1,0 +1,809 @@
+//! Whole-body kinematic retargeting: human frames → robot joint positions, with reports.
+//!
+//! Per frame ([`Retargeter::step`]):
+//! 1. The support foot comes from the human stance (offline: `mocap::stance::estimate_clip`;
+//!    live: the causal `StanceEstimator`). The robot's *base* is the sole of the foot that
+//!    supports alone; in double support the base stays. When the base changes, the new
+//!    sole becomes the base where it is, flattened (yaw only) at the old base height.
+//! 2. Motion descriptors ([`super::normalise`], seed eq. 8) anchored on the base sole.
+//! 3. CLIK tasks, highest priority first: support feet (the base is held by construction;
+//!    the other foot, when it supports too, is held flat where it touched down) >
+//!    centre of mass (level [`PRIORITY_COM`], left free for the balance layer: add it with
+//!    [`Retargeter::solver_mut`]) > swing foot pose > torso pose (orientation from the
+//!    human; position from the scaled support leg, standing in for the CoM task until
+//!    balance provides it) > hand positions > head orientation > hand orientations
+//!    (level [`PRIORITY_HAND_ORIENTATION`]: robot arms with fewer than six joints cannot
+//!    follow them all, and they must not spoil the hand positions).
+//! 4. `iterations_per_frame` CLIK steps of `dt / iterations_per_frame`: every command is
+//!    inside the position limits and within the velocity limits (see `clik`).
+//!
+//! [`retarget_clip`] runs a whole clip (after a settling phase on the first frame that is
+//! not recorded) and returns a [`JointTrajectory`] (time + independent joints in actuator
+//! order, rad) and a [`RetargetReport`]: limit violations counted on the output, tracking
+//! errors (normalised targets vs achieved) per descriptor group, solve times.
+//!
+//! Units: metres, radians, seconds; joint vectors in actuator order.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::kinematics::{
+    Base, JointVec, KinematicsError, KinematicsScratch, RobotModel, OP3_XM430_EFFORT_MAX_NM,
+    OP3_XM430_VELOCITY_MAX_RAD_S,
+};
+use crate::mocap::load::{load_clip, LoadError};
+use crate::mocap::stance::{estimate_clip, StanceParams};
+use crate::mocap::{HumanClip, HumanFrame, Side};
+use crate::spatial::{heading_rad, Iso3, Quat, Vec3};
+
+use super::auto::{auto_mapping, AutoMapError};
+use super::clik::{
+    ClikError, ClikParams, ClikSolver, FrameTarget, StepReport, Task, TaskId, PRIORITY_HANDS,
+    PRIORITY_HEAD, PRIORITY_SUPPORT_FOOT, PRIORITY_SWING_FOOT, PRIORITY_TORSO,
+};
+use super::mapping::{Mapping, MappingError, MappingFile};
+use super::normalise::{CalibrationSource, Descriptors, NormaliseError, Normaliser};
+
+pub use super::clik::PRIORITY_COM;
+
+/// Priority of the hand-orientation tasks (below the head).
+pub const PRIORITY_HAND_ORIENTATION: u32 = PRIORITY_HEAD + 1;
+
+/// Errors of retargeting.
+#[derive(Debug, thiserror::Error)]
+pub enum RetargetError {
+    /// The motion file could not be loaded.
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    /// The robot model failed.
+    #[error(transparent)]
+    Kinematics(#[from] KinematicsError),
+    /// The mapping file is bad.
+    #[error(transparent)]
+    Mapping(#[from] MappingError),
+    /// Automatic mapping failed.
+    #[error(transparent)]
+    AutoMap(#[from] AutoMapError),
+    /// Normalisation failed.
+    #[error(transparent)]
+    Normalise(#[from] NormaliseError),
+    /// The IK failed.
+    #[error(transparent)]
+    Clik(#[from] ClikError),
+    /// The clip has no frames.
+    #[error("motion {source_name} has no frames")]
+    EmptyClip {
+        /// Source.
+        source_name: String,
+    },
+    /// Options out of range.
+    #[error("retarget option {name} is invalid ({value})")]
+    InvalidOption {
+        /// Option.
+        name: &'static str,
+        /// Value.
+        value: f64,
+    },
+    /// Writing the output failed.
+    #[error("cannot write {path}: {message}")]
+    Io {
+        /// Path.
+        path: String,
+        /// OS message.
+        message: String,
+    },
+}
+
+/// Options of retargeting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RetargetOptions {
+    /// CLIK steps per frame (each of `dt / iterations_per_frame`). Default 2.
+    pub iterations_per_frame: usize,
+    /// CLIK steps on the first frame before recording (at the frame period). Default 600.
+    pub settle_steps: usize,
+    /// CLIK parameters.
+    pub clik: ClikParams,
+    /// Stance estimation parameters.
+    pub stance: StanceParams,
+    /// Weight of the orientation rows of the swing-foot and torso tasks relative to their
+    /// position rows (rad are weighed as this many metres). Default 0.1.
+    pub orientation_weight_m: f64,
+}
+
+impl Default for RetargetOptions {
+    fn default() -> Self {
+        Self {
+            iterations_per_frame: 2,
+            settle_steps: 600,
+            clik: ClikParams::default(),
+            stance: StanceParams::default(),
+            orientation_weight_m: 0.1,
+        }
+    }
+}
+
+/// Median and maximum.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Stat {
+    /// Median.
+    pub median: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+/// Median and 99th percentile.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct TimeStat {
+    /// Median.
+    pub median: f64,
+    /// 99th percentile.
+    pub p99: f64,
+}
+
+/// What a retargeting run did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RetargetReport {
+    /// Robot name.
+    pub robot: String,
+    /// Mapping used (`shipped:<file>`, `auto`, or a path).
+    pub mapping: String,
+    /// Calibration frame used for the rotational offsets.
+    pub calibration: CalibrationSource,
+    /// Frames written.
+    pub frames: usize,
+    /// Frame rate, Hz.
+    pub rate_hz: f64,
+    /// (frame, joint) pairs outside the position limits.
+    pub joint_limit_violations: usize,
+    /// (frame, joint) pairs whose speed from the previous frame exceeds the limit.
+    pub velocity_limit_violations: usize,
+    /// Position error of the tracked points (normalised target vs achieved) per group:
+    /// `feet`, `hands`, `head`, `torso`. Metres.
+    pub tracking_error_m: BTreeMap<String, Stat>,
+    /// Orientation error per group, rad.
+    pub tracking_error_rad: BTreeMap<String, Stat>,
+    /// Time of one frame's solve (descriptors + CLIK), µs.
+    pub solve_time_us: TimeStat,
+    /// Times the support base moved to the other foot.
+    pub base_switches: usize,
+}
+
+/// Joint trajectories: one row per frame, independent joints in actuator order (rad).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointTrajectory {
+    /// Joint names (actuator order).
+    pub joint_names: Vec<String>,
+    /// Frame times, s.
+    pub t_s: Vec<f64>,
+    /// Joint positions, row-major (`t_s.len() x joint_names.len()`).
+    pub positions: Vec<f64>,
+}
+
+impl JointTrajectory {
+    /// Row `i` (joint positions of frame `i`).
+    pub fn row(&self, i: usize) -> Option<&[f64]> {
+        let n = self.joint_names.len();
+        self.positions.get(i * n..(i + 1) * n)
+    }
+
+    /// Writes CSV: header `time_s,<joints>`, one line per frame.
+    pub fn write_csv<W: Write>(&self, mut w: W) -> std::io::Result<()> {
+        write!(w, "time_s")?;
+        for n in &self.joint_names {
+            write!(w, ",{n}")?;
+        }
+        writeln!(w)?;
+        for (i, t) in self.t_s.iter().enumerate() {
+            write!(w, "{t:.6}")?;
+            for v in self.row(i).unwrap_or(&[]) {
+                write!(w, ",{v:.9}")?;
+            }
+            writeln!(w)?;
+        }
+        Ok(())
+    }
+
+    /// Writes the CSV to a file.
+    pub fn write_csv_file(&self, path: &Path) -> Result<(), RetargetError> {
+        let io = |e: std::io::Error| RetargetError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let f = std::fs::File::create(path).map_err(io)?;
+        let mut w = std::io::BufWriter::new(f);
+        self.write_csv(&mut w).map_err(io)?;
+        w.flush().map_err(io)
+    }
+}
+
+/// Errors of one frame: position (m) and orientation (rad) of each descriptor.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameErrors {
+    /// Feet (0 left, 1 right): m, rad.
+    pub feet: [(f64, f64); 2],
+    /// Hands: m, rad.
+    pub hands: [(f64, f64); 2],
+    /// Head: m, rad.
+    pub head: (f64, f64),
+    /// Torso: m, rad.
+    pub torso: (f64, f64),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct TaskIds {
+    feet: [TaskId; 2],
+    torso: TaskId,
+    hands: [TaskId; 2],
+    hand_rotations: [TaskId; 2],
+    head: TaskId,
+}
+
+/// Per-frame retargeting of one human onto one robot (see the module docs).
+#[derive(Debug)]
+pub struct Retargeter {
+    model: RobotModel,
+    mapping: Mapping,
+    normaliser: Normaliser,
+    options: RetargetOptions,
+    solver: ClikSolver,
+    tasks: TaskIds,
+    q: JointVec,
+    kin: KinematicsScratch,
+    base_side: Side,
+    base: Base,
+    hold: [Option<Iso3>; 2],
+    base_switches: usize,
+    last: Option<Descriptors>,
+    last_step: StepReport,
+}
+
+fn flat(pose: &Iso3, z: f64) -> Iso3 {
+    let yaw = heading_rad(&pose.rotation);
+    let mut p = pose.translation.vector;
+    p.z = z;
+    Iso3::from_parts(p.into(), Quat::from_axis_angle(&Vec3::z_axis(), yaw))
+}
+
+impl Retargeter {
+    /// A retargeter starting at the robot's neutral configuration, base on the support
+    /// foot of `support` (left in double support), the base sole at the world origin.
+    pub fn new(
+        model: RobotModel,
+        mapping: Mapping,
+        normaliser: Normaliser,
+        options: RetargetOptions,
+        support: [bool; 2],
+    ) -> Result<Self, RetargetError> {
+        if options.iterations_per_frame == 0 {
+            return Err(RetargetError::InvalidOption {
+                name: "iterations_per_frame",
+                value: 0.0,
+            });
+        }
+        let ow = options.orientation_weight_m;
+        if !(ow.is_finite() && ow >= 0.0) {
+            return Err(RetargetError::InvalidOption {
+                name: "orientation_weight_m",
+                value: ow,
+            });
+        }
+        let mut solver = ClikSolver::new(&model, options.clik)?;
+        for &j in &mapping.locked_joints {
+            solver.set_joint_locked(j, true)?;
+        }
+        let id = Iso3::identity();
+        let ori = [1.0, 1.0, 1.0, ow, ow, ow];
+        let mut foot = |i: usize| -> Result<TaskId, ClikError> {
+            let l = &mapping.legs[i];
+            solver.add_task(
+                &model,
+                Task::frame_pose(&l.name, l.end_frame, id, PRIORITY_SWING_FOOT)
+                    .with_point_in_frame(l.end_point_in_frame)
+                    .with_axis_weights(ori),
+            )
+        };
+        let feet = [foot(0)?, foot(1)?];
+        let torso = solver.add_task(
+            &model,
+            Task::frame_pose("torso", mapping.torso_frame, id, PRIORITY_TORSO)
+                .with_axis_weights(ori),
+        )?;
+        let mut hand = |i: usize| -> Result<(TaskId, TaskId), ClikError> {
+            let l = &mapping.arms[i];
+            let p = solver.add_task(
+                &model,
+                Task::frame_position(&l.name, l.end_frame, Vec3::zeros(), PRIORITY_HANDS)
+                    .with_point_in_frame(l.end_point_in_frame),
+            )?;
+            let r = solver.add_task(
+                &model,
+                Task::frame_orientation(
+                    &format!("{} orientation", l.name),
+                    l.end_frame,
+                    Quat::identity(),
+                    PRIORITY_HAND_ORIENTATION,
+                ),
+            )?;
+            Ok((p, r))
+        };
+        let (lh, lr) = hand(0)?;
+        let (rh, rr) = hand(1)?;
+        let head = solver.add_task(
+            &model,
+            Task::frame_orientation(
+                &mapping.head.name,
+                mapping.head.end_frame,
+                Quat::identity(),
+                PRIORITY_HEAD,
+            ),
+        )?;
+        let base_side = if support == [false, true] {
+            Side::Right
+        } else {
+            Side::Left
+        };
+        let base = Base::new(mapping.legs[base_side.index()].end_frame, Iso3::identity());
+        let q = model.neutral();
+        let kin = KinematicsScratch::new(&model);
+        Ok(Self {
+            model,
+            mapping,
+            normaliser,
+            options,
+            solver,
+            tasks: TaskIds {
+                feet,
+                torso,
+                hands: [lh, rh],
+                hand_rotations: [lr, rr],
+                head,
+            },
+            q,
+            kin,
+            base_side,
+            base,
+            hold: [None, None],
+            base_switches: 0,
+            last: None,
+            last_step: StepReport::default(),
+        })
+    }
+
+    /// The robot model.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// The checked mapping.
+    pub fn mapping(&self) -> &Mapping {
+        &self.mapping
+    }
+
+    /// The normalisation constants.
+    pub fn normaliser(&self) -> &Normaliser {
+        &self.normaliser
+    }
+
+    /// Current joint positions (actuator order).
+    pub fn joints(&self) -> &JointVec {
+        &self.q
+    }
+
+    /// The current base (support sole held fixed).
+    pub fn base(&self) -> &Base {
+        &self.base
+    }
+
+    /// The side of the base sole.
+    pub fn base_side(&self) -> Side {
+        self.base_side
+    }
+
+    /// The descriptors of the last frame.
+    pub fn last_descriptors(&self) -> Option<&Descriptors> {
+        self.last.as_ref()
+    }
+
+    /// The CLIK report of the last step.
+    pub fn last_step_report(&self) -> &StepReport {
+        &self.last_step
+    }
+
+    /// Times the base moved to the other foot.
+    pub fn base_switches(&self) -> usize {
+        self.base_switches
+    }
+
+    /// The CLIK solver (e.g. to add the balance layer's CoM task at [`PRIORITY_COM`], or
+    /// to replace the torso-orientation target with the IMU's).
+    pub fn solver_mut(&mut self) -> &mut ClikSolver {
+        &mut self.solver
+    }
+
+    fn sole_pose(&mut self, side: Side) -> Result<Iso3, RetargetError> {
+        self.model
+            .forward_kinematics(&self.q, &self.base, &mut self.kin)?;
+        let f = self.mapping.legs[side.index()].end_frame;
+        Ok(self.kin.world_from_frame(f)?)
+    }
+
+    /// Retargets one human frame: `support` is the human's per-foot support (0 left),
+    /// `dt_s` the time since the previous frame. Returns the errors after the step.
+    pub fn step(
+        &mut self,
+        frame: &HumanFrame,
+        support: [bool; 2],
+        dt_s: f64,
+    ) -> Result<FrameErrors, RetargetError> {
+        self.update_base(support)?;
+        let d = self
+            .normaliser
+            .descriptors(frame, self.base_side, &self.base.world_from_base)?;
+        self.set_targets(&d)?;
+        let k = self.options.iterations_per_frame;
+        let dt = dt_s / k as f64;
+        for _ in 0..k {
+            self.last_step = self.solver.step(&self.model, &mut self.q, &self.base, dt)?;
+        }
+        self.last = Some(d);
+        self.errors(&d)
+    }
+
+    fn update_base(&mut self, support: [bool; 2]) -> Result<(), RetargetError> {
+        let wanted = match support {
+            [true, false] => Some(Side::Left),
+            [false, true] => Some(Side::Right),
+            _ => None,
+        };
+        if let Some(side) = wanted {
+            if side != self.base_side {
+                let pose = self.sole_pose(side)?;
+                let z = self.base.world_from_base.translation.vector.z;
+                self.base = Base::new(self.mapping.legs[side.index()].end_frame, flat(&pose, z));
+                self.base_side = side;
+                self.base_switches += 1;
+            }
+        }
+        for side in [Side::Left, Side::Right] {
+            let i = side.index();
+            let supporting = support.get(i).copied().unwrap_or(false);
+            if side == self.base_side || !supporting {
+                self.hold[i] = None;
+            } else if self.hold[i].is_none() {
+                let pose = self.sole_pose(side)?;
+                let z = self.base.world_from_base.translation.vector.z;
+                self.hold[i] = Some(flat(&pose, z));
+            }
+        }
+        Ok(())
+    }
+
+    fn set_targets(&mut self, d: &Descriptors) -> Result<(), RetargetError> {
+        let s = &mut self.solver;
+        for side in [Side::Left, Side::Right] {
+            let i = side.index();
+            let id = self.tasks.feet[i];
+            if side == self.base_side {
+                s.set_enabled(id, false)?;
+                continue;
+            }
+            s.set_enabled(id, true)?;
+            let end_point = self.mapping.legs[i].end_point_in_frame;
+            match self.hold[i] {
+                Some(h) => {
+                    let p = h * nalgebra::Point3::from(end_point);
+                    s.set_target(
+                        id,
+                        FrameTarget::Pose(Iso3::from_parts(p.coords.into(), h.rotation)),
+                    )?;
+                    s.set_priority(id, PRIORITY_SUPPORT_FOOT)?;
+                }
+                None => {
+                    let t = &d.feet[i];
+                    s.set_target(
+                        id,
+                        FrameTarget::Pose(Iso3::from_parts(t.point_in_world.into(), t.rotation)),
+                    )?;
+                    s.set_priority(id, PRIORITY_SWING_FOOT)?;
+                }
+            }
+        }
+        s.set_target(self.tasks.torso, FrameTarget::Pose(d.world_from_torso))?;
+        for i in 0..2 {
+            s.set_target(
+                self.tasks.hands[i],
+                FrameTarget::Position(d.hands[i].point_in_world),
+            )?;
+            s.set_target(
+                self.tasks.hand_rotations[i],
+                FrameTarget::Orientation(d.hands[i].rotation),
+            )?;
+        }
+        s.set_target(self.tasks.head, FrameTarget::Orientation(d.head.rotation))?;
+        Ok(())
+    }
+
+    /// Errors of the current configuration against descriptors `d`.
+    pub fn errors(&mut self, d: &Descriptors) -> Result<FrameErrors, RetargetError> {
+        self.model
+            .forward_kinematics(&self.q, &self.base, &mut self.kin)?;
+        let kin = &self.kin;
+        let err = |frame,
+                   point: &Vec3,
+                   t: &super::normalise::EndTarget|
+         -> Result<(f64, f64), KinematicsError> {
+            let w = kin.world_from_frame(frame)?;
+            let p = w * nalgebra::Point3::from(*point);
+            Ok((
+                (p.coords - t.point_in_world).norm(),
+                w.rotation.angle_to(&t.rotation),
+            ))
+        };
+        let m = &self.mapping;
+        let mut out = FrameErrors::default();
+        for i in 0..2 {
+            out.feet[i] = err(
+                m.legs[i].end_frame,
+                &m.legs[i].end_point_in_frame,
+                &d.feet[i],
+            )?;
+            out.hands[i] = err(
+                m.arms[i].end_frame,
+                &m.arms[i].end_point_in_frame,
+                &d.hands[i],
+            )?;
+        }
+        out.head = err(m.head.end_frame, &m.head.end_point_in_frame, &d.head)?;
+        let w = kin.world_from_frame(m.torso_frame)?;
+        out.torso = (
+            (w.translation.vector - d.world_from_torso.translation.vector).norm(),
+            w.rotation.angle_to(&d.world_from_torso.rotation),
+        );
+        Ok(out)
+    }
+
+    /// Settles on a frame without recording: `steps` CLIK steps of `dt_s`.
+    pub fn settle(
+        &mut self,
+        frame: &HumanFrame,
+        support: [bool; 2],
+        dt_s: f64,
+        steps: usize,
+    ) -> Result<(), RetargetError> {
+        self.update_base(support)?;
+        for _ in 0..steps {
+            let d =
+                self.normaliser
+                    .descriptors(frame, self.base_side, &self.base.world_from_base)?;
+            self.set_targets(&d)?;
+            self.solver
+                .step(&self.model, &mut self.q, &self.base, dt_s)?;
+        }
+        Ok(())
+    }
+}
+
+/// Output of [`retarget_clip`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RetargetOutput {
+    /// Joint trajectories.
+    pub trajectory: JointTrajectory,
+    /// Report.
+    pub report: RetargetReport,
+}
+
+fn stat(v: &mut [f64]) -> Stat {
+    v.sort_by(f64::total_cmp);
+    Stat {
+        median: v.get(v.len() / 2).copied().unwrap_or(0.0),
+        max: v.last().copied().unwrap_or(0.0),
+    }
+}
+
+/// Counts (frame, joint) pairs outside the position limits and above the speed limits
+/// (speeds by differences of consecutive rows over `dt_s`).
+pub fn count_violations(model: &RobotModel, traj: &JointTrajectory) -> (usize, usize) {
+    let lo = model.position_min().as_slice();
+    let hi = model.position_max().as_slice();
+    let vmax = model.velocity_max().as_slice();
+    let mut joint = 0;
+    let mut speed = 0;
+    let mut prev: Option<(&[f64], f64)> = None;
+    for (i, &t) in traj.t_s.iter().enumerate() {
+        let Some(row) = traj.row(i) else { continue };
+        for ((v, l), h) in row.iter().zip(lo).zip(hi) {
+            if *v < l - 1e-9 || *v > h + 1e-9 || !v.is_finite() {
+                joint += 1;
+            }
+        }
+        if let Some((p, tp)) = prev {
+            let dt = t - tp;
+            for ((a, b), vm) in row.iter().zip(p).zip(vmax) {
+                if (a - b).abs() > vm * dt * (1.0 + 1e-9) + 1e-12 {
+                    speed += 1;
+                }
+            }
+        }
+        prev = Some((row, t));
+    }
+    (joint, speed)
+}
+
+/// Retargets a whole clip (see the module docs). `mapping_name` is copied to the report.
+pub fn retarget_clip(
+    model: &RobotModel,
+    mapping: &Mapping,
+    mapping_name: &str,
+    clip: &HumanClip,
+    options: &RetargetOptions,
+) -> Result<RetargetOutput, RetargetError> {
+    let first = clip
+        .frames
+        .first()
+        .ok_or_else(|| RetargetError::EmptyClip {
+            source_name: clip.meta.source.clone(),
+        })?;
+    let normaliser = Normaliser::calibrate(model, mapping, clip)?;
+    let calibration = normaliser.calibration;
+    let stance = estimate_clip(clip, &options.stance);
+    let support_at = |i: usize| stance.support.get(i).copied().unwrap_or([true, true]);
+    let mut rt = Retargeter::new(
+        model.clone(),
+        mapping.clone(),
+        normaliser,
+        *options,
+        support_at(0),
+    )?;
+    let frame_dt = if clip.rate_hz > 0.0 {
+        1.0 / clip.rate_hz
+    } else {
+        0.01
+    };
+    rt.settle(first, support_at(0), frame_dt, options.settle_steps)?;
+
+    let n = clip.frames.len();
+    let dof = model.dof();
+    let mut traj = JointTrajectory {
+        joint_names: model.joint_names().to_vec(),
+        t_s: Vec::with_capacity(n),
+        positions: Vec::with_capacity(n * dof),
+    };
+    let mut groups: BTreeMap<&str, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    let mut times = Vec::with_capacity(n);
+    let mut prev_t = first.t_s - frame_dt;
+    for (i, f) in clip.frames.iter().enumerate() {
+        let dt = if f.t_s > prev_t {
+            f.t_s - prev_t
+        } else {
+            frame_dt
+        };
+        prev_t = f.t_s;
+        let start = Instant::now();
+        let e = rt.step(f, support_at(i), dt)?;
+        times.push(start.elapsed().as_secs_f64() * 1e6);
+        traj.t_s.push(f.t_s);
+        traj.positions.extend_from_slice(rt.joints().as_slice());
+        let mut add = |g: &'static str, (p, r): (f64, f64)| {
+            let entry = groups.entry(g).or_default();
+            entry.0.push(p);
+            entry.1.push(r);
+        };
+        add("feet", e.feet[0]);
+        add("feet", e.feet[1]);
+        add("hands", e.hands[0]);
+        add("hands", e.hands[1]);
+        add("head", e.head);
+        add("torso", e.torso);
+    }
+    let (joint_limit_violations, velocity_limit_violations) = count_violations(model, &traj);
+    let mut tracking_error_m = BTreeMap::new();
+    let mut tracking_error_rad = BTreeMap::new();
+    for (g, (mut p, mut r)) in groups {
+        tracking_error_m.insert(g.to_owned(), stat(&mut p));
+        tracking_error_rad.insert(g.to_owned(), stat(&mut r));
+    }
+    times.sort_by(f64::total_cmp);
+    let p99 = times
+        .get(((times.len() as f64) * 0.99).floor() as usize)
+        .or(times.last())
+        .copied()
+        .unwrap_or(0.0);
+    let report = RetargetReport {
+        robot: model.name().to_owned(),
+        mapping: mapping_name.to_owned(),
+        calibration,
+        frames: n,
+        rate_hz: clip.rate_hz,
+        joint_limit_violations,
+        velocity_limit_violations,
+        tracking_error_m,
+        tracking_error_rad,
+        solve_time_us: TimeStat {
+            median: times.get(times.len() / 2).copied().unwrap_or(0.0),
+            p99,
+        },
+        base_switches: rt.base_switches(),
+    };
+    Ok(RetargetOutput {
+        trajectory: traj,
+        report,
+    })
+}
+
+/// Loads a robot: `None` is the embedded NAO V50; a URDF whose robot name is that of the
+/// ROBOTIS OP3 gets the Dynamixel XM430-W350 speed and torque limits instead of the
+/// URDF's placeholders (as [`RobotModel::robotis_op3`]).
+pub fn load_robot(path: Option<&Path>) -> Result<RobotModel, RetargetError> {
+    let Some(path) = path else {
+        return Ok(RobotModel::nao_v50()?);
+    };
+    let mut model = RobotModel::from_urdf_file(path)?;
+    if model.name() == RobotModel::robotis_op3()?.name() {
+        let names: Vec<String> = model.joint_names().to_vec();
+        for (i, name) in names.iter().enumerate() {
+            if let Some(mut lim) = model.limits(i) {
+                lim.velocity_max = OP3_XM430_VELOCITY_MAX_RAD_S;
+                lim.effort_max = OP3_XM430_EFFORT_MAX_NM;
+                model.set_joint_limits(name, lim)?;
+            }
+        }
+    }
+    Ok(model)
+}
+
+/// Which mapping to use.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MappingChoice<'a> {
+    /// The shipped mapping for NAO or OP3, automatic for other robots.
+    Default,
+    /// Inferred from the URDF ([`auto_mapping`]).
+    Auto,
+    /// A TOML file.
+    File(&'a Path),
+}
+
+/// The mapping file for `model` and a name for reports.
+pub fn choose_mapping(
+    model: &RobotModel,
+    choice: MappingChoice<'_>,
+) -> Result<(MappingFile, String), RetargetError> {
+    Ok(match choice {
+        MappingChoice::File(p) => (MappingFile::load(p)?, p.display().to_string()),
+        MappingChoice::Auto => (auto_mapping(model)?, "auto".to_owned()),
+        MappingChoice::Default => {
+            let nao = MappingFile::nao()?;
+            let op3 = MappingFile::op3()?;
+            if model.name().starts_with("NaoH25") {
+                (nao, "shipped:assets/mappings/nao.toml".to_owned())
+            } else if model.name() == op3.robot {
+                (op3, "shipped:assets/mappings/op3.toml".to_owned())
+            } else {
+                (auto_mapping(model)?, "auto".to_owned())
+            }
+        }
+    })
+}
+
+/// `mimic retarget`: loads the motion, the robot and the mapping, retargets, and writes
+/// the CSV to `out` when given.
+pub fn retarget_file(
+    motion: &Path,
+    robot: Option<&Path>,
+    mapping: MappingChoice<'_>,
+    out: Option<&Path>,
+    options: &RetargetOptions,
+) -> Result<RetargetOutput, RetargetError> {
+    let clip = load_clip(motion)?;
+    let model = load_robot(robot)?;
+    let (file, name) = choose_mapping(&model, mapping)?;
+    let resolved = file.resolve(&model)?;
+    let output = retarget_clip(&model, &resolved, &name, &clip, options)?;
+    if let Some(p) = out {
+        output.trajectory.write_csv_file(p)?;
+    }
+    Ok(output)
+}

@@ -1,0 +1,240 @@
+//! Retargeting of the real CMU subject-07 walking trials onto NAO and ROBOTIS OP3: no
+//! joint-limit or velocity-limit violations, tracking errors reported and bounded.
+
+use std::path::Path;
+
+use mimic_core::kinematics::RobotModel;
+use mimic_core::mocap::load::load_clip;
+use mimic_core::retarget::auto::auto_mapping;
+use mimic_core::retarget::mapping::MappingFile;
+use mimic_core::retarget::retargeter::{
+    load_robot, retarget_clip, retarget_file, JointTrajectory, MappingChoice, RetargetOptions,
+    RetargetReport,
+};
+use mimic_tests::{cmu_trials, repo_root};
+
+/// Independent check of the output against the model's limits (not the report's count).
+fn check_limits(model: &RobotModel, traj: &JointTrajectory) {
+    let lo = model.position_min().as_slice();
+    let hi = model.position_max().as_slice();
+    let v = model.velocity_max().as_slice();
+    let n = model.dof();
+    assert_eq!(traj.joint_names.len(), n);
+    assert_eq!(traj.positions.len(), traj.t_s.len() * n);
+    for i in 0..traj.t_s.len() {
+        let row = traj.row(i).unwrap();
+        for k in 0..n {
+            assert!(
+                row[k] >= lo[k] && row[k] <= hi[k],
+                "frame {i} joint {} = {} outside [{}, {}]",
+                traj.joint_names[k],
+                row[k],
+                lo[k],
+                hi[k]
+            );
+        }
+        if i > 0 {
+            let prev = traj.row(i - 1).unwrap();
+            let dt = traj.t_s[i] - traj.t_s[i - 1];
+            for k in 0..n {
+                let speed = (row[k] - prev[k]).abs() / dt;
+                assert!(
+                    speed <= v[k] * (1.0 + 1e-9),
+                    "frame {i} joint {} at {speed} rad/s > {}",
+                    traj.joint_names[k],
+                    v[k]
+                );
+            }
+        }
+    }
+}
+
+fn summary(name: &str, r: &RetargetReport) {
+    let g = |k: &str| {
+        (
+            r.tracking_error_m[k].median,
+            r.tracking_error_m[k].max,
+            r.tracking_error_rad[k].median,
+        )
+    };
+    eprintln!(
+        "{name}: {} frames, violations {}/{}, feet {:.4?} hands {:.4?} head {:.4?} torso {:.4?} (m median, m max, rad median), solve {:.0}/{:.0} us, calibration {:?}",
+        r.frames,
+        r.joint_limit_violations,
+        r.velocity_limit_violations,
+        g("feet"),
+        g("hands"),
+        g("head"),
+        g("torso"),
+        r.solve_time_us.median,
+        r.solve_time_us.p99,
+        r.calibration
+    );
+}
+
+fn check_report(r: &RetargetReport, frames: usize) {
+    assert_eq!(r.frames, frames);
+    assert_eq!(r.joint_limit_violations, 0);
+    assert_eq!(r.velocity_limit_violations, 0);
+    for g in ["feet", "hands", "head", "torso"] {
+        let s = r.tracking_error_m[g];
+        assert!(s.median.is_finite() && s.max.is_finite() && s.median <= s.max);
+        // Walking is tracked to a few centimetres (the robot is 4-6 times smaller).
+        assert!(s.median < 0.05, "{g}: median {} m", s.median);
+        assert!(r.tracking_error_rad[g].median < 0.7, "{g}");
+    }
+    assert!(r.base_switches >= 2, "walking changes the support foot");
+    assert!(r.solve_time_us.median > 0.0 && r.solve_time_us.p99 >= r.solve_time_us.median);
+}
+
+#[test]
+fn all_cmu_clips_retarget_onto_nao_within_limits() {
+    let model = RobotModel::nao_v50().unwrap();
+    let mapping = MappingFile::nao().unwrap().resolve(&model).unwrap();
+    let trials = cmu_trials();
+    assert_eq!(trials.len(), 12);
+    for path in &trials {
+        let clip = load_clip(path).unwrap();
+        let out =
+            retarget_clip(&model, &mapping, "nao", &clip, &RetargetOptions::default()).unwrap();
+        summary(&path.display().to_string(), &out.report);
+        check_report(&out.report, clip.frames.len());
+        check_limits(&model, &out.trajectory);
+    }
+}
+
+#[test]
+fn cmu_walking_retargets_onto_op3_with_shipped_and_auto_mappings() {
+    let model = RobotModel::robotis_op3().unwrap();
+    let shipped = MappingFile::op3().unwrap().resolve(&model).unwrap();
+    let auto = auto_mapping(&model).unwrap().resolve(&model).unwrap();
+    for path in cmu_trials() {
+        let clip = load_clip(&path).unwrap();
+        for (name, mapping) in [("op3", &shipped), ("op3 auto", &auto)] {
+            let out =
+                retarget_clip(&model, mapping, name, &clip, &RetargetOptions::default()).unwrap();
+            summary(&format!("{name} {}", path.display()), &out.report);
+            check_report(&out.report, clip.frames.len());
+            check_limits(&model, &out.trajectory);
+        }
+    }
+}
+
+#[test]
+fn pitch_only_ankle_humanoid_retargets_with_auto_mapping() {
+    // The OP3 with its ankle roll joints made rigid: 5-joint legs.
+    let text = std::fs::read_to_string(repo_root().join("assets/robots/robotis_op3.urdf"))
+        .unwrap()
+        .replace(
+            "<joint name=\"l_ank_roll\" type=\"revolute\">",
+            "<joint name=\"l_ank_roll\" type=\"fixed\">",
+        )
+        .replace(
+            "<joint name=\"r_ank_roll\" type=\"revolute\">",
+            "<joint name=\"r_ank_roll\" type=\"fixed\">",
+        );
+    let dir = std::env::temp_dir().join(format!("mimic-retarget-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let urdf = dir.join("op3_pitch_only.urdf");
+    std::fs::write(&urdf, &text).unwrap();
+    let model = load_robot(Some(&urdf)).unwrap();
+    assert_eq!(model.dof(), 18);
+    // Same robot name: the XM430 speed limit replaces the URDF's placeholder.
+    assert!((model.velocity_max().as_slice()[0] - 4.817).abs() < 1e-3);
+    let mapping = auto_mapping(&model).unwrap().resolve(&model).unwrap();
+    assert_eq!(mapping.legs[0].joints.len(), 5);
+    for path in cmu_trials().iter().take(4) {
+        let clip = load_clip(path).unwrap();
+        let out =
+            retarget_clip(&model, &mapping, "auto", &clip, &RetargetOptions::default()).unwrap();
+        summary(&format!("pitch-only {}", path.display()), &out.report);
+        assert_eq!(out.report.joint_limit_violations, 0);
+        assert_eq!(out.report.velocity_limit_violations, 0);
+        check_limits(&model, &out.trajectory);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn retarget_file_writes_the_csv_with_a_crlf_urdf_and_auto_mapping() {
+    let dir = std::env::temp_dir().join(format!("mimic-retarget-csv-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // NAO URDF with Windows line ends.
+    let text = std::fs::read_to_string(repo_root().join("assets/nao/naoV50.urdf"))
+        .unwrap()
+        .replace("\r\n", "\n")
+        .replace('\n', "\r\n");
+    let urdf = dir.join("nao_crlf.urdf");
+    std::fs::write(&urdf, text).unwrap();
+    let csv = dir.join("out.csv");
+    let motion = &cmu_trials()[0];
+    let out = retarget_file(
+        motion,
+        Some(&urdf),
+        MappingChoice::Auto,
+        Some(&csv),
+        &RetargetOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(out.report.mapping, "auto");
+    assert_eq!(out.report.joint_limit_violations, 0);
+    assert_eq!(out.report.velocity_limit_violations, 0);
+    let written = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = written.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "time_s");
+    let lola = mimic_core::kinematics::NAO_LOLA_JOINT_ORDER;
+    assert_eq!(&header[1..], &lola[..]);
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), out.report.frames);
+    assert!(rows.iter().all(|r| r.len() == 26));
+    assert!((rows[1][0] - rows[0][0] - 1.0 / 120.0).abs() < 1e-5);
+    // The default robot and mapping give the same joints as the auto mapping of the
+    // same URDF (the mappings are equivalent).
+    let default = retarget_file(
+        motion,
+        None,
+        MappingChoice::Default,
+        None,
+        &RetargetOptions::default(),
+    )
+    .unwrap();
+    assert!(default.report.mapping.contains("nao.toml"));
+    let diff = default
+        .trajectory
+        .positions
+        .iter()
+        .zip(&out.trajectory.positions)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(diff < 0.05, "shipped vs auto mapping differ by {diff} rad");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_mapping_file_is_a_typed_error() {
+    let dir = std::env::temp_dir().join(format!("mimic-retarget-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        mimic_core::retarget::mapping::NAO_MAPPING_TOML.replace("\"LHipRoll\", ", ""),
+    )
+    .unwrap();
+    let err = retarget_file(
+        &cmu_trials()[0],
+        None,
+        MappingChoice::File(Path::new(&bad)),
+        None,
+        &RetargetOptions::default(),
+    )
+    .unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.contains("left_leg") && text.contains("LHipRoll"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
