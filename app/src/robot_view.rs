@@ -65,12 +65,19 @@ impl RobotView {
                 l.world_from_link.translation.vector += d;
             }
         }
-        self.height_m = self
+        // Top of the head box (see `named_shape`), else the highest drawn link.
+        let head_top = self
             .links
             .iter()
-            .map(|l| l.world_from_link.translation.vector.z)
-            .fold(0.0, f64::max)
-            + 0.08;
+            .find(|l| l.name == "Head")
+            .map(|l| l.world_from_link.translation.vector.z + 0.118);
+        self.height_m = head_top.unwrap_or_else(|| {
+            self.links
+                .iter()
+                .filter(|l| !is_decorative(&l.name))
+                .map(|l| l.world_from_link.translation.vector.z)
+                .fold(0.0, f64::max)
+        });
     }
 
     /// Ground point under the torso.
@@ -127,7 +134,7 @@ mod nao_fk {
             q: q.as_slice().to_vec(),
             links,
             height_m: 0.0,
-            pose_source: "neutral pose (no retargeting loop running)",
+            pose_source: "neutral (no loop running)",
         };
         view.stand_on_ground();
         Some(view)
@@ -219,8 +226,8 @@ mod tests {
             .collect();
         assert_eq!(sole_z.len(), 2);
         assert!(sole_z.iter().all(|z| z.abs() < 1e-9), "{sole_z:?}");
-        // NAO is about 0.57 m tall.
-        assert!((0.45..0.7).contains(&r.height_m), "{}", r.height_m);
+        // NAO H25 is 0.574 m tall.
+        assert!((r.height_m - 0.574).abs() < 0.03, "{}", r.height_m);
         let mut shapes = Vec::new();
         link_shapes(&r.links, &mut shapes);
         let limbs = shapes

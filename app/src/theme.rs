@@ -42,7 +42,7 @@ pub const TEXT_DIM: Color32 = Color32::from_rgb(150, 154, 162);
 pub const PANEL_MARGIN: f32 = 8.0;
 pub const ITEM_SPACING: f32 = 6.0;
 pub const SIDE_PANEL_WIDTH: f32 = 270.0;
-pub const BOTTOM_PANEL_HEIGHT: f32 = 210.0;
+pub const BOTTOM_PANEL_HEIGHT: f32 = 270.0;
 pub const BAND_HEIGHT: f32 = 16.0;
 pub const DEMO_TEXT_SIZE: f32 = 28.0;
 

@@ -176,3 +176,16 @@ fn push_scan() {
         println!("push {f} N x 0.1 s: open {open:?} closed {closed:?}");
     }
 }
+
+/// The disturbance scale of the simulated robot: with the open-loop controller a 20 N x 0.1 s
+/// lateral push on the torso is survived and a 40 N x 0.1 s push throws the robot over.
+/// (The closed-loop figures are in `push_scan`; the feedback does not yet reject the 40 N push.)
+#[test]
+fn open_loop_push_threshold() {
+    let fb = FeedbackParams::default();
+    let small = run(20.0, false, fb);
+    assert!(!small.fell, "{small:?}");
+    assert!(small.max_tilt_rad > 0.01, "{small:?}");
+    let large = run(40.0, false, fb);
+    assert!(large.fell, "{large:?}");
+}

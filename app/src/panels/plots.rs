@@ -79,7 +79,7 @@ impl Panel for PlotsPanel {
                 let threshold = state.params.stance.max_support_height_m;
                 Plot::new("foot_height_plot")
                     .height(height)
-                    .legend(Legend::default())
+                    .legend(Legend::default().position(Corner::LeftTop))
                     .x_axis_label("t (s)")
                     .y_axis_label("m")
                     .allow_scroll(false)
@@ -111,7 +111,7 @@ impl Panel for PlotsPanel {
                 for (axis, name) in [(0usize, "x (m)"), (1, "y (m)")] {
                     Plot::new(("balance_plot", axis))
                         .height(half)
-                        .legend(Legend::default())
+                        .legend(Legend::default().position(Corner::LeftTop))
                         .y_axis_label(name)
                         .allow_scroll(false)
                         .show(ui, |plot| {

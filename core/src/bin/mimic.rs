@@ -85,6 +85,135 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Learn a motion primitive (periodic HMM with temporal Gaussians) from motion files.
+    Learn {
+        files: Vec<PathBuf>,
+        /// Model file to write.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Number of HMM states.
+        #[arg(long, default_value_t = 20)]
+        states: usize,
+        /// EM iterations.
+        #[arg(long, default_value_t = 30)]
+        iters: usize,
+        /// Feature set: walking or walking-no-stance.
+        #[arg(long, default_value = "walking")]
+        features: String,
+        /// Primitive name.
+        #[arg(long, default_value = "walking")]
+        name: String,
+        /// Build the training clips from the files instead of using them as they are:
+        /// `standing` or `squatting` (from each file's double-support frame with the feet
+        /// closest together, moved by the pelvis sway of --sway).
+        #[arg(long)]
+        build: Option<String>,
+        /// Recording whose pelvis sway is used by --build.
+        #[arg(long)]
+        sway: Option<PathBuf>,
+        /// Fixed cycle period in seconds (default: gait cycles from the stance; 2 s with --build).
+        #[arg(long)]
+        period_s: Option<f64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Recognise the primitive and predict the next stance changes, frame by frame.
+    Predict {
+        /// Primitive model files (repeat for a database).
+        #[arg(long, required = true)]
+        model: Vec<PathBuf>,
+        file: PathBuf,
+        #[arg(long, default_value_t = 1.2)]
+        horizon_s: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Reproduce a primitive by GMR for a duration (features, their sd, stance, state).
+    Reproduce {
+        #[arg(long)]
+        model: PathBuf,
+        /// Duration, seconds.
+        #[arg(long)]
+        duration: f64,
+        /// CSV file to write.
+        #[arg(short, long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Plain HMM tools.
+    Hmm {
+        #[command(subcommand)]
+        command: HmmCommand,
+    },
+    /// Evaluations.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
+    /// Run the imitation loop: source (mvn://HOST:PORT, a motion file or a session folder)
+    /// onto a robot backend (sim, mock, lola or lola:PATH), optionally recording a session.
+    Run {
+        #[arg(long)]
+        source: String,
+        #[arg(long, default_value = "sim")]
+        robot: String,
+        /// predict, direct or reproduce.
+        #[arg(long, default_value = "direct")]
+        mode: String,
+        /// New session folder to record into (never overwritten).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Stop after this many seconds of robot time.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Parameter TOML files applied over the defaults, in order (robot, session).
+        #[arg(long)]
+        params: Vec<PathBuf>,
+    },
+    /// Re-run a recorded session; --check compares every command bit for bit.
+    Replay {
+        session: PathBuf,
+        #[arg(long)]
+        check: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum HmmCommand {
+    /// Baum-Welch on a CSV (first column the sequence id) from an init JSON (hmm_oracle.py
+    /// formats); prints the log-likelihood after K M-steps (hmmlearn's score() after fit).
+    Fit {
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long)]
+        init: PathBuf,
+        #[arg(long, default_value_t = 50)]
+        iters: usize,
+        /// Ridge added to the covariance diagonals after each M-step (0: maximum likelihood).
+        #[arg(long, default_value_t = 0.0)]
+        ridge: f64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Stance-change timing of the predictor (seed Table 1).
+    Prediction {
+        /// Primitive model files (repeat for a database).
+        #[arg(long, required = true)]
+        model: Vec<PathBuf>,
+        files: Vec<PathBuf>,
+        #[arg(long, default_value_t = 1.2)]
+        horizon_s: f64,
+        /// Resample the test clips to this rate first, Hz.
+        #[arg(long)]
+        rate: Option<f64>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> Result<()> {
@@ -120,6 +249,92 @@ fn main() -> Result<()> {
             params,
             threshold_n,
         } => stance_eval(&files, json, params.as_deref(), threshold_n),
+        Command::Learn {
+            files,
+            out,
+            states,
+            iters,
+            features,
+            name,
+            build,
+            sway,
+            period_s,
+            json,
+        } => learn(
+            &files,
+            &out,
+            states,
+            iters,
+            &features,
+            &name,
+            build.as_deref(),
+            sway.as_deref(),
+            period_s,
+            json,
+        ),
+        Command::Predict {
+            model,
+            file,
+            horizon_s,
+            json,
+        } => predict(&model, &file, horizon_s, json),
+        Command::Reproduce {
+            model,
+            duration,
+            out,
+            json,
+        } => reproduce(&model, duration, out.as_deref(), json),
+        Command::Hmm {
+            command:
+                HmmCommand::Fit {
+                    data,
+                    init,
+                    iters,
+                    ridge,
+                    json,
+                },
+        } => hmm_fit(&data, &init, iters, ridge, json),
+        Command::Eval {
+            command:
+                EvalCommand::Prediction {
+                    model,
+                    files,
+                    horizon_s,
+                    rate,
+                    json,
+                },
+        } => eval_prediction(&model, &files, horizon_s, rate, json),
+        Command::Run {
+            source,
+            robot,
+            mode,
+            record,
+            duration_s,
+            params,
+        } => {
+            let config = mimic_core::session::RunConfig {
+                source,
+                backend: robot,
+                mode: mimic_core::runtime::Mode::parse(&mode)?,
+                record,
+                duration_s,
+                params_files: params,
+            };
+            let summary = mimic_core::session::run(&config, None, None)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(())
+        }
+        Command::Replay { session, check } => {
+            let report = mimic_core::session::replay::replay(&session, check)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            if check && !report.is_exact() {
+                anyhow::bail!(
+                    "replay of {} does not reproduce the recorded commands",
+                    session.display()
+                );
+            }
+            Ok(())
+        }
     }
 }
 
@@ -335,6 +550,332 @@ fn retarget(
             println!(
                 "  {g:6} tracking error {:.4} m median, {:.4} m max; {:.3} rad median, {:.3} rad max",
                 s.median, s.max, rad.median, rad.max
+            );
+        }
+    }
+    Ok(())
+}
+
+fn primitive_clips(
+    files: &[PathBuf],
+) -> Result<Vec<(String, mimic_core::mocap::skeleton::HumanClip)>> {
+    files
+        .iter()
+        .map(|f| {
+            let clip = load_clip(f).with_context(|| format!("loading {}", f.display()))?;
+            Ok((f.display().to_string(), clip))
+        })
+        .collect()
+}
+
+/// The double-support frame of `clip` whose feet are closest together (the base frame of
+/// built standing/squatting clips).
+fn base_standing_frame(
+    clip: &mimic_core::mocap::skeleton::HumanClip,
+    params: &StanceParams,
+) -> Option<mimic_core::mocap::skeleton::HumanFrame> {
+    use mimic_core::mocap::stance::Stance;
+    let track = estimate_clip(clip, params);
+    clip.frames
+        .iter()
+        .zip(&track.stance)
+        .filter(|(_, s)| **s == Stance::DS)
+        .filter_map(|(f, _)| {
+            let l = f.feet[0]?.centre_in_world();
+            let r = f.feet[1]?.centre_in_world();
+            let d = ((l.x - r.x).powi(2) + (l.y - r.y).powi(2)).sqrt();
+            Some((d, f))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, f)| f.clone())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn learn(
+    files: &[PathBuf],
+    out: &std::path::Path,
+    states: usize,
+    iters: usize,
+    features: &str,
+    name: &str,
+    build: Option<&str>,
+    sway: Option<&std::path::Path>,
+    period_s: Option<f64>,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::{
+        learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions,
+    };
+    let feature_set =
+        mimic_core::primitives::features::FeatureSet::parse(features).with_context(|| {
+            format!("unknown feature set `{features}` (walking, walking-no-stance)")
+        })?;
+    let mut opts = LearnOptions {
+        name: name.to_string(),
+        feature_set,
+        n_states: states,
+        n_iter: iters,
+        ..LearnOptions::default()
+    };
+    let source = primitive_clips(files)?;
+    let clips = match build {
+        None => source,
+        Some(kind) => {
+            let sway_path =
+                sway.context("--build needs --sway FILE (a recording whose pelvis sway is used)")?;
+            let sway_clip =
+                load_clip(sway_path).with_context(|| format!("loading {}", sway_path.display()))?;
+            let period = period_s.unwrap_or(2.0);
+            let mut v = Vec::new();
+            for (fname, clip) in &source {
+                let base = base_standing_frame(clip, &opts.stance_params)
+                    .with_context(|| format!("{fname}: no double-support frame"))?;
+                let built = match kind {
+                    "standing" => {
+                        standing_clip(&base, &sway_clip, 1.0, 3.0 * period, clip.rate_hz)?
+                    }
+                    "squatting" => squat_clip(&base, &sway_clip, 0.25, period, 3, clip.rate_hz)?,
+                    other => anyhow::bail!("unknown --build `{other}` (standing, squatting)"),
+                };
+                v.push((
+                    format!("{kind} built from {fname} (sway {})", sway_path.display()),
+                    built,
+                ));
+            }
+            v
+        }
+    };
+    if let Some(p) = period_s {
+        opts.cycle = CycleSource::Fixed { period_s: p };
+    } else if build.is_some() {
+        opts.cycle = CycleSource::Fixed { period_s: 2.0 };
+    }
+    let bar = indicatif::ProgressBar::new(iters as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} EM iterations  {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let (model, report) = learn_primitive(&clips, &opts, &mut |_, ll| {
+        bar.set_message(format!("log-likelihood {ll:.3}"));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    model.save(out)?;
+    if as_json {
+        let v = json!({"model": out.display().to_string(), "primitive": name, "report": report,
+            "stance_events": model.meta().stance_events});
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{}: `{}` from {} files, {} frames, {} cycles of {:.3} s, {} states, {} iterations, log-likelihood {:.3}, {:.2} s",
+            out.display(),
+            name,
+            clips.len(),
+            report.n_frames,
+            report.n_cycles,
+            report.period_s,
+            states,
+            report.loglik_history.len(),
+            report.loglik_final,
+            report.learn_time_s
+        );
+        for e in &model.meta().stance_events {
+            println!(
+                "  phase {:6.3} s  {} -> {}",
+                e.phase_s,
+                e.from.name(),
+                e.to.name()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn predict(
+    models: &[PathBuf],
+    file: &std::path::Path,
+    horizon_s: f64,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase};
+    let db = PrimitiveDatabase::load(models)?;
+    let names: Vec<String> = db
+        .primitives()
+        .iter()
+        .map(|p| p.name().to_string())
+        .collect();
+    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    let opts = PredictorOptions {
+        horizon_s,
+        ..PredictorOptions::default()
+    };
+    let mut pred = Predictor::new(db, clip.rate_hz, opts)?;
+    let mut frames = Vec::new();
+    for f in &clip.frames {
+        let p = match pred.step(f) {
+            Ok(p) => p,
+            Err(e) => {
+                if !as_json {
+                    println!("{:8.3} s  {e}", f.t_s);
+                }
+                continue;
+            }
+        };
+        let changes: Vec<_> = p
+            .changes
+            .iter()
+            .filter(|c| c.ahead_s <= horizon_s)
+            .map(|c| json!({"t_s": c.t_s, "from": c.from.name(), "to": c.to.name()}))
+            .collect();
+        let name = names.get(p.primitive).cloned().unwrap_or_default();
+        if as_json {
+            let lls: serde_json::Map<String, serde_json::Value> = names
+                .iter()
+                .zip(&p.log_likelihoods)
+                .map(|(n, l)| {
+                    (
+                        n.clone(),
+                        json!(if l.is_finite() { Some(*l) } else { None }),
+                    )
+                })
+                .collect();
+            frames.push(json!({"t_s": p.t_s, "primitive": name, "state": p.state,
+                "phase_s": p.phase_s, "velocity_factor": p.velocity_factor,
+                "stance": p.stance.name(), "log_likelihoods": lls, "changes": changes}));
+        } else {
+            let next: Vec<String> = p
+                .changes
+                .iter()
+                .filter(|c| c.ahead_s <= horizon_s)
+                .map(|c| format!("{:.3} {}->{}", c.t_s, c.from.name(), c.to.name()))
+                .collect();
+            println!(
+                "{:8.3} s  {:10} state {:2} phase {:.3} v {:.2} {}  next: {}",
+                p.t_s,
+                name,
+                p.state,
+                p.phase_s,
+                p.velocity_factor,
+                p.stance.name(),
+                next.join(", ")
+            );
+        }
+    }
+    if as_json {
+        let v = json!({"file": file.display().to_string(), "rate_hz": clip.rate_hz,
+            "horizon_s": horizon_s, "primitives": names, "frames": frames});
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    }
+    Ok(())
+}
+
+fn reproduce(
+    model: &std::path::Path,
+    duration: f64,
+    out: Option<&std::path::Path>,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::{reproduce_primitive, PrimitiveModel};
+    let m = PrimitiveModel::load(model)?;
+    let r = reproduce_primitive(&m, duration, None)?;
+    if let Some(p) = out {
+        r.write_csv(p)?;
+    }
+    let changes: Vec<_> = r
+        .stance_changes()
+        .iter()
+        .map(|(t, a, b)| json!({"t_s": t, "from": a.name(), "to": b.name()}))
+        .collect();
+    if as_json {
+        let v = json!({"model": model.display().to_string(), "primitive": r.primitive,
+            "frames": r.times_s.len(), "duration_s": duration, "stance_changes": changes,
+            "trajectory": if out.is_none() { Some(&r) } else { None }});
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{}: `{}` reproduced for {duration} s ({} frames), {} stance changes{}",
+            model.display(),
+            r.primitive,
+            r.times_s.len(),
+            changes.len(),
+            out.map(|p| format!(", written to {}", p.display()))
+                .unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
+fn hmm_fit(
+    data: &std::path::Path,
+    init: &std::path::Path,
+    iters: usize,
+    ridge: f64,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::hmm::{fit_files, CovarianceRegularisation, FitOptions, ScatterPrior};
+    let opts = FitOptions {
+        n_iter: iters,
+        regularisation: CovarianceRegularisation {
+            ridge,
+            prior: ScatterPrior::None,
+        },
+        ..FitOptions::default()
+    };
+    let bar = indicatif::ProgressBar::new(iters as u64);
+    let out = fit_files(data, init, &opts, &mut |_, ll| {
+        bar.set_message(format!("log-likelihood {ll:.6}"));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "{} ({} sequences, {} frames, {} dims), {} states, {} iterations: log_likelihood {:.10} (initial {:.6}), {:.3} s",
+            data.display(),
+            out.n_sequences,
+            out.n_frames,
+            out.dim,
+            out.n_states,
+            out.n_iter,
+            out.log_likelihood,
+            out.loglik_init,
+            out.fit_time_s
+        );
+    }
+    Ok(())
+}
+
+fn eval_prediction(
+    models: &[PathBuf],
+    files: &[PathBuf],
+    horizon_s: f64,
+    rate: Option<f64>,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::{
+        evaluate_prediction, EvalOptions, PredictorOptions, PrimitiveDatabase,
+    };
+    let db = PrimitiveDatabase::load(models)?;
+    let clips = primitive_clips(files)?;
+    let opts = EvalOptions {
+        horizon_s,
+        rate_hz: rate,
+        ..EvalOptions::default()
+    };
+    let e = evaluate_prediction(&db, &clips, &opts, &PredictorOptions::default())?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&e)?);
+    } else {
+        let s = &e.timing_error_s;
+        println!(
+            "{} DS->SS changes scored ({} skipped), {} missed; timing error mean {:+.3} s, sd {:.3}, max {:+.3}, min {:+.3}",
+            e.stance_changes, e.skipped, e.missed, s.mean, s.sd, s.max, s.min
+        );
+        for l in &e.by_lead_s {
+            println!(
+                "  lead {:.1} s: {} matched, {} missed, mean {:+.3} sd {:.3}",
+                l.lead_s, l.matched, l.missed, l.timing_error_s.mean, l.timing_error_s.sd
             );
         }
     }

@@ -34,11 +34,16 @@
 //! 5. Limits, clamp and resolve (the saturation loop of Flacco, De Luca & Khatib's SNS):
 //!    per joint the step is bounded to `[clamp(q_min - q, -v dt, v dt), clamp(q_max - q,
 //!    -v dt, v dt)]` (v: speed limit times `velocity_scale`). While a free joint's step leaves
-//!    its box, the worst one is fixed at its bound, its column removed from every task, and
-//!    the hierarchy is solved again with that motion accounted for. A final clamp makes the
+//!    its box, the joints that leave it are fixed at their bounds (all of them at once with
+//!    [`ClikParams::batch_saturation`], the default; only the worst one per pass otherwise,
+//!    as in SNS), their columns removed from every task, and the hierarchy is solved again
+//!    with that motion accounted for. A final clamp makes the
 //!    guarantee unconditional: from a configuration inside the limits the result is inside
 //!    the limits and no joint moves faster than its speed limit; from outside, joints move
 //!    back towards their range at no more than their speed limit.
+//!
+//! A task may control a point fixed in its frame instead of the frame origin
+//! ([`Task::with_point_in_frame`]): the linear rows become `J_v - [r]× J_ω`.
 //!
 //! Everything is preallocated when tasks are added; [`ClikSolver::step`] does not allocate
 //! (custom [`RowTask`]s must not either).

@@ -1,0 +1,302 @@
+//! Runtime parameters: one typed snapshot ([`RuntimeParams`]) of every gain and threshold
+//! the tick uses, loaded in layers and swapped in live.
+//!
+//! * Layers: defaults → robot file → session file (each a TOML table; a later layer
+//!   overrides the keys it names, tables merge key by key). Unknown keys are errors
+//!   (`deny_unknown_fields`), missing keys keep the lower layer's value.
+//! * Live change: a [`ParamsSender`] (UI thread, file watcher, test) sends whole snapshots
+//!   over a `std::sync::mpsc` channel; the loop drains the channel at the start of each tick
+//!   ([`ParamsReceiver::latest`]) and applies the newest one from that tick on. Receiving
+//!   does not allocate on the loop side (the sender allocated the message); dropping the
+//!   previous snapshot frees nothing on the heap (the struct is plain data).
+//!
+//! Units: seconds, radians, fractions; names carry them.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::mocap::stance::StanceParams;
+
+/// Errors of parameter loading.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsError {
+    /// A parameter file could not be read.
+    #[error("cannot read parameter file {}: {source}", file.display())]
+    Read {
+        /// The file.
+        file: PathBuf,
+        /// Underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A parameter file is not valid TOML or has unknown/mistyped keys.
+    #[error("parameter file {}: {message}", file.display())]
+    Parse {
+        /// The file (or `<inline>`).
+        file: PathBuf,
+        /// Parser message (with line and key).
+        message: String,
+    },
+    /// A value is out of range.
+    #[error("parameter {field} = {value}: {reason}")]
+    Invalid {
+        /// Field path.
+        field: &'static str,
+        /// Value given.
+        value: f64,
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+/// Safety parameters that may change live (the limits and poses come from the robot model).
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyParams {
+    /// Upper stiffness bound, `(0, 1]`.
+    pub max_stiffness: f64,
+    /// Stiffness ramp-up after start (s).
+    pub stiffness_ramp_up_s: f64,
+    /// Stiffness ramp-down after stop (s).
+    pub stiffness_ramp_down_s: f64,
+    /// Hold time after a mocap dropout (s).
+    pub dropout_hold_s: f64,
+    /// Blend time from the held pose to the stand pose (s).
+    pub dropout_blend_s: f64,
+    /// Blend time back to the controller after recovery (s).
+    pub recovery_blend_s: f64,
+    /// Stiffness in the stand pose.
+    pub stand_stiffness: f64,
+    /// Torso tilt beyond which the robot is falling (rad).
+    pub fall_angle_threshold_rad: f64,
+    /// Stiffness once fallen.
+    pub fallen_stiffness: f64,
+}
+
+impl Default for SafetyParams {
+    fn default() -> Self {
+        Self {
+            max_stiffness: 1.0,
+            stiffness_ramp_up_s: 1.0,
+            stiffness_ramp_down_s: 1.0,
+            dropout_hold_s: 0.1,
+            dropout_blend_s: 1.0,
+            recovery_blend_s: 0.5,
+            stand_stiffness: 0.8,
+            fall_angle_threshold_rad: 0.7,
+            fallen_stiffness: 0.1,
+        }
+    }
+}
+
+/// Every gain and threshold of the tick, as one snapshot.
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeParams {
+    /// A mocap frame older than this (s, local receive clock) means input dropout.
+    pub input_timeout_s: f64,
+    /// Stiffness requested for every joint while tracking, `[0, 1]` (the safety layer
+    /// ramps and caps it).
+    pub command_stiffness: f64,
+    /// Gain applied to the retargeted joint offsets from the stand pose, `[0, 1]`
+    /// (0: stand still, 1: full imitation).
+    pub imitation_gain: f64,
+    /// CLIK steps per tick.
+    pub retarget_iterations: usize,
+    /// CLIK steps on the first mocap frame (settling, once).
+    pub settle_steps: usize,
+    /// Compute-time budget of one tick (s); longer ticks count as deadline misses.
+    pub deadline_s: f64,
+    /// Stance estimator parameters.
+    pub stance: StanceParams,
+    /// Safety layer parameters.
+    pub safety: SafetyParams,
+}
+
+impl Default for RuntimeParams {
+    fn default() -> Self {
+        Self {
+            input_timeout_s: 0.05,
+            command_stiffness: 0.8,
+            imitation_gain: 1.0,
+            retarget_iterations: 2,
+            settle_steps: 200,
+            deadline_s: 0.010,
+            stance: StanceParams::default(),
+            safety: SafetyParams::default(),
+        }
+    }
+}
+
+impl RuntimeParams {
+    /// Check ranges.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        let check = |field: &'static str, v: f64, ok: bool, reason: &'static str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(ParamsError::Invalid {
+                    field,
+                    value: v,
+                    reason,
+                })
+            }
+        };
+        let t = self.input_timeout_s;
+        check("input_timeout_s", t, t.is_finite() && t > 0.0, "must be > 0")?;
+        let s = self.command_stiffness;
+        check("command_stiffness", s, (0.0..=1.0).contains(&s), "must be in [0, 1]")?;
+        let g = self.imitation_gain;
+        check("imitation_gain", g, (0.0..=1.0).contains(&g), "must be in [0, 1]")?;
+        let k = self.retarget_iterations as f64;
+        check("retarget_iterations", k, self.retarget_iterations > 0, "must be > 0")?;
+        let d = self.deadline_s;
+        check("deadline_s", d, d.is_finite() && d > 0.0, "must be > 0")?;
+        Ok(())
+    }
+
+    /// Parse one TOML layer on top of `self` (keys present override, tables merge).
+    pub fn with_layer(&self, text: &str, file: &Path) -> Result<Self, ParamsError> {
+        let parse_err = |message: String| ParamsError::Parse {
+            file: file.to_path_buf(),
+            message,
+        };
+        let layer: toml::Table = text.parse().map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
+        self.with_table(layer, file)
+    }
+
+    /// Apply a TOML table on top of `self`.
+    pub fn with_table(&self, layer: toml::Table, file: &Path) -> Result<Self, ParamsError> {
+        let parse_err = |message: String| ParamsError::Parse {
+            file: file.to_path_buf(),
+            message,
+        };
+        let base = toml::Table::try_from(self).map_err(|e| parse_err(e.to_string()))?;
+        let merged = merge(base, layer);
+        let out: RuntimeParams = toml::Value::Table(merged)
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
+        out.validate()?;
+        Ok(out)
+    }
+
+    /// Defaults, then each file in order (robot file, session file, ...).
+    pub fn load_layers(files: &[&Path]) -> Result<Self, ParamsError> {
+        let mut p = RuntimeParams::default();
+        for file in files {
+            let text = std::fs::read_to_string(file).map_err(|source| ParamsError::Read {
+                file: file.to_path_buf(),
+                source,
+            })?;
+            p = p.with_layer(&text, file)?;
+        }
+        Ok(p)
+    }
+}
+
+fn merge(mut base: toml::Table, layer: toml::Table) -> toml::Table {
+    for (k, v) in layer {
+        let merged = match (base.remove(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(l)) => toml::Value::Table(merge(b, l)),
+            (_, v) => v,
+        };
+        base.insert(k, merged);
+    }
+    base
+}
+
+/// Sending side of live parameter snapshots (cloneable, any thread).
+#[derive(Clone, Debug)]
+pub struct ParamsSender {
+    tx: mpsc::Sender<RuntimeParams>,
+}
+
+impl ParamsSender {
+    /// Send a snapshot; it takes effect at the start of the loop's next tick. Invalid
+    /// snapshots are refused here. Returns `false` when the loop is gone.
+    pub fn send(&self, params: RuntimeParams) -> Result<bool, ParamsError> {
+        params.validate()?;
+        Ok(self.tx.send(params).is_ok())
+    }
+}
+
+/// Receiving side, owned by the loop.
+#[derive(Debug)]
+pub struct ParamsReceiver {
+    rx: mpsc::Receiver<RuntimeParams>,
+}
+
+impl ParamsReceiver {
+    /// Drain the channel; the newest snapshot, if any arrived. Does not block or allocate.
+    pub fn latest(&self) -> Option<RuntimeParams> {
+        let mut newest = None;
+        while let Ok(p) = self.rx.try_recv() {
+            newest = Some(p);
+        }
+        newest
+    }
+}
+
+/// A connected sender/receiver pair.
+pub fn params_channel() -> (ParamsSender, ParamsReceiver) {
+    let (tx, rx) = mpsc::channel();
+    (ParamsSender { tx }, ParamsReceiver { rx })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layers_override_and_merge_tables() {
+        let robot = "command_stiffness = 0.5\n[safety]\ndropout_hold_s = 0.2\n";
+        let session = "[safety]\nstand_stiffness = 0.6\n[stance]\nmin_still_s = 0.03\n";
+        let p = RuntimeParams::default()
+            .with_layer(robot, Path::new("robot.toml"))
+            .unwrap()
+            .with_layer(session, Path::new("session.toml"))
+            .unwrap();
+        assert_eq!(p.command_stiffness, 0.5);
+        assert_eq!(p.safety.dropout_hold_s, 0.2);
+        assert_eq!(p.safety.stand_stiffness, 0.6);
+        assert_eq!(p.stance.min_still_s, 0.03);
+        // untouched keys keep the defaults
+        assert_eq!(p.safety.dropout_blend_s, SafetyParams::default().dropout_blend_s);
+        assert_eq!(p.input_timeout_s, RuntimeParams::default().input_timeout_s);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_errors() {
+        let e = RuntimeParams::default()
+            .with_layer("bogus = 1\n", Path::new("x.toml"))
+            .unwrap_err();
+        assert!(e.to_string().contains("x.toml"), "{e}");
+        let e = RuntimeParams::default()
+            .with_layer("[safety]\nhold = 1.0\n", Path::new("y.toml"))
+            .unwrap_err();
+        assert!(matches!(e, ParamsError::Parse { .. }));
+        let e = RuntimeParams::default()
+            .with_layer("command_stiffness = 2.0\n", Path::new("z.toml"))
+            .unwrap_err();
+        assert!(matches!(e, ParamsError::Invalid { field: "command_stiffness", .. }));
+    }
+
+    #[test]
+    fn channel_delivers_the_newest_snapshot() {
+        let (tx, rx) = params_channel();
+        assert!(rx.latest().is_none());
+        let mut a = RuntimeParams::default();
+        a.imitation_gain = 0.1;
+        let mut b = a;
+        b.imitation_gain = 0.2;
+        assert!(tx.send(a).unwrap());
+        assert!(tx.send(b).unwrap());
+        assert_eq!(rx.latest().map(|p| p.imitation_gain), Some(0.2));
+        assert!(rx.latest().is_none());
+        let mut bad = a;
+        bad.deadline_s = -1.0;
+        assert!(tx.send(bad).is_err());
+    }
+}

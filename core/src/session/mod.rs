@@ -1,0 +1,424 @@
+//! # Sessions: recorded runs that replay bit for bit
+//!
+//! A session is a folder `sessions/<name>/` holding
+//! * `session.toml` ([`SessionFile`]): `name`, `robot` (the robot model, `nao-v50`), and
+//!   optionally `clip` (a motion file, relative to the folder, for a file source), `source`
+//!   (what the run read: a file, `mvn://…` or another session), `backend` (`sim`, `mock`,
+//!   `lola:PATH`), `mode`, `mapping`, `model` (primitive model path) and `[params]` (a
+//!   [`RuntimeParams`] layer applied after the robot's parameter file);
+//! * `records.mpk` (see [`record`]): the header, every parameter snapshot with the tick it
+//!   applies from, and every tick's whole input (robot state and mocap frame with their
+//!   timestamps, the frame's age) and output (command, stance, safety status), appended and
+//!   flushed every second so a killed recording keeps everything up to the last second.
+//!
+//! A recording never touches an existing folder: [`create_session_dir`] refuses one that
+//! exists. [`replay::replay`] re-runs the pipeline on the recorded inputs.
+//!
+//! [`run`] is the `mimic run` entry point: source (file, live MVN stream, or a session's
+//! recorded mocap frames) × robot backend (simulator, LoLA socket, in-process mock LoLA
+//! server) × optional recording.
+
+pub mod record;
+pub mod replay;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::mocap::load::load_clip;
+use crate::mocap::mvn_stream::{is_mvn_url, ReceiverConfig, ReceiverThread};
+use crate::mocap::skeleton::{ClipMeta, HumanClip, LengthUnit};
+use crate::robot::lola::{LolaBackend, LolaConfig};
+use crate::robot::mock::{MockConfig, MockLolaServer};
+use crate::robot::RobotInterface;
+use crate::runtime::{
+    run_loop, ClipSource, InputSource, LoopOptions, Mode, MvnSource, NoObserver, ParamsReceiver,
+    Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
+};
+use record::{read_records, Record, Recorder};
+
+/// Name of the session description file.
+pub const SESSION_FILE: &str = "session.toml";
+
+/// Errors of sessions.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// File system error.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// Underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The session folder exists already (recordings never overwrite).
+    #[error("session folder {} exists already; recordings never overwrite", path.display())]
+    Exists {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// `session.toml` is invalid.
+    #[error("{}: {message}", path.display())]
+    BadSessionFile {
+        /// The file.
+        path: PathBuf,
+        /// Parser message.
+        message: String,
+    },
+    /// A record could not be encoded.
+    #[error("cannot encode a record for {}: {message}", path.display())]
+    Encode {
+        /// The records file.
+        path: PathBuf,
+        /// Encoder message.
+        message: String,
+    },
+    /// The records are not a valid session.
+    #[error("{}: bad records: {reason}", path.display())]
+    BadRecords {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A robot model this build does not know.
+    #[error("unknown robot model {robot:?} (known: nao-v50)")]
+    UnknownRobot {
+        /// The name.
+        robot: String,
+    },
+    /// A bad `--robot` backend.
+    #[error("bad robot backend {backend:?}: expected sim, mock, lola or lola:PATH")]
+    BadBackend {
+        /// The text.
+        backend: String,
+    },
+    /// The input source failed.
+    #[error("input source {source_name}: {message}")]
+    Source {
+        /// The source.
+        source_name: String,
+        /// What failed.
+        message: String,
+    },
+    /// The runtime failed.
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+}
+
+/// `session.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionFile {
+    /// Session name.
+    pub name: String,
+    /// Robot model (`nao-v50`).
+    pub robot: String,
+    /// Motion file for a file source, relative to the session folder.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip: Option<String>,
+    /// What the recorded run read (file path, `mvn://…`, session folder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
+    /// Robot backend of the recorded run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backend: Option<String>,
+    /// Mode (`direct`, `predict`, `reproduce`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<Mode>,
+    /// Mapping file (default: the shipped one for the robot).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mapping: Option<String>,
+    /// Primitive model file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// Parameter layer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub params: Option<toml::Table>,
+}
+
+impl SessionFile {
+    /// Read `dir/session.toml`.
+    pub fn load(dir: &Path) -> Result<Self, SessionError> {
+        let path = dir.join(SESSION_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|source| SessionError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|e| SessionError::BadSessionFile {
+            path,
+            message: e.to_string(),
+        })
+    }
+
+    /// Parameters: defaults, then the session's `[params]` layer.
+    pub fn params(&self, dir: &Path) -> Result<RuntimeParams, SessionError> {
+        let p = RuntimeParams::default();
+        Ok(match &self.params {
+            Some(t) => p
+                .with_table(t.clone(), &dir.join(SESSION_FILE))
+                .map_err(RuntimeError::from)?,
+            None => p,
+        })
+    }
+}
+
+/// Check a robot model name.
+pub fn check_robot_model(robot: &str) -> Result<(), SessionError> {
+    match robot {
+        "nao-v50" | "nao" => Ok(()),
+        _ => Err(SessionError::UnknownRobot {
+            robot: robot.to_owned(),
+        }),
+    }
+}
+
+/// Create a new session folder with its `session.toml`; refuses an existing folder.
+pub fn create_session_dir(dir: &Path, file: &SessionFile) -> Result<(), SessionError> {
+    if dir.exists() {
+        return Err(SessionError::Exists {
+            path: dir.to_path_buf(),
+        });
+    }
+    if let Some(parent) = dir.parent() {
+        if !parent.as_os_str().is_empty() {
+            std::fs::create_dir_all(parent).map_err(|source| SessionError::Io {
+                path: parent.to_path_buf(),
+                source,
+            })?;
+        }
+    }
+    // create_dir (not _all) fails if another process created it meanwhile.
+    std::fs::create_dir(dir).map_err(|source| match source.kind() {
+        std::io::ErrorKind::AlreadyExists => SessionError::Exists {
+            path: dir.to_path_buf(),
+        },
+        _ => SessionError::Io {
+            path: dir.to_path_buf(),
+            source,
+        },
+    })?;
+    let text = toml::to_string(file).map_err(|e| SessionError::BadSessionFile {
+        path: dir.join(SESSION_FILE),
+        message: e.to_string(),
+    })?;
+    let path = dir.join(SESSION_FILE);
+    std::fs::write(&path, text).map_err(|source| SessionError::Io { path, source })
+}
+
+/// Whether `path` is a session folder.
+pub fn is_session_dir(path: &Path) -> bool {
+    path.join(SESSION_FILE).is_file()
+}
+
+/// The mocap input of a session: its recorded frames (as consumed by the ticks) if it has
+/// records, else its `clip`.
+pub fn session_clip(dir: &Path) -> Result<HumanClip, SessionError> {
+    let file = SessionFile::load(dir)?;
+    if dir.join(record::RECORDS_FILE).is_file() {
+        let read = read_records(dir)?;
+        let frames: Vec<_> = read
+            .records
+            .into_iter()
+            .filter_map(|r| match r {
+                Record::Tick { input, .. } if input.mocap_new => Some(input.mocap),
+                _ => None,
+            })
+            .collect();
+        let span = match (frames.first(), frames.last()) {
+            (Some(a), Some(b)) if frames.len() > 1 => b.t_s - a.t_s,
+            _ => 0.0,
+        };
+        let rate_hz = if span > 0.0 {
+            (frames.len() - 1) as f64 / span
+        } else {
+            100.0
+        };
+        return Ok(HumanClip {
+            meta: ClipMeta {
+                format: "session".to_owned(),
+                source: dir.display().to_string(),
+                unit: LengthUnit::Metres,
+                converted_from_y_up: false,
+                ground_offset_m: 0.0,
+                dropped_calibration_frames: 0,
+                skeleton: String::new(),
+            },
+            rate_hz,
+            frames,
+            contacts: None,
+        });
+    }
+    let clip = file.clip.ok_or_else(|| SessionError::Source {
+        source_name: dir.display().to_string(),
+        message: "session has neither records nor a clip".to_owned(),
+    })?;
+    let path = dir.join(clip);
+    load_clip(&path).map_err(|e| SessionError::Source {
+        source_name: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// Options of `mimic run`.
+#[derive(Clone, Debug)]
+pub struct RunConfig {
+    /// `mvn://HOST:PORT`, a motion file, or a session folder.
+    pub source: String,
+    /// `sim`, `mock`, `lola` or `lola:PATH`.
+    pub backend: String,
+    /// Mode.
+    pub mode: Mode,
+    /// Record into this new session folder.
+    pub record: Option<PathBuf>,
+    /// Stop after this much robot time (s); file sources also stop at their end.
+    pub duration_s: Option<f64>,
+    /// Parameter files applied in order over the defaults (robot file, session file).
+    pub params_files: Vec<PathBuf>,
+}
+
+/// Summary of `mimic run`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// Loop report.
+    pub report: RunReport,
+    /// Session folder written.
+    pub recorded: Option<PathBuf>,
+    /// Records written.
+    pub records: u64,
+}
+
+enum Source {
+    Clip(ClipSource),
+    Mvn(MvnSource, ReceiverThread),
+}
+
+fn open_source(source: &str) -> Result<Source, SessionError> {
+    let err = |message: String| SessionError::Source {
+        source_name: source.to_owned(),
+        message,
+    };
+    if is_mvn_url(source) {
+        let config = ReceiverConfig::from_url(source).map_err(|e| err(e.to_string()))?;
+        let thread = ReceiverThread::spawn(&config).map_err(|e| err(e.to_string()))?;
+        let src = MvnSource::new(std::sync::Arc::clone(thread.mailbox()));
+        return Ok(Source::Mvn(src, thread));
+    }
+    let path = Path::new(source);
+    let clip = if is_session_dir(path) {
+        session_clip(path)?
+    } else {
+        load_clip(path).map_err(|e| err(e.to_string()))?
+    };
+    Ok(Source::Clip(ClipSource::new(clip)))
+}
+
+/// `mimic run` (see the module docs). `stop` ends the run from another thread; `params_rx`
+/// delivers live parameter snapshots.
+pub fn run(
+    config: &RunConfig,
+    stop: Option<Arc<AtomicBool>>,
+    params_rx: Option<&ParamsReceiver>,
+) -> Result<RunSummary, SessionError> {
+    let files: Vec<&Path> = config.params_files.iter().map(PathBuf::as_path).collect();
+    let params = RuntimeParams::load_layers(&files).map_err(RuntimeError::from)?;
+    let mut pipeline = Pipeline::nao_v50(params, config.mode)?;
+    let mut source = open_source(&config.source)?;
+    let live = matches!(source, Source::Mvn(..));
+
+    let mut mock: Option<MockLolaServer> = None;
+    let mut robot: Box<dyn RobotInterface> = match config.backend.as_str() {
+        "sim" => Box::new(
+            crate::sim::SimulatedNao::nao_v50(crate::sim::SimConfig::default()).map_err(|e| {
+                RuntimeError::Setup {
+                    what: "simulated NAO",
+                    message: e.to_string(),
+                }
+            })?,
+        ),
+        "mock" => {
+            let path = std::env::temp_dir().join(format!("mimic-mock-{}.sock", std::process::id()));
+            let mut mc = MockConfig::new(&path);
+            mc.initial_position_rad = *pipeline.stand_pose_rad();
+            let server = MockLolaServer::start(mc).map_err(RuntimeError::from)?;
+            mock = Some(server);
+            Box::new(LolaBackend::connect(LolaConfig::with_socket_path(&path)).map_err(RuntimeError::from)?)
+        }
+        "lola" => Box::new(LolaBackend::connect(LolaConfig::default()).map_err(RuntimeError::from)?),
+        other => match other.strip_prefix("lola:") {
+            Some(path) if !path.is_empty() => Box::new(
+                LolaBackend::connect(LolaConfig::with_socket_path(path))
+                    .map_err(RuntimeError::from)?,
+            ),
+            _ => {
+                return Err(SessionError::BadBackend {
+                    backend: other.to_owned(),
+                })
+            }
+        },
+    };
+
+    let mut recorder = match &config.record {
+        Some(dir) => {
+            let clip = if is_mvn_url(&config.source) || is_session_dir(Path::new(&config.source)) {
+                None
+            } else {
+                std::path::absolute(&config.source)
+                    .ok()
+                    .map(|p| p.display().to_string())
+            };
+            let file = SessionFile {
+                name: dir
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                robot: "nao-v50".to_owned(),
+                clip,
+                source: Some(config.source.clone()),
+                backend: Some(config.backend.clone()),
+                mode: Some(config.mode),
+                mapping: None,
+                model: None,
+                params: None,
+            };
+            create_session_dir(dir, &file)?;
+            Some(Recorder::create(dir, config.mode)?)
+        }
+        None => None,
+    };
+    let options = LoopOptions {
+        duration_s: config.duration_s,
+        stop_at_source_end: !live,
+        pace_to_wall_clock: live && config.backend == "sim",
+        stop,
+    };
+    let src: &mut dyn InputSource = match &mut source {
+        Source::Clip(c) => c,
+        Source::Mvn(m, _) => m,
+    };
+    let mut none = NoObserver;
+    let observer: &mut dyn TickObserver = match recorder.as_mut() {
+        Some(r) => r,
+        None => &mut none,
+    };
+    let result = run_loop(&mut pipeline, robot.as_mut(), src, params_rx, observer, &options);
+    let records = match recorder {
+        Some(r) => r.finish()?,
+        None => 0,
+    };
+    drop(robot);
+    if let Some(server) = mock {
+        let _ = server.stop();
+    }
+    if let Source::Mvn(_, thread) = source {
+        let _ = thread.stop();
+    }
+    Ok(RunSummary {
+        report: result?,
+        recorded: config.record.clone(),
+        records,
+    })
+}

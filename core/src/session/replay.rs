@@ -1,0 +1,177 @@
+//! Deterministic replay: re-run the pipeline on a session's recorded inputs.
+//!
+//! The pipeline is rebuilt from `session.toml` (robot) and the recorded header (mode) and
+//! parameter snapshots (not from the parameter files, which may have changed since), then
+//! fed each recorded [`TickInput`] in order, with each recorded parameter snapshot applied
+//! before its tick. With `check`, every output command is compared with the recorded one
+//! bit for bit (`f64::to_bits` of every position and stiffness, every LED value, the sonar
+//! flags).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::record::{read_records, Record};
+use super::{SessionError, SessionFile};
+use crate::robot::RobotCommand;
+use crate::runtime::{Mode, Pipeline, RuntimeParams, TickOutput};
+
+/// First difference found by a check.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Mismatch {
+    /// Tick index.
+    pub tick: u64,
+    /// Field (`position_rad[3]`, `stiffness[0]`, `leds`, `sonar_enabled`).
+    pub field: String,
+    /// Recorded value.
+    pub recorded: f64,
+    /// Replayed value.
+    pub replayed: f64,
+}
+
+/// What a replay did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReplayReport {
+    /// Ticks replayed.
+    pub ticks: u64,
+    /// Ticks whose command differed (only with `check`).
+    pub mismatched_ticks: u64,
+    /// The first difference.
+    pub first_mismatch: Option<Mismatch>,
+    /// Parameter snapshots applied.
+    pub params_changes: u64,
+    /// Bytes of a torn tail skipped when reading.
+    pub skipped_tail_bytes: usize,
+    /// Whether the check ran.
+    pub checked: bool,
+}
+
+impl ReplayReport {
+    /// Whether a check ran and every command matched.
+    pub fn is_exact(&self) -> bool {
+        self.checked && self.mismatched_ticks == 0 && self.ticks > 0
+    }
+}
+
+fn bits_eq(a: f64, b: f64) -> bool {
+    a.to_bits() == b.to_bits()
+}
+
+/// First field where two commands differ in bits.
+pub fn command_difference(recorded: &RobotCommand, replayed: &RobotCommand) -> Option<(String, f64, f64)> {
+    for (j, (a, b)) in recorded.position_rad.iter().zip(&replayed.position_rad).enumerate() {
+        if !bits_eq(*a, *b) {
+            return Some((format!("position_rad[{j}]"), *a, *b));
+        }
+    }
+    for (j, (a, b)) in recorded.stiffness.iter().zip(&replayed.stiffness).enumerate() {
+        if !bits_eq(*a, *b) {
+            return Some((format!("stiffness[{j}]"), *a, *b));
+        }
+    }
+    let (l, r) = (&recorded.leds, &replayed.leds);
+    let groups: [(&str, &[f64], &[f64]); 8] = [
+        ("leds.chest_rgb", &l.chest_rgb, &r.chest_rgb),
+        ("leds.left_ear", &l.left_ear, &r.left_ear),
+        ("leds.right_ear", &l.right_ear, &r.right_ear),
+        ("leds.left_eye", &l.left_eye, &r.left_eye),
+        ("leds.right_eye", &l.right_eye, &r.right_eye),
+        ("leds.left_foot_rgb", &l.left_foot_rgb, &r.left_foot_rgb),
+        ("leds.right_foot_rgb", &l.right_foot_rgb, &r.right_foot_rgb),
+        ("leds.skull", &l.skull, &r.skull),
+    ];
+    for (name, a, b) in groups {
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            if !bits_eq(*x, *y) {
+                return Some((format!("{name}[{i}]"), *x, *y));
+            }
+        }
+    }
+    if recorded.sonar_enabled != replayed.sonar_enabled {
+        return Some(("sonar_enabled".to_owned(), 0.0, 0.0));
+    }
+    None
+}
+
+/// Replay the session in `dir`; with `check`, compare every command bit for bit.
+pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
+    let file = SessionFile::load(dir)?;
+    let read = read_records(dir)?;
+    let mut records = read.records.into_iter();
+    let mode = match records.next() {
+        Some(Record::Header { mode, .. }) => mode,
+        _ => {
+            return Err(SessionError::BadRecords {
+                path: dir.to_path_buf(),
+                reason: "first record is not a header",
+            })
+        }
+    };
+    let mut pipeline: Option<Pipeline> = None;
+    let mut output = TickOutput::empty();
+    let mut report = ReplayReport {
+        ticks: 0,
+        mismatched_ticks: 0,
+        first_mismatch: None,
+        params_changes: 0,
+        skipped_tail_bytes: read.skipped_tail_bytes,
+        checked: check,
+    };
+    for record in records {
+        match record {
+            Record::Header { .. } => {
+                return Err(SessionError::BadRecords {
+                    path: dir.to_path_buf(),
+                    reason: "second header",
+                })
+            }
+            Record::Params { params, .. } => match pipeline.as_mut() {
+                Some(p) => {
+                    p.set_params(params)?;
+                    report.params_changes += 1;
+                }
+                None => pipeline = Some(build_pipeline(&file, params, mode)?),
+            },
+            Record::Tick {
+                input,
+                output: recorded,
+            } => {
+                let p = match pipeline.as_mut() {
+                    Some(p) => p,
+                    None => {
+                        return Err(SessionError::BadRecords {
+                            path: dir.to_path_buf(),
+                            reason: "tick before the first parameter snapshot",
+                        })
+                    }
+                };
+                p.tick(&input, &mut output);
+                report.ticks += 1;
+                if check {
+                    if let Some((field, a, b)) = command_difference(&recorded.command, &output.command)
+                    {
+                        report.mismatched_ticks += 1;
+                        if report.first_mismatch.is_none() {
+                            report.first_mismatch = Some(Mismatch {
+                                tick: input.tick,
+                                field,
+                                recorded: a,
+                                replayed: b,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(report)
+}
+
+fn build_pipeline(
+    file: &SessionFile,
+    params: RuntimeParams,
+    mode: Mode,
+) -> Result<Pipeline, SessionError> {
+    super::check_robot_model(&file.robot)?;
+    Ok(Pipeline::nao_v50(params, mode)?)
+}
