@@ -236,20 +236,11 @@ pub enum ViewLayout {
 }
 
 /// Parameter edit buffer: what the panel edits, and the defaults to reset to.
-#[derive(Copy, Clone, Debug, PartialEq)]
+#[derive(Copy, Clone, Debug, PartialEq, Default)]
 pub struct ParamBuffer {
     pub stance: StanceParams,
     /// Parameters the stance tracks were last computed with.
     pub applied_stance: StanceParams,
-}
-
-impl Default for ParamBuffer {
-    fn default() -> Self {
-        ParamBuffer {
-            stance: StanceParams::default(),
-            applied_stance: StanceParams::default(),
-        }
-    }
 }
 
 impl ParamBuffer {

@@ -4,6 +4,12 @@
 //! ceiling for unoptimised test builds on a shared machine, so the test catches
 //! regressions by an order of magnitude, not jitter. Run with `--nocapture` to see it.
 
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test helpers outside #[test] fns: a failed setup fails the test"
+)]
+
 mod common;
 
 use common::{harness, test_state};

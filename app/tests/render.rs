@@ -4,6 +4,12 @@
 //! support polygon under the feet, traces when present), plus the binary itself.
 //! The PNGs are written under `target/tmp/render/` for review by eye.
 
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test helpers outside #[test] fns: a failed setup fails the test"
+)]
+
 mod common;
 
 use common::test_state;

@@ -2,6 +2,12 @@
 //! GPU), has the entry points the pipelines name, and its `Globals` uniform has the
 //! same size as the Rust `Globals` struct.
 
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test helpers outside #[test] fns: a failed setup fails the test"
+)]
+
 use mimic_workbench::viewport::gpu::Globals;
 use mimic_workbench::viewport::renderer::{ALL_SHADERS, COMMON_WGSL};
 

@@ -4,6 +4,12 @@
 //! interaction tests (scrub the timeline → the skeleton pose changes; reset parameters
 //! → defaults restored and the stance track recomputed).
 
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test helpers outside #[test] fns: a failed setup fails the test"
+)]
+
 mod common;
 
 use common::{harness, test_state};

@@ -109,3 +109,38 @@ fn mvn_bvh_export_loads_with_toes() {
     assert_eq!(clip.present_segments().len(), 23);
     assert_eq!(clip.frames[0].derived, 0);
 }
+
+#[test]
+fn stance_is_stable_across_frame_rates_30_to_240_hz() {
+    let clip = load_clip(&cmu_trials()[5]).unwrap();
+    let base = estimate_clip(&clip, &StanceParams::default());
+    for rate in [30.0, 60.0, 100.0, 240.0] {
+        let r = clip.resample(rate);
+        assert!((r.rate_hz - rate).abs() < 1e-12);
+        let expected = (clip.duration_s() * rate).floor() as usize + 1;
+        assert_eq!(r.frames.len(), expected, "rate {rate}");
+        // Resampled frames interpolate the originals: the pelvis at t matches.
+        let mid = r.frames.len() / 2;
+        let t = r.frames[mid].t_s;
+        let a = r.frames[mid].position(Segment::Pelvis).unwrap();
+        let b = clip.sample(t).unwrap().position(Segment::Pelvis).unwrap();
+        assert!((a - b).norm() < 1e-9);
+        let track = estimate_clip(&r, &StanceParams::default());
+        assert!(
+            (track.step_count() as i64 - base.step_count() as i64).abs() <= 1,
+            "rate {rate}: {} steps vs {} at 120 Hz",
+            track.step_count(),
+            base.step_count()
+        );
+        // Each single-support onset found at 120 Hz is found within 2 frames of the new rate.
+        for c in base.changes.iter().filter(|c| c.to != Stance::DS) {
+            let near = track
+                .changes
+                .iter()
+                .filter(|d| d.to == c.to)
+                .map(|d| (d.t_s - c.t_s).abs())
+                .fold(f64::INFINITY, f64::min);
+            assert!(near <= 2.0 / rate + 0.02, "rate {rate}: {c:?} nearest {near}");
+        }
+    }
+}

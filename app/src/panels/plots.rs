@@ -2,7 +2,7 @@
 //! threshold (for tuning), and the robot's ZMP/CoM x and y (desired, measured) when the
 //! control loop provides them. Series are cached per loaded clip, not rebuilt per frame.
 
-use egui_plot::{HLine, Legend, Line, Plot, PlotPoint, VLine};
+use egui_plot::{Corner, HLine, Legend, Line, Plot, PlotPoint, VLine};
 use mimic_core::mocap::skeleton::Side;
 
 use super::Panel;

@@ -3,7 +3,13 @@
 //! frame timer hidden (its numbers vary) and playback paused. Snapshot thresholds come
 //! from `app/kittest.toml`.
 
-#![allow(dead_code)] // reason: each test binary uses a different subset
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test helpers outside #[test] fns: a failed setup fails the test"
+)]
+
+#![allow(dead_code, reason = "each test binary uses a different subset")]
 
 use egui_kittest::Harness;
 use mimic_workbench::{theme, WorkbenchApp, WorkbenchState};
@@ -25,7 +31,7 @@ pub fn harness(state: WorkbenchState, size: egui::Vec2) -> Harness<'static, Work
     Harness::builder()
         .with_size(size)
         .with_pixels_per_point(1.0)
-        .with_context_setup(|ctx| theme::apply(ctx))
+        .with_context_setup(theme::apply)
         .wgpu()
         .build_eframe(move |cc| {
             let mut app = WorkbenchApp::new(cc, state);

@@ -15,7 +15,7 @@
 //!    iterations;
 //! 4. from the Viterbi paths of the training sequences: each state's entry phase (circular
 //!    mean of the phases where paths enter it) and duration (to the next state's entry);
-//!    from the labels: the stance timeline (circular mean phase of each kind of stance
+//!    from the labels: the stance timeline (circular median phase of each kind of stance
 //!    change that occurs in at least half of the cycles);
 //! 5. the temporal Gaussians (eq. 1-3) over `[phase, features]` with the period.
 //!
@@ -31,11 +31,11 @@ use super::database::{
 use super::features::{FeatureExtractor, FeatureParams, FeatureSet};
 use super::{PrimitiveError, Result};
 use crate::hmm::{
-    CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, ScatterPrior,
+    CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, OnlineFilter, ScatterPrior,
     SequenceSet, TemporalGaussians, Topology, UpdateMask,
 };
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit, Segment};
-use crate::mocap::stance::{estimate_clip, Stance, StanceParams};
+use crate::mocap::stance::{estimate_clip, Stance, StanceEstimator, StanceParams};
 use crate::spatial::{heading_rad, Quat, Vec3};
 use nalgebra::{DMatrix, DVector};
 
@@ -81,6 +81,10 @@ pub struct LearnOptions {
     pub min_time_var_s2: f64,
     /// Run E-steps in parallel (rayon).
     pub parallel: bool,
+    /// Estimate the state entry phases from the *online* Viterbi end states on the training
+    /// frames with causal stance labels (what the predictor sees, so its lag is calibrated
+    /// out) instead of the offline Viterbi paths.
+    pub online_entry_phases: bool,
 }
 
 impl Default for LearnOptions {
@@ -98,6 +102,7 @@ impl Default for LearnOptions {
             discrete_smoothing: 1.0,
             min_time_var_s2: 1e-6,
             parallel: false,
+            online_entry_phases: true,
         }
     }
 }
@@ -123,6 +128,28 @@ pub struct LearnReport {
     pub rate_hz: f64,
     /// Wall time, seconds.
     pub learn_time_s: f64,
+}
+
+/// Circular median (the sample minimising the summed circular distance to the others, in
+/// `[0, period)`) and the circular standard deviation of the samples within a quarter period
+/// of it: robust to the odd spurious stance change.
+pub(crate) fn circular_median(phases: &[f64], period_s: f64) -> Option<(f64, f64)> {
+    let dist = |a: f64, b: f64| {
+        let d = (a - b).rem_euclid(period_s);
+        d.min(period_s - d)
+    };
+    let med = phases
+        .iter()
+        .map(|&p| (phases.iter().map(|&q| dist(p, q)).sum::<f64>(), p))
+        .min_by(|a, b| a.0.total_cmp(&b.0))?
+        .1;
+    let inliers: Vec<f64> = phases
+        .iter()
+        .copied()
+        .filter(|&q| dist(med, q) <= 0.25 * period_s)
+        .collect();
+    let sd = circular_mean(&inliers, period_s).map(|(_, sd)| sd).unwrap_or(0.0);
+    Some((med.rem_euclid(period_s), sd))
 }
 
 /// Circular mean (in `[0, period)`) and circular standard deviation of phases.
@@ -151,6 +178,8 @@ struct Sequence {
     frames: Vec<f64>,
     times: Vec<f64>,
     stance: Vec<Stance>,
+    /// Stance of the causal estimator (what the predictor sees online).
+    online: Vec<Stance>,
 }
 
 /// Phases of the frames of one sequence from its phase-0 event times; `None` when the
@@ -188,6 +217,55 @@ fn phases_from_events(
         out.push(ph.rem_euclid(period_s));
     }
     Some(out)
+}
+
+/// The online Viterbi end state per frame of every kept sequence, with the causal stance in
+/// the stance element and uniform start probabilities: what the predictor will see.
+fn online_paths(
+    hmm: &Hmm,
+    data: &SequenceSet,
+    kept: &[(usize, Vec<f64>)],
+    seqs: &[Sequence],
+    stance_dim: Option<usize>,
+) -> Result<Vec<Vec<usize>>> {
+    let n = hmm.n_states();
+    let start = DVector::from_element(n, 1.0 / n as f64);
+    let online = match hmm.discrete() {
+        Some(d) => Hmm::new_with_discrete(
+            start,
+            hmm.transitions().clone(),
+            hmm.means().to_vec(),
+            hmm.covariances().to_vec(),
+            d.clone(),
+        )?,
+        None => Hmm::new(
+            start,
+            hmm.transitions().clone(),
+            hmm.means().to_vec(),
+            hmm.covariances().to_vec(),
+        )?,
+    };
+    let mut filter = OnlineFilter::new(&online, 1, 1)?;
+    let mut x = vec![0.0; data.dim()];
+    let mut out = Vec::with_capacity(kept.len());
+    for (si, (seq_index, _)) in kept.iter().enumerate() {
+        filter.reset();
+        let seq = &seqs[*seq_index];
+        let mut path = Vec::with_capacity(data.len_of(si));
+        for t in 0..data.len_of(si) {
+            x.copy_from_slice(data.frame(si, t));
+            if let (Some(sd), Some(st)) = (stance_dim, seq.online.get(t)) {
+                x[sd] = f64::from(st.code());
+            }
+            if filter.step(&x).is_err() {
+                filter.reset();
+                let _ = filter.step(&x);
+            }
+            path.push(filter.viterbi_state());
+        }
+        out.push(path);
+    }
+    Ok(out)
 }
 
 /// Learns a primitive from `(name, clip)` pairs (names go into the model's training info).
@@ -242,7 +320,9 @@ pub fn learn_primitive(
             frames: Vec::new(),
             times: Vec::new(),
             stance: Vec::new(),
+            online: Vec::new(),
         };
+        let mut online_est = StanceEstimator::new(opts.stance_params);
         let flush = |cur: &mut Sequence, seqs: &mut Vec<Sequence>| {
             if !cur.times.is_empty() {
                 seqs.push(std::mem::replace(
@@ -251,16 +331,19 @@ pub fn learn_primitive(
                         frames: Vec::new(),
                         times: Vec::new(),
                         stance: Vec::new(),
+                        online: Vec::new(),
                     },
                 ));
             }
         };
         for (i, f) in clip.frames.iter().enumerate() {
             let st = track.stance.get(i).copied().unwrap_or_default();
+            let on = online_est.update(f).stance;
             if ex.extract(f, st, &mut buf) {
                 cur.frames.extend_from_slice(&buf);
                 cur.times.push(f.t_s);
                 cur.stance.push(st);
+                cur.online.push(on);
             } else {
                 ex.reset();
                 flush(&mut cur, &mut seqs);
@@ -445,15 +528,22 @@ pub fn learn_primitive(
     };
     let report = hmm.fit(&data, &fit, on_iteration)?;
     // 4. entry phases, durations, stance timeline
-    let paths = hmm.viterbi_all(&data)?;
+    let paths: Vec<Vec<usize>> = if opts.online_entry_phases {
+        online_paths(&hmm, &data, &kept, &seqs, stance_dim)?
+    } else {
+        hmm.viterbi_all(&data)?
+            .into_iter()
+            .map(|p| p.states)
+            .collect()
+    };
     let mut entries: Vec<Vec<f64>> = vec![Vec::new(); n];
     let mut occupied: Vec<Vec<f64>> = vec![Vec::new(); n];
     for (path, (_, ph)) in paths.iter().zip(&kept) {
-        for (t, &k) in path.states.iter().enumerate() {
+        for (t, &k) in path.iter().enumerate() {
             if let (Some(o), Some(&p)) = (occupied.get_mut(k), ph.get(t)) {
                 o.push(p);
             }
-            if t > 0 && path.states[t - 1] != k {
+            if t > 0 && path[t - 1] != k {
                 if let (Some(e), Some(&p)) = (entries.get_mut(k), ph.get(t)) {
                     e.push(p);
                 }
@@ -509,7 +599,7 @@ pub fn learn_primitive(
         .iter()
         .filter(|(_, v)| v.len() >= min_count)
         .filter_map(|((from, to), v)| {
-            circular_mean(v, period_s).map(|(m, sd)| PhaseEvent {
+            circular_median(v, period_s).map(|(m, sd)| PhaseEvent {
                 phase_s: if m >= period_s { 0.0 } else { m },
                 phase_sd_s: sd,
                 from: *from,

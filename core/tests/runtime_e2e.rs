@@ -1,0 +1,164 @@
+//! End-to-end on loopback: a CMU clip streamed with the MVN sender → `session::run` against
+//! the mock LoLA server → commands at ≈ 83 Hz inside the limits, a session recorded, a live
+//! parameter change taking effect on the next tick, and `replay --check` bit-exact.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mimic_core::mocap::load::load_clip;
+use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
+use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+use mimic_core::runtime::pipeline::safety_config_for;
+use mimic_core::runtime::{params_channel, Mode, Pipeline, RuntimeParams};
+use mimic_core::session::record::{read_records, Record};
+use mimic_core::session::replay::replay;
+use mimic_core::session::{run, RunConfig};
+
+fn asset(rel: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../")).join(rel)
+}
+
+#[test]
+fn stream_to_mock_lola_records_and_replays_bit_exact() {
+    let tmp = std::env::temp_dir().join(format!("mimic-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).unwrap();
+    let clip_path = asset("assets/mocap/cmu/subject07/07_05.bvh");
+    let clip = load_clip(&clip_path).unwrap();
+
+    // Mock LoLA server, starting in the stand pose.
+    let params = RuntimeParams::default();
+    let probe = Pipeline::nao_v50(params, Mode::Direct).unwrap();
+    let stand = *probe.stand_pose_rad();
+    let limits = safety_config_for(&RobotModelHolder::nao(), &params).unwrap().limits;
+    let sock = tmp.join("lola.sock");
+    let mut mc = MockConfig::new(&sock);
+    mc.initial_position_rad = stand;
+    let server = MockLolaServer::start(mc).unwrap();
+
+    // A free UDP port for the MVN stream.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_sender = Arc::clone(&stop);
+    let sender = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(300));
+        let mut tx = MvnSender::connect(&format!("127.0.0.1:{port}"), SenderConfig::default())
+            .unwrap();
+        tx.stream_clip(&clip, &stop_sender).unwrap()
+    });
+
+    // Live parameter change after 2 s: imitation gain 0 (stand still).
+    let (params_tx, params_rx) = params_channel();
+    let changer = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(2000));
+        let mut p = RuntimeParams::default();
+        p.imitation_gain = 0.0;
+        assert!(params_tx.send(p).unwrap());
+    });
+
+    let session = tmp.join("sessions").join("e2e");
+    let config = RunConfig {
+        source: format!("mvn://127.0.0.1:{port}"),
+        backend: format!("lola:{}", sock.display()),
+        mode: Mode::Direct,
+        record: Some(session.clone()),
+        duration_s: Some(3.5),
+        params_files: Vec::new(),
+    };
+    let summary = run(&config, None, Some(&params_rx)).unwrap();
+    changer.join().unwrap();
+    let send_report = sender.join().unwrap();
+    let mock = server.stop();
+    let report = &summary.report;
+    eprintln!("run report: {report:#?}");
+    eprintln!("sender: {send_report:?}");
+
+    // Commands at ≈ 83 Hz, one per state.
+    assert!(report.ticks >= 250, "ticks {}", report.ticks);
+    let cmds = &mock.commands;
+    assert!(cmds.len() as u64 >= report.ticks, "{} commands", cmds.len());
+    let span = cmds.last().unwrap().arrival_s - cmds.first().unwrap().arrival_s;
+    let rate = (cmds.len() - 1) as f64 / span;
+    assert!((75.0..=92.0).contains(&rate), "command rate {rate} Hz");
+
+    // Inside the position limits (commands travel as float32) and the velocity limits.
+    for c in cmds {
+        for j in 0..25 {
+            let q = c.command.position_rad[j];
+            assert!(
+                q >= limits.min_position_rad[j] - 1e-6 && q <= limits.max_position_rad[j] + 1e-6,
+                "joint {j} = {q}"
+            );
+        }
+    }
+    for w in cmds.windows(2) {
+        for j in 0..25 {
+            let dq = (w[1].command.position_rad[j] - w[0].command.position_rad[j]).abs();
+            assert!(dq <= limits.max_velocity_radps[j] * 0.05 + 1e-5, "joint {j} jumps {dq}");
+        }
+    }
+
+    // The session: every tick recorded, two parameter snapshots.
+    let read = read_records(&session).unwrap();
+    assert_eq!(read.skipped_tail_bytes, 0);
+    let ticks: Vec<_> = read
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Tick { input, output } => Some((input, output)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ticks.len() as u64, report.ticks);
+    let changes: Vec<u64> = read
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Params { tick, .. } => Some(*tick),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    let k = changes[1];
+    assert!(k > 0);
+    // Tracking happened before the change ...
+    let fresh = ticks.iter().filter(|(_, o)| o.input_fresh).count();
+    assert!(fresh * 3 > ticks.len(), "only {fresh} of {} ticks fresh", ticks.len());
+    let moved_before = ticks[..k as usize]
+        .iter()
+        .any(|(_, o)| o.input_fresh && o.target_rad != stand);
+    assert!(moved_before, "the controller never left the stand pose before the change");
+    // ... and from tick k on, the target is the stand pose exactly.
+    for (i, o) in &ticks[k as usize..] {
+        assert_eq!(o.target_rad, stand, "tick {} after the change at {k}", i.tick);
+    }
+    let first_after = ticks[k as usize].0.tick;
+    assert_eq!(first_after, k);
+
+    // Replay reproduces every command bit for bit.
+    let rep = replay(&session, true).unwrap();
+    eprintln!("replay: {rep:?}");
+    assert!(rep.is_exact(), "{rep:?}");
+    assert_eq!(rep.ticks, report.ticks);
+    assert_eq!(rep.params_changes, 1);
+
+    // A second recording into the same folder is refused.
+    let again = run(&config, None, None);
+    assert!(again.is_err());
+    std::fs::remove_dir_all(&tmp).unwrap();
+}
+
+struct RobotModelHolder;
+impl RobotModelHolder {
+    fn nao() -> mimic_core::kinematics::RobotModel {
+        mimic_core::kinematics::RobotModel::nao_v50().unwrap()
+    }
+}

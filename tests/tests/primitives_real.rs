@@ -1,0 +1,277 @@
+//! Motion primitives on the bundled real data (CMU subject 07).
+//!
+//! Split: train 07_01, 07_02, 07_04, 07_06, 07_08, 07_10; test 07_03, 07_05, 07_07, 07_09,
+//! 07_11 (both hold normal, slow (07_04 / 07_05) and fast (07_10 / 07_09, 07_11) walks).
+//! 07_12 is left out of both: its root moves backwards once per stride and its ankles rise to
+//! 0.75 m (README, "Known data issue"), so it is not a plausible walk.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
+
+use std::path::PathBuf;
+
+use mimic_core::hmm::HmmError;
+use mimic_core::mocap::load::load_clip;
+use mimic_core::mocap::skeleton::HumanClip;
+use mimic_core::mocap::stance::Stance;
+use mimic_core::primitives::{
+    evaluate_prediction, learn_primitive, reproduce_primitive, squat_clip, standing_clip,
+    EvalOptions, LearnOptions, PredictionEval, Predictor, PredictorOptions, PrimitiveDatabase,
+    PrimitiveError, PrimitiveModel,
+};
+use mimic_tests::{cmu_trials, repo_root, test_data};
+
+const TRAIN: [usize; 6] = [1, 2, 4, 6, 8, 10];
+const TEST: [usize; 5] = [3, 5, 7, 9, 11];
+
+fn clips(ids: &[usize]) -> Vec<(String, HumanClip)> {
+    let all = cmu_trials();
+    ids.iter()
+        .map(|&i| {
+            let p = &all[i - 1];
+            (p.display().to_string(), load_clip(p).unwrap())
+        })
+        .collect()
+}
+
+fn model_path(name: &str) -> PathBuf {
+    repo_root().join(format!("assets/models/{name}.json"))
+}
+
+fn shipped_db() -> PrimitiveDatabase {
+    PrimitiveDatabase::load(&[
+        model_path("walking"),
+        model_path("standing"),
+        model_path("squatting"),
+    ])
+    .unwrap()
+}
+
+fn eval(db: &PrimitiveDatabase, rate: Option<f64>) -> PredictionEval {
+    let opts = EvalOptions {
+        rate_hz: rate,
+        ..EvalOptions::default()
+    };
+    evaluate_prediction(db, &clips(&TEST), &opts, &PredictorOptions::default()).unwrap()
+}
+
+fn assert_table1(e: &PredictionEval, what: &str, sd_max: f64) {
+    let s = &e.timing_error_s;
+    eprintln!(
+        "{what}: {} scored, {} skipped, {} missed; mean {:+.3} sd {:.3} max {:+.3} min {:+.3}",
+        e.stance_changes, e.skipped, e.missed, s.mean, s.sd, s.max, s.min
+    );
+    assert!(e.stance_changes >= 10, "{what}: only {} changes scored", e.stance_changes);
+    assert_eq!(e.missed, 0, "{what}: missed changes");
+    assert!(s.mean.abs() <= 0.03, "{what}: mean {}", s.mean);
+    assert!(s.sd <= sd_max, "{what}: sd {}", s.sd);
+    assert!(s.max <= 0.2 && s.min >= -0.2, "{what}: range {} .. {}", s.min, s.max);
+}
+
+/// Table 1 of the seed on the test split with the shipped model (learned by `mimic learn` on
+/// the train split), and with a model learned here from the same split (the pipeline).
+#[test]
+fn table1_on_the_test_split_meets_the_goals() {
+    let shipped = PrimitiveDatabase::load(&[model_path("walking")]).unwrap();
+    assert_table1(&eval(&shipped, None), "shipped walking model, 120 Hz", 0.08);
+    // With the whole database: other primitives must not disturb walking.
+    assert_table1(&eval(&shipped_db(), None), "database, 120 Hz", 0.08);
+    let (model, report) =
+        learn_primitive(&clips(&TRAIN), &LearnOptions::default(), &mut |_, _| {}).unwrap();
+    assert_eq!(report.n_cycles, 9);
+    assert!((report.period_s - 1.17).abs() < 0.05, "period {}", report.period_s);
+    let db = PrimitiveDatabase::new(vec![model]).unwrap();
+    assert_table1(&eval(&db, None), "learned here, 120 Hz", 0.08);
+}
+
+/// The test clips resampled to 30, 60 and 240 Hz give the same quality.
+#[test]
+fn prediction_is_stable_across_frame_rates() {
+    let db = PrimitiveDatabase::load(&[model_path("walking")]).unwrap();
+    for rate in [30.0, 60.0, 240.0] {
+        assert_table1(&eval(&db, Some(rate)), &format!("{rate} Hz"), 0.10);
+    }
+}
+
+/// Walking is recognised on the walking test clips, standing and squatting on clips built
+/// from test-clip frames (not the frames the primitives were learned from).
+#[test]
+fn recognition_picks_the_right_primitive() {
+    let db = shipped_db();
+    let walk = db.index_of("walking").unwrap();
+    let stand = db.index_of("standing").unwrap();
+    let squat = db.index_of("squatting").unwrap();
+    let frac = |clip: &HumanClip, idx: usize| -> f64 {
+        let mut p = Predictor::new(db.clone(), clip.rate_hz, PredictorOptions::default()).unwrap();
+        let mut hit = 0;
+        let mut n = 0;
+        for f in &clip.frames {
+            let r = p.step(f).unwrap();
+            if r.t_s >= 0.5 {
+                n += 1;
+                hit += usize::from(r.primitive == idx);
+            }
+        }
+        hit as f64 / n as f64
+    };
+    let sway = load_clip(&test_data("mvnx/test_mocap.mvnx")).unwrap();
+    for (name, clip) in clips(&TEST) {
+        let f = frac(&clip, walk);
+        assert!(f >= 0.98, "{name}: walking on {f} of frames");
+        // A double-support frame of this test clip: the frame with the feet closest together.
+        let base = clip
+            .frames
+            .iter()
+            .filter_map(|fr| {
+                let l = fr.feet[0]?.centre_in_world();
+                let r = fr.feet[1]?.centre_in_world();
+                let low = l.z < 0.06 && r.z < 0.06;
+                low.then(|| ((l - r).xy().norm(), fr))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .unwrap()
+            .1
+            .clone();
+        let standing = standing_clip(&base, &sway, 1.0, 4.0, clip.rate_hz).unwrap();
+        let f = frac(&standing, stand);
+        assert!(f >= 0.95, "{name}: standing on {f} of frames");
+        let squatting = squat_clip(&base, &sway, 0.25, 2.0, 2, clip.rate_hz).unwrap();
+        let f = frac(&squatting, squat);
+        assert!(f >= 0.9, "{name}: squatting on {f} of frames");
+    }
+    // Walking of other people (force-plate gait trials, 100 and 150 Hz).
+    for rel in [
+        "gait_forceplate/bmclab/walk1.trc",
+        "gait_forceplate/biomechzoo/HC030A05.c3d",
+    ] {
+        let clip = load_clip(&test_data(rel)).unwrap();
+        let f = frac(&clip, walk);
+        assert!(f >= 0.9, "{rel}: walking on {f} of frames");
+    }
+}
+
+/// Reproduction of the walking primitive alternates the feet with double support between.
+#[test]
+fn reproduction_alternates_stance() {
+    let m = PrimitiveModel::load(&model_path("walking")).unwrap();
+    let r = reproduce_primitive(&m, 6.0, None).unwrap();
+    let ch = r.stance_changes();
+    let singles: Vec<Stance> = ch
+        .iter()
+        .filter(|(_, from, _)| *from == Stance::DS)
+        .map(|(_, _, to)| *to)
+        .collect();
+    assert!(singles.len() >= 8, "{ch:?}");
+    for w in singles.windows(2) {
+        assert_ne!(w[0], w[1], "same foot twice: {ch:?}");
+    }
+    for (_, from, to) in &ch {
+        assert!(*from == Stance::DS || *to == Stance::DS, "LS <-> RS directly: {ch:?}");
+    }
+    // Lift-offs of the same foot one period apart.
+    let lifts: Vec<f64> = ch
+        .iter()
+        .filter(|(_, f, t)| *f == Stance::DS && *t == Stance::LS)
+        .map(|(t, _, _)| *t)
+        .collect();
+    for w in lifts.windows(2) {
+        assert!((w[1] - w[0] - m.period_s()).abs() < 0.02, "{lifts:?}");
+    }
+}
+
+/// Corrupt or foreign model files give typed errors naming the field.
+#[test]
+fn corrupt_model_files_give_typed_errors() {
+    let good = std::fs::read_to_string(model_path("walking")).unwrap();
+    let p = PathBuf::from("corrupt.json");
+    let parse = |s: &str| PrimitiveModel::from_json_str(s, &p);
+    assert!(parse(&good).is_ok());
+    assert!(matches!(
+        parse("{\"format_version\": 1,"),
+        Err(PrimitiveError::Hmm(HmmError::Json { .. }))
+    ));
+    let v2 = good.replacen("\"format_version\":1", "\"format_version\":7", 1);
+    assert!(matches!(
+        parse(&v2),
+        Err(PrimitiveError::Hmm(HmmError::UnsupportedVersion { found: 7, .. }))
+    ));
+    let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+    let edit = |f: &dyn Fn(&mut serde_json::Value)| {
+        let mut w = v.clone();
+        f(&mut w);
+        parse(&serde_json::to_string(&w).unwrap())
+    };
+    let field_of = |r: Result<PrimitiveModel, PrimitiveError>| match r {
+        Err(PrimitiveError::Metadata { field, .. }) => field,
+        other => panic!("expected a metadata error, got {other:?}"),
+    };
+    assert_eq!(
+        field_of(edit(&|w| w["metadata"] = serde_json::Value::Null)),
+        "metadata.primitive"
+    );
+    assert_eq!(
+        field_of(edit(&|w| w["metadata"]["primitive"]["format_version"] = 2.into())),
+        "metadata.primitive.format_version"
+    );
+    assert_eq!(
+        field_of(edit(&|w| {
+            w["metadata"]["primitive"]["state_entry_phase_s"]
+                .as_array_mut()
+                .unwrap()
+                .pop();
+        })),
+        "metadata.primitive.state_entry_phase_s"
+    );
+    assert_eq!(
+        field_of(edit(&|w| w["metadata"]["primitive"]["period_s"] = (-1.0).into())),
+        "metadata.primitive.period_s"
+    );
+    assert_eq!(
+        field_of(edit(&|w| w["metadata"]["primitive"]["stance_events"][0]["phase_s"] = 99.0.into())),
+        "metadata.primitive.stance_events[0].phase_s"
+    );
+    assert_eq!(
+        field_of(edit(&|w| w["metadata"]["primitive"]["bogus"] = 1.into())),
+        "metadata.primitive"
+    );
+    assert!(matches!(
+        edit(&|w| w["temporal"] = serde_json::Value::Null),
+        Err(PrimitiveError::Metadata { .. })
+    ));
+    v["transitions"][0][0] = 2.0.into();
+    assert!(matches!(
+        parse(&serde_json::to_string(&v).unwrap()),
+        Err(PrimitiveError::Hmm(HmmError::FileField { .. }))
+    ));
+    assert!(matches!(
+        PrimitiveModel::load(&PathBuf::from("/nonexistent/model.json")),
+        Err(PrimitiveError::Hmm(HmmError::Io { .. }))
+    ));
+}
+
+/// Saving and loading a learned primitive gives the same model and predictions.
+#[test]
+fn learned_model_round_trips() {
+    let (m, _) = learn_primitive(
+        &clips(&[1, 2]),
+        &LearnOptions {
+            n_states: 12,
+            n_iter: 5,
+            ..LearnOptions::default()
+        },
+        &mut |_, _| {},
+    )
+    .unwrap();
+    let text = m.to_json_string().unwrap();
+    let back = PrimitiveModel::from_json_str(&text, &PathBuf::from("mem.json")).unwrap();
+    assert_eq!(back.meta(), m.meta());
+    assert_eq!(back.hmm(), m.hmm());
+    let mut a = vec![0.0; m.dim()];
+    let mut b = vec![0.0; m.dim()];
+    for k in 0..50 {
+        let ph = k as f64 * 0.031;
+        m.mean_features_at_phase(ph, &mut a);
+        back.mean_features_at_phase(ph, &mut b);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-9);
+        }
+    }
+}
