@@ -19,6 +19,18 @@ use crate::viewport::build::{compose_frame, empty_frame, VIEW_GAP_PX};
 use crate::viewport::renderer::SceneRenderer;
 use crate::viewport::scene::FrameSpec;
 
+/// MSAA sample count of the interactive 3D views: `MIMIC_MSAA` (1 or 4) if set, else
+/// 1 on software rasterisers (where 4× MSAA doubles the frame time) and 4 on GPUs.
+/// Headless snapshots always use 4 (quality over time).
+pub fn msaa_samples(adapter: &wgpu::Adapter) -> u32 {
+    match std::env::var("MIMIC_MSAA").ok().as_deref() {
+        Some("1") => 1,
+        Some("4") => 4,
+        _ if adapter.get_info().device_type == wgpu::DeviceType::Cpu => 1,
+        _ => 4,
+    }
+}
+
 /// GPU side of the viewport, created on first use from the wgpu render state.
 struct ViewportGpu {
     renderer: SceneRenderer,
@@ -34,6 +46,8 @@ pub struct FrameTimer {
     pub mean_ms: f64,
     /// Last frame's CPU time, milliseconds.
     pub last_ms: f64,
+    /// Part of the last frame spent building, encoding and submitting the 3D scene, ms.
+    pub scene_last_ms: f64,
     pub frames: u64,
 }
 
@@ -250,9 +264,11 @@ impl WorkbenchApp {
         let painter = ui.painter_at(rect);
         match render_state {
             Some(rs) => {
+                let t0 = Instant::now();
                 if let Err(e) = self.render_scene(rs, size_px) {
                     self.gpu_error = Some(e);
                 }
+                self.frame_timer.scene_last_ms = t0.elapsed().as_secs_f64() * 1e3;
                 if let Some(id) = self.gpu.as_ref().and_then(|g| g.texture_id) {
                     painter.image(
                         id,
@@ -282,7 +298,7 @@ impl WorkbenchApp {
         size_px: [u32; 2],
     ) -> Result<(), String> {
         let gpu = self.gpu.get_or_insert_with(|| ViewportGpu {
-            renderer: SceneRenderer::new(&rs.device, Some(&rs.adapter), 4),
+            renderer: SceneRenderer::new(&rs.device, Some(&rs.adapter), msaa_samples(&rs.adapter)),
             texture_id: None,
             frame: empty_frame(),
             shapes: Vec::new(),

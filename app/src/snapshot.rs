@@ -125,12 +125,15 @@ impl HeadlessRenderer {
                 screen_rect: Some(screen),
                 ..Default::default()
             };
-            let out = ctx.run_ui(input, |ui| app.workbench_ui(ui, Some(&render_state)));
+            let mut out = ctx.run_ui(input, |ui| app.workbench_ui(ui, Some(&render_state)));
             let mut renderer = render_state.renderer.write();
-            for (id, deltas) in &out.textures_delta.set {
-                for delta in deltas {
-                    renderer.update_texture(&self.device, &self.queue, *id, delta);
+            for (id, deltas) in out.textures_delta.set.drain() {
+                for delta in &deltas {
+                    renderer.update_texture(&self.device, &self.queue, id, delta);
                 }
+            }
+            for id in out.textures_delta.free.drain() {
+                renderer.free_texture(&id);
             }
             output = Some(out);
         }

@@ -28,15 +28,20 @@ fn frame_time_at_720p() {
     // Warm up (pipelines, textures, fonts).
     h.run_steps(5);
     let mut samples = Vec::new();
+    let mut scene = Vec::new();
     for _ in 0..60 {
         h.step();
         samples.push(h.state().frame_timer.last_ms);
+        scene.push(h.state().frame_timer.scene_last_ms);
     }
+    scene.sort_by(f64::total_cmp);
+    let scene_median = scene[scene.len() / 2];
     samples.sort_by(f64::total_cmp);
     let median = samples[samples.len() / 2];
     let p90 = samples[samples.len() * 9 / 10];
     println!(
-        "workbench CPU time per frame at 1280x720: median {median:.2} ms, p90 {p90:.2} ms ({} frames)",
+        "workbench CPU time per frame at 1280x720: median {median:.2} ms, p90 {p90:.2} ms \
+         ({} frames); of which 3D scene build+encode+submit: median {scene_median:.2} ms",
         samples.len()
     );
     assert!(h.state().state.playback.playing);

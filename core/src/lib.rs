@@ -5,7 +5,16 @@
 //!
 //! Crate map (dependencies point one way, top to bottom):
 //! * [`spatial`]: units, frames and transform naming conventions;
-//! * [`mocap`]: motion input (BVH, MVNX, C3D/TRC, live MVN stream), the canonical human, stance.
+//! * [`mocap`]: motion input (BVH, MVNX, C3D/TRC, live MVN stream), the canonical human, stance;
+//! * [`hmm`]: generic hidden Markov models, temporal GMR, model files;
+//! * [`kinematics`]: robot model from URDF, forward kinematics, Jacobians, centre of mass;
+//! * [`primitives`]: motion primitives from human features, recognition and prediction;
+//! * [`retarget`]: kinematic mapping of the human onto a robot, CLIK;
+//! * [`balance`]: LIPM, ZMP preview control, stance-phase planner, feedback, whole body;
+//! * [`robot`]: capability traits, LoLA (NAO V6), mock LoLA server, safety layer;
+//! * [`sim`]: physics-simulated NAO behind the same traits;
+//! * [`runtime`]: the per-tick imitation pipeline;
+//! * [`session`]: recording, replay and the run loop over a session.
 //!
 //! Conventions: SI units and radians, world Z up / X forward, right-handed, transforms
 //! named `a_from_b`, time in seconds (f64) from the start of a clip or session.

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use mimic_core::mocap::load::load_clip;
-use mimic_core::primitives::{PrimitiveDatabase, PrimitiveModel, Predictor, PredictorOptions};
+use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase, PrimitiveModel};
 use serde_json::Value;
 
 struct Counting;
@@ -76,7 +76,10 @@ fn hmm_fit_cli_matches_hmmlearn_ml() {
     let ll = v["log_likelihood"].as_f64().unwrap();
     let want = o["loglik_final"].as_f64().unwrap();
     let rel = (ll - want).abs() / want.abs();
-    assert!(rel < 1e-8, "log_likelihood {ll} vs hmmlearn {want} (rel {rel:e})");
+    assert!(
+        rel < 1e-8,
+        "log_likelihood {ll} vs hmmlearn {want} (rel {rel:e})"
+    );
     assert_eq!(v["viterbi_paths"], o["viterbi"]["paths"]);
 }
 
@@ -99,10 +102,22 @@ fn learn_eval_reproduce_predict_cli() {
     }
     let (t1, t2) = (cmu(3), cmu(7));
     let e: Value = serde_json::from_str(&mimic(&[
-        "eval", "prediction", "--model", model_s, &t1, &t2, "--json",
+        "eval",
+        "prediction",
+        "--model",
+        model_s,
+        &t1,
+        &t2,
+        "--json",
     ]))
     .unwrap();
-    for key in ["stance_changes", "missed", "skipped", "timing_error_s", "by_lead_s"] {
+    for key in [
+        "stance_changes",
+        "missed",
+        "skipped",
+        "timing_error_s",
+        "by_lead_s",
+    ] {
         assert!(e.get(key).is_some(), "missing {key}");
     }
     assert!(e["stance_changes"].as_u64().unwrap() >= 4);
@@ -152,7 +167,12 @@ fn predictor_step_does_not_allocate() {
         n_changes += pred.step(f).unwrap().changes.len();
     }
     let allocs = COUNT.with(Cell::get) - before;
-    assert_eq!(allocs, 0, "{allocs} allocations in {} steps", clip.frames.len() - 20);
+    assert_eq!(
+        allocs,
+        0,
+        "{allocs} allocations in {} steps",
+        clip.frames.len() - 20
+    );
     assert!(n_changes > 0);
     let _ = PrimitiveModel::load(&paths[0]).unwrap();
 }

@@ -34,7 +34,9 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     let params = RuntimeParams::default();
     let probe = Pipeline::nao_v50(params, Mode::Direct).unwrap();
     let stand = *probe.stand_pose_rad();
-    let limits = safety_config_for(&RobotModelHolder::nao(), &params).unwrap().limits;
+    let limits = safety_config_for(&RobotModelHolder::nao(), &params)
+        .unwrap()
+        .limits;
     let sock = tmp.join("lola.sock");
     let mut mc = MockConfig::new(&sock);
     mc.initial_position_rad = stand;
@@ -50,8 +52,8 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     let stop_sender = Arc::clone(&stop);
     let sender = std::thread::spawn(move || {
         std::thread::sleep(Duration::from_millis(300));
-        let mut tx = MvnSender::connect(&format!("127.0.0.1:{port}"), SenderConfig::default())
-            .unwrap();
+        let mut tx =
+            MvnSender::connect(&format!("127.0.0.1:{port}"), SenderConfig::default()).unwrap();
         tx.stream_clip(&clip, &stop_sender).unwrap()
     });
 
@@ -59,8 +61,10 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     let (params_tx, params_rx) = params_channel();
     let changer = std::thread::spawn(move || {
         std::thread::sleep(Duration::from_millis(2000));
-        let mut p = RuntimeParams::default();
-        p.imitation_gain = 0.0;
+        let p = RuntimeParams {
+            imitation_gain: 0.0,
+            ..RuntimeParams::default()
+        };
         assert!(params_tx.send(p).unwrap());
     });
 
@@ -102,7 +106,10 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     for w in cmds.windows(2) {
         for j in 0..25 {
             let dq = (w[1].command.position_rad[j] - w[0].command.position_rad[j]).abs();
-            assert!(dq <= limits.max_velocity_radps[j] * 0.05 + 1e-5, "joint {j} jumps {dq}");
+            assert!(
+                dq <= limits.max_velocity_radps[j] * 0.05 + 1e-5,
+                "joint {j} jumps {dq}"
+            );
         }
     }
 
@@ -131,14 +138,25 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     assert!(k > 0);
     // Tracking happened before the change ...
     let fresh = ticks.iter().filter(|(_, o)| o.input_fresh).count();
-    assert!(fresh * 3 > ticks.len(), "only {fresh} of {} ticks fresh", ticks.len());
+    assert!(
+        fresh * 3 > ticks.len(),
+        "only {fresh} of {} ticks fresh",
+        ticks.len()
+    );
     let moved_before = ticks[..k as usize]
         .iter()
         .any(|(_, o)| o.input_fresh && o.target_rad != stand);
-    assert!(moved_before, "the controller never left the stand pose before the change");
+    assert!(
+        moved_before,
+        "the controller never left the stand pose before the change"
+    );
     // ... and from tick k on, the target is the stand pose exactly.
     for (i, o) in &ticks[k as usize..] {
-        assert_eq!(o.target_rad, stand, "tick {} after the change at {k}", i.tick);
+        assert_eq!(
+            o.target_rad, stand,
+            "tick {} after the change at {k}",
+            i.tick
+        );
     }
     let first_after = ticks[k as usize].0.tick;
     assert_eq!(first_after, k);

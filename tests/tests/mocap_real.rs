@@ -140,7 +140,10 @@ fn stance_is_stable_across_frame_rates_30_to_240_hz() {
                 .filter(|d| d.to == c.to)
                 .map(|d| (d.t_s - c.t_s).abs())
                 .fold(f64::INFINITY, f64::min);
-            assert!(near <= 2.0 / rate + 0.02, "rate {rate}: {c:?} nearest {near}");
+            assert!(
+                near <= 2.0 / rate + 0.02,
+                "rate {rate}: {c:?} nearest {near}"
+            );
         }
     }
 }

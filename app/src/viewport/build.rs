@@ -357,11 +357,14 @@ pub fn human_scene(
         }
     }
     if overlay {
-        // The robot stands beside the human; its traces move with it.
+        // The robot stands beside the human, to its right as the camera sees it; its
+        // traces move with it.
         let mut off = Vec3::ZERO;
         if let Some(r) = state.robot.as_ref() {
             let c = r.centre_in_world();
-            off = Vec3::new(centre[0] - c[0], centre[1] - c[1] + 0.6, 0.0);
+            let yaw = state.cameras[0].yaw_rad;
+            let right = Vec3::new(-yaw.sin(), yaw.cos(), 0.0) * OVERLAY_SIDE_M;
+            off = Vec3::new(centre[0] - c[0] + right.x, centre[1] - c[1] + right.y, 0.0);
             add_robot(scene, r, off, shapes);
         }
         add_traces(scene, &state.traces, off);
@@ -382,6 +385,9 @@ pub fn robot_scene(
     }
     add_traces(scene, &state.traces, Vec3::ZERO);
 }
+
+/// How far to the side of the human the overlay view puts the robot, metres.
+pub const OVERLAY_SIDE_M: f32 = 0.7;
 
 /// Gap between side-by-side views, pixels.
 pub const VIEW_GAP_PX: u32 = 2;

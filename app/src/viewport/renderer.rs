@@ -537,38 +537,51 @@ impl SceneRenderer {
                     f64::from(1.055 * x.powf(1.0 / 2.4) - 0.055)
                 }
             };
-            let (view, resolve) = match target.msaa_view.as_ref() {
+            let (color_view, resolve) = match target.msaa_view.as_ref() {
                 Some(m) => (m, Some(&target.color_view)),
                 None => (&target.color_view, None),
             };
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("mimic scene"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view,
-                    resolve_target: resolve,
-                    depth_slice: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color {
-                            r: srgb(bg[0]),
-                            g: srgb(bg[1]),
-                            b: srgb(bg[2]),
-                            a: 1.0,
-                        }),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &target.depth_view,
-                    depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
-                        store: wgpu::StoreOp::Discard,
-                    }),
-                    stencil_ops: None,
-                }),
-                ..Default::default()
-            });
             let [tw, th] = target.size_px;
-            for ((view, r), (_, group)) in frame.views.iter().zip(&self.ranges).zip(&self.globals) {
+            // One render pass per view (the first clears): each view's state starts
+            // fresh, which the GL backend needs for several viewports in one target.
+            for (k, ((view, r), (_, group))) in frame
+                .views
+                .iter()
+                .zip(&self.ranges)
+                .zip(&self.globals)
+                .enumerate()
+            {
+                let load = if k == 0 {
+                    wgpu::LoadOp::Clear(wgpu::Color {
+                        r: srgb(bg[0]),
+                        g: srgb(bg[1]),
+                        b: srgb(bg[2]),
+                        a: 1.0,
+                    })
+                } else {
+                    wgpu::LoadOp::Load
+                };
+                let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                    label: Some("mimic scene view"),
+                    color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                        view: color_view,
+                        resolve_target: resolve,
+                        depth_slice: None,
+                        ops: wgpu::Operations {
+                            load,
+                            store: wgpu::StoreOp::Store,
+                        },
+                    })],
+                    depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                        view: &target.depth_view,
+                        depth_ops: Some(wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(1.0),
+                            store: wgpu::StoreOp::Discard,
+                        }),
+                        stencil_ops: None,
+                    }),
+                    ..Default::default()
+                });
                 let [x, y, w, h] = view.rect_px;
                 let x = x.min(tw - 1);
                 let y = y.min(th - 1);

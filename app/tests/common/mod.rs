@@ -8,7 +8,6 @@
     clippy::unwrap_used,
     reason = "test helpers outside #[test] fns: a failed setup fails the test"
 )]
-
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
 use egui_kittest::Harness;

@@ -114,6 +114,9 @@ enum Command {
         /// Fixed cycle period in seconds (default: gait cycles from the stance; 2 s with --build).
         #[arg(long)]
         period_s: Option<f64>,
+        /// Ridge added to the feature covariances (m^2, (m/s)^2).
+        #[arg(long, default_value_t = 1e-3)]
+        ridge: f64,
         #[arg(long)]
         json: bool,
     },
@@ -259,17 +262,15 @@ fn main() -> Result<()> {
             build,
             sway,
             period_s,
+            ridge,
             json,
         } => learn(
             &files,
             &out,
-            states,
-            iters,
+            (states, iters, ridge),
             &features,
             &name,
-            build.as_deref(),
-            sway.as_deref(),
-            period_s,
+            (build.as_deref(), sway.as_deref(), period_s),
             json,
         ),
         Command::Predict {
@@ -590,17 +591,13 @@ fn base_standing_frame(
         .map(|(_, f)| f.clone())
 }
 
-#[allow(clippy::too_many_arguments)]
 fn learn(
     files: &[PathBuf],
     out: &std::path::Path,
-    states: usize,
-    iters: usize,
+    (states, iters, ridge): (usize, usize, f64),
     features: &str,
     name: &str,
-    build: Option<&str>,
-    sway: Option<&std::path::Path>,
-    period_s: Option<f64>,
+    (build, sway, period_s): (Option<&str>, Option<&std::path::Path>, Option<f64>),
     as_json: bool,
 ) -> Result<()> {
     use mimic_core::primitives::{
@@ -615,6 +612,7 @@ fn learn(
         feature_set,
         n_states: states,
         n_iter: iters,
+        ridge,
         ..LearnOptions::default()
     };
     let source = primitive_clips(files)?;

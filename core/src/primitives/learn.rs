@@ -31,8 +31,8 @@ use super::database::{
 use super::features::{FeatureExtractor, FeatureParams, FeatureSet};
 use super::{PrimitiveError, Result};
 use crate::hmm::{
-    CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, OnlineFilter, ScatterPrior,
-    SequenceSet, TemporalGaussians, Topology, UpdateMask,
+    CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, OnlineFilter,
+    ScatterPrior, SequenceSet, TemporalGaussians, Topology, UpdateMask,
 };
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit, Segment};
 use crate::mocap::stance::{estimate_clip, Stance, StanceEstimator, StanceParams};
@@ -98,7 +98,7 @@ impl Default for LearnOptions {
             n_iter: 30,
             rate_hz: None,
             cycle: CycleSource::StanceEvents,
-            ridge: 1e-4,
+            ridge: 1e-3,
             discrete_smoothing: 1.0,
             min_time_var_s2: 1e-6,
             parallel: false,
@@ -148,7 +148,9 @@ pub(crate) fn circular_median(phases: &[f64], period_s: f64) -> Option<(f64, f64
         .copied()
         .filter(|&q| dist(med, q) <= 0.25 * period_s)
         .collect();
-    let sd = circular_mean(&inliers, period_s).map(|(_, sd)| sd).unwrap_or(0.0);
+    let sd = circular_mean(&inliers, period_s)
+        .map(|(_, sd)| sd)
+        .unwrap_or(0.0);
     Some((med.rem_euclid(period_s), sd))
 }
 
@@ -885,7 +887,7 @@ mod tests {
     #[test]
     fn circular_mean_wraps() {
         let (m, sd) = circular_mean(&[0.95, 0.05, 0.0, 1.0 - 1e-9], 1.0).unwrap();
-        assert!(m < 0.01 || m > 0.99, "{m}");
+        assert!(!(0.01..=0.99).contains(&m), "{m}");
         assert!(sd < 0.05);
         let (m, _) = circular_mean(&[0.2, 0.3], 1.0).unwrap();
         assert!((m - 0.25).abs() < 1e-9);

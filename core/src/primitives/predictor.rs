@@ -528,8 +528,8 @@ mod tests {
 
     #[test]
     fn adapted_transitions_keep_mean_durations() {
-        // A 4-state cycle, self 0.9 at 120 Hz: mean stay 10 frames = 83.3 ms.
-        let n = 4;
+        // An 8-state cycle, self 0.9 at 120 Hz: mean stay 10 frames = 83.3 ms.
+        let n = 8;
         let mut a = DMatrix::zeros(n, n);
         for k in 0..n {
             a[(k, k)] = 0.9;
@@ -542,12 +542,19 @@ mod tests {
                 assert!((s - 1.0).abs() < 1e-12);
                 assert!(b.row(i).iter().all(|v| *v >= 0.0));
             }
-            // Continuous-time rate q = 12 /s: P(stay one frame) = exp(-12 / rate).
-            let stay = (-12.0f64 / rate).exp();
+            // Continuous-time rate q = 12 /s: P(stay one frame) = exp(-12 / rate) (plus the
+            // chance of going round all 8 states within the frame, < 1e-7 here), and
+            // P(next state) = q dt exp(-q dt).
+            let x = 12.0 / rate;
             assert!(
-                (b[(0, 0)] - stay).abs() < 1e-9,
+                (b[(0, 0)] - (-x).exp()).abs() < 1e-6,
                 "rate {rate}: {}",
                 b[(0, 0)]
+            );
+            assert!(
+                (b[(0, 1)] - x * (-x).exp()).abs() < 1e-6,
+                "rate {rate}: {}",
+                b[(0, 1)]
             );
         }
         assert_eq!(adapt_transitions(&a, 120.0, 120.0), a);

@@ -466,11 +466,11 @@ fn split_chain(points: &[(FrameId, Vec3, Vec3)]) -> (usize, usize) {
     let last = cum[n - 1];
     let mut middle = None;
     let mut best = f64::INFINITY;
-    for i in 1..n - 1 {
-        if cum[i] - first < 1e-6 || last - cum[i] < 1e-6 {
+    for (i, &c) in cum.iter().enumerate().take(n - 1).skip(1) {
+        if c - first < 1e-6 || last - c < 1e-6 {
             continue;
         }
-        let score = (cum[i] / total - 0.5).abs();
+        let score = (c / total - 0.5).abs();
         if score < best {
             best = score;
             middle = Some(i);

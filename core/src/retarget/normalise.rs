@@ -292,7 +292,7 @@ impl Normaliser {
                     .collect();
                 v.sort_by(f64::total_cmp);
                 let median = v.get(v.len() / 2).copied().unwrap_or(0.0);
-                if !(median > 1e-6) {
+                if median.is_nan() || median <= 1e-6 {
                     return Err(NormaliseError::ZeroHumanLength {
                         limb: l.name.clone(),
                         index: i,

@@ -145,13 +145,33 @@ impl RuntimeParams {
             }
         };
         let t = self.input_timeout_s;
-        check("input_timeout_s", t, t.is_finite() && t > 0.0, "must be > 0")?;
+        check(
+            "input_timeout_s",
+            t,
+            t.is_finite() && t > 0.0,
+            "must be > 0",
+        )?;
         let s = self.command_stiffness;
-        check("command_stiffness", s, (0.0..=1.0).contains(&s), "must be in [0, 1]")?;
+        check(
+            "command_stiffness",
+            s,
+            (0.0..=1.0).contains(&s),
+            "must be in [0, 1]",
+        )?;
         let g = self.imitation_gain;
-        check("imitation_gain", g, (0.0..=1.0).contains(&g), "must be in [0, 1]")?;
+        check(
+            "imitation_gain",
+            g,
+            (0.0..=1.0).contains(&g),
+            "must be in [0, 1]",
+        )?;
         let k = self.retarget_iterations as f64;
-        check("retarget_iterations", k, self.retarget_iterations > 0, "must be > 0")?;
+        check(
+            "retarget_iterations",
+            k,
+            self.retarget_iterations > 0,
+            "must be > 0",
+        )?;
         let d = self.deadline_s;
         check("deadline_s", d, d.is_finite() && d > 0.0, "must be > 0")?;
         Ok(())
@@ -163,7 +183,9 @@ impl RuntimeParams {
             file: file.to_path_buf(),
             message,
         };
-        let layer: toml::Table = text.parse().map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
+        let layer: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
         self.with_table(layer, file)
     }
 
@@ -263,7 +285,10 @@ mod tests {
         assert_eq!(p.safety.stand_stiffness, 0.6);
         assert_eq!(p.stance.min_still_s, 0.03);
         // untouched keys keep the defaults
-        assert_eq!(p.safety.dropout_blend_s, SafetyParams::default().dropout_blend_s);
+        assert_eq!(
+            p.safety.dropout_blend_s,
+            SafetyParams::default().dropout_blend_s
+        );
         assert_eq!(p.input_timeout_s, RuntimeParams::default().input_timeout_s);
     }
 
@@ -280,15 +305,23 @@ mod tests {
         let e = RuntimeParams::default()
             .with_layer("command_stiffness = 2.0\n", Path::new("z.toml"))
             .unwrap_err();
-        assert!(matches!(e, ParamsError::Invalid { field: "command_stiffness", .. }));
+        assert!(matches!(
+            e,
+            ParamsError::Invalid {
+                field: "command_stiffness",
+                ..
+            }
+        ));
     }
 
     #[test]
     fn channel_delivers_the_newest_snapshot() {
         let (tx, rx) = params_channel();
         assert!(rx.latest().is_none());
-        let mut a = RuntimeParams::default();
-        a.imitation_gain = 0.1;
+        let a = RuntimeParams {
+            imitation_gain: 0.1,
+            ..RuntimeParams::default()
+        };
         let mut b = a;
         b.imitation_gain = 0.2;
         assert!(tx.send(a).unwrap());

@@ -168,7 +168,10 @@ impl TickOutput {
 /// Safety configuration for a model: position and velocity limits of each LoLA joint from
 /// the model (a LoLA joint the model lacks is pinned at 0 rad), stand pose from
 /// [`crate::sim::nao_stand_pose`] clamped into the limits (also used as the fallen pose).
-pub fn safety_config_for(model: &RobotModel, params: &RuntimeParams) -> Result<SafetyConfig, RuntimeError> {
+pub fn safety_config_for(
+    model: &RobotModel,
+    params: &RuntimeParams,
+) -> Result<SafetyConfig, RuntimeError> {
     let mut min = [0.0; JOINT_COUNT];
     let mut max = [0.0; JOINT_COUNT];
     let mut vel = [1.0; JOINT_COUNT];
@@ -249,8 +252,8 @@ impl Pipeline {
     ) -> Result<Self, RuntimeError> {
         params.validate()?;
         check_mode(mode)?;
-        let mut safety = SafetyLayer::new(safety_config_for(&model, &params)?)
-            .map_err(RuntimeError::Safety)?;
+        let mut safety =
+            SafetyLayer::new(safety_config_for(&model, &params)?).map_err(RuntimeError::Safety)?;
         safety.start();
         let stand_rad = safety.config().stand_pose_rad;
         let mut model_index = [None; JOINT_COUNT];
@@ -292,7 +295,9 @@ impl Pipeline {
         params.validate()?;
         let mut config = self.safety.config().clone();
         apply_safety_params(&mut config, &params);
-        self.safety.set_config(config).map_err(RuntimeError::Safety)?;
+        self.safety
+            .set_config(config)
+            .map_err(RuntimeError::Safety)?;
         self.stance.set_params(params.stance);
         self.params = params;
         Ok(())
@@ -325,7 +330,11 @@ impl Pipeline {
         self.retargeter.is_some()
     }
 
-    fn build_retargeter(&mut self, frame: &HumanFrame, support: [bool; 2]) -> Result<Retargeter, String> {
+    fn build_retargeter(
+        &mut self,
+        frame: &HumanFrame,
+        support: [bool; 2],
+    ) -> Result<Retargeter, String> {
         let clip = HumanClip {
             meta: ClipMeta {
                 format: "runtime".to_owned(),
@@ -429,5 +438,72 @@ fn check_mode(mode: Mode) -> Result<(), RuntimeError> {
             mode: mode.name(),
             reason: "primitive reproduction to joint targets is not available yet",
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn modes_parse_and_unavailable_modes_are_typed_errors() {
+        assert_eq!(Mode::parse("direct").unwrap(), Mode::Direct);
+        assert_eq!(Mode::parse("predict").unwrap(), Mode::Predict);
+        assert_eq!(Mode::parse("reproduce").unwrap(), Mode::Reproduce);
+        assert!(matches!(
+            Mode::parse("fly"),
+            Err(RuntimeError::UnknownMode { .. })
+        ));
+        let mut p = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+        assert!(matches!(
+            p.set_mode(Mode::Predict),
+            Err(RuntimeError::ModeUnavailable {
+                mode: "predict",
+                ..
+            })
+        ));
+        assert_eq!(p.mode(), Mode::Direct);
+    }
+
+    #[test]
+    fn without_mocap_the_safety_layer_holds_then_stands_and_limits_hold() {
+        let mut p = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+        let stand = *p.stand_pose_rad();
+        let limits = p.safety().config().limits.clone();
+        let mut input = TickInput::empty();
+        input.robot.joints.position_rad = stand;
+        input.robot.joints.position_rad[0] = 0.3; // head turned
+        let mut out = TickOutput::empty();
+        for k in 0..300u64 {
+            input.tick = k;
+            input.robot.time_s = k as f64 * 0.012;
+            p.tick(&input, &mut out);
+            assert!(!out.input_fresh);
+            assert!(limits.contains(&out.command.position_rad));
+        }
+        assert_eq!(out.safety.mode, SafetyMode::SafeStand);
+        assert_eq!(out.command.position_rad, stand);
+        assert!(!p.is_tracking_ready());
+    }
+
+    #[test]
+    fn set_params_applies_to_the_next_tick() {
+        let mut p = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+        let changed = RuntimeParams {
+            command_stiffness: 0.3,
+            ..RuntimeParams::default()
+        };
+        p.set_params(changed).unwrap();
+        assert_eq!(p.params().command_stiffness, 0.3);
+        let bad = RuntimeParams {
+            imitation_gain: 3.0,
+            ..RuntimeParams::default()
+        };
+        assert!(p.set_params(bad).is_err());
+        assert_eq!(
+            p.params().command_stiffness,
+            0.3,
+            "a refused snapshot changes nothing"
+        );
     }
 }

@@ -67,7 +67,11 @@ impl TickTiming {
     /// Record one tick that started at `start_s` (any monotonic clock) and took
     /// `compute_s`; returns whether it missed `deadline_s`.
     pub fn record(&mut self, start_s: f64, compute_s: f64, deadline_s: f64) -> bool {
-        let c = if compute_s.is_finite() { compute_s.max(0.0) } else { 0.0 };
+        let c = if compute_s.is_finite() {
+            compute_s.max(0.0)
+        } else {
+            0.0
+        };
         let bin = ((c / TIMING_BIN_S) as usize).min(TIMING_BINS - 1);
         if let Some(b) = self.bins.get_mut(bin) {
             *b += 1;

@@ -224,7 +224,7 @@ pub fn session_clip(dir: &Path) -> Result<HumanClip, SessionError> {
             .records
             .into_iter()
             .filter_map(|r| match r {
-                Record::Tick { input, .. } if input.mocap_new => Some(input.mocap),
+                Record::Tick { input, .. } if input.mocap_new => Some(input.mocap.clone()),
                 _ => None,
             })
             .collect();
@@ -293,7 +293,7 @@ pub struct RunSummary {
 
 enum Source {
     Clip(ClipSource),
-    Mvn(MvnSource, ReceiverThread),
+    Mvn(Box<MvnSource>, ReceiverThread),
 }
 
 fn open_source(source: &str) -> Result<Source, SessionError> {
@@ -304,7 +304,7 @@ fn open_source(source: &str) -> Result<Source, SessionError> {
     if is_mvn_url(source) {
         let config = ReceiverConfig::from_url(source).map_err(|e| err(e.to_string()))?;
         let thread = ReceiverThread::spawn(&config).map_err(|e| err(e.to_string()))?;
-        let src = MvnSource::new(std::sync::Arc::clone(thread.mailbox()));
+        let src = Box::new(MvnSource::new(std::sync::Arc::clone(thread.mailbox())));
         return Ok(Source::Mvn(src, thread));
     }
     let path = Path::new(source);
@@ -345,9 +345,14 @@ pub fn run(
             mc.initial_position_rad = *pipeline.stand_pose_rad();
             let server = MockLolaServer::start(mc).map_err(RuntimeError::from)?;
             mock = Some(server);
-            Box::new(LolaBackend::connect(LolaConfig::with_socket_path(&path)).map_err(RuntimeError::from)?)
+            Box::new(
+                LolaBackend::connect(LolaConfig::with_socket_path(&path))
+                    .map_err(RuntimeError::from)?,
+            )
         }
-        "lola" => Box::new(LolaBackend::connect(LolaConfig::default()).map_err(RuntimeError::from)?),
+        "lola" => {
+            Box::new(LolaBackend::connect(LolaConfig::default()).map_err(RuntimeError::from)?)
+        }
         other => match other.strip_prefix("lola:") {
             Some(path) if !path.is_empty() => Box::new(
                 LolaBackend::connect(LolaConfig::with_socket_path(path))
@@ -397,14 +402,21 @@ pub fn run(
     };
     let src: &mut dyn InputSource = match &mut source {
         Source::Clip(c) => c,
-        Source::Mvn(m, _) => m,
+        Source::Mvn(m, _) => m.as_mut(),
     };
     let mut none = NoObserver;
     let observer: &mut dyn TickObserver = match recorder.as_mut() {
         Some(r) => r,
         None => &mut none,
     };
-    let result = run_loop(&mut pipeline, robot.as_mut(), src, params_rx, observer, &options);
+    let result = run_loop(
+        &mut pipeline,
+        robot.as_mut(),
+        src,
+        params_rx,
+        observer,
+        &options,
+    );
     let records = match recorder {
         Some(r) => r.finish()?,
         None => 0,

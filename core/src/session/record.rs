@@ -51,9 +51,9 @@ pub enum Record {
     /// One tick: its whole input and output.
     Tick {
         /// Input (robot state, mocap frame, ages).
-        input: TickInput,
+        input: Box<TickInput>,
         /// Output (command, stance, safety status).
-        output: TickOutput,
+        output: Box<TickOutput>,
     },
 }
 
@@ -221,7 +221,8 @@ impl TickObserver for Recorder {
             .map_err(to_io)
     }
     fn on_tick(&mut self, input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
-        self.append(&RecordRef::Tick { input, output }).map_err(to_io)
+        self.append(&RecordRef::Tick { input, output })
+            .map_err(to_io)
     }
 }
 
@@ -251,10 +252,7 @@ pub fn read_records(dir: &Path) -> Result<RecordsRead, SessionError> {
 pub fn decode_records(bytes: &[u8]) -> RecordsRead {
     let mut records = Vec::new();
     let mut at = 0usize;
-    loop {
-        let Some(len_bytes) = bytes.get(at..at + 4) else {
-            break;
-        };
+    while let Some(len_bytes) = bytes.get(at..at + 4) {
         let mut len = [0u8; 4];
         len.copy_from_slice(len_bytes);
         let len = u32::from_le_bytes(len) as usize;
@@ -299,14 +297,27 @@ mod tests {
         let cap = rec.buffer_capacity();
         rec.on_tick(&input, &output).unwrap();
         assert_eq!(rec.buffer_capacity(), cap);
-        assert!(Recorder::create(&dir, Mode::Direct).is_err(), "must not overwrite");
+        assert!(
+            Recorder::create(&dir, Mode::Direct).is_err(),
+            "must not overwrite"
+        );
         rec.finish().unwrap();
 
         let read = read_records(&dir).unwrap();
         assert_eq!(read.skipped_tail_bytes, 0);
         assert_eq!(read.records.len(), 1 + 1 + 11);
-        assert!(matches!(read.records[0], Record::Header { version: 1, mode: Mode::Direct }));
-        let Record::Tick { input: i3, output: o3 } = &read.records[5] else {
+        assert!(matches!(
+            read.records[0],
+            Record::Header {
+                version: 1,
+                mode: Mode::Direct
+            }
+        ));
+        let Record::Tick {
+            input: i3,
+            output: o3,
+        } = &read.records[5]
+        else {
             panic!("not a tick: {:?}", read.records[5]);
         };
         assert_eq!(i3.tick, 3);
@@ -314,7 +325,10 @@ mod tests {
             i3.robot.joints.position_rad[3].to_bits(),
             0x3ff0_0000_0000_0001 + 3
         );
-        assert_eq!(o3.command.position_rad[5].to_bits(), (-(3.0f64) * 1e-17).to_bits());
+        assert_eq!(
+            o3.command.position_rad[5].to_bits(),
+            (-(3.0f64) * 1e-17).to_bits()
+        );
         assert_eq!(i3.mocap_age_s, f64::INFINITY);
 
         // Cut the file inside the last record: everything before it still reads.

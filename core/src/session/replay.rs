@@ -58,13 +58,26 @@ fn bits_eq(a: f64, b: f64) -> bool {
 }
 
 /// First field where two commands differ in bits.
-pub fn command_difference(recorded: &RobotCommand, replayed: &RobotCommand) -> Option<(String, f64, f64)> {
-    for (j, (a, b)) in recorded.position_rad.iter().zip(&replayed.position_rad).enumerate() {
+pub fn command_difference(
+    recorded: &RobotCommand,
+    replayed: &RobotCommand,
+) -> Option<(String, f64, f64)> {
+    for (j, (a, b)) in recorded
+        .position_rad
+        .iter()
+        .zip(&replayed.position_rad)
+        .enumerate()
+    {
         if !bits_eq(*a, *b) {
             return Some((format!("position_rad[{j}]"), *a, *b));
         }
     }
-    for (j, (a, b)) in recorded.stiffness.iter().zip(&replayed.stiffness).enumerate() {
+    for (j, (a, b)) in recorded
+        .stiffness
+        .iter()
+        .zip(&replayed.stiffness)
+        .enumerate()
+    {
         if !bits_eq(*a, *b) {
             return Some((format!("stiffness[{j}]"), *a, *b));
         }
@@ -148,7 +161,8 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
                 p.tick(&input, &mut output);
                 report.ticks += 1;
                 if check {
-                    if let Some((field, a, b)) = command_difference(&recorded.command, &output.command)
+                    if let Some((field, a, b)) =
+                        command_difference(&recorded.command, &output.command)
                     {
                         report.mismatched_ticks += 1;
                         if report.first_mismatch.is_none() {

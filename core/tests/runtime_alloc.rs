@@ -1,0 +1,96 @@
+//! After the warm-up (the retargeter is built on the first mocap frame), a runtime tick
+//! does not allocate: source poll, live parameter change, pipeline tick and the session
+//! recorder's append, checked with a counting global allocator on this thread.
+
+#![allow(unsafe_code)] // a counting GlobalAlloc must implement an unsafe trait; it only forwards to System
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::PathBuf;
+
+use mimic_core::mocap::load::load_clip;
+use mimic_core::robot::RobotState;
+use mimic_core::runtime::{
+    ClipSource, InputSource, Mode, Pipeline, RuntimeParams, TickInput, TickObserver, TickOutput,
+};
+use mimic_core::session::record::Recorder;
+
+struct Counting;
+
+thread_local! {
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    COUNT.with(Cell::get)
+}
+
+#[test]
+fn steady_state_tick_does_not_allocate() {
+    let clip = load_clip(&PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/mocap/cmu/subject07/07_01.bvh"
+    )))
+    .unwrap();
+    let mut source = ClipSource::new(clip);
+    let params = RuntimeParams::default();
+    let mut pipeline = Pipeline::nao_v50(params, Mode::Direct).unwrap();
+    let dir = std::env::temp_dir().join(format!("mimic-alloc-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut recorder = Recorder::create(&dir, Mode::Direct).unwrap();
+    recorder.on_params(0, &params).unwrap();
+    let mut input = TickInput::empty();
+    let mut output = TickOutput::empty();
+    let mut state = RobotState::default();
+    state.joints.position_rad = *pipeline.stand_pose_rad();
+    state.imu.accelerometer_mps2 = [0.0, 0.0, 9.81];
+    let mut changed = params;
+    changed.imitation_gain = 0.5;
+    let mut run = |tick: u64, pipeline: &mut Pipeline, recorder: &mut Recorder| {
+        state.cycle = tick;
+        state.time_s = tick as f64 * 0.012;
+        input.set_robot(&state);
+        input.tick = tick;
+        source.poll(state.time_s, &mut input);
+        if tick == 150 {
+            pipeline.set_params(changed).unwrap();
+            recorder.on_params(tick, &changed).unwrap();
+        }
+        pipeline.tick(&input, &mut output);
+        recorder.on_tick(&input, &output).unwrap();
+        state.joints.position_rad = output.command.position_rad;
+        output.input_fresh
+    };
+    for tick in 0..30 {
+        run(tick, &mut pipeline, &mut recorder);
+    }
+    assert!(pipeline.is_tracking_ready());
+    let before = allocations();
+    let mut fresh = 0;
+    for tick in 30..230 {
+        fresh += usize::from(run(tick, &mut pipeline, &mut recorder));
+    }
+    let n = allocations() - before;
+    assert_eq!(n, 0, "{n} allocations in 200 steady-state ticks");
+    assert!(
+        fresh > 150,
+        "only {fresh} fresh ticks: the test did not exercise tracking"
+    );
+    recorder.finish().unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,143 @@
+//! Fault test on loopback: an MVN stream with 5 % loss, duplicates, reordering and a 2 s
+//! outage → the runtime against the mock LoLA server holds for the dropout time, blends to
+//! the safe stand during the outage, recovers after it; the faulty session replays bit-exact.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mimic_core::mocap::load::load_clip;
+use mimic_core::mocap::mvn_stream::{FaultConfig, MvnSender, Outage, SenderConfig};
+use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+use mimic_core::robot::safety::SafetyMode;
+use mimic_core::runtime::{Mode, Pipeline, RuntimeParams};
+use mimic_core::session::record::{read_records, Record};
+use mimic_core::session::replay::replay;
+use mimic_core::session::{run, RunConfig};
+
+#[test]
+fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
+    let tmp = std::env::temp_dir().join(format!("mimic-faults-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).unwrap();
+    let clip = load_clip(&PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/mocap/cmu/subject07/07_05.bvh"
+    )))
+    .unwrap();
+    let params = RuntimeParams::default();
+    let stand = *Pipeline::nao_v50(params, Mode::Direct)
+        .unwrap()
+        .stand_pose_rad();
+    let sock = tmp.join("lola.sock");
+    let mut mc = MockConfig::new(&sock);
+    mc.initial_position_rad = stand;
+    let server = MockLolaServer::start(mc).unwrap();
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_sender = Arc::clone(&stop);
+    let sender = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(300));
+        let config = SenderConfig {
+            looping: true,
+            faults: Some(FaultConfig {
+                seed: 7,
+                loss: 0.05,
+                duplicate: 0.03,
+                reorder: 0.03,
+                outage: Some(Outage {
+                    start_s: 1.5,
+                    duration_s: 2.0,
+                }),
+            }),
+            ..SenderConfig::default()
+        };
+        let mut tx = MvnSender::connect(&format!("127.0.0.1:{port}"), config).unwrap();
+        tx.stream_clip(&clip, &stop_sender).unwrap()
+    });
+    let session = tmp.join("faulty");
+    let config = RunConfig {
+        source: format!("mvn://127.0.0.1:{port}"),
+        backend: format!("lola:{}", sock.display()),
+        mode: Mode::Direct,
+        record: Some(session.clone()),
+        duration_s: Some(5.5),
+        params_files: Vec::new(),
+    };
+    let summary = run(&config, None, None).unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let send_report = sender.join().unwrap();
+    let _ = server.stop();
+    eprintln!("sender faults: {:?}", send_report.faults);
+    assert!(send_report.faults.outage_samples > 200);
+    assert!(send_report.faults.datagrams_dropped > send_report.faults.outage_datagrams);
+
+    let read = read_records(&session).unwrap();
+    let ticks: Vec<_> = read
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Tick { input, output } => Some((input, output)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ticks.len() as u64, summary.report.ticks);
+    // The outage: the longest run of ticks without a new frame.
+    let (mut best, mut cur) = ((0, 0), (0, 0));
+    for (i, (inp, _)) in ticks.iter().enumerate() {
+        if inp.mocap_new {
+            cur = (i + 1, i + 1);
+        } else {
+            cur.1 = i + 1;
+            if cur.1 - cur.0 > best.1 - best.0 {
+                best = cur;
+            }
+        }
+    }
+    let (gap_start, gap_end) = best;
+    let gap_s = ticks[gap_end - 1].1.time_s - ticks[gap_start].1.time_s;
+    assert!((1.8..2.4).contains(&gap_s), "outage seen as {gap_s} s");
+    let t_gap = ticks[gap_start].1.time_s;
+    let first_not_tracking = ticks[gap_start..gap_end]
+        .iter()
+        .find(|(_, o)| o.safety.mode != SafetyMode::Tracking)
+        .unwrap();
+    let first_blend = ticks[gap_start..gap_end]
+        .iter()
+        .find(|(_, o)| o.safety.mode == SafetyMode::BlendToStand)
+        .unwrap();
+    // Detected within the input timeout, blending after the 100 ms hold (+ a tick or two).
+    let detect_s = first_not_tracking.1.time_s - t_gap;
+    let blend_s = first_blend.1.time_s - first_not_tracking.1.time_s;
+    assert!(
+        detect_s <= params.input_timeout_s + 0.03,
+        "detected after {detect_s} s"
+    );
+    assert!(
+        (params.safety.dropout_hold_s - 0.013..=params.safety.dropout_hold_s + 0.03)
+            .contains(&blend_s),
+        "blend after {blend_s} s"
+    );
+    // The safe stand is reached inside the outage, exactly the stand pose.
+    let stood = ticks[gap_start..gap_end]
+        .iter()
+        .find(|(_, o)| o.safety.mode == SafetyMode::SafeStand)
+        .unwrap();
+    assert_eq!(stood.1.command.position_rad, stand);
+    // Recovery after the outage.
+    let recovered = ticks[gap_end..]
+        .iter()
+        .any(|(_, o)| o.safety.mode == SafetyMode::Tracking && o.input_fresh);
+    assert!(recovered, "no recovery after the outage");
+
+    let rep = replay(&session, true).unwrap();
+    assert!(rep.is_exact(), "{rep:?}");
+    std::fs::remove_dir_all(&tmp).unwrap();
+}
