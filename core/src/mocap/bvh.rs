@@ -814,6 +814,46 @@ mod tests {
     }
 
     #[test]
+    fn unity_and_mixamo_names_are_recognised() {
+        let unity = MINI
+            .replace("LeftHip", "UpperLeg_L")
+            .replace("LeftKnee", "LowerLeg_L")
+            .replace("LeftAnkle", "Foot_L")
+            .replace("RightHip", "UpperLeg_R")
+            .replace("RightKnee", "LowerLeg_R")
+            .replace("RightAnkle", "Foot_R");
+        let clip = parse_str(&unity, "unity.bvh").unwrap();
+        assert_eq!(clip.meta.skeleton, "unity-humanoid");
+        assert!(clip.frames[0].position(Segment::LeftLowerLeg).is_some());
+        assert!(clip.frames[0].position(Segment::T8).is_some());
+        let mixamo = MINI
+            .replace("ROOT Hips", "ROOT mixamorig:Hips")
+            .replace("LeftHip", "mixamorig:LeftUpLeg")
+            .replace("LeftKnee", "mixamorig:LeftLeg")
+            .replace("LeftAnkle", "mixamorig:LeftFoot")
+            .replace("RightHip", "mixamorig:RightUpLeg")
+            .replace("RightKnee", "mixamorig:RightLeg")
+            .replace("RightAnkle", "mixamorig:RightFoot")
+            .replace("JOINT Chest", "JOINT mixamorig:Spine2");
+        let clip = parse_str(&mixamo, "mixamo.bvh").unwrap();
+        assert_eq!(clip.meta.skeleton, "mixamo");
+        let f = &clip.frames[0];
+        let d = f.position(Segment::RightUpperLeg).unwrap() - f.position(Segment::Pelvis).unwrap();
+        assert!((d.y + 0.1).abs() < 1e-9, "right hip to the right (-Y): {d}");
+        // Unknown naming is a typed error listing the joints.
+        let unknown = MINI
+            .replace("LeftAnkle", "Paw_L")
+            .replace("RightAnkle", "Paw_R");
+        match parse_str(&unknown, "odd.bvh") {
+            Err(BvhError::UnknownSkeleton { path, joints }) => {
+                assert_eq!(path, "odd.bvh");
+                assert!(joints.contains("Paw_L"));
+            }
+            other => panic!("expected UnknownSkeleton, got {other:?}"),
+        }
+    }
+
+    #[test]
     fn errors_name_the_line() {
         let bad = MINI.replace("0 -45 0\r\n   CHANNELS", "0 x 0\r\n   CHANNELS");
         match parse_str(&bad, "bad.bvh") {
