@@ -1,6 +1,6 @@
 //! Golden tests of the HMM module against the Python oracles (hmmlearn 0.3.3, gmr 2.0.3).
 //!
-//! Inputs and outputs live in `tests/golden/oracle/` (made by `/work/shared/oracles/run_all.sh`)
+//! Inputs and outputs live in `tests/golden/oracle/` (made by `../shared/oracles/run_all.sh`)
 //! and `tests/golden/hmm/` (see `tests/golden/README.md`).
 #![allow(
     clippy::unwrap_used,

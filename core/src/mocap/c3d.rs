@@ -874,14 +874,9 @@ mod tests {
     use proptest::prelude::*;
 
     pub(crate) fn data_file(rel: &str) -> std::path::PathBuf {
-        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../tests/data/gait_forceplate")
-            .join(rel);
-        if p.exists() {
-            p
-        } else {
-            std::path::PathBuf::from("/work/main/tests/data/gait_forceplate").join(rel)
-        }
+            .join(rel)
     }
 
     /// A small synthetic C3D file (Intel or DEC floats or scaled ints) for unit tests.

@@ -912,13 +912,7 @@ mod tests {
     }
 
     fn data_file(name: &str) -> std::path::PathBuf {
-        // Works from mimic-core (core/) and from a scratch crate elsewhere.
-        let p = data_path(name);
-        if p.exists() {
-            p
-        } else {
-            std::path::PathBuf::from("/work/main/tests/data/mvnx").join(name)
-        }
+        data_path(name)
     }
 
     const TINY: &str = r#"<?xml version="1.0"?>

@@ -534,14 +534,9 @@ mod tests {
     use proptest::prelude::*;
 
     fn data_file(rel: &str) -> std::path::PathBuf {
-        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../tests/data/gait_forceplate")
-            .join(rel);
-        if p.exists() {
-            p
-        } else {
-            std::path::PathBuf::from("/work/main/tests/data/gait_forceplate").join(rel)
-        }
+            .join(rel)
     }
 
     const TRC: &str = "PathFileType\t4\t(X/Y/Z)\tx.trc\r\n\

@@ -1176,11 +1176,7 @@ mod tests {
     /// NAO limits from the bundled URDF (assets/nao/naoV50.urdf), matched by joint name.
     pub(crate) fn nao_limits() -> JointLimits {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/nao/naoV50.urdf");
-        let path = if std::path::Path::new(path).exists() {
-            path.to_string()
-        } else {
-            "/work/main/assets/nao/naoV50.urdf".to_string()
-        };
+        let path = path.to_string();
         let robot = urdf_rs::read_file(&path).unwrap();
         let mut min = [0.0; JOINT_COUNT];
         let mut max = [0.0; JOINT_COUNT];
