@@ -64,33 +64,7 @@ pub const STANDARD_GRAVITY_MPS2: f64 = 9.806_65;
 
 /// Joint names in the order of every LoLA `Position`/`Stiffness`/`Current`/`Temperature`/
 /// `Status` array (NAO V6; there is no `RHipYawPitch`: it is coupled to `LHipYawPitch`).
-pub const LOLA_JOINT_NAMES: [&str; JOINT_COUNT] = [
-    "HeadYaw",
-    "HeadPitch",
-    "LShoulderPitch",
-    "LShoulderRoll",
-    "LElbowYaw",
-    "LElbowRoll",
-    "LWristYaw",
-    "LHipYawPitch",
-    "LHipRoll",
-    "LHipPitch",
-    "LKneePitch",
-    "LAnklePitch",
-    "LAnkleRoll",
-    "RHipRoll",
-    "RHipPitch",
-    "RKneePitch",
-    "RAnklePitch",
-    "RAnkleRoll",
-    "RShoulderPitch",
-    "RShoulderRoll",
-    "RElbowYaw",
-    "RElbowRoll",
-    "RWristYaw",
-    "LHand",
-    "RHand",
-];
+pub const LOLA_JOINT_NAMES: [&str; JOINT_COUNT] = crate::kinematics::NAO_LOLA_JOINT_ORDER;
 
 /// One value per joint, in the LoLA order.
 pub type JointArray = [f64; JOINT_COUNT];
