@@ -411,25 +411,9 @@ impl LolaConfig {
     }
 
     fn validate(&self) -> Result<(), RobotError> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        if !positive(self.state_timeout_s) {
-            return Err(RobotError::InvalidConfig {
-                field: "state_timeout_s",
-                reason: "must be finite and > 0",
-            });
-        }
-        if !positive(self.frame_gap_timeout_s) {
-            return Err(RobotError::InvalidConfig {
-                field: "frame_gap_timeout_s",
-                reason: "must be finite and > 0",
-            });
-        }
-        if !positive(self.late_threshold_s) {
-            return Err(RobotError::InvalidConfig {
-                field: "late_threshold_s",
-                reason: "must be finite and > 0",
-            });
-        }
+        super::require_positive("state_timeout_s", self.state_timeout_s)?;
+        super::require_positive("frame_gap_timeout_s", self.frame_gap_timeout_s)?;
+        super::require_positive("late_threshold_s", self.late_threshold_s)?;
         Ok(())
     }
 }

@@ -262,19 +262,8 @@ impl MockLolaServer {
     /// Bind the socket and start serving on a background thread. The socket exists when this
     /// returns, so a backend may connect right away.
     pub fn start(config: MockConfig) -> Result<Self, RobotError> {
-        let valid_positive = |v: f64| v.is_finite() && v > 0.0;
-        if !valid_positive(config.cycle_s) {
-            return Err(RobotError::InvalidConfig {
-                field: "cycle_s",
-                reason: "must be finite and > 0",
-            });
-        }
-        if !valid_positive(config.accept_timeout_s) {
-            return Err(RobotError::InvalidConfig {
-                field: "accept_timeout_s",
-                reason: "must be finite and > 0",
-            });
-        }
+        super::require_positive("cycle_s", config.cycle_s)?;
+        super::require_positive("accept_timeout_s", config.accept_timeout_s)?;
         let path = config.socket_path.clone();
         let setup = |source| RobotError::MockSetup {
             path: path.clone(),

@@ -558,6 +558,18 @@ pub trait RobotInterface {
     fn link_stats(&self) -> LinkStats;
 }
 
+/// `Ok` when `value` is finite and positive, else [`RobotError::InvalidConfig`] naming `field`.
+pub(crate) fn require_positive(field: &'static str, value: f64) -> Result<(), RobotError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(RobotError::InvalidConfig {
+            field,
+            reason: "must be finite and > 0",
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
