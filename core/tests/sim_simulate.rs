@@ -10,7 +10,7 @@
 use std::path::Path;
 
 use mimic_core::mocap::load::load_clip;
-use mimic_core::sim::{simulate, Prediction, SimulateOptions};
+use mimic_core::runtime::simulate::{simulate, Prediction, SimulateOptions};
 
 #[test]
 fn cmu_walk_runs_through_the_pipeline() {
@@ -28,4 +28,77 @@ fn cmu_walk_runs_through_the_pipeline() {
     assert!(report.tick_time_us.median > 0.0);
     assert!(report.tick_time_us.p99 >= report.tick_time_us.median);
     assert!(report.zmp_margin_m.min <= report.zmp_margin_m.median);
+}
+
+/// Regression (start transient): the planner used to start at the first mapped CoM target, so
+/// the robot's CoM was yanked 2 cm on the first tick and the robot rocked from foot edge to
+/// foot edge (measured stance LS/RS, margin 17 mm) for 0.4 s. Started at the robot's own CoM,
+/// a standing human keeps the robot on both feet with the ZMP well inside.
+#[test]
+fn standing_human_start_is_smooth() {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/mocap/cmu/subject07/07_01.bvh");
+    let mut clip = load_clip(&path).unwrap();
+    let first = clip.frames[0].clone();
+    clip.frames.truncate(240);
+    for f in clip.frames.iter_mut() {
+        let t = f.t_s;
+        *f = first.clone();
+        f.t_s = t;
+    }
+    let report = simulate(&clip, &SimulateOptions::default()).unwrap();
+    assert!(!report.fell, "{report:?}");
+    assert!(report.zmp_margin_m.min > 0.03, "{report:?}");
+}
+
+fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry) {
+    let z = t.zmp_measured_in_world.unwrap_or_default();
+    println!(
+        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] zd[{:+.3} {:+.3}] zm[{:+.3} {:+.3}] cd[{:+.3} {:+.3} {:.3}] cc[{:+.3} {:+.3}] cm[{:+.3} {:+.3} {:.3}] marg {:?} L[{:+.3} {:+.3}] R[{:+.3} {:+.3}]",
+        t.t_s, t.human_stance, t.robot_stance, t.measured_stance, t.foot_force_n[0], t.foot_force_n[1],
+        t.zmp_desired_in_world.x, t.zmp_desired_in_world.y, z.x, z.y,
+        t.com_desired_in_world.x, t.com_desired_in_world.y, t.com_desired_in_world.z,
+        t.com_command_in_world.x, t.com_command_in_world.y,
+        t.com_measured_in_world.x, t.com_measured_in_world.y, t.com_measured_in_world.z,
+        t.zmp_margin_m.map(|m| (m * 1000.0).round() / 1000.0),
+        t.world_from_foot[0].translation.x, t.world_from_foot[0].translation.y,
+        t.world_from_foot[1].translation.x, t.world_from_foot[1].translation.y,
+    );
+}
+
+#[test]
+#[ignore = "exploration: per-tick trace, run with --ignored --nocapture (CLIP=07_01)"]
+fn trace_clip() {
+    let name = std::env::var("CLIP").unwrap_or_else(|_| "07_01".to_string());
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../assets/mocap/cmu/subject07/{name}.bvh"));
+    let mut clip = load_clip(&path).unwrap();
+    if std::env::var("STATIC").is_ok() {
+        let first = clip.frames[0].clone();
+        for f in clip.frames.iter_mut() {
+            let t = f.t_s;
+            *f = first.clone();
+            f.t_s = t;
+        }
+    }
+    let mut options = SimulateOptions {
+        prediction: if std::env::var("ORACLE").is_ok() {
+            Prediction::Oracle
+        } else {
+            Prediction::Off
+        },
+        trace: Some(print_tick),
+        ..SimulateOptions::default()
+    };
+    if let Some(v) = std::env::var("SERVO").ok().and_then(|v| v.parse().ok()) {
+        options.sim.servo_error_at_max_effort_rad = v;
+    }
+    if let Some(v) = std::env::var("FWD").ok().and_then(|v| v.parse().ok()) {
+        options.control.wholebody.step_limits.max_forward_m = v;
+    }
+    if std::env::var("OPEN").is_ok() {
+        options.control.balance.feedback.enabled = false;
+    }
+    let report = simulate(&clip, &options).unwrap();
+    println!("{}", serde_json::to_string(&report).unwrap());
 }

@@ -61,6 +61,13 @@ pub struct PlannerParams {
     pub ready_timeout_s: f64,
     /// Minimum duration of any planned robot stance phase (s).
     pub min_phase_s: f64,
+    /// Switch 3 (no prediction): the double-support CoM/ZMP target is the human's delayed by
+    /// the preview length, so the preview window holds the robot's true future reference.
+    /// Set false when predicted stance changes drive the plan (switch 2).
+    pub delayed_reference: bool,
+    /// In direct (double-support) phases the model ZMP is kept within the box of the two
+    /// sole centres widened by this much (m): the CoM filter's acceleration is limited so.
+    pub direct_zmp_extent_m: f64,
     /// Gains are recomputed at a stance change when `z_c` moved by more than this (m).
     pub com_height_tolerance_m: f64,
     /// Lowest and highest cart-table CoM height accepted (m).
@@ -76,6 +83,8 @@ impl Default for PlannerParams {
             zmp_lead_s: 0.1,
             direct_bandwidth_hz: 1.0,
             lift_margin_m: 0.01,
+            direct_zmp_extent_m: 0.01,
+            delayed_reference: true,
             ready_timeout_s: 0.6,
             min_phase_s: 0.05,
             com_height_tolerance_m: 0.002,
@@ -267,6 +276,9 @@ pub struct StancePlanner {
     sole: SoleGeometry,
     preview: PreviewController,
     ring: ZmpRefRing,
+    /// Past double-support targets, newest at `history_head` (delayed reference, switch 3).
+    history: Vec<Vec2>,
+    history_head: usize,
     phase: PlannerPhase,
     /// CoM state per axis in direct phases (x, y) and the CoM height filter (always).
     direct: [CartState; 2],
@@ -340,6 +352,8 @@ impl StancePlanner {
             params: *params,
             sole: *sole,
             ring: ZmpRefRing::new(n + 1, Vec2::zeros()),
+            history: vec![Vec2::zeros(); n + 1],
+            history_head: 0,
             preview,
             phase: PlannerPhase::Direct,
             direct: [CartState::default(); 2],
@@ -572,6 +586,20 @@ impl StancePlanner {
     ///
     /// # Errors
     /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
+    /// Starts the plan at rest at the robot's current CoM (instead of at the first target), so
+    /// the first ticks move the robot smoothly from where it stands.
+    pub fn start_at(&mut self, com_in_world: Vec3) {
+        self.started = true;
+        self.direct = [
+            CartState::at_rest(com_in_world.x),
+            CartState::at_rest(com_in_world.y),
+        ];
+        self.com_z = CartState::at_rest(com_in_world.z);
+        self.phase = PlannerPhase::Direct;
+        let xy = Vec2::new(com_in_world.x, com_in_world.y);
+        self.history.iter_mut().for_each(|h| *h = xy);
+    }
+
     pub fn update(&mut self, input: &PlannerInput<'_>) -> Result<PlannerOutput, PlannerError> {
         let t = input.t_s;
         let target = input.com_target_in_world;
@@ -600,7 +628,26 @@ impl StancePlanner {
                 t_s: t,
             });
         }
-        let ds_target = project_on_segment(Vec2::new(target.x, target.y), centre_l, centre_r);
+        let ds_live = project_on_segment(Vec2::new(target.x, target.y), centre_l, centre_r);
+        let hist_len = self.history.len().max(1);
+        if !self.started {
+            self.history.iter_mut().for_each(|h| *h = ds_live);
+        }
+        self.history_head = (self.history_head + 1) % hist_len;
+        if let Some(h) = self.history.get_mut(self.history_head) {
+            *h = ds_live;
+        }
+        let delayed = self.params.delayed_reference;
+        // With the delayed reference (switch 3) the robot runs `preview_s` behind the human:
+        // its DS target now is the oldest sample, and the whole preview window is known.
+        let ds_target = if delayed {
+            self.history
+                .get((self.history_head + 1) % hist_len)
+                .copied()
+                .unwrap_or(ds_live)
+        } else {
+            ds_live
+        };
         let sole_z =
             |w: &Iso3, f: Foot| (w * nalgebra::Point3::from(self.sole.centre_in_foot(f))).z;
         let ground = [sole_z(wl, Foot::Left), sole_z(wr, Foot::Right)];
@@ -707,11 +754,25 @@ impl StancePlanner {
         // until the next step (any point of the polygon will do, and the plan then does not
         // change at a touchdown); otherwise it is the DS target.
         let last_support = self.last_support;
-        let value_of = |s: Stance, after: Option<Foot>| match s {
+        let history = &self.history;
+        let head = self.history_head;
+        // The DS target at future sample `k` of the preview window.
+        let ds_at = |k: usize| -> Vec2 {
+            if delayed {
+                let back = hist_len.saturating_sub(1).saturating_sub(k);
+                history
+                    .get((head + hist_len - back) % hist_len)
+                    .copied()
+                    .unwrap_or(ds_live)
+            } else {
+                ds_live
+            }
+        };
+        let value_of = |s: Stance, after: Option<Foot>, k: usize| match s {
             Stance::DS => match after {
                 Some(Foot::Left) => centre_l,
                 Some(Foot::Right) => centre_r,
-                None => ds_target,
+                None => ds_at(k),
             },
             Stance::LS => centre_l,
             Stance::RS => centre_r,
@@ -737,7 +798,7 @@ impl StancePlanner {
                         break;
                     }
                 }
-                let v = value_of(stance, after);
+                let v = value_of(stance, after, k);
                 // The previous tick's window, one sample on, is still intact at k + 1.
                 if let Some(old) = self.ring.get((k + 1).min(len - 1)) {
                     replanned |= (old - v).amax() > self.params.replan_threshold_m;
@@ -780,9 +841,35 @@ impl StancePlanner {
                 gains_recomputed = self.preview.set_params(&p)?;
             }
             let model = *self.model();
-            for (axis, goal) in self.direct.iter_mut().zip([ds_target.x, ds_target.y]) {
+            // The direct filter may not ask for a ZMP outside the double-support region: its
+            // acceleration is limited so that `c - (z_c/g) c''` stays within the box spanned
+            // by the two sole centres, widened by `direct_zmp_extent_m`.
+            let w = self.params.direct_zmp_extent_m;
+            let bounds = [
+                (
+                    centre_l.x.min(centre_r.x) - w,
+                    centre_l.x.max(centre_r.x) + w,
+                ),
+                (
+                    centre_l.y.min(centre_r.y) - w,
+                    centre_l.y.max(centre_r.y) + w,
+                ),
+            ];
+            let k = model.zc_over_g_s2();
+            for ((axis, goal), (lo, hi)) in self
+                .direct
+                .iter_mut()
+                .zip([ds_target.x, ds_target.y])
+                .zip(bounds)
+            {
                 let j = third_order_jerk(axis, goal, w_direct);
-                *axis = model.step(axis, j);
+                let mut next = model.step(axis, j);
+                let zmp = next.pos_m - k * next.acc_m_s2;
+                let limited = zmp.clamp(lo, hi);
+                if limited != zmp && k > 0.0 {
+                    next.acc_m_s2 = (next.pos_m - limited) / k;
+                }
+                *axis = next;
             }
             let c = self.direct;
             (c, Vec2::new(model.zmp_m(&c[0]), model.zmp_m(&c[1])))

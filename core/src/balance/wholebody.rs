@@ -128,7 +128,8 @@ pub fn limit_swing_target(
 }
 
 /// Whole-body parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct WholeBodyParams {
     /// Step limits of the swing foot.
     pub step_limits: StepLimits,
@@ -142,6 +143,9 @@ pub struct WholeBodyParams {
     pub com_axis_weights: [f64; 3],
     /// Torso orientation task weight.
     pub torso_weight: f64,
+    /// Solve the swing foot at the support feet's priority, above the CoM, so the CoM task
+    /// cannot drag the swing foot (its leg then serves the CoM only in its null space).
+    pub swing_over_com: bool,
 }
 
 impl Default for WholeBodyParams {
@@ -153,6 +157,7 @@ impl Default for WholeBodyParams {
             clik_steps_per_tick: 2,
             com_axis_weights: [1.0, 1.0, 1.0],
             torso_weight: 0.3,
+            swing_over_com: false,
         }
     }
 }
@@ -385,7 +390,7 @@ impl WholeBodyController {
                 continue;
             }
             self.solver.set_enabled(id, true)?;
-            let priority = if swing_foot(stance) == Some(foot) {
+            let priority = if swing_foot(stance) == Some(foot) && !self.params.swing_over_com {
                 PRIORITY_SWING_FOOT
             } else {
                 PRIORITY_SUPPORT_FOOT
@@ -526,6 +531,22 @@ impl WholeBodyController {
         let err = measured * kin.inverse();
         let pivot = Vec3::new(pivot_xy.x, pivot_xy.y, 0.0);
         Ok(pivot + err * (com - pivot))
+    }
+
+    /// `world_from_frame` of `frame` for the joint configuration `q` (the controller's base
+    /// foot at its world pose).
+    ///
+    /// # Errors
+    /// [`WholeBodyError::Kinematics`] for a wrong-length `q` or an unknown frame.
+    pub fn world_from_frame(
+        &mut self,
+        model: &RobotModel,
+        q: &JointVec,
+        frame: FrameId,
+    ) -> Result<Iso3, WholeBodyError> {
+        let base = self.base();
+        model.forward_kinematics(q, &base, &mut self.scratch)?;
+        Ok(self.scratch.world_from_frame(frame)?)
     }
 
     /// The torso frame id.

@@ -174,6 +174,24 @@ enum Command {
         #[arg(long)]
         params: Vec<PathBuf>,
     },
+    /// Run the full balanced imitation pipeline on the simulated NAO.
+    Simulate {
+        /// Human clip (BVH, MVNX, C3D, TRC).
+        file: PathBuf,
+        /// Primitive model files for `--prediction on` (default: the bundled walking,
+        /// standing and squatting models).
+        #[arg(long)]
+        model: Vec<PathBuf>,
+        /// on (HMM predictor), off (switch 3: the robot lags by the preview length) or oracle
+        /// (the clip's own future stance changes: an upper bound).
+        #[arg(long, default_value = "on")]
+        prediction: String,
+        /// Balance/whole-body parameter TOML (an `ImitationParams` table).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Re-run a recorded session; --check compares every command bit for bit.
     Replay {
         session: PathBuf,
@@ -325,6 +343,13 @@ fn main() -> Result<()> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
+        Command::Simulate {
+            file,
+            model,
+            prediction,
+            params,
+            json,
+        } => simulate(&file, &model, &prediction, params.as_deref(), json),
         Command::Replay { session, check } => {
             let report = mimic_core::session::replay::replay(&session, check)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
@@ -876,6 +901,74 @@ fn eval_prediction(
                 l.lead_s, l.matched, l.missed, l.timing_error_s.mean, l.timing_error_s.sd
             );
         }
+    }
+    Ok(())
+}
+
+fn simulate(
+    file: &std::path::Path,
+    models: &[PathBuf],
+    prediction: &str,
+    params: Option<&std::path::Path>,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase};
+    use mimic_core::runtime::imitation::ImitationParams;
+    use mimic_core::runtime::simulate::{simulate_with_predictor, Prediction, SimulateOptions};
+    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    let mut options = SimulateOptions::default();
+    if let Some(p) = params {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        options.control = toml::from_str::<ImitationParams>(&text)
+            .with_context(|| format!("parsing {}", p.display()))?;
+    }
+    options.prediction = match prediction {
+        "on" => Prediction::Model,
+        "off" => Prediction::Off,
+        "oracle" => Prediction::Oracle,
+        other => anyhow::bail!("--prediction {other:?}: expected on, off or oracle"),
+    };
+    let mut predictor = if options.prediction == Prediction::Model {
+        let files: Vec<PathBuf> = if models.is_empty() {
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models");
+            ["walking.json", "standing.json", "squatting.json"]
+                .iter()
+                .map(|n| dir.join(n))
+                .collect()
+        } else {
+            models.to_vec()
+        };
+        let db = PrimitiveDatabase::load(&files)?;
+        let rate_hz = 1.0 / options.sim.control_dt_s;
+        let opts = PredictorOptions {
+            horizon_s: options.control.balance.preview.preview_s,
+            ..PredictorOptions::default()
+        };
+        Some(Predictor::new(db, rate_hz, opts)?)
+    } else {
+        None
+    };
+    let robot = mimic_core::kinematics::RobotModel::nao_v50()?;
+    let report = simulate_with_predictor(&robot, &clip, &options, predictor.as_mut())?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "fell {}  ticks {}  zmp margin min {:.4} m median {:.4} m  stance changes {}  \
+             delay mean {:.3} s (zero {} of {}, missed {})  tick {:.0} us median, {:.0} us p99",
+            report.fell,
+            report.ticks,
+            report.zmp_margin_m.min,
+            report.zmp_margin_m.median,
+            report.stance_changes,
+            report.delay_s.mean,
+            report.delay_s.zero_count,
+            report.stance_changes,
+            report.delay_s.missed,
+            report.tick_time_us.median,
+            report.tick_time_us.p99
+        );
     }
     Ok(())
 }

@@ -327,7 +327,8 @@ pub struct TaskError {
 }
 
 /// Solver parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct ClikParams {
     /// Largest damping λ_max (applied at an exact singularity). Default 0.05.
     pub damping_max: f64,

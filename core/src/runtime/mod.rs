@@ -20,8 +20,10 @@
 //! Times: `time_s` of robot states (s); the run's clock is `state.time_s` minus the first
 //! state's; mocap ages are measured on the local monotonic clock.
 
+pub mod imitation;
 pub mod params;
 pub mod pipeline;
+pub mod simulate;
 pub mod timing;
 
 pub use params::{params_channel, ParamsError, ParamsReceiver, ParamsSender, RuntimeParams};

@@ -6,7 +6,8 @@
 //! * [`nao`]: [`SimulatedNao`], the simulated robot behind the same
 //!   [`RobotInterface`](crate::robot::RobotInterface) as the LoLA backend, stepping physics at
 //!   [`SimConfig::physics_dt_s`] (1 kHz) inside each control tick of [`SimConfig::control_dt_s`]
-//!   (100 Hz), plus ground-truth accessors for tests and a push disturbance;
+//!   (100 Hz), plus ground-truth accessors for tests and a push disturbance (the balanced
+//!   imitation pipeline closed on it is [`crate::runtime::simulate`]);
 //! * [`sensors`]: FSRs (contact force split over the four sensor positions per sole), IMU,
 //!   seeded Gaussian noise.
 //!
@@ -19,12 +20,10 @@
 
 pub mod nao;
 pub mod sensors;
-pub mod simulate;
 pub mod world;
 
 pub use nao::{nao_stand_pose, Push, SimulatedNao};
 pub use sensors::{NoiseRng, SensorNoise};
-pub use simulate::{simulate, Prediction, SimulateOptions, SimulateReport};
 pub use world::RobotWorld;
 
 use crate::balance::support::{FsrLayout, SoleGeometry};

@@ -1,0 +1,608 @@
+//! The balanced imitation controller: one control tick from a human frame and a robot state to
+//! a joint command (issue 5 items 2–4, used by [`super::simulate`] on the simulated NAO and by
+//! the runtime loop on any [`crate::robot::RobotInterface`]).
+//!
+//! Per tick: measured robot (joint angles, FSR centre of pressure, foot loads, IMU) → human
+//! stance estimation → stance-phase ZMP/CoM planner (preview control; predicted stance changes
+//! from the caller: none, the HMM predictor or the clip's own future) → CoM-ZMP feedback
+//! (eq. 10) → swing-foot target → PSEM whole-body step → command.
+//!
+//! Motion mapping used here (a plain, documented one; the upper body holds the stand pose):
+//! * the human is scaled by `k = robot torso height / human pelvis height` (first frame);
+//! * horizontal quantities are mapped *relative to the feet*: the CoM target is the robot's
+//!   supporting feet's midpoint plus `k` times the human pelvis offset from the human
+//!   supporting feet's midpoint, rotated by the human's initial heading; its height is the
+//!   robot's initial CoM height plus `k` times the pelvis height change (squats);
+//! * the swing-foot target is the robot support ankle plus `k` times the human swing foot
+//!   offset from the human support foot (heights: `k` times the lift above the ground), with the
+//!   human foot's relative yaw; the whole-body controller limits it to NAO's steps.
+//!
+//! Conventions: world Z up; the world is fixed by the pose of the robot's left ankle given at
+//! construction (the simulator's ground truth, or a flat-foot estimate on a real robot); robot
+//! foot poses are the controller's own (commanded) `world_from_foot` of the ankle frames; joint
+//! commands in the LoLA order. [`ImitationController::tick`] does not allocate.
+
+use crate::balance::feedback::{ComZmpFeedback, FeedbackError, FeedbackInput};
+use crate::balance::planner::{
+    PlannerError, PlannerInput, PlannerOutput, StanceChange, StancePlanner,
+};
+use crate::balance::support::SupportPolygon;
+use crate::balance::wholebody::{
+    WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
+};
+use crate::balance::{support_foot, swing_foot, BalanceParams, Foot, Stance};
+use crate::kinematics::{JointVec, KinematicsError, RobotModel};
+use crate::mocap::skeleton::{HumanFrame, Segment, Side};
+use crate::mocap::stance::{StanceEstimator, StanceParams};
+use crate::robot::{RobotCommand, RobotState, LOLA_JOINT_NAMES, STANDARD_GRAVITY_MPS2};
+use crate::spatial::{heading_rad, wrap_angle_rad, Iso3, Quat, Vec2, Vec3};
+use nalgebra as na;
+
+/// Errors of the imitation controller.
+#[derive(Debug, thiserror::Error)]
+pub enum ImitationError {
+    /// Planner.
+    #[error(transparent)]
+    Planner(#[from] PlannerError),
+    /// Feedback.
+    #[error(transparent)]
+    Feedback(#[from] FeedbackError),
+    /// Whole body.
+    #[error(transparent)]
+    WholeBody(#[from] WholeBodyError),
+    /// Kinematics.
+    #[error(transparent)]
+    Kinematics(#[from] KinematicsError),
+    /// A parameter is out of range.
+    #[error("imitation parameter {name} = {value} is out of range")]
+    InvalidParameter {
+        /// Field name.
+        name: &'static str,
+        /// Value.
+        value: f64,
+    },
+}
+
+/// Parameters of the controller (unknown fields are errors, missing ones take the defaults).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImitationParams {
+    /// Balance (preview, planner, feedback, filter, sole, FSR layout).
+    pub balance: BalanceParams,
+    /// Whole-body controller.
+    pub wholebody: WholeBodyParams,
+    /// Stance estimator.
+    pub stance: StanceParams,
+    /// A robot foot is in contact when its FSRs carry more than this fraction of the weight.
+    pub contact_fraction: f64,
+    /// Control period (s).
+    pub dt_s: f64,
+    /// The swing foot stays on the ground until its sole carries less than this fraction of
+    /// the weight, so the robot never lifts a foot it still stands on (measured by the FSRs).
+    pub lift_max_load_fraction: f64,
+    /// Largest horizontal speed of the swing-foot target (m/s).
+    pub swing_speed_m_s: f64,
+    /// Largest vertical speed of the swing-foot target (m/s).
+    pub swing_vertical_speed_m_s: f64,
+    /// Sole clearance kept while the swing foot still has this far to go horizontally
+    /// (`clearance` at >= `swing_clearance_distance_m`, proportionally less closer) (m).
+    pub swing_clearance_m: f64,
+    /// See `swing_clearance_m` (m).
+    pub swing_clearance_distance_m: f64,
+}
+
+impl Default for ImitationParams {
+    fn default() -> Self {
+        Self {
+            balance: BalanceParams::default(),
+            wholebody: WholeBodyParams::default(),
+            stance: StanceParams::default(),
+            contact_fraction: 0.05,
+            dt_s: 0.01,
+            lift_max_load_fraction: 0.15,
+            swing_speed_m_s: 0.3,
+            swing_vertical_speed_m_s: 0.2,
+            swing_clearance_m: 0.015,
+            swing_clearance_distance_m: 0.02,
+        }
+    }
+}
+
+/// What one tick saw and decided (for reports, rerun logging and the workbench).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImitationTelemetry {
+    /// Controller time (s).
+    pub t_s: f64,
+    /// Human stance (estimated this tick).
+    pub human_stance: Stance,
+    /// Stance the planner gives the robot.
+    pub robot_stance: Stance,
+    /// Stance measured from the robot's foot loads (`None`: no foot loaded).
+    pub measured_stance: Option<Stance>,
+    /// Force on each foot (N), `[left, right]`.
+    pub foot_force_n: [f64; 2],
+    /// Desired ZMP (preview output).
+    pub zmp_desired_in_world: Vec2,
+    /// Reference ZMP (planner step input).
+    pub zmp_reference_in_world: Vec2,
+    /// Measured ZMP (FSR centre of pressure), when the feet carry load.
+    pub zmp_measured_in_world: Option<Vec2>,
+    /// Desired CoM.
+    pub com_desired_in_world: Vec3,
+    /// CoM commanded to the whole-body controller (after feedback).
+    pub com_command_in_world: Vec3,
+    /// CoM estimated from the measured joints and IMU.
+    pub com_measured_in_world: Vec3,
+    /// Swing-foot target after the step limits (if a foot swings).
+    pub swing_target: Option<Iso3>,
+    /// Robot feet (ankle frames), `[left, right]`.
+    pub world_from_foot: [Iso3; 2],
+    /// Margin of the measured ZMP to the measured support polygon (m, positive inside).
+    pub zmp_margin_m: Option<f64>,
+    /// The robot's next planned lift, `(time, foot)`.
+    pub next_lift: Option<(f64, Foot)>,
+}
+
+/// Model joint index of each LoLA joint.
+type LolaIndex = [usize; LOLA_JOINT_NAMES.len()];
+
+fn index_lola_joints(model: &RobotModel) -> Result<LolaIndex, KinematicsError> {
+    let mut index = [0usize; LOLA_JOINT_NAMES.len()];
+    for (slot, name) in index.iter_mut().zip(LOLA_JOINT_NAMES) {
+        *slot = model.joint_index(name)?;
+    }
+    Ok(index)
+}
+
+/// What the swing-foot mapping needs of one human frame (kept for the delayed reference).
+#[derive(Debug, Clone, Copy, Default)]
+struct HumanFeet {
+    centre: [Option<Vec3>; 2],
+    yaw_rad: [Option<f64>; 2],
+    lift_m: [f64; 2],
+}
+
+impl HumanFeet {
+    fn of(frame: &HumanFrame) -> Self {
+        let sides = [Side::Left, Side::Right];
+        Self {
+            centre: sides.map(|s| foot_centre(frame, s)),
+            yaw_rad: sides.map(|s| foot_yaw(frame, s)),
+            lift_m: sides.map(|s| {
+                frame
+                    .foot(s)
+                    .map(|f| f.min_height_m())
+                    .unwrap_or(0.0)
+                    .max(0.0)
+            }),
+        }
+    }
+}
+
+/// Human → robot scaling, fixed on the first usable human frame.
+#[derive(Debug, Clone, Copy)]
+struct Mapping {
+    scale: f64,
+    heading_inv: Quat,
+    pelvis_z0: f64,
+}
+
+/// The per-tick balanced imitation controller (see the module docs).
+#[derive(Debug)]
+pub struct ImitationController {
+    params: ImitationParams,
+    index: LolaIndex,
+    wb: WholeBodyController,
+    planner: StancePlanner,
+    feedback: ComZmpFeedback,
+    estimator: StanceEstimator,
+    mapping: Option<Mapping>,
+    robot_com0: Vec3,
+    robot_torso_z0: f64,
+    weight_n: f64,
+    q_meas: JointVec,
+    feet_history: Vec<HumanFeet>,
+    feet_head: usize,
+    swing_cmd: Option<(Foot, Iso3)>,
+    c_cmd: Option<Vec2>,
+    command: RobotCommand,
+    telemetry: ImitationTelemetry,
+}
+
+fn foot_centre(frame: &HumanFrame, side: Side) -> Option<Vec3> {
+    frame.foot(side).map(|f| f.centre_in_world())
+}
+
+fn foot_yaw(frame: &HumanFrame, side: Side) -> Option<f64> {
+    let f = frame.foot(side)?;
+    let d = f.toe_in_world - f.heel_in_world;
+    (d.x.hypot(d.y) > 1e-6).then(|| d.y.atan2(d.x))
+}
+
+impl ImitationController {
+    /// A controller for `model` standing in the joint configuration `stand_lola` (LoLA order)
+    /// with its left ankle at `world_from_left_ankle` and total mass `mass_kg`.
+    ///
+    /// # Errors
+    /// [`ImitationError`] for invalid parameters or a model without NAO's frames.
+    pub fn new(
+        model: &RobotModel,
+        params: &ImitationParams,
+        stand_lola: &[f64; LOLA_JOINT_NAMES.len()],
+        world_from_left_ankle: &Iso3,
+    ) -> Result<Self, ImitationError> {
+        for (name, value) in [
+            ("contact_fraction", params.contact_fraction),
+            ("dt_s", params.dt_s),
+            ("lift_max_load_fraction", params.lift_max_load_fraction),
+            ("swing_speed_m_s", params.swing_speed_m_s),
+            ("swing_vertical_speed_m_s", params.swing_vertical_speed_m_s),
+            (
+                "swing_clearance_distance_m",
+                params.swing_clearance_distance_m,
+            ),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ImitationError::InvalidParameter { name, value });
+            }
+        }
+        let index = index_lola_joints(model)?;
+        let mut q0 = JointVec::zeros(model);
+        for (k, &i) in index.iter().enumerate() {
+            q0.set(i, stand_lola.get(k).copied().unwrap_or(0.0))?;
+        }
+        let mut wb = WholeBodyController::nao(model, params.wholebody, &q0, world_from_left_ankle)?;
+        let feet = *wb.world_from_foot();
+        let mid = 0.5 * (feet[0].translation.vector + feet[1].translation.vector);
+        let robot_com0 =
+            wb.measured_com_in_world(model, &q0, [0.0, 0.0], Vec2::new(mid.x, mid.y))?;
+        let torso = wb.torso_frame();
+        let robot_torso_z0 = wb.world_from_frame(model, &q0, torso)?.translation.vector.z;
+        // One settle step so the controller's own state starts at the stand pose.
+        wb.step(
+            model,
+            &WholeBodyInput {
+                stance: Stance::DS,
+                com_in_world: robot_com0,
+                swing_target: None,
+                torso_orientation: None,
+                specified_rad: None,
+            },
+            params.dt_s,
+        )?;
+        let b = &params.balance;
+        let mut planner = StancePlanner::new(&b.preview, &b.planner, &b.sole)?;
+        planner.start_at(robot_com0);
+        let feedback = ComZmpFeedback::new(
+            &b.feedback,
+            &b.zmp_filter,
+            params.dt_s,
+            b.preview.com_height_m,
+            STANDARD_GRAVITY_MPS2,
+        )?;
+        let mass_kg = model.total_mass_kg();
+        let c2 = Vec2::new(robot_com0.x, robot_com0.y);
+        Ok(Self {
+            params: *params,
+            index,
+            planner,
+            feedback,
+            estimator: StanceEstimator::new(params.stance),
+            mapping: None,
+            robot_com0,
+            robot_torso_z0,
+            weight_n: mass_kg * STANDARD_GRAVITY_MPS2,
+            q_meas: q0.clone(),
+            feet_history: vec![
+                HumanFeet::default();
+                ((b.preview.preview_s / params.dt_s).round() as usize).max(1) + 1
+            ],
+            feet_head: 0,
+            swing_cmd: None,
+            c_cmd: None,
+            command: RobotCommand {
+                position_rad: *stand_lola,
+                stiffness: [1.0; LOLA_JOINT_NAMES.len()],
+                ..RobotCommand::default()
+            },
+            telemetry: ImitationTelemetry {
+                t_s: 0.0,
+                human_stance: Stance::DS,
+                robot_stance: Stance::DS,
+                measured_stance: Some(Stance::DS),
+                foot_force_n: [0.0; 2],
+                zmp_desired_in_world: c2,
+                zmp_reference_in_world: c2,
+                zmp_measured_in_world: None,
+                com_desired_in_world: robot_com0,
+                com_command_in_world: robot_com0,
+                com_measured_in_world: robot_com0,
+                swing_target: None,
+                world_from_foot: feet,
+                zmp_margin_m: None,
+                next_lift: None,
+            },
+            wb,
+        })
+    }
+
+    /// Parameters in use.
+    pub fn params(&self) -> &ImitationParams {
+        &self.params
+    }
+
+    /// The last tick's telemetry.
+    pub fn telemetry(&self) -> &ImitationTelemetry {
+        &self.telemetry
+    }
+
+    /// The last command.
+    pub fn command(&self) -> &RobotCommand {
+        &self.command
+    }
+
+    /// The whole-body controller (its joint state and feet).
+    pub fn wholebody(&self) -> &WholeBodyController {
+        &self.wb
+    }
+
+    /// One control tick at controller time `t_s`: `frame` is the human now, `predicted` the
+    /// stance changes expected within the preview horizon (empty without prediction),
+    /// `state` the robot's latest state. Returns the command to send.
+    ///
+    /// # Errors
+    /// [`ImitationError`] when a component fails (kinematics, planner, whole body).
+    pub fn tick(
+        &mut self,
+        model: &RobotModel,
+        t_s: f64,
+        frame: &HumanFrame,
+        predicted: &[StanceChange],
+        state: &RobotState,
+    ) -> Result<&RobotCommand, ImitationError> {
+        let dt = self.params.dt_s;
+        let b = self.params.balance;
+        // --- measured robot ---
+        for (k, &i) in self.index.iter().enumerate() {
+            self.q_meas
+                .set(i, state.joints.position_rad.get(k).copied().unwrap_or(0.0))?;
+        }
+        let fsr_n = state.fsr.as_array().map(|kg| kg * STANDARD_GRAVITY_MPS2);
+        let foot_n = [
+            state.fsr.left.total_kg() * STANDARD_GRAVITY_MPS2,
+            state.fsr.right.total_kg() * STANDARD_GRAVITY_MPS2,
+        ];
+        let torso_angles = state.imu.torso_angles_rad;
+        let feet = *self.wb.world_from_foot();
+        let zmp = b
+            .fsr
+            .centre_of_pressure_in_world(&fsr_n, &feet[0], &feet[1])
+            .ok();
+        let loaded = foot_n.map(|f| f > self.params.contact_fraction * self.weight_n);
+        let measured_stance = match loaded {
+            [true, true] => Some(Stance::DS),
+            [true, false] => Some(Stance::LS),
+            [false, true] => Some(Stance::RS),
+            [false, false] => None,
+        };
+        let zmp_margin_m = match (measured_stance, zmp) {
+            (Some(st), Some(p)) => SupportPolygon::of_stance(st, &b.sole, &feet[0], &feet[1])
+                .ok()
+                .map(|poly| poly.signed_distance_m(p)),
+            _ => None,
+        };
+        // --- human ---
+        let human_stance = self.estimator.update(frame).stance;
+        let map = match self.mapping {
+            Some(m) => m,
+            None => {
+                let m = match (frame.position(Segment::Pelvis), frame.pose(Segment::Pelvis)) {
+                    (Some(p), Some(pose)) if p.z > 0.1 => Mapping {
+                        scale: self.robot_torso_z0 / p.z,
+                        heading_inv: Quat::from_axis_angle(
+                            &Vec3::z_axis(),
+                            -heading_rad(&pose.rotation),
+                        ),
+                        pelvis_z0: p.z,
+                    },
+                    (p, _) => Mapping {
+                        scale: 0.3,
+                        heading_inv: Quat::identity(),
+                        pelvis_z0: p.map(|p| p.z).unwrap_or(1.0),
+                    },
+                };
+                if frame.position(Segment::Pelvis).is_some() {
+                    self.mapping = Some(m);
+                }
+                m
+            }
+        };
+        let lf = foot_centre(frame, Side::Left);
+        let rf = foot_centre(frame, Side::Right);
+        let pelvis = frame.position(Segment::Pelvis);
+        let (human_ref, robot_ref) = match (support_foot(human_stance), lf, rf) {
+            (Some(Foot::Left), Some(l), _) => (l, feet[0].translation.vector),
+            (Some(Foot::Right), _, Some(r)) => (r, feet[1].translation.vector),
+            (_, Some(l), Some(r)) => (
+                0.5 * (l + r),
+                0.5 * (feet[0].translation.vector + feet[1].translation.vector),
+            ),
+            _ => (pelvis.unwrap_or_else(Vec3::zeros), self.robot_com0),
+        };
+        let com_target = match pelvis {
+            Some(p) => {
+                let d = (map.heading_inv * (p - human_ref)) * map.scale;
+                Vec3::new(
+                    robot_ref.x + d.x,
+                    robot_ref.y + d.y,
+                    self.robot_com0.z + map.scale * (p.z - map.pelvis_z0),
+                )
+            }
+            None => self.robot_com0,
+        };
+        let plan: PlannerOutput = self.planner.update(&PlannerInput {
+            t_s,
+            human_stance,
+            com_target_in_world: com_target,
+            world_from_left_foot: feet[0],
+            world_from_right_foot: feet[1],
+            predicted_changes: predicted,
+        })?;
+        // --- feedback ---
+        let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
+        let pivot = zmp.unwrap_or(c_d);
+        let c_meas = self
+            .wb
+            .measured_com_in_world(model, &self.q_meas, torso_angles, pivot)?;
+        let fb = self.feedback.update(&FeedbackInput {
+            com_vel_desired_m_s: Vec2::new(plan.com_vel_m_s.x, plan.com_vel_m_s.y),
+            com_desired_in_world: c_d,
+            zmp_desired_in_world: plan.zmp_in_world,
+            com_measured_in_world: Vec2::new(c_meas.x, c_meas.y),
+            zmp_measured_in_world: zmp,
+        });
+        let cmd = match self.c_cmd {
+            Some(c) if b.feedback.enabled => c + fb.com_vel_command_m_s * dt,
+            _ => c_d,
+        };
+        self.c_cmd = Some(cmd);
+        // --- swing foot target (from the human delayed like the plan, switch 3) ---
+        let n_hist = self.feet_history.len().max(1);
+        let now_feet = HumanFeet::of(frame);
+        if self.telemetry.t_s == 0.0 && t_s <= dt {
+            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
+        }
+        self.feet_head = (self.feet_head + 1) % n_hist;
+        if let Some(h) = self.feet_history.get_mut(self.feet_head) {
+            *h = now_feet;
+        }
+        let human_feet = if b.planner.delayed_reference {
+            self.feet_history
+                .get((self.feet_head + 1) % n_hist)
+                .copied()
+                .unwrap_or(now_feet)
+        } else {
+            now_feet
+        };
+        let swing_target = match (
+            support_foot(plan.robot_stance),
+            swing_foot(plan.robot_stance),
+        ) {
+            (Some(sup), Some(_)) => {
+                let (ks, kw) = match sup {
+                    Foot::Left => (0, 1),
+                    Foot::Right => (1, 0),
+                };
+                let still_loaded = foot_n.get(kw).copied().unwrap_or(0.0)
+                    > self.params.lift_max_load_fraction * self.weight_n;
+                let centres = (
+                    human_feet.centre.get(ks).copied().flatten(),
+                    human_feet.centre.get(kw).copied().flatten(),
+                );
+                match centres {
+                    _ if still_loaded => feet.get(kw).copied(),
+                    (Some(s), Some(w)) => {
+                        let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
+                        let d = (map.heading_inv * (w - s)) * map.scale;
+                        let lift = human_feet.lift_m.get(kw).copied().unwrap_or(0.0);
+                        let yaw_rel = match (
+                            human_feet.yaw_rad.get(kw).copied().flatten(),
+                            human_feet.yaw_rad.get(ks).copied().flatten(),
+                        ) {
+                            (Some(a), Some(c)) => wrap_angle_rad(a - c),
+                            _ => 0.0,
+                        };
+                        let support_yaw = heading_rad(&support_pose.rotation);
+                        let p = support_pose.translation.vector
+                            + Quat::from_axis_angle(&Vec3::z_axis(), support_yaw)
+                                * Vec3::new(d.x, d.y, 0.0);
+                        let ground = -b.sole.sole_z_in_foot_m;
+                        Some(Iso3::from_parts(
+                            na::Translation3::new(p.x, p.y, ground + map.scale * lift),
+                            Quat::from_axis_angle(&Vec3::z_axis(), support_yaw + yaw_rel),
+                        ))
+                    }
+                    _ => None,
+                }
+            }
+            _ => None,
+        };
+        // Shape the swing: from where the foot is, at bounded speed, with sole clearance
+        // while it still has far to go (no scuffing, no stamping).
+        let swing_target = match (swing_target, swing_foot(plan.robot_stance)) {
+            (Some(goal), Some(foot)) => {
+                let k = if foot == Foot::Left { 0 } else { 1 };
+                let start = match self.swing_cmd {
+                    Some((f, pose)) if f == foot => pose,
+                    _ => feet.get(k).copied().unwrap_or(goal),
+                };
+                let ground = -b.sole.sole_z_in_foot_m;
+                let from = start.translation.vector;
+                let to = goal.translation.vector;
+                let dxy = Vec2::new(to.x - from.x, to.y - from.y);
+                let dist = dxy.norm();
+                let max_xy = self.params.swing_speed_m_s * dt;
+                let step = if dist > max_xy {
+                    dxy * (max_xy / dist)
+                } else {
+                    dxy
+                };
+                let to_go = dist - step.norm();
+                let clearance = self.params.swing_clearance_m.max(0.0)
+                    * (to_go / self.params.swing_clearance_distance_m).min(1.0);
+                let z_goal = to.z.max(ground + clearance);
+                let max_z = self.params.swing_vertical_speed_m_s * dt;
+                let z = from.z + (z_goal - from.z).clamp(-max_z, max_z);
+                let yaw_from = heading_rad(&start.rotation);
+                let yaw_to = heading_rad(&goal.rotation);
+                let yaw = yaw_from + wrap_angle_rad(yaw_to - yaw_from).clamp(-0.02, 0.02);
+                let pose = Iso3::from_parts(
+                    na::Translation3::new(from.x + step.x, from.y + step.y, z),
+                    Quat::from_axis_angle(&Vec3::z_axis(), yaw),
+                );
+                self.swing_cmd = Some((foot, pose));
+                Some(pose)
+            }
+            _ => {
+                self.swing_cmd = None;
+                None
+            }
+        };
+        let com_command = Vec3::new(cmd.x, cmd.y, plan.com_in_world.z);
+        let out = self.wb.step(
+            model,
+            &WholeBodyInput {
+                stance: plan.robot_stance,
+                com_in_world: com_command,
+                swing_target,
+                torso_orientation: None,
+                specified_rad: None,
+            },
+            dt,
+        )?;
+        let q = self.wb.q();
+        for (k, &i) in self.index.iter().enumerate() {
+            if let (Some(c), Some(v)) = (self.command.position_rad.get_mut(k), q.get(i)) {
+                *c = v;
+            }
+        }
+        self.telemetry = ImitationTelemetry {
+            t_s,
+            human_stance,
+            robot_stance: plan.robot_stance,
+            measured_stance,
+            foot_force_n: foot_n,
+            zmp_desired_in_world: plan.zmp_in_world,
+            zmp_reference_in_world: plan.zmp_ref_in_world,
+            zmp_measured_in_world: zmp,
+            com_desired_in_world: plan.com_in_world,
+            com_command_in_world: com_command,
+            com_measured_in_world: c_meas,
+            swing_target: out.swing_target,
+            world_from_foot: out.world_from_foot,
+            zmp_margin_m,
+            next_lift: plan.next_lift,
+        };
+        Ok(&self.command)
+    }
+}

@@ -1,0 +1,387 @@
+//! The full imitation pipeline closed on the simulated NAO: human clip → stance estimation →
+//! stance-phase planner → CoM-ZMP feedback (simulated FSRs and IMU) → PSEM whole-body
+//! controller → [`SimulatedNao`] (issue 5 items 5 and 6, `mimic simulate`).
+//!
+//! The controller and its human → robot motion mapping are
+//! [`super::imitation::ImitationController`]; this file owns the simulated robot, the
+//! prediction source and the figures.
+//!
+//! Prediction: [`Prediction::Off`] (switch 3: the robot lifts a preview length after the human)
+//! or [`Prediction::Oracle`], the clip's own future stance changes (an upper bound for a
+//! predictor) fed to the planner within its preview horizon.
+//!
+//! Figures ([`SimulateReport`]): fall, ticks, the measured ZMP's (FSR centre of pressure) margin
+//! to the robot's measured support polygon (feet carrying more than `contact_fraction` of the
+//! weight), the number of human stance changes, the delays of the robot's own foot lifts (from
+//! the FSRs) after the human's DS→SS changes (0 when earlier), and the controller time per tick
+//! (stance estimation to command, physics excluded).
+
+use std::time::Instant;
+
+use super::imitation::{ImitationController, ImitationError, ImitationParams};
+use crate::balance::planner::StanceChange;
+use crate::balance::{swing_foot, Foot, Stance};
+use crate::kinematics::{KinematicsError, RobotModel};
+use crate::mocap::skeleton::{HumanClip, Segment, Side};
+use crate::mocap::stance::estimate_clip;
+use crate::primitives::Predictor;
+use crate::robot::{RobotError, RobotInterface};
+use crate::sim::{nao_stand_pose, SimConfig, SimError, SimulatedNao};
+
+/// Errors of the pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// The clip has no frame with both feet and the pelvis.
+    #[error("clip {source_name:?} has no frame with pelvis and both feet")]
+    EmptyClip {
+        /// Clip source.
+        source_name: String,
+    },
+    /// Simulator.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// Robot interface.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// The controller.
+    #[error(transparent)]
+    Imitation(#[from] ImitationError),
+    /// `Prediction::Model` without a predictor.
+    #[error("prediction from a model was asked for but no predictor was given")]
+    NoPredictor,
+    /// Kinematics.
+    #[error(transparent)]
+    Kinematics(#[from] KinematicsError),
+}
+
+/// Where the planner's predicted stance changes come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Prediction {
+    /// No prediction (switch 3).
+    Off,
+    /// The clip's own future stance changes within the preview horizon (perfect predictor).
+    Oracle,
+    /// The HMM primitive predictor given to [`simulate_with_predictor`] (switch 2).
+    Model,
+}
+
+/// Pipeline options.
+#[derive(Debug, Clone)]
+pub struct SimulateOptions {
+    /// Simulator.
+    pub sim: SimConfig,
+    /// The controller (balance, whole body, stance estimator, contact threshold).
+    pub control: ImitationParams,
+    /// Prediction source.
+    pub prediction: Prediction,
+    /// Extra simulated time after the clip (s), to see the robot settle.
+    pub settle_s: f64,
+    /// Called with each tick's telemetry (diagnostics, logging).
+    pub trace: Option<fn(&super::imitation::ImitationTelemetry)>,
+}
+
+impl Default for SimulateOptions {
+    fn default() -> Self {
+        Self {
+            sim: SimConfig::default(),
+            control: ImitationParams::default(),
+            prediction: Prediction::Off,
+            settle_s: 0.5,
+            trace: None,
+        }
+    }
+}
+
+/// Minimum and median (m).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct MarginStats {
+    /// Smallest margin (m, positive inside).
+    pub min: f64,
+    /// Median margin (m).
+    pub median: f64,
+}
+
+/// Delay statistics (s).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct DelayStats {
+    /// Mean delay.
+    pub mean: f64,
+    /// Standard deviation.
+    pub sd: f64,
+    /// Largest delay.
+    pub max: f64,
+    /// Lifts without delay.
+    pub zero_count: usize,
+    /// Human lifts the robot did not follow (not in the statistics).
+    pub missed: usize,
+}
+
+/// Tick timing (µs).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct TickTimeStats {
+    /// Median.
+    pub median: f64,
+    /// 99th percentile.
+    pub p99: f64,
+}
+
+/// What a simulated run gives (the `mimic simulate --json` object).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct SimulateReport {
+    /// The robot fell.
+    pub fell: bool,
+    /// Control ticks run.
+    pub ticks: usize,
+    /// Measured ZMP margin to the measured support polygon.
+    pub zmp_margin_m: MarginStats,
+    /// Human stance changes.
+    pub stance_changes: usize,
+    /// Robot lift delays after the human's DS→SS changes.
+    pub delay_s: DelayStats,
+    /// Controller time per tick.
+    pub tick_time_us: TickTimeStats,
+}
+
+fn median_of(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v.get(n / 2).copied().unwrap_or(0.0)
+    } else {
+        0.5 * (v.get(n / 2 - 1).copied().unwrap_or(0.0) + v.get(n / 2).copied().unwrap_or(0.0))
+    }
+}
+
+fn percentile_of(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let k = ((v.len() - 1) as f64 * p).round() as usize;
+    v.get(k).copied().unwrap_or(0.0)
+}
+
+/// Runs `clip` through the pipeline on a fresh simulated NAO V5.
+///
+/// # Errors
+/// [`SimulateError`] for an unusable clip or failing components.
+pub fn simulate(
+    clip: &HumanClip,
+    options: &SimulateOptions,
+) -> Result<SimulateReport, SimulateError> {
+    let model = RobotModel::nao_v50()?;
+    simulate_with_model(&model, clip, options)
+}
+
+/// [`simulate`] with a given NAO model (LoLA joint names).
+///
+/// # Errors
+/// As [`simulate`].
+pub fn simulate_with_model(
+    model: &RobotModel,
+    clip: &HumanClip,
+    options: &SimulateOptions,
+) -> Result<SimulateReport, SimulateError> {
+    simulate_with_predictor(model, clip, options, None)
+}
+
+/// [`simulate_with_model`] with the HMM predictor used when `options.prediction` is
+/// [`Prediction::Model`] (it must run at the control rate, `1 / control_dt_s`; its DS→SS
+/// predictions within the preview horizon drive the planner).
+///
+/// # Errors
+/// As [`simulate`]; [`SimulateError::NoPredictor`] for `Prediction::Model` without one.
+pub fn simulate_with_predictor(
+    model: &RobotModel,
+    clip: &HumanClip,
+    options: &SimulateOptions,
+    mut predictor: Option<&mut Predictor>,
+) -> Result<SimulateReport, SimulateError> {
+    if options.prediction == Prediction::Model && predictor.is_none() {
+        return Err(SimulateError::NoPredictor);
+    }
+    let dt = options.sim.control_dt_s;
+    let stand = nao_stand_pose();
+    let mut sim = SimulatedNao::new(model, options.sim.clone(), &stand)?;
+    let l_ankle = model.frame_id("l_ankle")?;
+    let world_from_left = sim
+        .world()
+        .world_from_frame(l_ankle)
+        .ok_or(SimError::MissingFrame {
+            frame: "l_ankle".to_string(),
+        })?;
+    let mut control = ImitationParams {
+        dt_s: dt,
+        ..options.control
+    };
+    // Switch 3 delays the robot's reference by the preview length; with a prediction the
+    // robot runs in step with the human.
+    control.balance.planner.delayed_reference = options.prediction == Prediction::Off;
+    let mut controller = ImitationController::new(model, &control, &stand, &world_from_left)?;
+    let first = clip
+        .frames
+        .iter()
+        .find(|f| {
+            f.position(Segment::Pelvis).is_some()
+                && f.foot(Side::Left).is_some()
+                && f.foot(Side::Right).is_some()
+        })
+        .ok_or_else(|| SimulateError::EmptyClip {
+            source_name: clip.meta.source.clone(),
+        })?;
+    let track = estimate_clip(clip, &control.stance);
+    let human_changes: Vec<(f64, Stance, Stance)> = track
+        .changes
+        .iter()
+        .map(|c| (c.t_s, c.from, c.to))
+        .collect();
+    let mut oracle: Vec<StanceChange> = Vec::with_capacity(64);
+
+    let duration = clip.duration_s() + options.settle_s;
+    let ticks_total = (duration / dt).floor() as usize;
+    let mut margins: Vec<f64> = Vec::with_capacity(ticks_total);
+    let mut tick_us: Vec<f64> = Vec::with_capacity(ticks_total);
+    let mut robot_lifts: Vec<(f64, Foot)> = Vec::with_capacity(64);
+    let mut loaded_prev = [true, true];
+    let mut fell = false;
+    let mut ticks = 0usize;
+    let mut last_frame = first.clone();
+    let preview_s = control.balance.preview.preview_s;
+    for tick in 0..ticks_total {
+        let t = tick as f64 * dt;
+        let state = sim.wait_for_state()?;
+        let started = Instant::now();
+        let frame = clip
+            .sample(t.min(clip.duration_s()))
+            .unwrap_or_else(|| last_frame.clone());
+        oracle.clear();
+        if let (Prediction::Model, Some(p)) = (options.prediction, predictor.as_deref_mut()) {
+            if let Ok(pred) = p.step(&frame) {
+                for c in &pred.changes {
+                    if c.from == Stance::DS
+                        && c.to != Stance::DS
+                        && c.t_s > t
+                        && c.t_s <= t + preview_s
+                        && oracle.len() < oracle.capacity()
+                    {
+                        oracle.push(StanceChange {
+                            t_s: c.t_s,
+                            stance: c.to,
+                        });
+                    }
+                }
+            }
+        }
+        if options.prediction == Prediction::Oracle {
+            for &(tc, _, to) in &human_changes {
+                if tc > t && tc <= t + preview_s && oracle.len() < oracle.capacity() {
+                    oracle.push(StanceChange {
+                        t_s: tc,
+                        stance: to,
+                    });
+                }
+            }
+        }
+        let command = *controller.tick(model, t, &frame, &oracle, state)?;
+        tick_us.push(started.elapsed().as_secs_f64() * 1e6);
+        let tel = controller.telemetry();
+        if let Some(m) = tel.zmp_margin_m {
+            margins.push(m);
+        }
+        let loaded = match tel.measured_stance {
+            Some(Stance::DS) => [true, true],
+            Some(Stance::LS) => [true, false],
+            Some(Stance::RS) => [false, true],
+            None => [false, false],
+        };
+        for (k, foot) in [Foot::Left, Foot::Right].into_iter().enumerate() {
+            if loaded_prev[k] && !loaded[k] {
+                robot_lifts.push((t, foot));
+            }
+        }
+        loaded_prev = loaded;
+        if let Some(trace) = options.trace {
+            trace(tel);
+        }
+        sim.send_command(&command)?;
+        ticks += 1;
+        last_frame = frame;
+        if sim.has_fallen() {
+            fell = true;
+            break;
+        }
+    }
+
+    // Delays: each human DS→SS change to the robot's next lift of the same swing foot.
+    let mut delays = Vec::new();
+    let mut missed = 0usize;
+    let mut used = vec![false; robot_lifts.len()];
+    for &(tc, from, to) in &human_changes {
+        if from != Stance::DS {
+            continue;
+        }
+        let Some(sw) = swing_foot(to) else { continue };
+        let window_start = tc - preview_s;
+        let window_end = tc + 2.0 * preview_s;
+        let found = robot_lifts
+            .iter()
+            .enumerate()
+            .find(|(k, (t, f))| {
+                *f == sw
+                    && *t >= window_start
+                    && *t <= window_end
+                    && !used.get(*k).copied().unwrap_or(true)
+            })
+            .map(|(k, (t, _))| (k, *t));
+        match found {
+            Some((k, t)) => {
+                if let Some(u) = used.get_mut(k) {
+                    *u = true;
+                }
+                delays.push((t - tc).max(0.0));
+            }
+            None => missed += 1,
+        }
+    }
+    let n = delays.len() as f64;
+    let mean = if n > 0.0 {
+        delays.iter().sum::<f64>() / n
+    } else {
+        0.0
+    };
+    let sd = if n > 1.0 {
+        (delays.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        0.0
+    };
+    let delay_s = DelayStats {
+        mean,
+        sd,
+        max: delays.iter().copied().fold(0.0, f64::max),
+        zero_count: delays.iter().filter(|d| **d <= 1e-9).count(),
+        missed,
+    };
+    let zmp_margin_m = MarginStats {
+        min: margins.iter().copied().fold(f64::INFINITY, f64::min),
+        median: median_of(&mut margins),
+    };
+    let zmp_margin_m = if zmp_margin_m.min.is_finite() {
+        zmp_margin_m
+    } else {
+        MarginStats::default()
+    };
+    Ok(SimulateReport {
+        fell,
+        ticks,
+        zmp_margin_m,
+        stance_changes: human_changes.len(),
+        delay_s,
+        tick_time_us: TickTimeStats {
+            median: median_of(&mut tick_us.clone()),
+            p99: percentile_of(&mut tick_us, 0.99),
+        },
+    })
+}
