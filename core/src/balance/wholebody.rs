@@ -205,6 +205,9 @@ pub struct WholeBodyController {
     task_torso: TaskId,
     specified: Vec<bool>,
     q: JointVec,
+    /// Latest measured joint positions (see [`WholeBodyController::set_measured`]).
+    q_measured: JointVec,
+    has_measured: bool,
     world_from_foot: [Iso3; 2],
     stance: Stance,
     scratch: KinematicsScratch,
@@ -311,6 +314,8 @@ impl WholeBodyController {
             task_torso,
             specified,
             q: q0.clone(),
+            q_measured: q0.clone(),
+            has_measured: false,
             world_from_foot,
             stance: Stance::DS,
             scratch,
@@ -409,7 +414,12 @@ impl WholeBodyController {
     /// Places a foot flat on the ground where it is now (x, y, yaw kept).
     fn land(&mut self, model: &RobotModel, foot: Foot) -> Result<(), WholeBodyError> {
         let base = self.base();
-        model.forward_kinematics(&self.q, &base, &mut self.scratch)?;
+        let q = if self.has_measured {
+            &self.q_measured
+        } else {
+            &self.q
+        };
+        model.forward_kinematics(q, &base, &mut self.scratch)?;
         let k = Self::foot_index(foot);
         let frame = self.feet.get(k).copied().unwrap_or(self.feet[0]);
         let pose = self.scratch.world_from_frame(frame)?;
@@ -547,6 +557,22 @@ impl WholeBodyController {
         let base = self.base();
         model.forward_kinematics(q, &base, &mut self.scratch)?;
         Ok(self.scratch.world_from_frame(frame)?)
+    }
+
+    /// Gives the measured joint positions (model order): a swinging foot then lands where the
+    /// measured kinematics put it relative to the support foot, not where it was commanded
+    /// (they differ when the swing foot lagged or touched down early). Copies, no allocation.
+    ///
+    /// # Errors
+    /// [`WholeBodyError::Kinematics`] for a wrong-length vector.
+    pub fn set_measured(&mut self, q_measured: &JointVec) -> Result<(), WholeBodyError> {
+        for i in 0..self.q_measured.len() {
+            if let Some(v) = q_measured.get(i) {
+                self.q_measured.set(i, v)?;
+            }
+        }
+        self.has_measured = true;
+        Ok(())
     }
 
     /// The torso frame id.

@@ -372,6 +372,7 @@ impl ImitationController {
             state.fsr.left.total_kg() * STANDARD_GRAVITY_MPS2,
             state.fsr.right.total_kg() * STANDARD_GRAVITY_MPS2,
         ];
+        self.wb.set_measured(&self.q_meas)?;
         let torso_angles = state.imu.torso_angles_rad;
         let feet = *self.wb.world_from_foot();
         let zmp = b
