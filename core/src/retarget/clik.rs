@@ -18,16 +18,21 @@
 //!    `e = gain * (target - current)` (orientation: `log(R_target R^T)` in world axes), the
 //!    error norm clamped per step, rows scaled by `sqrt(weight) * axis_weight`.
 //! 3. Hierarchy: level k is solved in the null space of levels < k. Its rows, projected on
-//!    that null space, are orthogonalised by modified Gram-Schmidt (`J N = L Q`, Q with
-//!    orthonormal rows); exactly dependent rows drop out, so rank-deficient tasks (a 3D
-//!    orientation task on a 2-DoF head) are solved in the least-squares sense without
-//!    spurious damping. Damped least squares on `L`: `(LᵀL + λ² I) y = Lᵀ r`, `dq += Qᵀ y`,
-//!    with λ growing as the smallest singular value σ_min of the projected task Jacobian
-//!    (estimated by inverse iteration) falls below ε:
+//!    that null space, are orthogonalised row by row (`J N = L Q`, Q with orthonormal
+//!    rows); dependent rows (less than `rank_tolerance` of their norm outside the span of
+//!    the rows before them) drop out, so rank-deficient tasks (a 3D orientation task on a
+//!    2-DoF head) are solved in the least-squares sense without spurious damping. Damped
+//!    least squares on `L`: `(LᵀL + λ² I) y = Lᵀ r`, `dq += Qᵀ y`, with λ growing as the
+//!    smallest singular value σ_min of the projected task Jacobian (estimated by inverse
+//!    iteration) falls below ε:
 //!    `λ² = λ_max² (1 - (σ_min/ε)²) · min(1, ‖r‖/r_d)` (Nakamura & Hanafusa 1986, Chiaverini
 //!    1997; the residual factor is Sugihara's 2011 Levenberg-Marquardt idea): zero away from
 //!    singularities and vanishing with the residual, so converged solutions are exact. Q's
-//!    rows join the basis of the higher-priority row space.
+//!    rows join the basis of the higher-priority row space. The computation runs in task
+//!    space (module `hierarchy`): `L` is the Cholesky factor of the Gram matrix `J W Jᵀ` of
+//!    all rows in priority order (so Q is never formed), each task's rows touch only the
+//!    columns of its chains, and saturating a joint downdates the Gram matrix instead of
+//!    rebuilding it.
 //! 4. Optional joint-limit avoidance ([`ClikParams::limit_avoidance`]): the solution is
 //!    taken in Chan & Dubey's weighted least-norm metric (joints moving towards a limit
 //!    weigh `1 + |∂H/∂q|`), so other joints take over before a limit is reached.
@@ -50,6 +55,7 @@
 
 use nalgebra as na;
 
+use super::hierarchy::Hierarchy;
 use crate::kinematics::{
     Base, ComJacobian, FrameId, FrameJacobian, JointVec, KinematicsError, KinematicsScratch,
     RobotModel,
@@ -333,7 +339,10 @@ pub struct ClikParams {
     pub damping_max: f64,
     /// σ_min below which damping starts, ε. Default 0.02.
     pub singular_threshold: f64,
-    /// Relative Gram-Schmidt tolerance below which a row counts as dependent. Default 1e-9.
+    /// Relative tolerance below which a row counts as dependent (the part of the row
+    /// outside the span of the rows before it, over its norm). The Gram matrix carries
+    /// rounding of about 1e-8 of that ratio, so values below 1e-7 are not meaningful.
+    /// Default 1e-6.
     pub rank_tolerance: f64,
     /// Residual norm (weighted task units, m or rad) at and above which the full singular
     /// damping applies; below it the damping shrinks in proportion (Levenberg-Marquardt
@@ -361,7 +370,7 @@ impl Default for ClikParams {
         Self {
             damping_max: 0.05,
             singular_threshold: 0.02,
-            rank_tolerance: 1e-9,
+            rank_tolerance: 1e-6,
             damping_residual_scale: 0.01,
             max_position_step_m: 0.05,
             max_rotation_step_rad: 0.3,
@@ -467,20 +476,9 @@ pub struct ClikSolver {
     kin: KinematicsScratch,
     jf: FrameJacobian,
     jc: ComJacobian,
-    // Stacked rows (row-major, `dof` columns), errors, level boundaries.
-    j: Vec<f64>,
-    e: Vec<f64>,
+    /// Task rows and the solve.
+    h: Hierarchy,
     levels: Vec<(usize, usize)>,
-    // Solver work.
-    jn: Vec<f64>,
-    z: Vec<f64>,
-    l: Vec<f64>,
-    g: Vec<f64>,
-    valid: Vec<bool>,
-    r: Vec<f64>,
-    y: Vec<f64>,
-    t: Vec<f64>,
-    dq: Vec<f64>,
     dq_sat: Vec<f64>,
     dq_lo: Vec<f64>,
     dq_hi: Vec<f64>,
@@ -505,18 +503,8 @@ impl ClikSolver {
             kin: KinematicsScratch::new(model),
             jf: model.new_frame_jacobian(),
             jc: model.new_com_jacobian(),
-            j: Vec::new(),
-            e: Vec::new(),
+            h: Hierarchy::new(n),
             levels: Vec::new(),
-            jn: Vec::new(),
-            z: vec![0.0; n * n],
-            l: Vec::new(),
-            g: Vec::new(),
-            valid: Vec::new(),
-            r: Vec::new(),
-            y: Vec::new(),
-            t: Vec::new(),
-            dq: vec![0.0; n],
             dq_sat: vec![0.0; n],
             dq_lo: vec![0.0; n],
             dq_hi: vec![0.0; n],
@@ -558,15 +546,7 @@ impl ClikSolver {
         self.order.push(self.tasks.len() - 1);
         self.sort_tasks();
         let total: usize = self.tasks.iter().map(|t| t.rows).sum();
-        self.j.resize(total * n, 0.0);
-        self.jn.resize(total * n, 0.0);
-        self.e.resize(total, 0.0);
-        self.r.resize(total, 0.0);
-        self.y.resize(total, 0.0);
-        self.t.resize(total, 0.0);
-        self.valid.resize(total, false);
-        self.l.resize(total * total, 0.0);
-        self.g.resize(total * total, 0.0);
+        self.h.set_rows(total);
         self.levels.reserve(self.tasks.len());
         Ok(TaskId(self.tasks.len() - 1))
     }
@@ -746,11 +726,16 @@ impl ClikSolver {
             *f = !*l;
         }
         self.dq_sat.iter_mut().for_each(|v| *v = 0.0);
+        self.h.build_gram(&self.free, &self.col_scale);
         let tol = 1e-12;
         for iteration in 0..=n {
-            let (smin, lam) = self.solve_hierarchy();
-            report.min_singular_value = smin;
-            report.max_damping = lam;
+            report.max_damping = self.h.solve(
+                &self.levels,
+                &self.free,
+                &self.dq_sat,
+                &self.col_scale,
+                &self.params,
+            );
             report.saturation_iterations = iteration;
             // The worst violation among free joints (batch mode: saturate every violating
             // joint at once).
@@ -758,9 +743,9 @@ impl ClikSolver {
             let mut any = false;
             let mut worst: Option<(usize, f64, f64)> = None;
             for k in 0..n {
-                let (Some(&free), Some(&d), Some(&lo), Some(&hi)) = (
+                let (Some(&free), Some(d), Some(&lo), Some(&hi)) = (
                     self.free.get(k),
-                    self.dq.get(k),
+                    self.h.dq(k),
                     self.dq_lo.get(k),
                     self.dq_hi.get(k),
                 ) else {
@@ -798,6 +783,7 @@ impl ClikSolver {
                 *s = bound;
             }
         }
+        report.min_singular_value = self.h.min_singular_value(&self.levels);
         report.saturated_joints = self
             .free
             .iter()
@@ -810,8 +796,8 @@ impl ClikSolver {
         let qmax = model.position_max().as_slice();
         let mut max_step = 0.0f64;
         for (k, v) in q.as_mut_slice().iter_mut().enumerate() {
-            let (Some(&d), Some(&lo), Some(&hi), Some(&pmin), Some(&pmax)) = (
-                self.dq.get(k),
+            let (Some(d), Some(&lo), Some(&hi), Some(&pmin), Some(&pmax)) = (
+                self.h.dq(k),
                 self.dq_lo.get(k),
                 self.dq_hi.get(k),
                 qmin.get(k),
@@ -923,7 +909,6 @@ impl ClikSolver {
 
     /// Builds the stacked rows, errors and level ranges for the current kinematics.
     fn fill_rows(&mut self, model: &RobotModel, report: &mut StepReport) -> Result<(), ClikError> {
-        let n = self.dof;
         let mut row = 0usize;
         self.levels.clear();
         let mut level_start = 0usize;
@@ -977,16 +962,11 @@ impl ClikSolver {
                         clamp_norm(&mut ev, p.max_position_step_m);
                         for a in 0..3 {
                             let w = sw * aw.get(a).copied().unwrap_or(1.0);
-                            put_row(
-                                &mut self.j,
-                                &mut self.e,
-                                row,
-                                n,
-                                &self.jf,
-                                a,
-                                w,
-                                gain * ev[a] * w,
-                            );
+                            if w == 0.0 {
+                                // A zero-weight row is exactly zero: it changes nothing.
+                                continue;
+                            }
+                            put_row(&mut self.h, row, &self.jf, a, w, gain * ev[a] * w);
                             row += 1;
                         }
                     }
@@ -997,16 +977,11 @@ impl ClikSolver {
                         clamp_norm(&mut ew, p.max_rotation_step_rad);
                         for a in 0..3 {
                             let w = sw * aw.get(3 + a).copied().unwrap_or(1.0);
-                            put_row(
-                                &mut self.j,
-                                &mut self.e,
-                                row,
-                                n,
-                                &self.jf,
-                                3 + a,
-                                w,
-                                gain * ew[a] * w,
-                            );
+                            if w == 0.0 {
+                                // A zero-weight row is exactly zero: it changes nothing.
+                                continue;
+                            }
+                            put_row(&mut self.h, row, &self.jf, 3 + a, w, gain * ew[a] * w);
                             row += 1;
                         }
                     }
@@ -1019,13 +994,13 @@ impl ClikSolver {
                     clamp_norm(&mut ev, p.max_position_step_m);
                     for a in 0..3 {
                         let w = sw * aw.get(a).copied().unwrap_or(1.0);
-                        let dst = self.j.get_mut(row * n..(row + 1) * n);
-                        if let Some(dst) = dst {
-                            for (k, d) in dst.iter_mut().enumerate() {
-                                *d = w * self.jc[(a, k)];
-                            }
+                        if w == 0.0 {
+                            continue;
                         }
-                        if let Some(e) = self.e.get_mut(row) {
+                        if let Some((dst, e)) = self.h.row_mut(row) {
+                            for (d, &x) in dst.iter_mut().zip(self.jc.row(a).iter()) {
+                                *d = w * x;
+                            }
                             *e = gain * ev[a] * w;
                         }
                         row += 1;
@@ -1044,12 +1019,10 @@ impl ClikSolver {
                     })?;
                     err.custom_norm = slot.custom_error.norm();
                     for a in 0..slot.rows {
-                        if let Some(dst) = self.j.get_mut(row * n..(row + 1) * n) {
+                        if let Some((dst, e)) = self.h.row_mut(row) {
                             for (k, d) in dst.iter_mut().enumerate() {
                                 *d = sw * slot.custom_jacobian.get((a, k)).copied().unwrap_or(0.0);
                             }
-                        }
-                        if let Some(e) = self.e.get_mut(row) {
                             *e = gain * sw * slot.custom_error.get(a).copied().unwrap_or(0.0);
                         }
                         row += 1;
@@ -1065,232 +1038,8 @@ impl ClikSolver {
         if row > level_start {
             self.levels.push((level_start, row));
         }
+        self.h.finish_rows(row);
         Ok(())
-    }
-
-    /// Solves all levels with the current free set and saturated steps into `self.dq`.
-    /// Returns (smallest σ_min, largest λ).
-    fn solve_hierarchy(&mut self) -> (f64, f64) {
-        let n = self.dof;
-        let p = self.params;
-        for k in 0..n {
-            let sat = self.free.get(k).is_some_and(|f| !*f);
-            if let Some(d) = self.dq.get_mut(k) {
-                *d = if sat {
-                    self.dq_sat.get(k).copied().unwrap_or(0.0)
-                } else {
-                    0.0
-                };
-            }
-        }
-        let mut nz = 0usize; // basis vectors in z (rows of length n)
-        let mut smin_all = f64::INFINITY;
-        let mut lam_all = 0.0f64;
-        for li in 0..self.levels.len() {
-            let Some(&(a, b)) = self.levels.get(li) else {
-                continue;
-            };
-            let m = b - a;
-            // Residuals and projected rows.
-            let mut r2 = 0.0;
-            for i in 0..m {
-                let row = a + i;
-                let (Some(jr), Some(jnr)) = (
-                    self.j.get(row * n..(row + 1) * n),
-                    self.jn.get_mut(i * n..(i + 1) * n),
-                ) else {
-                    continue;
-                };
-                let mut jdq = 0.0;
-                for (((&x, d), (&f, out)), &sc) in jr
-                    .iter()
-                    .zip(&self.dq)
-                    .zip(self.free.iter().zip(jnr.iter_mut()))
-                    .zip(&self.col_scale)
-                {
-                    jdq += x * d;
-                    *out = if f { x * sc } else { 0.0 };
-                }
-                if let Some(r) = self.r.get_mut(i) {
-                    *r = self.e.get(row).copied().unwrap_or(0.0) - jdq;
-                    r2 += *r * *r;
-                }
-                for zi in 0..nz {
-                    if let Some(zr) = self.z.get(zi * n..(zi + 1) * n) {
-                        let c = dot(jnr, zr);
-                        axpy(jnr, -c, zr);
-                    }
-                }
-            }
-            // Modified Gram-Schmidt within the level: jn rows become Q rows, L lower-triangular.
-            for i in 0..m {
-                for jx in 0..i {
-                    let lij = if self.valid.get(jx).copied().unwrap_or(false) {
-                        let (head, tail) = self.jn.split_at_mut(i * n);
-                        let (Some(qj), Some(vi)) =
-                            (head.get(jx * n..(jx + 1) * n), tail.get_mut(..n))
-                        else {
-                            continue;
-                        };
-                        let c = dot(vi, qj);
-                        axpy(vi, -c, qj);
-                        c
-                    } else {
-                        0.0
-                    };
-                    if let Some(l) = self.l.get_mut(i * m + jx) {
-                        *l = lij;
-                    }
-                }
-                let orig = self.j.get((a + i) * n..(a + i + 1) * n).map_or(0.0, norm);
-                let Some(vi) = self.jn.get_mut(i * n..(i + 1) * n) else {
-                    continue;
-                };
-                let nv = norm(vi);
-                let ok = nv > p.rank_tolerance * orig.max(1e-300) && nv > 1e-14;
-                if ok {
-                    vi.iter_mut().for_each(|x| *x /= nv);
-                }
-                if let Some(v) = self.valid.get_mut(i) {
-                    *v = ok;
-                }
-                if let Some(l) = self.l.get_mut(i * m + i) {
-                    *l = if ok { nv } else { 0.0 };
-                }
-                for jx in i + 1..m {
-                    if let Some(l) = self.l.get_mut(i * m + jx) {
-                        *l = 0.0;
-                    }
-                }
-            }
-            // Compact to the valid columns of L: L' (m x r), G = L'^T L' (r x r).
-            let r_cols: usize = self.valid.iter().take(m).filter(|v| **v).count();
-            if r_cols == 0 {
-                continue;
-            }
-            // Map valid column c -> original index; build G and rhs L'^T r.
-            let mut ci = 0;
-            for c in 0..m {
-                if !self.valid.get(c).copied().unwrap_or(false) {
-                    continue;
-                }
-                let mut cj = 0;
-                for d in 0..m {
-                    if !self.valid.get(d).copied().unwrap_or(false) {
-                        continue;
-                    }
-                    let mut s = 0.0;
-                    for i in c.max(d)..m {
-                        s += self.l.get(i * m + c).copied().unwrap_or(0.0)
-                            * self.l.get(i * m + d).copied().unwrap_or(0.0);
-                    }
-                    if let Some(g) = self.g.get_mut(ci * r_cols + cj) {
-                        *g = s;
-                    }
-                    cj += 1;
-                }
-                let mut s = 0.0;
-                for i in c..m {
-                    s += self.l.get(i * m + c).copied().unwrap_or(0.0)
-                        * self.r.get(i).copied().unwrap_or(0.0);
-                }
-                if let Some(y) = self.y.get_mut(ci) {
-                    *y = s;
-                }
-                ci += 1;
-            }
-            // σ_min(L') by inverse iteration on G (Cholesky of G + tiny).
-            let gsz = r_cols * r_cols;
-            let smin = {
-                let (g, t) = (&mut self.g, &mut self.t);
-                let Some(gm) = g.get_mut(..gsz) else { continue };
-                // Work on a copy in `l` (no longer needed after G is formed).
-                let Some(lw) = self.l.get_mut(..gsz) else {
-                    continue;
-                };
-                lw.copy_from_slice(gm);
-                let scale = (0..r_cols)
-                    .map(|i| lw.get(i * r_cols + i).copied().unwrap_or(0.0))
-                    .fold(0.0, f64::max);
-                for i in 0..r_cols {
-                    if let Some(x) = lw.get_mut(i * r_cols + i) {
-                        *x += 1e-14 * scale.max(1e-300);
-                    }
-                }
-                if cholesky_in_place(lw, r_cols) {
-                    let Some(tv) = t.get_mut(..r_cols) else {
-                        continue;
-                    };
-                    let inv = 1.0 / (r_cols as f64).sqrt();
-                    tv.iter_mut()
-                        .enumerate()
-                        .for_each(|(i, x)| *x = inv * (1.0 + 0.1 * i as f64));
-                    let mut lam_min = f64::INFINITY;
-                    for _ in 0..4 {
-                        let nt = norm(tv);
-                        tv.iter_mut().for_each(|x| *x /= nt);
-                        cholesky_solve(lw, r_cols, tv);
-                        let nz2 = norm(tv);
-                        lam_min = if nz2 > 0.0 { 1.0 / nz2 } else { 0.0 };
-                    }
-                    lam_min.max(0.0).sqrt()
-                } else {
-                    0.0
-                }
-            };
-            let eps = p.singular_threshold;
-            let residual_factor = (r2.sqrt() / p.damping_residual_scale).min(1.0);
-            let lam2 = if smin < eps {
-                p.damping_max
-                    * p.damping_max
-                    * (1.0 - (smin / eps) * (smin / eps))
-                    * residual_factor
-            } else {
-                0.0
-            };
-            smin_all = smin_all.min(smin);
-            lam_all = lam_all.max(lam2.sqrt());
-            // Solve (G + λ² I) y = L'^T r.
-            {
-                let Some(gm) = self.g.get_mut(..gsz) else {
-                    continue;
-                };
-                for i in 0..r_cols {
-                    if let Some(x) = gm.get_mut(i * r_cols + i) {
-                        *x += lam2 + 1e-300;
-                    }
-                }
-                if !cholesky_in_place(gm, r_cols) {
-                    continue;
-                }
-                let Some(yv) = self.y.get_mut(..r_cols) else {
-                    continue;
-                };
-                cholesky_solve(gm, r_cols, yv);
-            }
-            // dq += Q'^T y; append Q' rows to z.
-            let mut ci = 0;
-            for c in 0..m {
-                if !self.valid.get(c).copied().unwrap_or(false) {
-                    continue;
-                }
-                let yc = self.y.get(ci).copied().unwrap_or(0.0);
-                ci += 1;
-                let Some(qc) = self.jn.get(c * n..(c + 1) * n) else {
-                    continue;
-                };
-                for ((d, &x), &sc) in self.dq.iter_mut().zip(qc).zip(&self.col_scale) {
-                    *d += yc * x * sc;
-                }
-                if nz < n {
-                    if let Some(zr) = self.z.get_mut(nz * n..(nz + 1) * n) {
-                        zr.copy_from_slice(qc);
-                        nz += 1;
-                    }
-                }
-            }
-        }
-        (smin_all, lam_all)
     }
 }
 
@@ -1359,25 +1108,14 @@ fn check_task(model: &RobotModel, task: &Task) -> Result<(), ClikError> {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Row `row` of the stack: `w` times row `src` of `jf`, error `ev`.
 #[inline]
-fn put_row(
-    j: &mut [f64],
-    e: &mut [f64],
-    row: usize,
-    n: usize,
-    jf: &FrameJacobian,
-    src: usize,
-    w: f64,
-    ev: f64,
-) {
-    if let Some(dst) = j.get_mut(row * n..(row + 1) * n) {
-        for (k, d) in dst.iter_mut().enumerate() {
-            *d = w * jf[(src, k)];
+fn put_row(h: &mut Hierarchy, row: usize, jf: &FrameJacobian, src: usize, w: f64, ev: f64) {
+    if let Some((dst, e)) = h.row_mut(row) {
+        for (d, &x) in dst.iter_mut().zip(jf.row(src).iter()) {
+            *d = w * x;
         }
-    }
-    if let Some(x) = e.get_mut(row) {
-        *x = ev;
+        *e = ev;
     }
 }
 
@@ -1413,75 +1151,6 @@ pub fn rotation_log(r: &na::Rotation3<f64>) -> Vec3 {
         v * (2.0 / w.max(1e-300))
     } else {
         v * (2.0 * nv.atan2(w) / nv)
-    }
-}
-
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-#[inline]
-fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
-    for (yi, xi) in y.iter_mut().zip(x) {
-        *yi += a * xi;
-    }
-}
-
-#[inline]
-fn norm(a: &[f64]) -> f64 {
-    dot(a, a).sqrt()
-}
-
-/// In-place Cholesky `A = C Cᵀ` of a row-major `n x n` symmetric matrix (lower triangle
-/// written). False if not positive definite.
-fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let mut d = a.get(j * n + j).copied().unwrap_or(0.0);
-        for k in 0..j {
-            let v = a.get(j * n + k).copied().unwrap_or(0.0);
-            d -= v * v;
-        }
-        if d.is_nan() || d <= 0.0 || !d.is_finite() {
-            return false;
-        }
-        let d = d.sqrt();
-        if let Some(x) = a.get_mut(j * n + j) {
-            *x = d;
-        }
-        for i in j + 1..n {
-            let mut s = a.get(i * n + j).copied().unwrap_or(0.0);
-            for k in 0..j {
-                s -= a.get(i * n + k).copied().unwrap_or(0.0)
-                    * a.get(j * n + k).copied().unwrap_or(0.0);
-            }
-            if let Some(x) = a.get_mut(i * n + j) {
-                *x = s / d;
-            }
-        }
-    }
-    true
-}
-
-/// Solves `C Cᵀ x = b` in place with the factor from [`cholesky_in_place`].
-fn cholesky_solve(c: &[f64], n: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let mut s = b.get(i).copied().unwrap_or(0.0);
-        for k in 0..i {
-            s -= c.get(i * n + k).copied().unwrap_or(0.0) * b.get(k).copied().unwrap_or(0.0);
-        }
-        if let Some(x) = b.get_mut(i) {
-            *x = s / c.get(i * n + i).copied().unwrap_or(1.0);
-        }
-    }
-    for i in (0..n).rev() {
-        let mut s = b.get(i).copied().unwrap_or(0.0);
-        for k in i + 1..n {
-            s -= c.get(k * n + i).copied().unwrap_or(0.0) * b.get(k).copied().unwrap_or(0.0);
-        }
-        if let Some(x) = b.get_mut(i) {
-            *x = s / c.get(i * n + i).copied().unwrap_or(1.0);
-        }
     }
 }
 

@@ -13,6 +13,7 @@
 
 pub mod auto;
 pub mod clik;
+mod hierarchy;
 pub mod mapping;
 pub mod normalise;
 pub mod retargeter;
