@@ -1,6 +1,7 @@
 //! The eframe application: panel layout, the 3D viewport widget (scene rendered into
 //! our own texture through the wgpu render state and shown as an egui image), input
-//! (orbit/pan/zoom, space = play/pause, D = demo mode), playback ticking and the
+//! (orbit/pan/zoom, space = play/pause, D = demo mode, E = emergency stop of the control
+//! loop), playback ticking, the per-frame state update (analysis, loop telemetry) and the
 //! in-app frame timer.
 
 use std::time::Instant;
@@ -95,8 +96,8 @@ impl WorkbenchApp {
             timeline: TimelinePanel,
             plots: PlotsPanel::default(),
             params: ParamsPanel,
-            hmm: HmmPanel,
-            robot: RobotPanel,
+            hmm: HmmPanel::default(),
+            robot: RobotPanel::default(),
             source: SourcePanel,
             gpu: None,
             gpu_error: None,
@@ -116,6 +117,12 @@ impl WorkbenchApp {
             let dt = f64::from(ui.input(|i| i.stable_dt)).min(0.1);
             self.state.tick(dt);
             ui.ctx().request_repaint();
+        }
+        self.state.update();
+        if self.state.control.is_some() || self.state.analysis_pending() {
+            // Telemetry and the analysis arrive on other threads.
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(30));
         }
         if self.state.demo_mode {
             egui::CentralPanel::no_frame().show(ui, |ui| {
@@ -160,13 +167,18 @@ impl WorkbenchApp {
 
     fn handle_keys(&mut self, ctx: &egui::Context) {
         let typing = ctx.egui_wants_keyboard_input();
-        let (space, demo, escape) = ctx.input(|i| {
+        let (space, demo, escape, estop) = ctx.input(|i| {
             (
                 i.key_pressed(egui::Key::Space),
                 i.key_pressed(egui::Key::D) || i.key_pressed(egui::Key::F11),
                 i.key_pressed(egui::Key::Escape),
+                i.key_pressed(egui::Key::E),
             )
         });
+        if estop && !typing {
+            self.state
+                .operator_request(mimic_core::runtime::OperatorRequest::EmergencyStop);
+        }
         if typing {
             return;
         }
@@ -338,8 +350,23 @@ impl WorkbenchApp {
         let font = egui::FontId::proportional(size);
         let margin = egui::vec2(theme::PANEL_MARGIN * 1.5, theme::PANEL_MARGIN);
         let robot_label = match self.state.robot.as_ref() {
-            Some(_) => "NAO",
-            None => "NAO (model not loaded)",
+            Some(r) => match (r.pose_source, self.state.loop_view.latest.as_ref()) {
+                (crate::robot_view::PoseSource::LoopCommand, Some(t)) => format!(
+                    "NAO - {} loop: {}",
+                    self.state
+                        .control
+                        .as_ref()
+                        .map_or("control", |c| c.backend.label()),
+                    match t.safety.mode {
+                        mimic_core::robot::safety::SafetyMode::Tracking => "imitating",
+                        mimic_core::robot::safety::SafetyMode::Fallen => "fallen",
+                        _ => "holding / standing",
+                    }
+                ),
+                (crate::robot_view::PoseSource::Retargeted, _) => "NAO - retargeted".to_owned(),
+                _ => "NAO".to_owned(),
+            },
+            None => "NAO (model not loaded)".to_owned(),
         };
         let gap = VIEW_GAP_PX as f32 / ppp;
         match self.state.layout {
@@ -385,20 +412,15 @@ impl WorkbenchApp {
                 .as_ref()
                 .and_then(|l| l.observed_at(self.state.playback.t_s))
                 .map_or("-", |(s, _)| s.name());
-            let next = match self.state.predicted.as_ref() {
-                Some(p) => p
+            let t = self.state.playback.t_s;
+            let next = match self.state.analysis.hmm.as_ref().and_then(|h| h.at(t)) {
+                Some(fp) => fp
                     .changes
                     .iter()
-                    .find(|c| c.t_s > self.state.playback.t_s)
+                    .find(|c| c.from == mimic_core::mocap::stance::Stance::DS && c.to != c.from)
                     .map_or_else(
-                        || "no further step predicted".to_owned(),
-                        |c| {
-                            format!(
-                                "next: {} in {:.2} s",
-                                c.to.name(),
-                                c.t_s - self.state.playback.t_s
-                            )
-                        },
+                        || "no step predicted".to_owned(),
+                        |c| format!("next step: {} in {:.2} s", c.to.name(), c.ahead_s),
                     ),
                 None => "no step prediction (no model loaded)".to_owned(),
             };

@@ -1,11 +1,16 @@
 //! Command line of `mimic-workbench`:
 //!
 //! ```text
-//! mimic-workbench [--session DIR | --clip FILE]
-//!                 [--snapshot OUT.png [--time T] [--size WxH] [--view side-by-side|overlay|demo|ui]]
+//! mimic-workbench [--session DIR | --clip FILE] [--robot sim|lola|lola:PATH|mock|none]
+//!                 [--snapshot OUT.png [--time T] [--size WxH] [--view side-by-side|overlay|demo|ui]
+//!                  [--simulate]]
 //! ```
 //! Without `--snapshot` a window opens (needs a display: X11 or Wayland; under CI run
-//! it inside `Xvfb`). With it, one frame is rendered offscreen through the same renderer.
+//! it inside `Xvfb`) and the control loop starts on `--robot` (default: the simulated
+//! NAO). With it, one frame is rendered offscreen through the same renderer, after the
+//! offline analysis of the clip (retargeted pose, predicted stance); `--simulate` first
+//! runs the simulated control loop over the clip up to `--time` (deterministic), so the
+//! robot shows the loop's command and the ZMP/CoM traces are the simulator's.
 
 use std::path::PathBuf;
 
@@ -51,6 +56,13 @@ pub struct Args {
     /// What the snapshot shows.
     #[arg(long, value_enum, default_value_t = SnapshotView::SideBySide)]
     pub view: SnapshotView,
+    /// Robot backend of the control loop the window starts: sim, lola, lola:PATH, mock or
+    /// none.
+    #[arg(long, default_value = "sim")]
+    pub robot: String,
+    /// Snapshot: run the simulated control loop over the clip up to --time first.
+    #[arg(long)]
+    pub simulate: bool,
 }
 
 /// Parses `WxH`.
@@ -88,7 +100,17 @@ pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
         SnapshotView::SideBySide | SnapshotView::Demo | SnapshotView::Ui => ViewLayout::SideBySide,
     };
     state.demo_mode = args.view == SnapshotView::Demo;
+    state.wait_for_analysis();
     state.seek(args.time);
+    if args.simulate {
+        let clip = state
+            .loaded
+            .as_ref()
+            .map(|l| std::sync::Arc::clone(&l.clip))
+            .ok_or_else(|| anyhow::anyhow!("nothing loaded to simulate"))?;
+        let run = crate::control::simulate_to(&clip, state.params.applied, args.time)?;
+        state.show_simulated_run(&run);
+    }
     let mut headless = crate::snapshot::HeadlessRenderer::new()?;
     let image = match args.view {
         SnapshotView::SideBySide | SnapshotView::Overlay => {
@@ -117,7 +139,15 @@ pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
 
 /// Opens the window.
 pub fn run_window(args: &Args) -> anyhow::Result<()> {
-    let state = WorkbenchState::open(args.source());
+    let mut state = WorkbenchState::open(args.source());
+    if args.robot != "none" {
+        let backend = crate::control::Backend::parse(&args.robot)?;
+        if let Err(e) = state.start_loop(backend) {
+            // The window opens anyway; the robot panel shows why.
+            state.loop_view.error = Some(e.to_string());
+        }
+        state.playback.playing = true;
+    }
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1280.0, 800.0])

@@ -1,11 +1,16 @@
 //! # mimic-workbench
 //!
 //! The egui/wgpu desktop workbench of Mimic: watch a human clip and the NAO side by side
-//! or overlaid, scrub the timeline with its stance bands, tune stance thresholds live,
-//! inspect the robot model, and render headless snapshots through the same renderer.
+//! or overlaid while the core control loop imitates it (simulated NAO or LoLA, on its own
+//! thread), scrub the timeline with its observed/predicted/ground-truth stance bands, tune
+//! the runtime parameters live, inspect the primitive HMMs, and render headless snapshots
+//! through the same renderer.
 //!
 //! Map:
-//! * [`state`]: UI-independent state (clip, playhead, selection, parameter edit buffer);
+//! * [`state`]: UI-independent state (clip, playhead, selection, parameter edit buffer,
+//!   the control-loop link and its traces);
+//! * [`control`]: the core runtime on its own thread, channels to and from the UI;
+//! * [`analysis`]: offline retargeting and primitive prediction over the loaded clip;
 //! * [`panels`]: one file per panel behind [`panels::Panel`];
 //! * [`viewport`]: camera, scene description, GPU types and the wgpu renderer
 //!   (WGSL in `shaders/`);
@@ -15,8 +20,10 @@
 //!
 //! Conventions: metres, seconds, radians; world Z up, X forward.
 
+pub mod analysis;
 pub mod app;
 pub mod cli;
+pub mod control;
 pub mod panels;
 pub mod robot_view;
 pub mod snapshot;

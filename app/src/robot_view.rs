@@ -5,6 +5,7 @@
 //! (limbs), and named boxes for the torso, head and feet sized from NAO's published
 //! dimensions. Units: metres, world Z up.
 
+use mimic_core::robot::JointArray;
 use mimic_core::spatial::{Iso3, Vec3};
 
 /// One link's pose.
@@ -18,12 +19,36 @@ pub struct RobotLinkPose {
     pub movable: bool,
 }
 
-/// Robot facts, joint positions and link poses, as drawn and listed.
+/// Where the drawn joint positions come from (shown in the robot panel).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum PoseSource {
+    /// The model's neutral configuration.
+    Neutral,
+    /// The retargeter's output for the playhead frame (offline run over the clip).
+    Retargeted,
+    /// The command the running control loop sent last.
+    LoopCommand,
+}
+
+impl PoseSource {
+    /// Text for the robot panel.
+    pub fn label(self) -> &'static str {
+        match self {
+            PoseSource::Neutral => "neutral (no retargeting yet)",
+            PoseSource::Retargeted => "retargeted at the playhead",
+            PoseSource::LoopCommand => "control loop command",
+        }
+    }
+}
+
+/// Robot facts, joint positions and link poses, as drawn and listed. Link poses are
+/// updated in place by [`RobotView::set_model_joints`] / [`RobotView::set_lola_joints`]
+/// (forward kinematics of the core model; no allocation after construction).
 #[derive(Clone, Debug)]
 pub struct RobotView {
     pub model_name: String,
     pub mass_kg: f64,
-    /// Independent joints in the robot's actuator order (NAO: LoLA order).
+    /// Independent joints in the model's actuator order.
     pub joint_names: Vec<String>,
     /// Joint positions, radians, in `joint_names` order.
     pub q: Vec<f64>,
@@ -31,7 +56,11 @@ pub struct RobotView {
     /// Standing height at the neutral pose, metres.
     pub height_m: f64,
     /// What the joint positions come from, shown in the robot panel.
-    pub pose_source: &'static str,
+    pub pose_source: PoseSource,
+    /// Where the robot stands: `None` puts the lowest sole on the ground under the torso at
+    /// the origin; `Some` places the torso there (the simulated robot's true torso pose).
+    pub world_from_torso: Option<Iso3>,
+    kin: nao_fk::Kinematics,
 }
 
 /// Links that only carry sensors or fingers: not drawn.
@@ -45,7 +74,7 @@ fn is_decorative(name: &str) -> bool {
 }
 
 impl RobotView {
-    /// Puts the lowest sole on the ground under the torso and measures the height.
+    /// Puts the lowest sole on the ground with the torso above the origin.
     pub fn stand_on_ground(&mut self) {
         let lowest = self
             .links
@@ -65,6 +94,9 @@ impl RobotView {
                 l.world_from_link.translation.vector += d;
             }
         }
+    }
+
+    fn measure_height(&mut self) {
         // Top of the head box (see `named_shape`), else the highest drawn link.
         let head_top = self
             .links
@@ -92,18 +124,136 @@ impl RobotView {
             .unwrap_or([0.0, 0.0])
     }
 
-    /// NAO V5 at its neutral pose (all joints 0), soles on the ground at the origin,
+    /// NAO V5 at its neutral pose, soles on the ground at the origin,
     /// from the core's URDF model and forward kinematics. `None` when the model is not
     /// available (the robot panel says so).
     pub fn nao() -> Option<RobotView> {
         nao_fk::nao_neutral()
     }
+
+    /// Sets the joints (model order; a shorter slice leaves the rest) and recomputes the
+    /// link poses. Returns whether anything changed.
+    pub fn set_model_joints(&mut self, q: &[f64], source: PoseSource) -> bool {
+        let same = self.pose_source == source
+            && self.q.iter().zip(q).all(|(a, b)| a == b)
+            && !self.kin.placement_changed(self.world_from_torso);
+        if same {
+            return false;
+        }
+        for (d, s) in self.q.iter_mut().zip(q) {
+            *d = *s;
+        }
+        self.pose_source = source;
+        self.update_links();
+        true
+    }
+
+    /// Sets the joints from a LoLA-order array (joints the model lacks are ignored,
+    /// model joints LoLA lacks keep their value) and recomputes the link poses.
+    pub fn set_lola_joints(&mut self, lola_rad: &JointArray, source: PoseSource) -> bool {
+        let mut changed =
+            self.pose_source != source || self.kin.placement_changed(self.world_from_torso);
+        for (i, slot) in self.kin.lola_of_model.iter().enumerate() {
+            let (Some(j), Some(q)) = (slot, self.q.get_mut(i)) else {
+                continue;
+            };
+            if let Some(v) = lola_rad.get(*j) {
+                if *q != *v {
+                    *q = *v;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            return false;
+        }
+        self.pose_source = source;
+        self.update_links();
+        true
+    }
+
+    /// Back to the neutral pose.
+    pub fn set_neutral(&mut self) -> bool {
+        if self.pose_source == PoseSource::Neutral
+            && !self.kin.placement_changed(self.world_from_torso)
+        {
+            return false;
+        }
+        for (q, n) in self.q.iter_mut().zip(&self.kin.neutral) {
+            *q = *n;
+        }
+        self.pose_source = PoseSource::Neutral;
+        self.update_links();
+        true
+    }
+
+    fn update_links(&mut self) {
+        if self.kin.fk(&self.q, &mut self.links).is_err() {
+            return;
+        }
+        self.kin.last_placement = self.world_from_torso;
+        match self.world_from_torso {
+            Some(w) => {
+                let Some(fk_torso) = self
+                    .links
+                    .iter()
+                    .find(|l| l.name == "torso")
+                    .map(|l| l.world_from_link)
+                else {
+                    return self.stand_on_ground();
+                };
+                let correction = w * fk_torso.inverse();
+                for l in &mut self.links {
+                    l.world_from_link = correction * l.world_from_link;
+                }
+            }
+            None => self.stand_on_ground(),
+        }
+    }
 }
 
 mod nao_fk {
     use super::{RobotLinkPose, RobotView};
-    use mimic_core::kinematics::{KinematicsScratch, RobotModel};
+    use mimic_core::kinematics::{JointVec, KinematicsScratch, RobotModel};
+    use mimic_core::robot::{joint_index, JOINT_COUNT};
     use mimic_core::spatial::Iso3;
+
+    /// The model, FK buffers and the LoLA index of each model joint.
+    #[derive(Clone, Debug)]
+    pub(super) struct Kinematics {
+        model: RobotModel,
+        scratch: KinematicsScratch,
+        q: JointVec,
+        pub(super) lola_of_model: Vec<Option<usize>>,
+        pub(super) last_placement: Option<Iso3>,
+        pub(super) neutral: Vec<f64>,
+    }
+
+    impl Kinematics {
+        pub(super) fn placement_changed(&self, placement: Option<Iso3>) -> bool {
+            self.last_placement != placement
+        }
+
+        /// Link poses for `q` (model order) into `links` (same frames, same order).
+        pub(super) fn fk(
+            &mut self,
+            q: &[f64],
+            links: &mut [RobotLinkPose],
+        ) -> Result<(), mimic_core::kinematics::KinematicsError> {
+            for (d, s) in self.q.as_mut_slice().iter_mut().zip(q) {
+                *d = *s;
+            }
+            self.model
+                .forward_kinematics_fixed(&self.q, &mut self.scratch)?;
+            for (l, placement) in links.iter_mut().zip(self.scratch.placements()) {
+                l.world_from_link = Iso3::from_parts(
+                    placement.translation,
+                    nalgebra::UnitQuaternion::from_rotation_matrix(&placement.rotation),
+                );
+            }
+            Ok(())
+        }
+    }
 
     pub(super) fn nao_neutral() -> Option<RobotView> {
         let model = RobotModel::nao_v50().ok()?;
@@ -127,6 +277,11 @@ mod nao_fk {
                 movable,
             });
         }
+        let lola_of_model = model
+            .joint_names()
+            .iter()
+            .map(|n| joint_index(n).filter(|j| *j < JOINT_COUNT))
+            .collect();
         let mut view = RobotView {
             model_name: model.name().to_owned(),
             mass_kg: model.total_mass_kg(),
@@ -134,9 +289,19 @@ mod nao_fk {
             q: q.as_slice().to_vec(),
             links,
             height_m: 0.0,
-            pose_source: "neutral (no loop running)",
+            pose_source: super::PoseSource::Neutral,
+            world_from_torso: None,
+            kin: Kinematics {
+                neutral: q.as_slice().to_vec(),
+                q: q.clone(),
+                model,
+                scratch,
+                lola_of_model,
+                last_placement: None,
+            },
         };
         view.stand_on_ground();
+        view.measure_height();
         Some(view)
     }
 }
@@ -235,5 +400,38 @@ mod tests {
             .filter(|(_, s)| matches!(s, LinkShape::Limb { .. }))
             .count();
         assert!(limbs >= 8, "thighs, tibias, arms: {limbs}");
+    }
+
+    #[test]
+    fn joints_move_the_links_and_keep_the_soles_down() {
+        let mut r = RobotView::nao().unwrap();
+        let wrist = |r: &RobotView| {
+            r.links
+                .iter()
+                .find(|l| l.name == "l_wrist")
+                .map(|l| l.world_from_link.translation.vector)
+                .unwrap()
+        };
+        let before = wrist(&r);
+        let mut lola = [0.0; mimic_core::robot::JOINT_COUNT];
+        let i = mimic_core::robot::joint_index("LShoulderPitch").unwrap();
+        lola[i] = -1.2; // arm forward and up
+        assert!(r.set_lola_joints(&lola, PoseSource::LoopCommand));
+        assert!(
+            !r.set_lola_joints(&lola, PoseSource::LoopCommand),
+            "no change, no FK"
+        );
+        let after = wrist(&r);
+        assert!(after.z > before.z + 0.1, "{before} -> {after}");
+        assert_eq!(r.pose_source, PoseSource::LoopCommand);
+        let lowest = r
+            .links
+            .iter()
+            .filter(|l| l.name.ends_with("sole"))
+            .map(|l| l.world_from_link.translation.vector.z)
+            .fold(f64::INFINITY, f64::min);
+        assert!(lowest.abs() < 1e-9);
+        assert!(r.set_neutral());
+        assert!((wrist(&r) - before).norm() < 1e-9);
     }
 }

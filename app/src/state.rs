@@ -1,17 +1,27 @@
-//! UI-independent workbench state: the loaded clip and its stance tracks, the playhead,
-//! selection, view layout and cameras, the parameter edit buffer, traces. Nothing here
-//! depends on egui, so tests drive it directly and panels only read and edit it.
+//! UI-independent workbench state: the loaded clip and its stance tracks, the offline
+//! analysis (retargeting, recognition/prediction), the playhead, selection, view layout
+//! and cameras, the parameter edit buffer, the control loop link and its traces. Nothing
+//! here depends on egui, so tests drive it directly and panels only read and edit it.
+//!
+//! The robot pose shown: the running loop's last command while playing, else the
+//! retargeter's output for the playhead frame, else the neutral pose.
 //!
 //! Times are seconds from the start of the clip; positions metres, world Z up.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::skeleton::{HumanClip, HumanFrame, Segment};
 use mimic_core::mocap::stance::{estimate_clip, Stance, StanceParams, StanceTrack};
+use mimic_core::primitives::PrimitiveDatabase;
+use mimic_core::runtime::{OperatorRequest, RuntimeParams};
 use thiserror::Error;
 
-use crate::robot_view::RobotView;
+use crate::analysis::{AnalysisJob, ClipAnalysis};
+use crate::control::{Backend, ControlError, ControlLoop, LoopEvent, Telemetry};
+use crate::robot_view::{PoseSource, RobotView};
 use crate::viewport::camera::OrbitCamera;
 
 /// Bundled default clip, relative to the repository root.
@@ -32,7 +42,19 @@ pub enum StateError {
     Load(#[from] mimic_core::mocap::load::LoadError),
     #[error("{path}: clip has no frames")]
     EmptyClip { path: String },
+    #[error("session parameters {path}: {message}")]
+    SessionParams { path: String, message: String },
+    #[error("nothing to save to: the source is not a session folder")]
+    NotASession,
+    #[error("cannot save the parameters to {path}: {message} (the old file is unchanged)")]
+    SaveParams { path: String, message: String },
+    #[error(transparent)]
+    Control(#[from] ControlError),
 }
+
+/// Name of the parameter file the workbench saves into a session folder (a
+/// [`RuntimeParams`] layer applied after `session.toml`'s `[params]`).
+pub const SESSION_PARAMS_FILE: &str = "params.toml";
 
 /// The repository root as seen from this crate's build (for bundled assets).
 pub fn repo_root() -> PathBuf {
@@ -106,7 +128,7 @@ impl Source {
 #[derive(Clone, Debug)]
 pub struct LoadedClip {
     pub path: PathBuf,
-    pub clip: HumanClip,
+    pub clip: Arc<HumanClip>,
     /// Stance estimated from the motion with the current parameters.
     pub observed: StanceTrack,
     /// Stance from the source's own contact flags (MVNX `footContacts`), when present.
@@ -154,7 +176,7 @@ impl LoadedClip {
             + 0.12;
         Ok(LoadedClip {
             path: path.to_path_buf(),
-            clip,
+            clip: Arc::new(clip),
             observed,
             ground_truth,
             height_m,
@@ -235,23 +257,36 @@ pub enum ViewLayout {
     Overlay,
 }
 
-/// Parameter edit buffer: what the panel edits, and the defaults to reset to.
+/// Parameter edit buffer: what the panel edits, what is applied (sent to the loop, used
+/// for the stance tracks) and the defaults to reset to.
 #[derive(Copy, Clone, Debug, PartialEq, Default)]
 pub struct ParamBuffer {
-    pub stance: StanceParams,
-    /// Parameters the stance tracks were last computed with.
-    pub applied_stance: StanceParams,
+    /// The panel's edits.
+    pub edit: RuntimeParams,
+    /// The snapshot applied last (valid).
+    pub applied: RuntimeParams,
+    /// What "reset to defaults" restores (the core defaults).
+    pub defaults: RuntimeParams,
 }
 
 impl ParamBuffer {
+    /// A buffer whose edits and applied snapshot start at `start`.
+    pub fn starting_at(start: RuntimeParams) -> ParamBuffer {
+        ParamBuffer {
+            edit: start,
+            applied: start,
+            defaults: RuntimeParams::default(),
+        }
+    }
+
     /// Puts every parameter back to its default.
     pub fn reset_to_defaults(&mut self) {
-        self.stance = StanceParams::default();
+        self.edit = self.defaults;
     }
 
     /// Whether the edits differ from what was applied.
     pub fn dirty(&self) -> bool {
-        self.stance != self.applied_stance
+        self.edit != self.applied
     }
 }
 
@@ -275,12 +310,101 @@ impl Trace {
     }
 }
 
-/// Balance traces of the robot; filled by the runtime when one runs (empty otherwise).
+/// Balance traces of the robot; filled by the control loop when one runs (empty otherwise).
 #[derive(Clone, Debug, Default)]
 pub struct Traces {
     pub zmp_desired: Trace,
     pub zmp_measured: Trace,
     pub com: Trace,
+    /// The robot's support polygon (convex hull of the soles in contact), world XY.
+    pub robot_support: Vec<[f32; 2]>,
+}
+
+impl Traces {
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        self.zmp_desired.points.clear();
+        self.zmp_measured.points.clear();
+        self.com.points.clear();
+        self.robot_support.clear();
+    }
+
+    /// Adds one tick of telemetry at time `t_s`.
+    pub fn push_telemetry(&mut self, t_s: f64, t: &Telemetry) {
+        if let Some(z) = t.zmp_in_world {
+            self.zmp_measured.push(t_s, [z[0], z[1], 0.0]);
+        }
+        if let Some(c) = t.com_in_world {
+            self.com.push(t_s, c);
+        }
+        if let Some(soles) = t.soles_in_world {
+            let mut pts: Vec<[f32; 2]> = Vec::with_capacity(8);
+            for k in 0..2 {
+                let (Some(p), Some(yaw), Some(on)) =
+                    (soles.get(k), t.sole_yaw_rad.get(k), t.sole_contact.get(k))
+                else {
+                    continue;
+                };
+                if *on {
+                    pts.extend_from_slice(&robot_sole_corners(*p, *yaw, k == 0));
+                }
+            }
+            crate::viewport::build::convex_hull(&mut pts, &mut self.robot_support);
+        }
+    }
+}
+
+/// NAO sole rectangle around a sole frame origin (the core's default sole geometry).
+pub fn robot_sole_corners(p: [f64; 3], yaw_rad: f64, left: bool) -> [[f32; 2]; 4] {
+    use mimic_core::balance::Foot;
+    let sole = mimic_core::balance::support::SoleGeometry::default();
+    let (s, c) = yaw_rad.sin_cos();
+    let centre = sole.centre_in_foot(if left { Foot::Left } else { Foot::Right });
+    let (hl, hw) = (0.5 * sole.length_m, 0.5 * sole.width_m);
+    let corner = |dx: f64, dy: f64| {
+        let x = centre.x + dx;
+        let y = centre.y + dy;
+        [(p[0] + c * x - s * y) as f32, (p[1] + s * x + c * y) as f32]
+    };
+    [
+        corner(-hl, -hw),
+        corner(hl, -hw),
+        corner(hl, hw),
+        corner(-hl, hw),
+    ]
+}
+
+/// What the running loop reported, for the panels.
+#[derive(Clone, Debug, Default)]
+pub struct LoopView {
+    /// The latest tick.
+    pub latest: Option<Telemetry>,
+    /// Safety events and loop news, newest last: (robot time s, text).
+    pub events: VecDeque<(f64, String)>,
+    /// Parameter snapshots that came into force: (tick, snapshot).
+    pub params_applied: VecDeque<(u64, RuntimeParams)>,
+    /// Ticks received.
+    pub received: u64,
+    /// The loop's last error, if it failed.
+    pub error: Option<String>,
+    /// Whether the operator asked for stiffness (the loop starts with it on).
+    pub stiffness_requested: bool,
+    /// Whether an emergency stop was requested (latched in the loop).
+    pub emergency_stop: bool,
+    /// Ticks the loop had completed when the last parameter snapshot was sent.
+    pub last_send_tick: Option<u64>,
+}
+
+impl LoopView {
+    /// Most events kept.
+    pub const EVENTS: usize = 200;
+
+    fn push_event(&mut self, t_s: f64, text: String) {
+        if self.events.len() >= Self::EVENTS {
+            self.events.pop_front();
+        }
+        self.events.push_back((t_s, text));
+    }
 }
 
 /// Everything the workbench shows and edits.
@@ -298,20 +422,60 @@ pub struct WorkbenchState {
     /// Cameras of the human view (also the overlay view) and the robot view.
     pub cameras: [OrbitCamera; 2],
     pub params: ParamBuffer,
+    /// Why the last parameter edit was refused (shown in the parameter panel).
+    pub params_error: Option<String>,
+    /// Result of the last "save to session".
+    pub save_status: Option<Result<PathBuf, String>>,
     /// Human pose at the playhead (refreshed by [`WorkbenchState::refresh_pose`]).
     pub human_frame: Option<HumanFrame>,
     pub traces: Traces,
     /// The robot model and its current link poses, when a robot model is available.
     pub robot: Option<RobotView>,
-    /// Predicted stance track from an HMM model, when one is loaded.
+    /// Predicted stance track from the primitive predictor, once the analysis is ready.
     pub predicted: Option<StanceTrack>,
+    /// The primitive database (bundled models, or the session's `model`).
+    pub database: Option<Arc<PrimitiveDatabase>>,
+    pub database_error: Option<String>,
+    /// Offline analysis of the loaded clip (filled when the background job is done).
+    pub analysis: ClipAnalysis,
+    analysis_job: Option<AnalysisJob>,
+    /// The HMM inspector's choices: primitive shown (None: the recognised one) and state
+    /// whose mean pose is drawn as a ghost (None: the current Viterbi state).
+    pub hmm_primitive: Option<usize>,
+    pub hmm_state: Option<usize>,
+    /// Whether the HMM ghost and the GMR prediction are drawn in the 3D view.
+    pub show_hmm_overlay: bool,
+    /// The control loop, when one runs.
+    pub control: Option<ControlLoop>,
+    /// What the loop reported.
+    pub loop_view: LoopView,
+    /// The backend the robot panel starts.
+    pub backend_choice: Backend,
+    /// Every telemetry message of the running loop since it started, when recording is
+    /// on (tests; off by default).
+    pub telemetry_log: Option<Vec<Telemetry>>,
+    /// A fixed tick to show instead of a running loop (headless snapshots of a
+    /// synchronous simulated run, see [`WorkbenchState::show_simulated_run`]).
+    pub pinned_tick: Option<Telemetry>,
+    telemetry_scratch: Vec<Telemetry>,
+    events_scratch: Vec<LoopEvent>,
 }
 
 impl WorkbenchState {
     /// State for a source; a load failure is kept in `load_error` (the UI shows it).
     pub fn open(source: Source) -> WorkbenchState {
-        let mut s = WorkbenchState {
-            source: source.clone(),
+        let mut s = Self::empty(source);
+        s.reload();
+        s
+    }
+
+    fn empty(source: Source) -> WorkbenchState {
+        let (database, database_error) = match crate::analysis::load_bundled_database() {
+            Ok(db) => (Some(Arc::new(db)), None),
+            Err(e) => (None, Some(e)),
+        };
+        WorkbenchState {
+            source,
             loaded: None,
             load_error: None,
             playback: Playback::default(),
@@ -323,33 +487,87 @@ impl WorkbenchState {
                 OrbitCamera::framing(glam::Vec3::new(0.0, 0.0, 0.3), 0.6),
             ],
             params: ParamBuffer::default(),
+            params_error: None,
+            save_status: None,
             human_frame: None,
             traces: Traces::default(),
             robot: RobotView::nao(),
             predicted: None,
-        };
-        s.reload();
-        s
+            database,
+            database_error,
+            analysis: ClipAnalysis::default(),
+            analysis_job: None,
+            hmm_primitive: None,
+            hmm_state: None,
+            show_hmm_overlay: true,
+            control: None,
+            loop_view: LoopView::default(),
+            backend_choice: Backend::Sim,
+            telemetry_log: None,
+            pinned_tick: None,
+            telemetry_scratch: Vec::with_capacity(crate::control::TELEMETRY_CAPACITY),
+            events_scratch: Vec::new(),
+        }
     }
 
     /// State with an already loaded clip (tests, headless tools).
     pub fn with_clip(path: &Path, clip: HumanClip) -> Result<WorkbenchState, StateError> {
-        let mut s = WorkbenchState::open(Source::Clip(path.to_path_buf()));
-        s.loaded = Some(LoadedClip::from_clip(path, clip, &s.params.applied_stance)?);
+        let mut s = Self::empty(Source::Clip(path.to_path_buf()));
+        s.loaded = Some(LoadedClip::from_clip(path, clip, &s.params.applied.stance)?);
         s.load_error = None;
+        s.start_analysis();
         s.refresh_pose();
         s.frame_cameras();
         Ok(s)
     }
 
-    /// (Re)loads the source.
+    /// The session folder, when the source is one.
+    pub fn session_dir(&self) -> Option<&Path> {
+        match &self.source {
+            Source::Session(d) => Some(d.as_path()),
+            Source::Clip(_) => None,
+        }
+    }
+
+    /// Parameters of a session: defaults, `session.toml`'s `[params]`, then its
+    /// [`SESSION_PARAMS_FILE`] if present.
+    pub fn session_params(dir: &Path) -> Result<RuntimeParams, StateError> {
+        let err = |path: &Path, message: String| StateError::SessionParams {
+            path: path.display().to_string(),
+            message,
+        };
+        let file = mimic_core::session::SessionFile::load(dir)
+            .map_err(|e| err(&dir.join("session.toml"), e.to_string()))?;
+        let mut p = file
+            .params(dir)
+            .map_err(|e| err(&dir.join("session.toml"), e.to_string()))?;
+        let extra = dir.join(SESSION_PARAMS_FILE);
+        if extra.is_file() {
+            let text = std::fs::read_to_string(&extra).map_err(|e| err(&extra, e.to_string()))?;
+            p = p
+                .with_layer(&text, &extra)
+                .map_err(|e| err(&extra, e.to_string()))?;
+        }
+        Ok(p)
+    }
+
+    /// (Re)loads the source (and a session's parameters).
     pub fn reload(&mut self) {
+        if let Some(dir) = self.session_dir().map(Path::to_path_buf) {
+            match Self::session_params(&dir) {
+                Ok(p) => {
+                    self.params = ParamBuffer::starting_at(p);
+                    self.params_error = None;
+                }
+                Err(e) => self.params_error = Some(e.to_string()),
+            }
+        }
         let result = match &self.source {
             Source::Clip(p) => {
-                LoadedClip::load(&resolve_path(p, None), &self.params.applied_stance)
+                LoadedClip::load(&resolve_path(p, None), &self.params.applied.stance)
             }
             Source::Session(dir) => session_clip_path(dir)
-                .and_then(|p| LoadedClip::load(&p, &self.params.applied_stance)),
+                .and_then(|p| LoadedClip::load(&p, &self.params.applied.stance)),
         };
         match result {
             Ok(l) => {
@@ -361,9 +579,46 @@ impl WorkbenchState {
                 self.load_error = Some(e.to_string());
             }
         }
+        self.start_analysis();
+        if let (Some(c), Some(l)) = (self.control.as_ref(), self.loaded.as_ref()) {
+            c.set_clip(Arc::clone(&l.clip));
+        }
         self.playback.t_s = 0.0;
         self.refresh_pose();
         self.frame_cameras();
+    }
+
+    fn start_analysis(&mut self) {
+        self.analysis = ClipAnalysis::default();
+        self.predicted = None;
+        self.analysis_job = self.loaded.as_ref().map(|l| {
+            AnalysisJob::spawn(
+                &l.path,
+                Arc::clone(&l.clip),
+                self.params.applied.stance,
+                self.database.clone(),
+            )
+        });
+    }
+
+    fn take_analysis(&mut self, a: ClipAnalysis) {
+        self.predicted = a.hmm.as_ref().map(|h| h.predicted.clone());
+        self.analysis = a;
+        self.analysis_job = None;
+        self.refresh_robot_pose();
+    }
+
+    /// Whether the offline analysis is still running.
+    pub fn analysis_pending(&self) -> bool {
+        self.analysis_job.is_some()
+    }
+
+    /// Blocks until the offline analysis is done (tests, headless snapshots).
+    pub fn wait_for_analysis(&mut self) {
+        if let Some(a) = self.analysis_job.as_ref().and_then(AnalysisJob::wait) {
+            self.take_analysis(a);
+        }
+        self.analysis_job = None;
     }
 
     /// Clip duration, 0 when nothing is loaded.
@@ -385,6 +640,140 @@ impl WorkbenchState {
         self.refresh_pose();
     }
 
+    /// Once per UI frame: takes a finished analysis and everything the loop sent (never
+    /// blocks), passes the playhead to the loop, and updates the robot pose.
+    pub fn update(&mut self) {
+        if let Some(a) = self.analysis_job.as_ref().and_then(AnalysisJob::try_take) {
+            self.take_analysis(a);
+        }
+        self.drain_loop();
+        if let Some(c) = self.control.as_ref() {
+            c.set_playhead(self.playback.t_s);
+        }
+        self.refresh_robot_pose();
+    }
+
+    fn drain_loop(&mut self) {
+        let Some(c) = self.control.as_mut() else {
+            return;
+        };
+        let mut telemetry = std::mem::take(&mut self.telemetry_scratch);
+        let mut events = std::mem::take(&mut self.events_scratch);
+        telemetry.clear();
+        events.clear();
+        c.drain(&mut telemetry, &mut events);
+        for t in &telemetry {
+            self.traces.push_telemetry(t.time_s, t);
+        }
+        if let Some(log) = self.telemetry_log.as_mut() {
+            log.extend_from_slice(&telemetry);
+        }
+        let v = &mut self.loop_view;
+        v.received += telemetry.len() as u64;
+        if let Some(t) = telemetry.last() {
+            v.latest = Some(*t);
+        }
+        let now = v.latest.map_or(0.0, |t| t.time_s);
+        for e in events.drain(..) {
+            match e {
+                LoopEvent::Safety(ev) => {
+                    let joint = ev
+                        .joint
+                        .and_then(|j| mimic_core::robot::LOLA_JOINT_NAMES.get(j))
+                        .map(|n| format!(" ({n})"))
+                        .unwrap_or_default();
+                    v.push_event(ev.time_s, format!("{}{joint}", ev.kind.name()));
+                }
+                LoopEvent::Params { tick, params } => {
+                    if v.params_applied.len() >= 64 {
+                        v.params_applied.pop_front();
+                    }
+                    v.params_applied.push_back((tick, params));
+                }
+                LoopEvent::Finished { error, report } => {
+                    let text = match (&error, &report) {
+                        (Some(m), _) => format!("loop failed: {m}"),
+                        (None, Some(r)) => format!("loop stopped after {} ticks", r.ticks),
+                        (None, None) => "loop stopped".to_owned(),
+                    };
+                    v.error = error;
+                    v.push_event(now, text);
+                }
+            }
+        }
+        self.telemetry_scratch = telemetry;
+        self.events_scratch = events;
+    }
+
+    /// Starts the control loop on `backend` with the applied parameters, imitating the
+    /// loaded clip at the playhead. A loop already running is stopped first.
+    pub fn start_loop(&mut self, backend: Backend) -> Result<(), StateError> {
+        self.stop_loop();
+        let clip = self.loaded.as_ref().map(|l| Arc::clone(&l.clip));
+        let c = ControlLoop::start(
+            backend.clone(),
+            self.params.applied,
+            clip,
+            self.playback.t_s,
+        )?;
+        self.control = Some(c);
+        self.backend_choice = backend;
+        self.loop_view = LoopView {
+            stiffness_requested: true,
+            ..LoopView::default()
+        };
+        self.traces.clear();
+        if let Some(log) = self.telemetry_log.as_mut() {
+            log.clear();
+        }
+        Ok(())
+    }
+
+    /// Shows a finished synchronous run of the simulated loop (`control::simulate_to`):
+    /// its traces (on the clip clock) and its last tick's command as the robot pose.
+    pub fn show_simulated_run(&mut self, run: &[Telemetry]) {
+        self.traces.clear();
+        for t in run {
+            self.traces
+                .push_telemetry(t.clip_t_s.unwrap_or(t.time_s), t);
+        }
+        self.loop_view.latest = run.last().copied();
+        self.pinned_tick = run.last().copied();
+        self.refresh_robot_pose();
+    }
+
+    /// Stops the control loop (waits for its thread).
+    pub fn stop_loop(&mut self) {
+        if let Some(mut c) = self.control.take() {
+            c.stop();
+            self.control = Some(c);
+            self.drain_loop();
+            self.control = None;
+        }
+        if let Some(r) = self.robot.as_mut() {
+            r.world_from_torso = None;
+        }
+        self.refresh_robot_pose();
+    }
+
+    /// Sends an operator request to the running loop.
+    pub fn operator_request(&mut self, request: OperatorRequest) {
+        let v = &mut self.loop_view;
+        match request {
+            OperatorRequest::StiffnessOn => v.stiffness_requested = true,
+            OperatorRequest::StiffnessOff => v.stiffness_requested = false,
+            OperatorRequest::EmergencyStop => {
+                v.emergency_stop = true;
+                v.stiffness_requested = false;
+            }
+            OperatorRequest::ClearEmergencyStop => v.emergency_stop = false,
+            OperatorRequest::ResetFall => {}
+        }
+        if let Some(c) = self.control.as_ref() {
+            c.request(request);
+        }
+    }
+
     /// Samples the human at the playhead and moves following cameras.
     pub fn refresh_pose(&mut self) {
         self.human_frame = self
@@ -402,12 +791,45 @@ impl WorkbenchState {
                     glam::Vec3::new(p.x as f32, p.y as f32, cam.target_in_world.z);
             }
         }
-        if let Some(r) = self.robot.as_ref() {
-            let c = r.centre_in_world();
-            let cam = &mut self.cameras[1];
-            if cam.follow {
-                cam.target_in_world = glam::Vec3::new(c[0], c[1], cam.target_in_world.z);
+        self.refresh_robot_pose();
+    }
+
+    /// Sets the robot's pose: the loop's last command while playing, else the retargeted
+    /// pose at the playhead, else neutral.
+    pub fn refresh_robot_pose(&mut self) {
+        let Some(r) = self.robot.as_mut() else {
+            return;
+        };
+        let live = self
+            .loop_view
+            .latest
+            .filter(|_| self.control.is_some() && self.playback.playing)
+            .or(self.pinned_tick);
+        match live {
+            Some(t) => {
+                r.world_from_torso = t.world_from_torso;
+                r.set_lola_joints(&t.command_rad, PoseSource::LoopCommand);
             }
+            None => match self
+                .analysis
+                .retargeted
+                .as_ref()
+                .and_then(|c| c.at(self.playback.t_s))
+            {
+                Some(q) => {
+                    r.world_from_torso = None;
+                    r.set_model_joints(q, PoseSource::Retargeted);
+                }
+                None => {
+                    r.world_from_torso = None;
+                    r.set_neutral();
+                }
+            },
+        }
+        let c = r.centre_in_world();
+        let cam = &mut self.cameras[1];
+        if cam.follow {
+            cam.target_in_world = glam::Vec3::new(c[0], c[1], cam.target_in_world.z);
         }
     }
 
@@ -430,13 +852,80 @@ impl WorkbenchState {
         self.refresh_pose();
     }
 
-    /// Applies the edited parameters: recomputes the observed stance track.
+    /// Applies the edited parameters when they are valid: recomputes the observed stance
+    /// track (when the stance parameters changed) and sends the snapshot to the running
+    /// loop. Invalid edits are refused (`params_error` says why; nothing changes).
     pub fn apply_params(&mut self) {
-        self.params.applied_stance = self.params.stance;
-        if let Some(l) = self.loaded.as_mut() {
-            l.observed = estimate_clip(&l.clip, &self.params.applied_stance);
+        let edit = self.params.edit;
+        if let Err(e) = edit.validate() {
+            self.params_error = Some(e.to_string());
+            return;
+        }
+        if let Some(c) = self.control.as_ref() {
+            let ticks = c.ticks();
+            if let Err(e) = c.send_params(edit) {
+                self.params_error = Some(e);
+                return;
+            }
+            self.loop_view.last_send_tick = Some(ticks);
+        }
+        self.params_error = None;
+        let stance_changed = edit.stance != self.params.applied.stance;
+        self.params.applied = edit;
+        if stance_changed {
+            if let Some(l) = self.loaded.as_mut() {
+                l.observed = estimate_clip(&l.clip, &self.params.applied.stance);
+            }
         }
     }
+
+    /// Writes the applied parameters into the session folder's [`SESSION_PARAMS_FILE`]
+    /// (only when asked: the UI's "save to session"). The file is written to a temporary
+    /// name in the same folder and renamed over the old one, so a failure leaves the old
+    /// file intact.
+    pub fn save_params_to_session(&mut self) -> Result<PathBuf, StateError> {
+        let dir = self
+            .session_dir()
+            .map(Path::to_path_buf)
+            .ok_or(StateError::NotASession)?;
+        let result = write_params_file(&dir, &self.params.applied);
+        self.save_status = Some(match &result {
+            Ok(p) => Ok(p.clone()),
+            Err(e) => Err(e.to_string()),
+        });
+        result
+    }
+}
+
+/// Writes `params` as `dir/params.toml` through `dir/params.toml.tmp` and a rename.
+pub fn write_params_file(dir: &Path, params: &RuntimeParams) -> Result<PathBuf, StateError> {
+    use std::io::Write;
+    let path = dir.join(SESSION_PARAMS_FILE);
+    let err = |message: String| StateError::SaveParams {
+        path: path.display().to_string(),
+        message,
+    };
+    params.validate().map_err(|e| err(e.to_string()))?;
+    let body = toml::to_string(params).map_err(|e| err(e.to_string()))?;
+    let text = format!(
+        "# Runtime parameters saved by the Mimic workbench (a layer over session.toml's [params]).\n{body}"
+    );
+    let tmp = dir.join(format!("{SESSION_PARAMS_FILE}.tmp"));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_all()?;
+        Ok(())
+    };
+    if let Err(e) = write() {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(err(e.to_string()));
+    }
+    if let Err(e) = std::fs::rename(&tmp, &path) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(err(e.to_string()));
+    }
+    Ok(path)
 }
 
 #[cfg(test)]
@@ -482,7 +971,7 @@ mod tests {
     #[test]
     fn params_reset_and_dirty() {
         let mut b = ParamBuffer::default();
-        b.stance.height_threshold_m = 0.2;
+        b.edit.stance.height_threshold_m = 0.2;
         assert!(b.dirty());
         b.reset_to_defaults();
         assert!(!b.dirty());

@@ -37,6 +37,18 @@ pub const STANCE_LS: Color32 = Color32::from_rgb(86, 156, 255);
 pub const STANCE_RS: Color32 = Color32::from_rgb(255, 142, 64);
 pub const PLAYHEAD: Color32 = Color32::from_rgb(255, 235, 80);
 pub const TEXT_DIM: Color32 = Color32::from_rgb(150, 154, 162);
+pub const ERROR: Color32 = Color32::from_rgb(255, 110, 110);
+pub const OK: Color32 = Color32::from_rgb(120, 220, 140);
+pub const ESTOP: Color32 = Color32::from_rgb(190, 30, 30);
+pub const LIKELIHOOD: Color32 = Color32::from_rgb(90, 110, 150);
+pub const LIKELIHOOD_TOP: Color32 = Color32::from_rgb(120, 200, 255);
+
+/// HMM state mean pose ghost (3D view).
+pub const GHOST: Srgba = [170, 255, 230, 110];
+/// GMR-predicted foot paths (3D view).
+pub const GMR_PATH: Srgba = [120, 255, 200, 200];
+/// The robot's measured support polygon (simulator).
+pub const ROBOT_SUPPORT_FILL: Srgba = [90, 210, 130, 50];
 
 /// Spacing, egui points.
 pub const PANEL_MARGIN: f32 = 8.0;

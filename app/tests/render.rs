@@ -1,8 +1,10 @@
 //! 3D viewport tests through the `--snapshot` path (headless wgpu device, software
 //! adapter allowed): fixed session times, side by side and overlay, with content
 //! assertions on the pixels (skeleton colours in the human half, grid on the ground,
-//! support polygon under the feet, traces when present), plus the binary itself.
-//! The PNGs are written under `target/tmp/render/` for review by eye.
+//! support polygon under the feet, traces when present, the retargeted robot pose, the
+//! HMM ghost and GMR path, the simulated loop's ZMP/CoM traces and robot support polygon),
+//! plus the binary itself. The PNGs are written under `target/tmp/render/` for review by
+//! eye.
 
 #![allow(
     clippy::expect_used,
@@ -105,6 +107,8 @@ fn side_by_side_at_fixed_times() {
 fn support_polygon_is_drawn_under_the_feet() {
     let mut r = HeadlessRenderer::new().expect("adapter");
     let mut state = test_state();
+    // The HMM overlay has green-ish colours of its own: off here.
+    state.show_hmm_overlay = false;
     // A time with double support (both feet down).
     let t_ds = state
         .loaded
@@ -178,4 +182,103 @@ fn snapshot_binary_writes_a_png_with_content() {
     assert_eq!(img.dimensions(), (640, 360));
     let figure = count(&img, 0, 320, 0, 360, |p| is_blue(p) || is_orange(p));
     assert!(figure > 100, "skeleton in the human half: {figure}");
+}
+
+fn is_teal(p: [u8; 3]) -> bool {
+    // The HMM ghost and GMR path: green and blue high, red lower.
+    let [r, g, b] = p.map(i32::from);
+    g > 90 && b > 80 && g > r + 25 && (g - b).abs() < 70
+}
+
+#[test]
+fn the_robot_shows_the_retargeted_pose_and_the_hmm_overlay_draws() {
+    let mut r = HeadlessRenderer::new().expect("adapter");
+    let mut state = test_state();
+    state.seek(1.2);
+    let half = SIZE[0] / 2;
+    let with = r.render_state(&state, SIZE).expect("render");
+    with.save(out_dir().join("retargeted_with_overlay.png"))
+        .expect("png");
+    // The robot half differs from the neutral pose.
+    let q = state.robot.as_ref().map(|r| r.q.clone()).expect("robot");
+    if let Some(robot) = state.robot.as_mut() {
+        robot.set_neutral();
+    }
+    let neutral = r.render_state(&state, SIZE).expect("render");
+    let differing = (half..SIZE[0])
+        .flat_map(|x| (0..SIZE[1]).map(move |y| (x, y)))
+        .filter(|&(x, y)| with.get_pixel(x, y) != neutral.get_pixel(x, y))
+        .count();
+    assert!(
+        differing > 2000,
+        "retargeted vs neutral robot: {differing} px"
+    );
+    assert!(q.iter().any(|v| v.abs() > 0.05), "a non-neutral pose");
+    // The ghost and the GMR path add teal pixels to the human half.
+    state.refresh_robot_pose();
+    state.show_hmm_overlay = false;
+    let without = r.render_state(&state, SIZE).expect("render");
+    let teal_with = count(&with, 0, half, 0, SIZE[1], is_teal);
+    let teal_without = count(&without, 0, half, 0, SIZE[1], is_teal);
+    assert!(
+        teal_with > teal_without + 150,
+        "ghost + GMR path visible: {teal_without} -> {teal_with} teal px"
+    );
+}
+
+#[test]
+fn the_simulated_loop_draws_zmp_com_traces_and_the_robot_support_polygon() {
+    let mut r = HeadlessRenderer::new().expect("adapter");
+    let mut state = test_state();
+    state.seek(1.0);
+    let clip = state.loaded.as_ref().map(|l| l.clip.clone()).expect("clip");
+    let run = mimic_workbench::control::simulate_to(&clip, state.params.applied, 1.0)
+        .expect("simulated loop runs");
+    // About 100 ticks of 10 ms, each with the simulator's CoM and ZMP.
+    assert!(run.len() >= 95, "{} ticks", run.len());
+    assert!(run.iter().all(|t| t.com_in_world.is_some()));
+    assert!(run.iter().filter(|t| t.zmp_in_world.is_some()).count() > 50);
+    let before = r.render_state(&state, SIZE).expect("render");
+    state.show_simulated_run(&run);
+    assert_eq!(
+        state.robot.as_ref().map(|r| r.pose_source),
+        Some(mimic_workbench::robot_view::PoseSource::LoopCommand)
+    );
+    assert!(state.traces.robot_support.len() >= 3, "soles in contact");
+    // The robot is drawn where the simulator has it: its torso at the true torso pose.
+    let last = run
+        .last()
+        .and_then(|t| t.world_from_torso)
+        .expect("torso pose");
+    let drawn = state
+        .robot
+        .as_ref()
+        .and_then(|r| r.links.iter().find(|l| l.name == "torso"))
+        .map(|l| l.world_from_link)
+        .expect("torso link");
+    assert!((drawn.translation.vector - last.translation.vector).norm() < 1e-9);
+    let img = r.render_state(&state, SIZE).expect("render");
+    img.save(out_dir().join("simulated_traces.png"))
+        .expect("png");
+    let half = SIZE[0] / 2;
+    let purple = |p: [u8; 3]| {
+        let [r, g, b] = p.map(i32::from);
+        b > 170 && r > 120 && g < r - 30 && g < 170
+    };
+    let red = |p: [u8; 3]| {
+        let [r, g, b] = p.map(i32::from);
+        r > 180 && g < 130 && b < 130
+    };
+    let com_before = count(&before, half, SIZE[0], 0, SIZE[1], purple);
+    let com_after = count(&img, half, SIZE[0], 0, SIZE[1], purple);
+    let zmp_before = count(&before, half, SIZE[0], 0, SIZE[1], red);
+    let zmp_after = count(&img, half, SIZE[0], 0, SIZE[1], red);
+    assert!(
+        com_after > com_before + 40,
+        "CoM marker/trace: {com_before} -> {com_after}"
+    );
+    assert!(
+        zmp_after > zmp_before + 40,
+        "ZMP marker/trace: {zmp_before} -> {zmp_after}"
+    );
 }

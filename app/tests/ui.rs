@@ -1,8 +1,10 @@
 //! egui_kittest tests of the workbench UI on the wgpu renderer (software adapter):
 //! snapshots of the main layout, the parameter panel, the HMM inspector and demo mode,
 //! each also asserting content through the accessibility tree or the state; and
-//! interaction tests (scrub the timeline → the skeleton pose changes; reset parameters
-//! → defaults restored and the stance track recomputed).
+//! interaction tests: a gain changed in the parameter panel reaches the running simulated
+//! loop on its next tick (asserted on the snapshot the core loop reports per tick); the
+//! emergency-stop key latches the loop's stiffness off; scrubbing the timeline moves the
+//! skeleton and the retargeted robot; reset restores the defaults.
 
 #![allow(
     clippy::expect_used,
@@ -12,11 +14,20 @@
 
 mod common;
 
-use common::{harness, test_state};
+use std::time::Duration;
+
+use common::{harness, run_until, test_state};
+use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
 use mimic_core::mocap::skeleton::Segment;
-use mimic_core::mocap::stance::StanceParams;
+use mimic_core::runtime::RuntimeParams;
+use mimic_workbench::control::Backend;
+use mimic_workbench::panels::hmm::{HEATMAP_LABEL, STATES_LABEL};
+use mimic_workbench::panels::params::{K_P_LABEL, SAVE_LABEL};
 use mimic_workbench::panels::timeline::SCRUB_LABEL;
+use mimic_workbench::robot_view::PoseSource;
+
+const WAIT: Duration = Duration::from_secs(120);
 
 fn pelvis(app: &mimic_workbench::WorkbenchApp) -> nalgebra::Vector3<f64> {
     app.state
@@ -24,6 +35,15 @@ fn pelvis(app: &mimic_workbench::WorkbenchApp) -> nalgebra::Vector3<f64> {
         .as_ref()
         .and_then(|f| f.position(Segment::Pelvis))
         .expect("pelvis present")
+}
+
+fn robot_link(app: &mimic_workbench::WorkbenchApp, name: &str) -> nalgebra::Vector3<f64> {
+    app.state
+        .robot
+        .as_ref()
+        .and_then(|r| r.links.iter().find(|l| l.name == name))
+        .map(|l| l.world_from_link.translation.vector)
+        .expect("robot link")
 }
 
 #[test]
@@ -37,10 +57,18 @@ fn main_layout_snapshot() {
     h.get_by_label("Parameters");
     h.get_by_label("Robot");
     h.get_by_label("HMM inspector");
-    h.get_by_label("no model loaded");
+    h.get_by_label("Primitive likelihoods");
     h.get_by_label("Reset to defaults");
+    h.get_by_role_and_label(Role::Slider, K_P_LABEL);
     h.get_by_label(SCRUB_LABEL);
-    assert!(h.state().state.loaded.is_some());
+    let s = &h.state().state;
+    assert!(s.loaded.is_some());
+    assert!(s.predicted.is_some(), "the predicted band is filled");
+    assert_eq!(
+        s.robot.as_ref().map(|r| r.pose_source),
+        Some(PoseSource::Retargeted),
+        "the NAO shows the retargeted pose, not the neutral one"
+    );
     h.snapshot("main_layout");
 }
 
@@ -48,22 +76,28 @@ fn main_layout_snapshot() {
 fn parameter_panel_snapshot_and_reset() {
     let mut state = test_state();
     let before_changes = state.loaded.as_ref().map(|l| l.observed.changes.len());
-    state.params.stance.height_threshold_m = 0.15;
-    state.params.stance.speed_threshold_m_s = 0.1;
+    state.params.edit.stance.height_threshold_m = 0.15;
+    state.params.edit.stance.speed_threshold_m_s = 0.1;
+    state.params.edit.balance.feedback.k_p_per_s = 0.6;
+    state.params.edit.retarget.damping_max = 0.12;
     state.apply_params();
+    assert!(state.params_error.is_none(), "{:?}", state.params_error);
     let tuned_changes = state.loaded.as_ref().map(|l| l.observed.changes.len());
     assert_ne!(
         before_changes, tuned_changes,
         "thresholds change the observed track"
     );
-    let mut h = harness(state, egui::vec2(1280.0, 720.0));
+    let mut h = harness(state, egui::vec2(1280.0, 900.0));
     h.run();
+    h.get_by_role_and_label(Role::Slider, "damping max (lambda)");
+    h.get_by_role_and_label(Role::Slider, "ZMP filter cut-off");
+    h.get_by_role_and_label(Role::Slider, "preview length");
     h.snapshot("parameter_panel_tuned");
     h.get_by_label("Reset to defaults").click();
     h.run();
     let s = &h.state().state;
-    assert_eq!(s.params.stance, StanceParams::default());
-    assert_eq!(s.params.applied_stance, StanceParams::default());
+    assert_eq!(s.params.edit, RuntimeParams::default());
+    assert_eq!(s.params.applied, RuntimeParams::default());
     assert_eq!(
         s.loaded.as_ref().map(|l| l.observed.changes.len()),
         before_changes,
@@ -72,11 +106,133 @@ fn parameter_panel_snapshot_and_reset() {
 }
 
 #[test]
-fn scrubbing_the_timeline_moves_the_skeleton() {
+fn an_unstable_gain_is_refused_and_said_so() {
+    let mut h = harness(test_state(), egui::vec2(1280.0, 900.0));
+    h.run();
+    // K_p above K_c (5 1/s) makes the CoM-ZMP feedback unstable.
+    h.get_by_role_and_label(Role::Slider, K_P_LABEL)
+        .set_value_accesskit(8.0);
+    h.run();
+    let s = &h.state().state;
+    assert_eq!(s.params.edit.balance.feedback.k_p_per_s, 8.0);
+    assert_eq!(
+        s.params.applied.balance.feedback.k_p_per_s,
+        RuntimeParams::default().balance.feedback.k_p_per_s,
+        "the applied snapshot keeps the stable gain"
+    );
+    assert!(s.params_error.is_some());
+    assert!(h.query_by_label_contains("not applied").is_some());
+}
+
+#[test]
+fn a_gain_changed_in_the_panel_reaches_the_running_loop_on_its_next_tick() {
+    let mut state = test_state();
+    state.seek(1.0);
+    state.telemetry_log = Some(Vec::new());
+    state
+        .start_loop(Backend::Sim)
+        .expect("simulated loop starts");
+    let mut h = harness(state, egui::vec2(1280.0, 900.0));
+    run_until(&mut h, WAIT, "the loop's first ticks", |a| {
+        a.state.loop_view.received >= 10
+    });
+    let old = RuntimeParams::default().balance.feedback.k_p_per_s;
+    h.get_by_role_and_label(Role::Slider, K_P_LABEL)
+        .set_value_accesskit(0.75);
+    h.run();
+    let sent_at = h
+        .state()
+        .state
+        .loop_view
+        .last_send_tick
+        .expect("the panel sent a snapshot");
+    run_until(&mut h, WAIT, "a tick with the new gain", |a| {
+        a.state.telemetry_log.as_ref().is_some_and(|log| {
+            log.iter()
+                .any(|t| t.params.balance.feedback.k_p_per_s == 0.75)
+        })
+    });
+    let s = &mut h.state_mut().state;
+    s.stop_loop();
+    let log = s.telemetry_log.as_ref().expect("log");
+    let first = log
+        .iter()
+        .position(|t| t.params.balance.feedback.k_p_per_s == 0.75)
+        .expect("new gain used");
+    let t = &log[first];
+    assert_eq!(
+        t.params_since_tick, t.tick,
+        "the snapshot came into force at this tick"
+    );
+    assert!(
+        t.tick == sent_at || t.tick == sent_at + 1,
+        "sent while {sent_at} ticks were done; first used at tick {}",
+        t.tick
+    );
+    assert!(log[..first]
+        .iter()
+        .all(|t| t.params.balance.feedback.k_p_per_s == old));
+    assert!(log[first..]
+        .iter()
+        .all(|t| t.params.balance.feedback.k_p_per_s == 0.75));
+    // The rest of the snapshot is the panel's applied buffer.
+    assert_eq!(t.params, s.params.applied);
+    assert!(
+        s.loop_view
+            .params_applied
+            .iter()
+            .any(|(tick, p)| *tick == t.tick && p.balance.feedback.k_p_per_s == 0.75),
+        "the loop announced the change"
+    );
+}
+
+#[test]
+fn the_emergency_stop_key_latches_the_loop_stiffness_off() {
+    let mut state = test_state();
+    state.telemetry_log = Some(Vec::new());
+    state
+        .start_loop(Backend::Sim)
+        .expect("simulated loop starts");
+    let mut h = harness(state, egui::vec2(1280.0, 720.0));
+    run_until(&mut h, WAIT, "the loop's first ticks", |a| {
+        a.state.loop_view.received >= 5
+    });
+    h.key_press(egui::Key::E);
+    h.run();
+    assert!(h.state().state.loop_view.emergency_stop);
+    run_until(&mut h, WAIT, "stiffness ramped to 0", |a| {
+        a.state
+            .loop_view
+            .latest
+            .is_some_and(|t| t.emergency_stopped && t.stiffness_max == 0.0)
+    });
+    // Stiffness-on is ignored while latched.
+    h.state_mut()
+        .state
+        .operator_request(mimic_core::runtime::OperatorRequest::StiffnessOn);
+    let n = h.state().state.loop_view.received;
+    run_until(&mut h, WAIT, "more ticks", |a| {
+        a.state.loop_view.received > n + 20
+    });
+    let latest = h.state().state.loop_view.latest.expect("ticks");
+    assert_eq!(latest.stiffness_max, 0.0);
+    assert!(h
+        .state()
+        .state
+        .loop_view
+        .events
+        .iter()
+        .any(|(_, e)| e.contains("ramp down")));
+    h.state_mut().state.stop_loop();
+}
+
+#[test]
+fn scrubbing_the_timeline_moves_the_skeleton_and_the_robot() {
     let mut h = harness(test_state(), egui::vec2(1280.0, 720.0));
     h.run();
     let t0 = h.state().state.playback.t_s;
     let p0 = pelvis(h.state());
+    let foot0 = robot_link(h.state(), "r_ankle");
     let duration = h.state().state.duration_s();
     assert!(duration > 1.0);
     // Click the middle of the band area.
@@ -99,6 +255,22 @@ fn scrubbing_the_timeline_moves_the_skeleton() {
         .and_then(|f| f.position(Segment::Pelvis))
         .expect("sample");
     assert!((expected - p1).norm() < 1e-9);
+    // The robot shows the retargeted pose of the new frame.
+    let s = &h.state().state;
+    let r = s.robot.as_ref().expect("robot");
+    assert_eq!(r.pose_source, PoseSource::Retargeted);
+    let q = s
+        .analysis
+        .retargeted
+        .as_ref()
+        .and_then(|c| c.at(t1))
+        .expect("retargeted frame");
+    assert_eq!(r.q.as_slice(), q);
+    let foot1 = robot_link(h.state(), "r_ankle");
+    assert!(
+        (foot1 - foot0).norm() > 0.005,
+        "the robot's leg moved: {foot0} → {foot1}"
+    );
 }
 
 #[test]
@@ -121,16 +293,88 @@ fn demo_mode_snapshot() {
 }
 
 #[test]
-fn hmm_inspector_without_model_says_so() {
-    let mut h = harness(test_state(), egui::vec2(1280.0, 720.0));
+fn hmm_inspector_snapshot_with_real_content() {
+    let mut state = test_state();
+    state.seek(1.5);
+    let mut h = harness(state, egui::vec2(1280.0, 1000.0));
     h.run();
-    assert!(h.state().state.predicted.is_none());
-    h.get_by_label("no model loaded");
-    // The timeline's predicted band says the same.
-    assert!(h
-        .state()
-        .state
-        .loaded
+    let s = &h.state().state;
+    let hmm = s
+        .analysis
+        .hmm
         .as_ref()
-        .is_some_and(|l| !l.observed.changes.is_empty()));
+        .expect("predictor ran over the clip");
+    let walking = hmm
+        .names
+        .iter()
+        .position(|n| n == "walking")
+        .expect("walking");
+    let fp = hmm.at(1.5).expect("frame");
+    assert!(fp.valid);
+    assert_eq!(fp.primitive, walking, "a walk is recognised as walking");
+    assert!(fp.log_likelihoods.len() >= 2, "several primitives compete");
+    h.get_by_label("Primitive likelihoods");
+    h.get_by_label(HEATMAP_LABEL);
+    h.get_by_label(STATES_LABEL);
+    h.get_by_label("walking");
+    h.get_by_label_contains(&format!("{} of 20", fp.state));
+    // Click the state strip: a state is selected for the ghost.
+    h.get_by_label(STATES_LABEL).click();
+    h.run();
+    let selected = h.state().state.hmm_state;
+    assert!(selected.is_some(), "clicking the strip selects a state");
+    h.snapshot("hmm_inspector");
+}
+
+#[test]
+fn save_to_session_writes_the_parameters_file_only_when_asked() {
+    let dir = std::env::temp_dir().join(format!("mimic-wb-save-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("session.toml"),
+        format!(
+            "name = \"t\"\nrobot = \"nao-v50\"\nclip = \"{}\"\n",
+            common::clip_path().display()
+        ),
+    )
+    .unwrap();
+    let mut state =
+        mimic_workbench::WorkbenchState::open(mimic_workbench::state::Source::Session(dir.clone()));
+    assert!(state.load_error.is_none(), "{:?}", state.load_error);
+    state.wait_for_analysis();
+    let file = dir.join(mimic_workbench::state::SESSION_PARAMS_FILE);
+    let mut h = harness(state, egui::vec2(1280.0, 900.0));
+    h.run();
+    h.get_by_role_and_label(Role::Slider, K_P_LABEL)
+        .set_value_accesskit(0.5);
+    h.run();
+    assert!(!file.exists(), "edits never write the file by themselves");
+    h.get_by_label(SAVE_LABEL).click();
+    h.run();
+    let text = std::fs::read_to_string(&file).expect("saved");
+    let saved = RuntimeParams::default()
+        .with_layer(&text, &file)
+        .expect("the saved file is a valid layer");
+    assert_eq!(saved, h.state().state.params.applied);
+    assert_eq!(saved.balance.feedback.k_p_per_s, 0.5);
+    // Reopening the session applies the saved layer.
+    let reopened =
+        mimic_workbench::WorkbenchState::open(mimic_workbench::state::Source::Session(dir.clone()));
+    assert_eq!(reopened.params.applied.balance.feedback.k_p_per_s, 0.5);
+    // A failed save (the temporary name is taken by a folder) leaves the old file as it was.
+    std::fs::create_dir_all(dir.join(format!(
+        "{}.tmp",
+        mimic_workbench::state::SESSION_PARAMS_FILE
+    )))
+    .unwrap();
+    h.get_by_role_and_label(Role::Slider, K_P_LABEL)
+        .set_value_accesskit(0.7);
+    h.run();
+    h.get_by_label(SAVE_LABEL).click();
+    h.run();
+    assert!(matches!(h.state().state.save_status, Some(Err(_))));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), text);
+    h.get_by_label_contains("the old file is unchanged");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

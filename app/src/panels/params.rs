@@ -1,15 +1,27 @@
-//! Parameter panel: stance-estimator thresholds (applied live: the observed stance
-//! track is recomputed on every edit), reset to defaults. Balance and retargeting gains
-//! (preview length, K_p, K_c, CLIK damping) appear when a control loop runs.
+//! Parameter panel: the runtime parameter snapshot, edited live. Every change is checked
+//! ([`RuntimeParams::validate`]) and, when valid, applied at once: the observed stance track
+//! is recomputed (stance thresholds) and the snapshot goes to the running control loop,
+//! which uses it from its next tick. Sections: stance estimation, balance (preview length,
+//! feedback gains K_p and K_c, ZMP filter cut-off), retargeting (CLIK damping and task
+//! weights), imitation (gain, stiffness). "Reset to defaults" restores the core defaults;
+//! "Save to session" writes the session's `params.toml` (only when pressed).
 
 use mimic_core::mocap::stance::StanceParams;
+use mimic_core::runtime::RuntimeParams;
 
 use super::Panel;
 use crate::state::WorkbenchState;
+use crate::theme;
 
 /// Parameter panel.
 #[derive(Default)]
 pub struct ParamsPanel;
+
+/// Accessibility labels of the sliders tests drive.
+pub const K_P_LABEL: &str = "K_p (ZMP gain)";
+pub const K_C_LABEL: &str = "K_c (CoM gain)";
+pub const IMITATION_GAIN_LABEL: &str = "imitation gain";
+pub const SAVE_LABEL: &str = "Save to session";
 
 fn param_ui(
     ui: &mut egui::Ui,
@@ -22,12 +34,39 @@ fn param_ui(
     let r = ui
         .add(
             egui::Slider::new(value, range)
-                .suffix(format!(" {unit}"))
+                .suffix(if unit.is_empty() {
+                    String::new()
+                } else {
+                    format!(" {unit}")
+                })
                 .max_decimals(3),
         )
         .labelled_by(name.id);
     ui.end_row();
     r.changed()
+}
+
+fn log_param_ui(
+    ui: &mut egui::Ui,
+    label: &str,
+    value: &mut f64,
+    range: std::ops::RangeInclusive<f64>,
+) -> bool {
+    let name = ui.label(label);
+    let r = ui
+        .add(
+            egui::Slider::new(value, range)
+                .logarithmic(true)
+                .max_decimals(3),
+        )
+        .labelled_by(name.id);
+    ui.end_row();
+    r.changed()
+}
+
+fn section_ui(ui: &mut egui::Ui, title: &str) {
+    ui.add_space(theme::ITEM_SPACING * 0.5);
+    ui.label(egui::RichText::new(title).strong());
 }
 
 impl ParamsPanel {
@@ -73,6 +112,77 @@ impl ParamsPanel {
         }
         changed
     }
+
+    /// Balance, retargeting and imitation sections; true when something changed.
+    pub fn runtime_ui(ui: &mut egui::Ui, p: &mut RuntimeParams) -> bool {
+        let mut changed = false;
+        section_ui(ui, "Balance");
+        egui::Grid::new("balance_params")
+            .num_columns(2)
+            .show(ui, |ui| {
+                let b = &mut p.balance;
+                changed |= param_ui(
+                    ui,
+                    "preview length",
+                    &mut b.preview.preview_s,
+                    0.1..=2.5,
+                    "s",
+                );
+                changed |= param_ui(ui, K_P_LABEL, &mut b.feedback.k_p_per_s, 0.0..=10.0, "1/s");
+                changed |= param_ui(ui, K_C_LABEL, &mut b.feedback.k_c_per_s, 0.0..=20.0, "1/s");
+                changed |= param_ui(
+                    ui,
+                    "ZMP filter cut-off",
+                    &mut b.zmp_filter.cutoff_hz,
+                    0.5..=45.0,
+                    "Hz",
+                );
+            });
+        section_ui(ui, "Retargeting (CLIK)");
+        egui::Grid::new("clik_params")
+            .num_columns(2)
+            .show(ui, |ui| {
+                let r = &mut p.retarget;
+                changed |= param_ui(
+                    ui,
+                    "damping max (lambda)",
+                    &mut r.damping_max,
+                    0.0..=0.3,
+                    "",
+                );
+                changed |= param_ui(
+                    ui,
+                    "damping onset (sigma)",
+                    &mut r.singular_threshold,
+                    0.001..=0.2,
+                    "",
+                );
+                changed |= log_param_ui(ui, "weight: feet", &mut r.feet_weight, 0.05..=20.0);
+                changed |= log_param_ui(ui, "weight: torso", &mut r.torso_weight, 0.05..=20.0);
+                changed |= log_param_ui(ui, "weight: hands", &mut r.hands_weight, 0.05..=20.0);
+                changed |= log_param_ui(ui, "weight: head", &mut r.head_weight, 0.05..=20.0);
+            });
+        section_ui(ui, "Imitation");
+        egui::Grid::new("imitation_params")
+            .num_columns(2)
+            .show(ui, |ui| {
+                changed |= param_ui(
+                    ui,
+                    IMITATION_GAIN_LABEL,
+                    &mut p.imitation_gain,
+                    0.0..=1.0,
+                    "",
+                );
+                changed |= param_ui(
+                    ui,
+                    "command stiffness",
+                    &mut p.command_stiffness,
+                    0.0..=1.0,
+                    "",
+                );
+            });
+        changed
+    }
 }
 
 impl Panel for ParamsPanel {
@@ -82,22 +192,48 @@ impl Panel for ParamsPanel {
 
     fn panel_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
         ui.label(egui::RichText::new("Stance estimation").strong());
-        let changed = Self::stance_ui(ui, &mut state.params.stance);
+        let mut changed = Self::stance_ui(ui, &mut state.params.edit.stance);
+        changed |= Self::runtime_ui(ui, &mut state.params.edit);
         if changed {
             state.apply_params();
         }
+        ui.add_space(theme::ITEM_SPACING * 0.5);
         ui.horizontal(|ui| {
             if ui.button("Reset to defaults").clicked() {
                 state.params.reset_to_defaults();
                 state.apply_params();
             }
+            let session = state.session_dir().is_some();
+            let save = ui
+                .add_enabled(session, egui::Button::new(SAVE_LABEL))
+                .on_disabled_hover_text("open a session folder to save its parameters");
+            if save.clicked() {
+                let _ = state.save_params_to_session();
+            }
         });
-        ui.separator();
-        ui.label(egui::RichText::new("Balance and retargeting").strong());
-        ui.label(
-            egui::RichText::new("no control loop running: preview length, K_p, K_c and CLIK damping are edited here once one runs")
-                .color(crate::theme::TEXT_DIM)
-                .small(),
-        );
+        if let Some(e) = state.params_error.as_ref() {
+            ui.colored_label(theme::ERROR, format!("not applied: {e}"));
+        }
+        match state.save_status.as_ref() {
+            Some(Ok(p)) => {
+                ui.label(
+                    egui::RichText::new(format!("saved {}", p.display()))
+                        .color(theme::TEXT_DIM)
+                        .small(),
+                );
+            }
+            Some(Err(e)) => {
+                ui.colored_label(theme::ERROR, e);
+            }
+            None => {}
+        }
+        let note = match state.control.as_ref() {
+            Some(c) => format!(
+                "applied live to the {} loop from its next tick",
+                c.backend.label()
+            ),
+            None => "no control loop running: edits apply to the next one started".to_owned(),
+        };
+        ui.label(egui::RichText::new(note).color(theme::TEXT_DIM).small());
     }
 }

@@ -1,6 +1,8 @@
 //! Plots over time (egui_plot): the human's foot heights against the stance height
-//! threshold (for tuning), and the robot's ZMP/CoM x and y (desired, measured) when the
-//! control loop provides them. Series are cached per loaded clip, not rebuilt per frame.
+//! threshold (for tuning), and the robot's ZMP/CoM x and y (measured ZMP low-passed at the
+//! snapshot's cut-off, CoM; desired when a balance stage provides it) with the bounds of
+//! the robot's support polygon, when the control loop provides them. Foot series are
+//! cached per loaded clip, not rebuilt per frame.
 
 use egui_plot::{Corner, HLine, Legend, Line, Plot, PlotPoint, VLine};
 use mimic_core::mocap::skeleton::Side;
@@ -76,7 +78,7 @@ impl Panel for PlotsPanel {
                     ui.label("no clip loaded");
                     return;
                 }
-                let threshold = state.params.stance.max_support_height_m;
+                let threshold = state.params.edit.stance.max_support_height_m;
                 Plot::new("foot_height_plot")
                     .height(height)
                     .legend(Legend::default().position(Corner::LeftTop))
@@ -104,11 +106,27 @@ impl Panel for PlotsPanel {
                     && tr.zmp_measured.points.is_empty()
                     && tr.com.points.is_empty()
                 {
-                    ui.label("no balance data: the control loop is not running");
+                    ui.label(
+                        "no balance data: start the control loop (robot panel) on the simulator",
+                    );
                     return;
                 }
+                let now = tr
+                    .com
+                    .points
+                    .back()
+                    .or(tr.zmp_measured.points.back())
+                    .map_or(t, |p| p[0]);
                 let half = (height * 0.5 - 4.0).max(40.0);
                 for (axis, name) in [(0usize, "x (m)"), (1, "y (m)")] {
+                    let bounds = tr
+                        .robot_support
+                        .iter()
+                        .filter_map(|p| p.get(axis).copied())
+                        .fold(None, |acc: Option<(f32, f32)>, v| match acc {
+                            None => Some((v, v)),
+                            Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+                        });
                     Plot::new(("balance_plot", axis))
                         .height(half)
                         .legend(Legend::default().position(Corner::LeftTop))
@@ -128,7 +146,15 @@ impl Panel for PlotsPanel {
                                 theme::ZMP_MEASURED,
                             ));
                             plot.line(Self::trace_line("CoM", &tr.com, axis, theme::COM));
-                            plot.vline(VLine::new("playhead", t).color(theme::PLAYHEAD));
+                            if let Some((lo, hi)) = bounds {
+                                for v in [lo, hi] {
+                                    plot.hline(
+                                        HLine::new("support polygon", f64::from(v))
+                                            .color(theme::color32(theme::SUPPORT_EDGE)),
+                                    );
+                                }
+                            }
+                            plot.vline(VLine::new("now", now).color(theme::PLAYHEAD));
                         });
                 }
             }

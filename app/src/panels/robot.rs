@@ -1,11 +1,174 @@
-//! Robot panel: the model, where its pose comes from, the connection and safety state.
+//! Robot panel: the backend (simulated NAO, LoLA socket, mock LoLA) with start/stop, the
+//! connection state, stiffness on/off, the emergency stop (button and the `E` key, handled
+//! by the app), safety state and events, the model and where the drawn pose comes from.
+
+use mimic_core::robot::safety::SafetyMode;
+use mimic_core::runtime::OperatorRequest;
 
 use super::{row_ui, Panel};
+use crate::control::{Backend, LinkState};
 use crate::state::WorkbenchState;
+use crate::theme;
 
 /// Robot panel.
 #[derive(Default)]
-pub struct RobotPanel;
+pub struct RobotPanel {
+    lola_path: String,
+}
+
+/// Labels tests find.
+pub const START_LABEL: &str = "Start loop";
+pub const STOP_LABEL: &str = "Stop loop";
+pub const ESTOP_LABEL: &str = "EMERGENCY STOP (E)";
+
+fn mode_name(m: SafetyMode) -> &'static str {
+    match m {
+        SafetyMode::Tracking => "tracking",
+        SafetyMode::DropoutHold => "input dropout: holding",
+        SafetyMode::BlendToStand => "input dropout: to stand",
+        SafetyMode::SafeStand => "safe stand",
+        SafetyMode::Recovering => "recovering",
+        SafetyMode::Fallen => "FALLEN",
+    }
+}
+
+impl RobotPanel {
+    fn backend_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
+        let running = state.control.is_some();
+        ui.horizontal(|ui| {
+            ui.add_enabled_ui(!running, |ui| {
+                let b = &mut state.backend_choice;
+                ui.selectable_value(b, Backend::Sim, "sim");
+                if ui
+                    .selectable_label(matches!(b, Backend::Lola(_)), "LoLA")
+                    .clicked()
+                {
+                    *b = Backend::Lola(None);
+                }
+                ui.selectable_value(b, Backend::MockLola, "mock LoLA");
+            });
+        });
+        if let Backend::Lola(path) = &mut state.backend_choice {
+            if !running {
+                ui.horizontal(|ui| {
+                    let l = ui.label("socket");
+                    let r = ui
+                        .add(
+                            egui::TextEdit::singleline(&mut self.lola_path)
+                                .hint_text("default: /tmp/robocup")
+                                .desired_width(150.0),
+                        )
+                        .labelled_by(l.id);
+                    if r.changed() {
+                        *path = (!self.lola_path.trim().is_empty())
+                            .then(|| self.lola_path.trim().into());
+                    }
+                });
+            }
+        }
+        ui.horizontal(|ui| {
+            if running {
+                if ui.button(STOP_LABEL).clicked() {
+                    state.stop_loop();
+                }
+            } else if ui.button(START_LABEL).clicked() {
+                let b = state.backend_choice.clone();
+                if let Err(e) = state.start_loop(b) {
+                    state.loop_view.error = Some(e.to_string());
+                }
+            }
+            let (text, color) = match state.control.as_ref().map(|c| &c.link) {
+                None => ("not running".to_owned(), theme::TEXT_DIM),
+                Some(LinkState::Connecting) => ("connecting...".to_owned(), theme::TEXT_DIM),
+                Some(LinkState::Running) => ("running".to_owned(), theme::OK),
+                Some(LinkState::Stopped) => ("stopped".to_owned(), theme::TEXT_DIM),
+                Some(LinkState::Failed(e)) => (format!("failed: {e}"), theme::ERROR),
+            };
+            ui.colored_label(color, text);
+        });
+        if state.control.is_none() {
+            if let Some(e) = state.loop_view.error.as_ref() {
+                ui.colored_label(theme::ERROR, e);
+            }
+        }
+    }
+
+    fn safety_ui(ui: &mut egui::Ui, state: &mut WorkbenchState) {
+        let running = state.control.is_some();
+        ui.add_enabled_ui(running, |ui| {
+            ui.horizontal(|ui| {
+                let mut on = state.loop_view.stiffness_requested;
+                if ui.checkbox(&mut on, "stiffness").changed() {
+                    state.operator_request(if on {
+                        OperatorRequest::StiffnessOn
+                    } else {
+                        OperatorRequest::StiffnessOff
+                    });
+                }
+                if ui.button("reset fall").clicked() {
+                    state.operator_request(OperatorRequest::ResetFall);
+                }
+            });
+            let estop = egui::Button::new(
+                egui::RichText::new(ESTOP_LABEL)
+                    .strong()
+                    .color(egui::Color32::WHITE),
+            )
+            .fill(theme::ESTOP);
+            if ui.add(estop).clicked() {
+                state.operator_request(OperatorRequest::EmergencyStop);
+            }
+            if state.loop_view.emergency_stop && ui.button("clear emergency stop").clicked() {
+                state.operator_request(OperatorRequest::ClearEmergencyStop);
+            }
+        });
+        let v = &state.loop_view;
+        egui::Grid::new("robot_loop_grid")
+            .num_columns(2)
+            .show(ui, |ui| {
+                match v.latest.as_ref() {
+                    Some(t) => {
+                        row_ui(ui, "tick", format!("{} ({:.2} s)", t.tick, t.time_s));
+                        row_ui(ui, "safety", mode_name(t.safety.mode));
+                        row_ui(
+                            ui,
+                            "stiffness",
+                            format!(
+                                "{:?}, scale {:.2}, max {:.2}",
+                                t.safety.power, t.safety.stiffness_scale, t.stiffness_max
+                            ),
+                        );
+                        row_ui(ui, "input", if t.input_fresh { "fresh" } else { "stale" });
+                        row_ui(ui, "human stance", t.stance.name());
+                        if t.emergency_stopped {
+                            ui.colored_label(theme::ERROR, "EMERGENCY STOP");
+                            ui.label("latched");
+                            ui.end_row();
+                        }
+                    }
+                    None => row_ui(ui, "loop", "no tick yet"),
+                }
+                if let Some(c) = state.control.as_ref() {
+                    row_ui(
+                        ui,
+                        "telemetry",
+                        format!("{} received, {} dropped", v.received, c.dropped()),
+                    );
+                }
+            });
+        egui::CollapsingHeader::new(format!("safety events ({})", v.events.len()))
+            .id_salt("safety_events")
+            .default_open(false)
+            .show(ui, |ui| {
+                if v.events.is_empty() {
+                    ui.label(egui::RichText::new("none").color(theme::TEXT_DIM));
+                }
+                for (t, text) in v.events.iter().rev().take(12) {
+                    ui.label(egui::RichText::new(format!("{t:7.2} s  {text}")).small());
+                }
+            });
+    }
+}
 
 impl Panel for RobotPanel {
     fn title(&self) -> &'static str {
@@ -13,17 +176,21 @@ impl Panel for RobotPanel {
     }
 
     fn panel_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
+        self.backend_ui(ui, state);
+        Self::safety_ui(ui, state);
+        ui.separator();
         let Some(r) = state.robot.as_ref() else {
             ui.label("no robot model loaded (the NAO URDF did not load)");
             return;
         };
         egui::Grid::new("robot_grid").num_columns(2).show(ui, |ui| {
             row_ui(ui, "model", r.model_name.as_str());
-            row_ui(ui, "joints", r.joint_names.len().to_string());
-            row_ui(ui, "mass", format!("{:.3} kg", r.mass_kg));
-            row_ui(ui, "height", format!("{:.3} m", r.height_m));
-            row_ui(ui, "pose", r.pose_source);
-            row_ui(ui, "backend", "none running (sim / LoLA)");
+            row_ui(
+                ui,
+                "joints / mass",
+                format!("{} / {:.3} kg", r.joint_names.len(), r.mass_kg),
+            );
+            row_ui(ui, "pose", r.pose_source.label());
         });
         egui::CollapsingHeader::new("joint positions")
             .default_open(false)

@@ -1,6 +1,7 @@
 //! Timeline: play/pause/speed/loop, the playhead, and stance bands — observed (from the
-//! motion), predicted (from an HMM model, when loaded) and ground truth (from the
-//! source's contact flags, when present) — with stance-change markers. Clicking or
+//! motion), predicted (the primitive predictor's expectation issued
+//! [`crate::analysis::PREDICTION_LEAD_S`] earlier, with its predicted stance-change
+//! markers) and ground truth (from the source's contact flags, when present). Clicking or
 //! dragging in the bands scrubs.
 
 use mimic_core::mocap::stance::{Stance, StanceChange};
@@ -166,7 +167,9 @@ impl Panel for TimelinePanel {
                     painter.text(
                         row.center(),
                         egui::Align2::CENTER_CENTER,
-                        if i == 1 {
+                        if i == 1 && state.analysis_pending() {
+                            "predicting..."
+                        } else if i == 1 {
                             "no model loaded"
                         } else {
                             "not in source"

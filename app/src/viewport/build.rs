@@ -1,7 +1,9 @@
 //! Builds the [`ViewScene`]s of the 3D area from the workbench state: the human
 //! skeleton (bones between segment origins, joint spheres, head), the robot's generated
 //! link shapes, contact patches of the supporting feet, the support polygon (convex hull
-//! of the supporting feet), ZMP/CoM markers with fading traces, and blob shadows.
+//! of the supporting feet; the robot's from the simulator), ZMP/CoM markers with fading
+//! traces, blob shadows, and the HMM overlay (state mean pose ghost, GMR-predicted foot
+//! paths, predicted swing-foot target).
 //!
 //! Colours come from [`crate::theme`]. Positions are world metres, Z up.
 
@@ -335,6 +337,144 @@ fn add_trace(scene: &mut ViewScene, trace: &Trace, color: [f32; 4], offset: Vec3
     }
 }
 
+/// Index of a named feature of the primitives' feature set.
+fn feature(names: &[String], name: &str) -> Option<usize> {
+    names.iter().position(|n| n == name)
+}
+
+/// Feet (left, right) and pelvis in the world from a `walking` feature vector, placed at
+/// the human's pelvis `origin` (x, y) with heading `yaw`; `advance_m` moves the pelvis
+/// along the heading.
+fn pose_from_features(
+    names: &[String],
+    x: &dyn Fn(usize) -> Option<f64>,
+    origin: Vec3,
+    yaw: f32,
+    advance_m: f32,
+) -> Option<[Vec3; 3]> {
+    let get = |n: &str| feature(names, n).and_then(x).map(|v| v as f32);
+    let pz = get("pelvis_z_m")?;
+    let (s, c) = yaw.sin_cos();
+    let pelvis = Vec3::new(origin.x + c * advance_m, origin.y + s * advance_m, pz);
+    let foot = |px: &str, py: &str, pz: &str| -> Option<Vec3> {
+        let (fx, fy, fz) = (get(px)?, get(py)?, get(pz)?);
+        Some(pelvis + Vec3::new(c * fx - s * fy, s * fx + c * fy, fz))
+    };
+    Some([
+        foot("lfoot_x_m", "lfoot_y_m", "lfoot_z_m")?,
+        foot("rfoot_x_m", "rfoot_y_m", "rfoot_z_m")?,
+        pelvis,
+    ])
+}
+
+/// Adds the HMM overlay at the playhead: the mean pose of the selected (or current
+/// Viterbi) state as a translucent ghost at the human's pelvis, the GMR-predicted foot
+/// paths over the prediction horizon, and the predicted swing-foot target (where the
+/// predicted next touchdown puts the swinging foot).
+pub fn add_hmm_overlay(scene: &mut ViewScene, state: &WorkbenchState, offset: Vec3) {
+    let Some(h) = state.analysis.hmm.as_ref() else {
+        return;
+    };
+    let Some(frame) = state.human_frame.as_ref() else {
+        return;
+    };
+    let Some(pelvis) = frame.pose(Segment::Pelvis) else {
+        return;
+    };
+    let t = state.playback.t_s;
+    let Some(i) = h.frame_at(t) else { return };
+    let Some(fp) = h.frames.get(i) else { return };
+    let yaw = mimic_core::spatial::heading_rad(&pelvis.rotation) as f32;
+    let origin = v3(&pelvis.translation.vector) + offset;
+    let primitive = state.hmm_primitive.unwrap_or(fp.primitive);
+    let Some(p) = h.db.primitives().get(primitive) else {
+        return;
+    };
+    let names = &p.meta().feature_names;
+    // Ghost of the state's mean pose.
+    let k = state.hmm_state.unwrap_or(fp.state);
+    if let Some(mean) = p.hmm().means().get(k) {
+        let x = |j: usize| mean.get(j).copied();
+        if let Some([l, r, pz]) = pose_from_features(names, &x, origin, yaw, 0.0) {
+            let c = linear_from_srgba(theme::GHOST);
+            scene.sphere(pz, 0.06, c);
+            scene.bone(pz, l, 0.022, c);
+            scene.bone(pz, r, 0.022, c);
+            scene.sphere(l, 0.045, c);
+            scene.sphere(r, 0.045, c);
+        }
+    }
+    // GMR prediction of the recognised primitive: foot paths over the horizon.
+    if fp.primitive != primitive || !fp.valid {
+        return;
+    }
+    let Some(traj) = h.trajectory(i) else { return };
+    let dim = h.dim;
+    let dt = h.trajectory_dt_s as f32;
+    let speed_i = feature(names, "pelvis_speed_m_s");
+    let mut advance = 0.0f32;
+    let path = linear_from_srgba(theme::GMR_PATH);
+    let mut feet_at: Vec<[Vec3; 2]> = Vec::with_capacity(h.steps);
+    for j in 0..h.steps {
+        let Some(row) = traj.get(j * dim..(j + 1) * dim) else {
+            break;
+        };
+        let v = speed_i.and_then(|s| row.get(s)).copied().unwrap_or(0.0);
+        advance += v.max(0.0) * dt;
+        let x = |f: usize| row.get(f).map(|v| f64::from(*v));
+        let Some([l, r, _]) = pose_from_features(names, &x, origin, yaw, advance) else {
+            break;
+        };
+        feet_at.push([l, r]);
+        if j % 3 == 2 {
+            let a = 1.0 - j as f32 / h.steps as f32;
+            let c = [path[0], path[1], path[2], path[3] * (0.25 + 0.75 * a)];
+            scene.sphere(l, 0.014, c);
+            scene.sphere(r, 0.014, c);
+        }
+    }
+    // Swing-foot target: the next predicted touchdown (single → double support).
+    if let Some(c) = fp
+        .changes
+        .iter()
+        .find(|c| c.to == mimic_core::mocap::stance::Stance::DS && c.from != c.to)
+    {
+        let step = ((c.ahead_s as f32 / dt).round() as usize).saturating_sub(1);
+        let swing = match c.from {
+            mimic_core::mocap::stance::Stance::LS => 1,
+            _ => 0,
+        };
+        if let Some(p) = feet_at
+            .get(step.min(feet_at.len().saturating_sub(1)))
+            .and_then(|f| f.get(swing))
+        {
+            let col = linear_from_srgba(theme::SWING_TARGET);
+            scene.ground_disc([p.x, p.y], 0.06, 0.003, [col[0], col[1], col[2], 0.35]);
+            let ring: Vec<[f32; 2]> = (0..16)
+                .map(|q| {
+                    let a = q as f32 / 16.0 * std::f32::consts::TAU;
+                    [p.x + 0.07 * a.cos(), p.y + 0.07 * a.sin()]
+                })
+                .collect();
+            scene.ground_outline(&ring, 0.012, 0.004, col);
+        }
+    }
+}
+
+/// Adds the robot's measured support polygon (simulator), shifted by `offset`.
+pub fn add_robot_support(scene: &mut ViewScene, traces: &Traces, offset: Vec3) {
+    if traces.robot_support.len() < 3 {
+        return;
+    }
+    let pts: Vec<[f32; 2]> = traces
+        .robot_support
+        .iter()
+        .map(|p| [p[0] + offset.x, p[1] + offset.y])
+        .collect();
+    scene.ground_polygon(&pts, 0.0, linear_from_srgba(theme::ROBOT_SUPPORT_FILL));
+    scene.ground_outline(&pts, 0.008, 0.002, linear_from_srgba(theme::SUPPORT_EDGE));
+}
+
 /// Fills the human view's scene (human, its contacts and support polygon; in overlay
 /// layout also the robot and traces).
 pub fn human_scene(
@@ -352,6 +492,9 @@ pub fn human_scene(
             .and_then(|l| l.observed_at(state.playback.t_s))
             .map_or([false; 2], |(_, s)| s);
         add_human(scene, frame, support, state.selected_segment, Vec3::ZERO);
+        if state.show_hmm_overlay {
+            add_hmm_overlay(scene, state, Vec3::ZERO);
+        }
         if let Some(p) = frame.position(Segment::Pelvis) {
             centre = [p.x as f32, p.y as f32];
         }
@@ -367,6 +510,7 @@ pub fn human_scene(
             off = Vec3::new(centre[0] - c[0] + right.x, centre[1] - c[1] + right.y, 0.0);
             add_robot(scene, r, off, shapes);
         }
+        add_robot_support(scene, &state.traces, off);
         add_traces(scene, &state.traces, off);
     }
     scene.ground_centre = snap(centre);
@@ -383,6 +527,7 @@ pub fn robot_scene(
         add_robot(scene, r, Vec3::ZERO, shapes);
         scene.ground_centre = snap(r.centre_in_world());
     }
+    add_robot_support(scene, &state.traces, Vec3::ZERO);
     add_traces(scene, &state.traces, Vec3::ZERO);
 }
 

@@ -18,11 +18,29 @@ pub fn clip_path() -> std::path::PathBuf {
     mimic_workbench::state::repo_root().join("assets/mocap/cmu/subject07/07_01.bvh")
 }
 
-/// State on the bundled clip.
+/// State on the bundled clip, with its offline analysis (retargeting, prediction) done.
 pub fn test_state() -> WorkbenchState {
     let path = clip_path();
     let clip = mimic_core::mocap::load::load_clip(&path).expect("bundled clip loads");
-    WorkbenchState::with_clip(&path, clip).expect("clip has frames")
+    let mut s = WorkbenchState::with_clip(&path, clip).expect("clip has frames");
+    s.wait_for_analysis();
+    s
+}
+
+/// Steps the harness (with short sleeps: the control loop runs on its own thread) until
+/// `done` holds; panics after `timeout`.
+pub fn run_until(
+    h: &mut Harness<'static, WorkbenchApp>,
+    timeout: std::time::Duration,
+    what: &str,
+    done: impl Fn(&WorkbenchApp) -> bool,
+) {
+    let start = std::time::Instant::now();
+    while !done(h.state()) {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+        h.run();
+    }
 }
 
 /// The harness: workbench app, `size` points, wgpu renderer.

@@ -29,7 +29,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{
     Base, JointVec, KinematicsError, KinematicsScratch, RobotModel, OP3_XM430_EFFORT_MAX_NM,
@@ -122,6 +122,74 @@ impl Default for RetargetOptions {
             clik: ClikParams::default(),
             stance: StanceParams::default(),
             orientation_weight_m: 0.1,
+        }
+    }
+}
+
+/// The live-tunable part of the retargeter: CLIK damping and the task weights within their
+/// priority levels (a weight scales the task's rows, so a heavier task is damped less
+/// relative to its error). Applied with [`Retargeter::set_tuning`]; the runtime carries it in
+/// its parameter snapshot. Unknown fields are errors, missing ones take the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RetargetTuning {
+    /// Largest damping λ_max of the damped least squares (at an exact singularity), >= 0.
+    pub damping_max: f64,
+    /// σ_min below which damping starts (ε), > 0.
+    pub singular_threshold: f64,
+    /// Weight of the two foot tasks (support and swing), > 0.
+    pub feet_weight: f64,
+    /// Weight of the torso task, > 0.
+    pub torso_weight: f64,
+    /// Weight of the two hand-position tasks, > 0.
+    pub hands_weight: f64,
+    /// Weight of the head-orientation task, > 0.
+    pub head_weight: f64,
+}
+
+impl Default for RetargetTuning {
+    fn default() -> Self {
+        let c = ClikParams::default();
+        Self {
+            damping_max: c.damping_max,
+            singular_threshold: c.singular_threshold,
+            feet_weight: 1.0,
+            torso_weight: 1.0,
+            hands_weight: 1.0,
+            head_weight: 1.0,
+        }
+    }
+}
+
+impl RetargetTuning {
+    /// Checks ranges; the first bad field is named.
+    pub fn validate(&self) -> Result<(), RetargetError> {
+        let checks = [
+            ("damping_max", self.damping_max, self.damping_max >= 0.0),
+            (
+                "singular_threshold",
+                self.singular_threshold,
+                self.singular_threshold > 0.0,
+            ),
+            ("feet_weight", self.feet_weight, self.feet_weight > 0.0),
+            ("torso_weight", self.torso_weight, self.torso_weight > 0.0),
+            ("hands_weight", self.hands_weight, self.hands_weight > 0.0),
+            ("head_weight", self.head_weight, self.head_weight > 0.0),
+        ];
+        for (name, value, ok) in checks {
+            if !(ok && value.is_finite()) {
+                return Err(RetargetError::InvalidOption { name, value });
+            }
+        }
+        Ok(())
+    }
+
+    /// These damping values over `base` (the other solver parameters kept).
+    pub fn clik_params(&self, base: ClikParams) -> ClikParams {
+        ClikParams {
+            damping_max: self.damping_max,
+            singular_threshold: self.singular_threshold,
+            ..base
         }
     }
 }
@@ -564,6 +632,29 @@ impl Retargeter {
             w.rotation.angle_to(&d.world_from_torso.rotation),
         );
         Ok(out)
+    }
+
+    /// Applies CLIK damping and task weights from the next step on (does not allocate).
+    pub fn set_tuning(&mut self, tuning: &RetargetTuning) -> Result<(), RetargetError> {
+        tuning.validate()?;
+        let params = tuning.clik_params(*self.solver.params());
+        self.solver.set_params(params)?;
+        let t = self.tasks;
+        for id in t.feet {
+            self.solver.set_weight(id, tuning.feet_weight)?;
+        }
+        self.solver.set_weight(t.torso, tuning.torso_weight)?;
+        for id in t.hands {
+            self.solver.set_weight(id, tuning.hands_weight)?;
+        }
+        self.solver.set_weight(t.head, tuning.head_weight)?;
+        self.options.clik = params;
+        Ok(())
+    }
+
+    /// The CLIK parameters in use.
+    pub fn clik_params(&self) -> &ClikParams {
+        self.solver.params()
     }
 
     /// Settles on a frame without recording: `steps` CLIK steps of `dt_s`.

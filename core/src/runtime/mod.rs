@@ -13,7 +13,9 @@
 //!
 //! The loop, per state: copy the state into a preallocated [`TickInput`] → drain parameter
 //! snapshots → poll the source (copies the latest frame into the input) → [`Pipeline::tick`]
-//! → `send_command` → [`TickObserver::on_tick`] (the session recorder) → timing. Nothing
+//! → `send_command` → [`TickObserver::on_tick`] (the session recorder) → timing. Operator
+//! requests ([`TickObserver::poll_request`]: stiffness on/off, emergency stop) are applied
+//! before the tick; they are not part of the recorded inputs. Nothing
 //! here allocates per tick (fixed-size arrays, reused buffers); see `pipeline` for the
 //! one-time warm-up on the first mocap frame.
 //!
@@ -25,7 +27,7 @@ pub mod pipeline;
 pub mod timing;
 
 pub use params::{params_channel, ParamsError, ParamsReceiver, ParamsSender, RuntimeParams};
-pub use pipeline::{Mode, Pipeline, TickInput, TickOutput};
+pub use pipeline::{Mode, OperatorRequest, Pipeline, TickInput, TickOutput};
 pub use timing::{TickTiming, TimingSummary};
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,7 +38,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::mocap::mvn_stream::{LatestSample, StreamSample};
 use crate::mocap::skeleton::HumanClip;
-use crate::robot::safety::SafetyError;
+use crate::robot::safety::{EventLog, SafetyError};
 use crate::robot::{LinkStats, RobotError, RobotInterface};
 
 /// Errors of the runtime.
@@ -210,6 +212,15 @@ pub trait TickObserver {
     fn on_params(&mut self, tick: u64, params: &RuntimeParams) -> std::io::Result<()>;
     /// One tick's input and output.
     fn on_tick(&mut self, input: &TickInput, output: &TickOutput) -> std::io::Result<()>;
+    /// Polled before each tick (after the parameter snapshot): an operator request to apply
+    /// from this tick on (stiffness on/off, emergency stop). Called until it returns `None`.
+    /// Must not block or allocate. Default: none.
+    fn poll_request(&mut self) -> Option<OperatorRequest> {
+        None
+    }
+    /// After each tick, the safety layer's event log (read new events with
+    /// [`EventLog::since`]). Must not block or allocate. Default: ignored.
+    fn on_safety_log(&mut self, _log: &EventLog) {}
 }
 
 /// An observer that does nothing.
@@ -319,6 +330,12 @@ pub fn run_loop(
                 }
             }
         }
+        for _ in 0..8 {
+            match observer.poll_request() {
+                Some(r) => pipeline.operator_request(r),
+                None => break,
+            }
+        }
         if source.poll(run_time_s, &mut input) == SourceStatus::Finished {
             source_finished = true;
         }
@@ -333,6 +350,7 @@ pub fn run_loop(
         observer
             .on_tick(&input, &output)
             .map_err(|source| RuntimeError::Observer { tick, source })?;
+        observer.on_safety_log(pipeline.safety().log());
         tick += 1;
         if options.duration_s.is_some_and(|d| run_time_s >= d)
             || (options.stop_at_source_end && source_finished)

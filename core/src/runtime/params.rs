@@ -17,7 +17,11 @@ use std::sync::mpsc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::balance::feedback::check_feedback_stability;
+use crate::balance::filter::LowPass;
+use crate::balance::BalanceParams;
 use crate::mocap::stance::StanceParams;
+use crate::retarget::retargeter::{RetargetError, RetargetTuning};
 
 /// Errors of parameter loading.
 #[derive(Debug, thiserror::Error)]
@@ -113,6 +117,11 @@ pub struct RuntimeParams {
     pub stance: StanceParams,
     /// Safety layer parameters.
     pub safety: SafetyParams,
+    /// Retargeting (CLIK damping and task weights), applied to the running retargeter.
+    pub retarget: RetargetTuning,
+    /// Balance parameters (preview length, feedback gains `K_p`/`K_c`, ZMP filter cut-off);
+    /// carried in the snapshot for the balance stage and the workbench's ZMP display.
+    pub balance: BalanceParams,
 }
 
 impl Default for RuntimeParams {
@@ -126,6 +135,8 @@ impl Default for RuntimeParams {
             deadline_s: 0.010,
             stance: StanceParams::default(),
             safety: SafetyParams::default(),
+            retarget: RetargetTuning::default(),
+            balance: BalanceParams::default(),
         }
     }
 }
@@ -174,6 +185,44 @@ impl RuntimeParams {
         )?;
         let d = self.deadline_s;
         check("deadline_s", d, d.is_finite() && d > 0.0, "must be > 0")?;
+        if let Err(RetargetError::InvalidOption { name, value }) = self.retarget.validate() {
+            return Err(ParamsError::Invalid {
+                field: name,
+                value,
+                reason: "retarget tuning out of range (damping >= 0, threshold and weights > 0)",
+            });
+        }
+        let b = &self.balance;
+        if b.preview.validate().is_err() {
+            return Err(ParamsError::Invalid {
+                field: "balance.preview.preview_s",
+                value: b.preview.preview_s,
+                reason: "preview parameters out of range (horizon, dt, CoM height, weights > 0)",
+            });
+        }
+        if LowPass::new(&b.zmp_filter, b.preview.dt_s).is_err() {
+            return Err(ParamsError::Invalid {
+                field: "balance.zmp_filter.cutoff_hz",
+                value: b.zmp_filter.cutoff_hz,
+                reason: "must lie in (0, Nyquist) of the control period",
+            });
+        }
+        if b.feedback.enabled
+            && check_feedback_stability(
+                &b.feedback,
+                &b.zmp_filter,
+                b.preview.dt_s,
+                b.preview.com_height_m,
+                b.preview.gravity_m_s2,
+            )
+            .is_err()
+        {
+            return Err(ParamsError::Invalid {
+                field: "balance.feedback.k_c_per_s",
+                value: b.feedback.k_c_per_s,
+                reason: "unstable feedback gains: need K_p >= 0, K_c > K_p, stable when sampled",
+            });
+        }
         Ok(())
     }
 
@@ -312,6 +361,49 @@ mod tests {
                 ..
             }
         ));
+    }
+
+    #[test]
+    fn balance_and_retarget_layers_parse_and_validate() {
+        let p = RuntimeParams::default()
+            .with_layer(
+                "[balance.feedback]\nk_p_per_s = 0.5\n[balance.preview]\npreview_s = 0.8\n\
+                 [retarget]\ndamping_max = 0.1\nhands_weight = 2.0\n",
+                Path::new("s.toml"),
+            )
+            .unwrap();
+        assert_eq!(p.balance.feedback.k_p_per_s, 0.5);
+        assert_eq!(p.balance.preview.preview_s, 0.8);
+        assert_eq!(p.retarget.damping_max, 0.1);
+        assert_eq!(p.retarget.hands_weight, 2.0);
+        assert_eq!(p.retarget.feet_weight, 1.0);
+        let e = RuntimeParams::default()
+            .with_layer("[balance.feedback]\nk_c_per_s = 0.2\n", Path::new("u.toml"))
+            .unwrap_err();
+        assert!(
+            matches!(e, ParamsError::Invalid { field, .. } if field == "balance.feedback.k_c_per_s"),
+            "{e}"
+        );
+        let e = RuntimeParams::default()
+            .with_layer(
+                "[balance.zmp_filter]\ncutoff_hz = 80.0\n",
+                Path::new("f.toml"),
+            )
+            .unwrap_err();
+        assert!(matches!(e, ParamsError::Invalid { .. }), "{e}");
+        let e = RuntimeParams::default()
+            .with_layer("[retarget]\nhead_weight = 0.0\n", Path::new("r.toml"))
+            .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ParamsError::Invalid {
+                    field: "head_weight",
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]

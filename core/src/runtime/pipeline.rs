@@ -225,6 +225,22 @@ pub struct Pipeline {
     controller: ControllerOutput,
     retarget_errors: u64,
     last_retarget_ok: bool,
+    emergency_stopped: bool,
+}
+
+/// An operator's request to the running loop (workbench robot panel, CLI key).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum OperatorRequest {
+    /// Ramp stiffness up (ignored while an emergency stop is latched).
+    StiffnessOn,
+    /// Hold the pose and ramp stiffness down.
+    StiffnessOff,
+    /// Stiffness off, latched.
+    EmergencyStop,
+    /// Clear the emergency-stop latch (stiffness stays off).
+    ClearEmergencyStop,
+    /// Clear a latched fall.
+    ResetFall,
 }
 
 impl Pipeline {
@@ -282,6 +298,7 @@ impl Pipeline {
             },
             retarget_errors: 0,
             last_retarget_ok: false,
+            emergency_stopped: false,
         })
     }
 
@@ -298,9 +315,48 @@ impl Pipeline {
         self.safety
             .set_config(config)
             .map_err(RuntimeError::Safety)?;
+        if let Some(rt) = self.retargeter.as_mut() {
+            rt.set_tuning(&params.retarget)
+                .map_err(|e| RuntimeError::Setup {
+                    what: "retarget tuning",
+                    message: e.to_string(),
+                })?;
+        }
         self.stance.set_params(params.stance);
         self.params = params;
         Ok(())
+    }
+
+    /// Applies an operator request from the next tick on: stiffness on (the safety layer
+    /// ramps it up), stiffness off (hold the pose, ramp down), or an emergency stop (as
+    /// off, and latched: stiffness-on requests are ignored until [`Pipeline::clear_emergency_stop`]).
+    pub fn operator_request(&mut self, request: OperatorRequest) {
+        match request {
+            OperatorRequest::StiffnessOn if !self.emergency_stopped => self.safety.start(),
+            OperatorRequest::StiffnessOn => {}
+            OperatorRequest::StiffnessOff => self.safety.stop(),
+            OperatorRequest::EmergencyStop => {
+                self.emergency_stopped = true;
+                self.safety.stop();
+            }
+            OperatorRequest::ClearEmergencyStop => self.emergency_stopped = false,
+            OperatorRequest::ResetFall => self.safety.reset_fall(),
+        }
+    }
+
+    /// Whether an emergency stop is latched.
+    pub fn is_emergency_stopped(&self) -> bool {
+        self.emergency_stopped
+    }
+
+    /// Clears a latched emergency stop (stiffness stays off until a stiffness-on request).
+    pub fn clear_emergency_stop(&mut self) {
+        self.emergency_stopped = false;
+    }
+
+    /// Current joint positions of the retargeter (model order), once it is built.
+    pub fn retargeted_joints(&self) -> Option<&[f64]> {
+        self.retargeter.as_ref().map(|rt| rt.joints().as_slice())
     }
 
     /// Mode in force.
@@ -351,11 +407,13 @@ impl Pipeline {
         };
         let normaliser =
             Normaliser::calibrate(&self.model, &self.mapping, &clip).map_err(|e| e.to_string())?;
+        let defaults = RetargetOptions::default();
         let options = RetargetOptions {
             iterations_per_frame: self.params.retarget_iterations,
             settle_steps: self.params.settle_steps,
             stance: self.params.stance,
-            ..RetargetOptions::default()
+            clik: self.params.retarget.clik_params(defaults.clik),
+            ..defaults
         };
         let mut rt = Retargeter::new(
             self.model.clone(),
@@ -365,6 +423,8 @@ impl Pipeline {
             support,
         )
         .map_err(|e| e.to_string())?;
+        rt.set_tuning(&self.params.retarget)
+            .map_err(|e| e.to_string())?;
         rt.settle(frame, support, 0.01, self.params.settle_steps)
             .map_err(|e| e.to_string())?;
         Ok(rt)
@@ -484,6 +544,33 @@ mod tests {
         assert_eq!(out.safety.mode, SafetyMode::SafeStand);
         assert_eq!(out.command.position_rad, stand);
         assert!(!p.is_tracking_ready());
+    }
+
+    #[test]
+    fn emergency_stop_latches_against_stiffness_on() {
+        let mut p = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+        let mut input = TickInput::empty();
+        input.robot.joints.position_rad = *p.stand_pose_rad();
+        let mut out = TickOutput::empty();
+        let mut run = |p: &mut Pipeline, from: u64, n: u64, out: &mut TickOutput| {
+            for k in from..from + n {
+                input.tick = k;
+                input.robot.time_s = k as f64 * 0.01;
+                p.tick(&input, out);
+            }
+        };
+        run(&mut p, 0, 150, &mut out);
+        assert!(out.safety.stiffness_scale > 0.99, "{:?}", out.safety);
+        p.operator_request(OperatorRequest::EmergencyStop);
+        p.operator_request(OperatorRequest::StiffnessOn);
+        run(&mut p, 150, 150, &mut out);
+        assert!(p.is_emergency_stopped());
+        assert_eq!(out.safety.stiffness_scale, 0.0, "{:?}", out.safety);
+        assert!(out.command.stiffness.iter().all(|s| *s == 0.0));
+        p.operator_request(OperatorRequest::ClearEmergencyStop);
+        p.operator_request(OperatorRequest::StiffnessOn);
+        run(&mut p, 300, 150, &mut out);
+        assert!(out.safety.stiffness_scale > 0.99, "{:?}", out.safety);
     }
 
     #[test]

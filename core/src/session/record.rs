@@ -45,8 +45,8 @@ pub enum Record {
     Params {
         /// First tick it applies to.
         tick: u64,
-        /// The snapshot.
-        params: RuntimeParams,
+        /// The snapshot (boxed: it is large).
+        params: Box<RuntimeParams>,
     },
     /// One tick: its whole input and output.
     Tick {

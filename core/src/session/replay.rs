@@ -140,10 +140,10 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
             }
             Record::Params { params, .. } => match pipeline.as_mut() {
                 Some(p) => {
-                    p.set_params(params)?;
+                    p.set_params(*params)?;
                     report.params_changes += 1;
                 }
-                None => pipeline = Some(build_pipeline(&file, params, mode)?),
+                None => pipeline = Some(build_pipeline(&file, *params, mode)?),
             },
             Record::Tick {
                 input,

@@ -1,0 +1,787 @@
+//! The control loop the workbench drives: the core runtime ([`run_loop`] with a
+//! [`Pipeline`]) on its own thread, the simulated NAO by default, LoLA (a socket) or an
+//! in-process mock LoLA server when asked.
+//!
+//! Channels (the UI never blocks the loop and the loop never blocks the UI):
+//! * UI → loop: parameter snapshots ([`ParamsSender`], drained at the start of each tick),
+//!   operator requests (stiffness on/off, emergency stop; polled before each tick), the
+//!   clip to imitate, and the playhead (an atomic: the input frame is the clip's frame at
+//!   the playhead, so the robot imitates what the human view shows, playing or scrubbed);
+//! * loop → UI: one [`Telemetry`] per tick (the command, the measured joints, stance,
+//!   safety status, the parameter snapshot the tick used, CoM and ZMP when the backend
+//!   knows them) and [`LoopEvent`]s (safety events, the end of the run) over bounded
+//!   channels written with `try_send`: when the UI falls behind, messages are dropped and
+//!   counted, the loop goes on.
+//!
+//! The same observer also serves [`simulate_to`], a synchronous, deterministic run of the
+//! simulated loop over a clip (headless snapshots and tests).
+//!
+//! Per tick the observer copies fixed-size data only (no allocation). Conventions: joints in
+//! the LoLA order, radians; world Z up; seconds of the robot clock.
+
+use std::cell::Cell;
+use std::path::PathBuf;
+use std::rc::Rc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use mimic_core::balance::filter::LowPassVec2;
+use mimic_core::mocap::skeleton::HumanClip;
+use mimic_core::mocap::stance::Stance;
+use mimic_core::robot::lola::{LolaBackend, LolaConfig};
+use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+use mimic_core::robot::safety::{EventLog, SafetyEvent, SafetyStatus};
+use mimic_core::robot::{
+    Capabilities, JointArray, LinkStats, RobotCommand, RobotError, RobotInterface, RobotState,
+    JOINT_COUNT,
+};
+use mimic_core::runtime::{
+    params_channel, run_loop, InputSource, LoopOptions, Mode, OperatorRequest, ParamsSender,
+    Pipeline, RunReport, RuntimeParams, SourceStatus, TickInput, TickObserver, TickOutput,
+};
+use mimic_core::sim::{SimConfig, SimulatedNao};
+use mimic_core::spatial::{Iso3, Vec2};
+use thiserror::Error;
+
+/// Telemetry messages the channel holds before new ones are dropped (about 2.5 s at 100 Hz).
+pub const TELEMETRY_CAPACITY: usize = 256;
+/// A simulated sole carrying more than this normal force counts as in contact (N; about
+/// 5 % of NAO's weight).
+pub const CONTACT_FORCE_N: f64 = 2.5;
+/// Events the channel holds before new ones are dropped.
+pub const EVENT_CAPACITY: usize = 256;
+
+/// Errors of starting the loop.
+#[derive(Debug, Error)]
+pub enum ControlError {
+    #[error("cannot start the {backend} backend: {message}")]
+    Backend {
+        backend: &'static str,
+        message: String,
+    },
+    #[error("cannot build the pipeline: {0}")]
+    Pipeline(String),
+    #[error("cannot start the control thread: {0}")]
+    Thread(String),
+    #[error("unknown robot backend {0:?} (expected sim, lola, lola:PATH or mock)")]
+    UnknownBackend(String),
+}
+
+/// Which robot the loop drives.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// The rapier-simulated NAO, paced to the wall clock.
+    Sim,
+    /// A NAO through LoLA (`None`: the default socket path).
+    Lola(Option<PathBuf>),
+    /// The in-process mock LoLA server behind the real LoLA backend (no robot needed).
+    MockLola,
+}
+
+impl Backend {
+    /// Parses `sim`, `lola`, `lola:PATH` or `mock`.
+    pub fn parse(text: &str) -> Result<Backend, ControlError> {
+        match text {
+            "sim" => Ok(Backend::Sim),
+            "lola" => Ok(Backend::Lola(None)),
+            "mock" => Ok(Backend::MockLola),
+            other => match other.strip_prefix("lola:") {
+                Some(p) if !p.is_empty() => Ok(Backend::Lola(Some(PathBuf::from(p)))),
+                _ => Err(ControlError::UnknownBackend(other.to_owned())),
+            },
+        }
+    }
+
+    /// Short name for the UI.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Backend::Sim => "simulated NAO",
+            Backend::Lola(_) => "LoLA",
+            Backend::MockLola => "mock LoLA",
+        }
+    }
+}
+
+/// What one tick did, as the UI sees it.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct Telemetry {
+    pub tick: u64,
+    /// Robot state time (s).
+    pub time_s: f64,
+    /// Playhead time of the clip frame imitated (s), when a clip is loaded.
+    pub clip_t_s: Option<f64>,
+    /// The command sent (after safety).
+    pub command_rad: JointArray,
+    /// Largest commanded stiffness.
+    pub stiffness_max: f64,
+    /// Controller target before safety.
+    pub target_rad: JointArray,
+    /// Measured joint positions.
+    pub measured_rad: JointArray,
+    /// Human stance and per-foot support after the tick.
+    pub stance: Stance,
+    pub support: [bool; 2],
+    pub input_fresh: bool,
+    pub safety: SafetyStatus,
+    /// The parameter snapshot this tick ran with, and the tick it came into force.
+    pub params: RuntimeParams,
+    pub params_since_tick: u64,
+    /// Whether an emergency stop is latched.
+    pub emergency_stopped: bool,
+    /// Whole-body CoM (world, m), when the backend knows it (simulator).
+    pub com_in_world: Option<[f64; 3]>,
+    /// Measured ZMP: the centre of pressure low-passed with the snapshot's
+    /// `balance.zmp_filter` (world XY, m), when the backend measures it.
+    pub zmp_in_world: Option<[f64; 2]>,
+    /// True torso pose of the simulated robot.
+    pub world_from_torso: Option<Iso3>,
+    /// Sole centres (world, m) and whether each carries weight (simulator).
+    pub soles_in_world: Option<[[f64; 3]; 2]>,
+    pub sole_yaw_rad: [f64; 2],
+    pub sole_contact: [bool; 2],
+}
+
+/// Non-periodic news from the loop.
+#[derive(Clone, Debug, PartialEq)]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "sent by value through a preallocated bounded channel: boxing would allocate in the tick"
+)]
+pub enum LoopEvent {
+    /// The safety layer intervened.
+    Safety(SafetyEvent),
+    /// A parameter snapshot came into force at `tick`.
+    Params { tick: u64, params: RuntimeParams },
+    /// The loop ended (an error message when it failed).
+    Finished {
+        report: Option<RunReport>,
+        error: Option<String>,
+    },
+}
+
+/// Connection state of the loop, for the robot panel.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkState {
+    /// Started, no tick yet.
+    Connecting,
+    /// Ticks arrive.
+    Running,
+    /// Ended normally.
+    Stopped,
+    /// Ended with an error.
+    Failed(String),
+}
+
+struct Shared {
+    stop: Arc<AtomicBool>,
+    playhead_bits: AtomicU64,
+    ticks: AtomicU64,
+    dropped: AtomicU64,
+}
+
+/// Sim-side extras the robot wrapper writes and the observer reads (same thread).
+#[derive(Copy, Clone, Debug, Default)]
+struct Extras {
+    com: Option<[f64; 3]>,
+    cop: Option<[f64; 2]>,
+    torso: Option<Iso3>,
+    soles: Option<[[f64; 3]; 2]>,
+    sole_yaw_rad: [f64; 2],
+    sole_contact: [bool; 2],
+}
+
+/// The robot of the loop: the simulator (with its ground truth) or any other backend.
+enum LoopRobot {
+    Sim(Box<SimulatedNao>),
+    Other(Box<dyn RobotInterface>),
+}
+
+struct Instrumented {
+    robot: LoopRobot,
+    extras: Rc<Cell<Extras>>,
+    /// The URDF torso frame (the simulator's body frames are not the URDF's).
+    torso_frame: Option<mimic_core::kinematics::FrameId>,
+}
+
+fn torso_frame() -> Option<mimic_core::kinematics::FrameId> {
+    mimic_core::kinematics::RobotModel::nao_v50()
+        .ok()?
+        .frame_id("torso")
+        .ok()
+}
+
+impl RobotInterface for Instrumented {
+    fn wait_for_state(&mut self) -> Result<&RobotState, RobotError> {
+        match &mut self.robot {
+            LoopRobot::Sim(sim) => {
+                sim.wait_for_state()?;
+                let com = sim.center_of_mass_in_world();
+                let torso = match self.torso_frame {
+                    Some(f) => sim.world().world_from_frame(f),
+                    None => Some(sim.world_from_torso()),
+                };
+                let soles = sim.world_from_sole();
+                let force = sim.sole_force_n();
+                let mut e = Extras {
+                    com: Some([com.x, com.y, com.z]),
+                    cop: sim.cop_in_world().map(|c| [c.x, c.y]),
+                    torso,
+                    ..Extras::default()
+                };
+                let mut s = [[0.0; 3]; 2];
+                for (k, ((slot, w), f)) in s.iter_mut().zip(&soles).zip(&force).enumerate() {
+                    let p = w.translation.vector;
+                    *slot = [p.x, p.y, p.z];
+                    if let Some(y) = e.sole_yaw_rad.get_mut(k) {
+                        *y = mimic_core::spatial::heading_rad(&w.rotation);
+                    }
+                    if let Some(c) = e.sole_contact.get_mut(k) {
+                        *c = *f > CONTACT_FORCE_N;
+                    }
+                }
+                e.soles = Some(s);
+                self.extras.set(e);
+                Ok(sim.state())
+            }
+            LoopRobot::Other(r) => r.wait_for_state(),
+        }
+    }
+
+    fn send_command(&mut self, command: &RobotCommand) -> Result<(), RobotError> {
+        match &mut self.robot {
+            LoopRobot::Sim(s) => s.send_command(command),
+            LoopRobot::Other(r) => r.send_command(command),
+        }
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        match &self.robot {
+            LoopRobot::Sim(s) => s.capabilities(),
+            LoopRobot::Other(r) => r.capabilities(),
+        }
+    }
+
+    fn nominal_cycle_s(&self) -> f64 {
+        match &self.robot {
+            LoopRobot::Sim(s) => s.nominal_cycle_s(),
+            LoopRobot::Other(r) => r.nominal_cycle_s(),
+        }
+    }
+
+    fn link_stats(&self) -> LinkStats {
+        match &self.robot {
+            LoopRobot::Sim(s) => s.link_stats(),
+            LoopRobot::Other(r) => r.link_stats(),
+        }
+    }
+}
+
+/// The input: the clip's frame at the playhead (fresh while a clip is loaded; the frame's
+/// time is the robot clock, so the stance estimator sees the playback's real pace).
+struct PlayheadSource {
+    clip: Option<Arc<HumanClip>>,
+    clips: Receiver<Arc<HumanClip>>,
+    shared: Arc<Shared>,
+    last: Option<usize>,
+}
+
+impl InputSource for PlayheadSource {
+    fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus {
+        if let Ok(c) = self.clips.try_recv() {
+            self.clip = Some(c);
+            self.last = None;
+        }
+        input.mocap_new = false;
+        let Some(clip) = self.clip.as_ref() else {
+            input.mocap_age_s = f64::INFINITY;
+            return SourceStatus::Live;
+        };
+        let t = f64::from_bits(self.shared.playhead_bits.load(Ordering::Relaxed));
+        let i = clip
+            .frames
+            .partition_point(|f| f.t_s <= t)
+            .saturating_sub(1);
+        match clip.frames.get(i) {
+            Some(f) => {
+                if self.last != Some(i) {
+                    input.mocap.clone_from(f);
+                    input.mocap.t_s = run_time_s;
+                    input.mocap_new = true;
+                    self.last = Some(i);
+                }
+                input.mocap_age_s = 0.0;
+            }
+            None => input.mocap_age_s = f64::INFINITY,
+        }
+        SourceStatus::Live
+    }
+}
+
+/// Observer: telemetry and events out, operator requests in.
+struct Reporter {
+    telemetry: TelemetrySink,
+    events: Option<SyncSender<LoopEvent>>,
+    requests: Option<Receiver<OperatorRequest>>,
+    shared: Option<Arc<Shared>>,
+    extras: Rc<Cell<Extras>>,
+    params: RuntimeParams,
+    params_since_tick: u64,
+    zmp_filter: Option<LowPassVec2>,
+    safety_seq: u64,
+    emergency_stopped: bool,
+    playhead: Option<Arc<Shared>>,
+    clip_loaded: bool,
+}
+
+enum TelemetrySink {
+    Channel(SyncSender<Telemetry>),
+    Vec(Vec<Telemetry>),
+}
+
+impl Reporter {
+    fn design_filter(&mut self) {
+        let b = &self.params.balance;
+        self.zmp_filter = LowPassVec2::new(&b.zmp_filter, b.preview.dt_s).ok();
+    }
+
+    fn count_drop(&self) {
+        if let Some(s) = self.shared.as_ref() {
+            s.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn send_event(&self, e: LoopEvent) {
+        if let Some(tx) = self.events.as_ref() {
+            if let Err(TrySendError::Full(_)) = tx.try_send(e) {
+                self.count_drop();
+            }
+        }
+    }
+}
+
+impl TickObserver for Reporter {
+    fn on_params(&mut self, tick: u64, params: &RuntimeParams) -> std::io::Result<()> {
+        let changed_filter = self.params.balance.zmp_filter != params.balance.zmp_filter
+            || self.params.balance.preview.dt_s != params.balance.preview.dt_s
+            || self.zmp_filter.is_none();
+        self.params = *params;
+        self.params_since_tick = tick;
+        if changed_filter {
+            self.design_filter();
+        }
+        self.send_event(LoopEvent::Params {
+            tick,
+            params: *params,
+        });
+        Ok(())
+    }
+
+    fn on_tick(&mut self, input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
+        let e = self.extras.get();
+        let zmp = match (e.cop, self.zmp_filter.as_mut()) {
+            (Some(c), Some(f)) => {
+                let v = f.filter(Vec2::new(c[0], c[1]));
+                Some([v.x, v.y])
+            }
+            (Some(c), None) => Some(c),
+            _ => None,
+        };
+        let clip_t_s = self
+            .playhead
+            .as_ref()
+            .filter(|_| self.clip_loaded)
+            .map(|s| f64::from_bits(s.playhead_bits.load(Ordering::Relaxed)));
+        let t = Telemetry {
+            tick: output.tick,
+            time_s: output.time_s,
+            clip_t_s,
+            command_rad: output.command.position_rad,
+            stiffness_max: output.command.stiffness.iter().copied().fold(0.0, f64::max),
+            target_rad: output.target_rad,
+            measured_rad: input.robot.joints.position_rad,
+            stance: output.stance,
+            support: output.support,
+            input_fresh: output.input_fresh,
+            safety: output.safety,
+            params: self.params,
+            params_since_tick: self.params_since_tick,
+            emergency_stopped: self.emergency_stopped,
+            com_in_world: e.com,
+            zmp_in_world: zmp,
+            world_from_torso: e.torso,
+            soles_in_world: e.soles,
+            sole_yaw_rad: e.sole_yaw_rad,
+            sole_contact: e.sole_contact,
+        };
+        match &mut self.telemetry {
+            TelemetrySink::Channel(tx) => {
+                if let Err(TrySendError::Full(_)) = tx.try_send(t) {
+                    self.count_drop();
+                }
+            }
+            TelemetrySink::Vec(v) => v.push(t),
+        }
+        if let Some(s) = self.shared.as_ref() {
+            s.ticks.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    fn poll_request(&mut self) -> Option<OperatorRequest> {
+        let r = self.requests.as_ref()?.try_recv().ok()?;
+        match r {
+            OperatorRequest::EmergencyStop => self.emergency_stopped = true,
+            OperatorRequest::ClearEmergencyStop => self.emergency_stopped = false,
+            _ => {}
+        }
+        Some(r)
+    }
+
+    fn on_safety_log(&mut self, log: &EventLog) {
+        if self.events.is_none() {
+            self.safety_seq = log.next_seq();
+            return;
+        }
+        let mut events = [None; 8];
+        let mut n = 0;
+        for e in log.since(self.safety_seq) {
+            if let Some(slot) = events.get_mut(n) {
+                *slot = Some(*e);
+                n += 1;
+            }
+        }
+        self.safety_seq = log.next_seq();
+        for e in events.into_iter().flatten() {
+            self.send_event(LoopEvent::Safety(e));
+        }
+    }
+}
+
+/// The running loop, seen from the UI thread.
+pub struct ControlLoop {
+    pub backend: Backend,
+    params_tx: ParamsSender,
+    requests_tx: Sender<OperatorRequest>,
+    clips_tx: Sender<Arc<HumanClip>>,
+    telemetry_rx: Receiver<Telemetry>,
+    events_rx: Receiver<LoopEvent>,
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<()>>,
+    pub link: LinkState,
+}
+
+impl std::fmt::Debug for ControlLoop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ControlLoop")
+            .field("backend", &self.backend)
+            .field("link", &self.link)
+            .field("ticks", &self.ticks())
+            .finish()
+    }
+}
+
+fn open_robot(
+    backend: &Backend,
+    stand_rad: &JointArray,
+) -> Result<(LoopRobot, Option<MockLolaServer>), ControlError> {
+    let err = |b: &'static str, e: String| ControlError::Backend {
+        backend: b,
+        message: e,
+    };
+    match backend {
+        Backend::Sim => {
+            let sim = SimulatedNao::nao_v50(SimConfig::default())
+                .map_err(|e| err("sim", e.to_string()))?;
+            Ok((LoopRobot::Sim(Box::new(sim)), None))
+        }
+        Backend::Lola(path) => {
+            let config = match path {
+                Some(p) => LolaConfig::with_socket_path(p),
+                None => LolaConfig::default(),
+            };
+            let lola = LolaBackend::connect(config).map_err(|e| err("LoLA", e.to_string()))?;
+            Ok((LoopRobot::Other(Box::new(lola)), None))
+        }
+        Backend::MockLola => {
+            let path = std::env::temp_dir().join(format!(
+                "mimic-wb-mock-{}-{}.sock",
+                std::process::id(),
+                MOCK_COUNTER.fetch_add(1, Ordering::Relaxed)
+            ));
+            let mut mc = MockConfig::new(&path);
+            mc.initial_position_rad = *stand_rad;
+            let server = MockLolaServer::start(mc).map_err(|e| err("mock", e.to_string()))?;
+            let lola = LolaBackend::connect(LolaConfig::with_socket_path(&path))
+                .map_err(|e| err("mock", e.to_string()))?;
+            Ok((LoopRobot::Other(Box::new(lola)), Some(server)))
+        }
+    }
+}
+
+static MOCK_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+impl ControlLoop {
+    /// Starts the loop on its own thread. The backend is opened on that thread; a failure
+    /// to open it arrives as [`LoopEvent::Finished`] with the error.
+    pub fn start(
+        backend: Backend,
+        params: RuntimeParams,
+        clip: Option<Arc<HumanClip>>,
+        playhead_s: f64,
+    ) -> Result<ControlLoop, ControlError> {
+        params
+            .validate()
+            .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+        let (params_tx, params_rx) = params_channel();
+        let (requests_tx, requests_rx) = mpsc::channel();
+        let (clips_tx, clips_rx) = mpsc::channel();
+        let (telemetry_tx, telemetry_rx) = mpsc::sync_channel(TELEMETRY_CAPACITY);
+        let (events_tx, events_rx) = mpsc::sync_channel(EVENT_CAPACITY);
+        let shared = Arc::new(Shared {
+            stop: Arc::new(AtomicBool::new(false)),
+            playhead_bits: AtomicU64::new(playhead_s.to_bits()),
+            ticks: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+        });
+        let thread_shared = Arc::clone(&shared);
+        let thread_backend = backend.clone();
+        let thread = std::thread::Builder::new()
+            .name("mimic-control".into())
+            .spawn(move || {
+                let finish = |report: Option<RunReport>, error: Option<String>| {
+                    // The end must arrive: block for it (the UI drains every frame).
+                    let _ = events_tx.send(LoopEvent::Finished { report, error });
+                };
+                let mut pipeline = match Pipeline::nao_v50(params, Mode::Direct) {
+                    Ok(p) => p,
+                    Err(e) => return finish(None, Some(e.to_string())),
+                };
+                let (robot, mock) = match open_robot(&thread_backend, pipeline.stand_pose_rad()) {
+                    Ok(r) => r,
+                    Err(e) => return finish(None, Some(e.to_string())),
+                };
+                let extras = Rc::new(Cell::new(Extras::default()));
+                let mut robot = Instrumented {
+                    robot,
+                    extras: Rc::clone(&extras),
+                    torso_frame: torso_frame(),
+                };
+                let clip_loaded = clip.is_some();
+                let mut source = PlayheadSource {
+                    clip,
+                    clips: clips_rx,
+                    shared: Arc::clone(&thread_shared),
+                    last: None,
+                };
+                let mut reporter = Reporter {
+                    telemetry: TelemetrySink::Channel(telemetry_tx),
+                    events: Some(events_tx.clone()),
+                    requests: Some(requests_rx),
+                    shared: Some(Arc::clone(&thread_shared)),
+                    extras,
+                    params,
+                    params_since_tick: 0,
+                    zmp_filter: None,
+                    safety_seq: 0,
+                    emergency_stopped: false,
+                    playhead: Some(Arc::clone(&thread_shared)),
+                    clip_loaded,
+                };
+                let options = LoopOptions {
+                    duration_s: None,
+                    stop_at_source_end: false,
+                    pace_to_wall_clock: matches!(thread_backend, Backend::Sim),
+                    stop: Some(Arc::clone(&thread_shared.stop)),
+                };
+                let result = run_loop(
+                    &mut pipeline,
+                    &mut robot,
+                    &mut source,
+                    Some(&params_rx),
+                    &mut reporter,
+                    &options,
+                );
+                drop(robot);
+                if let Some(server) = mock {
+                    let _ = server.stop();
+                }
+                match result {
+                    Ok(r) => finish(Some(r), None),
+                    Err(e) => finish(None, Some(e.to_string())),
+                }
+            })
+            .map_err(|e| ControlError::Thread(e.to_string()))?;
+        Ok(ControlLoop {
+            backend,
+            params_tx,
+            requests_tx,
+            clips_tx,
+            telemetry_rx,
+            events_rx,
+            shared,
+            thread: Some(thread),
+            link: LinkState::Connecting,
+        })
+    }
+
+    /// Sends a parameter snapshot (in force from the loop's next tick). Refuses invalid ones.
+    pub fn send_params(&self, params: RuntimeParams) -> Result<(), String> {
+        match self.params_tx.send(params) {
+            Ok(true) => Ok(()),
+            Ok(false) => Err("the control loop has ended".to_owned()),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+
+    /// Sends an operator request (applied before the loop's next tick).
+    pub fn request(&self, request: OperatorRequest) {
+        let _ = self.requests_tx.send(request);
+    }
+
+    /// Sends the clip to imitate.
+    pub fn set_clip(&self, clip: Arc<HumanClip>) {
+        let _ = self.clips_tx.send(clip);
+    }
+
+    /// Moves the playhead the input follows.
+    pub fn set_playhead(&self, t_s: f64) {
+        self.shared
+            .playhead_bits
+            .store(t_s.to_bits(), Ordering::Relaxed);
+    }
+
+    /// Ticks completed so far.
+    pub fn ticks(&self) -> u64 {
+        self.shared.ticks.load(Ordering::Relaxed)
+    }
+
+    /// Messages dropped because the UI fell behind.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Whether the thread has ended.
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(JoinHandle::is_finished)
+    }
+
+    /// Takes every telemetry message and event that arrived (never blocks).
+    pub fn drain(&mut self, telemetry: &mut Vec<Telemetry>, events: &mut Vec<LoopEvent>) {
+        telemetry.extend(self.telemetry_rx.try_iter());
+        let before = events.len();
+        events.extend(self.events_rx.try_iter());
+        if !telemetry.is_empty() && self.link == LinkState::Connecting {
+            self.link = LinkState::Running;
+        }
+        for e in events.iter().skip(before) {
+            if let LoopEvent::Finished { error, .. } = e {
+                self.link = match error {
+                    Some(m) => LinkState::Failed(m.clone()),
+                    None => LinkState::Stopped,
+                };
+            }
+        }
+    }
+
+    /// Asks the loop to stop and waits for its thread.
+    pub fn stop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        if matches!(self.link, LinkState::Connecting | LinkState::Running) {
+            self.link = LinkState::Stopped;
+        }
+    }
+}
+
+impl Drop for ControlLoop {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Runs the simulated loop synchronously over `clip` from its start for `duration_s` of
+/// robot time (deterministic: the same clip and parameters give the same telemetry) and
+/// returns the telemetry of every tick. The input is the clip played on the robot clock.
+pub fn simulate_to(
+    clip: &HumanClip,
+    params: RuntimeParams,
+    duration_s: f64,
+) -> Result<Vec<Telemetry>, ControlError> {
+    let mut pipeline = Pipeline::nao_v50(params, Mode::Direct)
+        .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    let (robot, _) = open_robot(&Backend::Sim, pipeline.stand_pose_rad())?;
+    let extras = Rc::new(Cell::new(Extras::default()));
+    let mut robot = Instrumented {
+        robot,
+        extras: Rc::clone(&extras),
+        torso_frame: torso_frame(),
+    };
+    let mut source = mimic_core::runtime::ClipSource::new(clip.clone());
+    let ticks = (duration_s.max(0.0) / 0.01).ceil() as usize + 2;
+    let mut reporter = Reporter {
+        telemetry: TelemetrySink::Vec(Vec::with_capacity(ticks)),
+        events: None,
+        requests: None,
+        shared: None,
+        extras,
+        params,
+        params_since_tick: 0,
+        zmp_filter: None,
+        safety_seq: 0,
+        emergency_stopped: false,
+        playhead: None,
+        clip_loaded: true,
+    };
+    let options = LoopOptions {
+        duration_s: Some(duration_s.max(0.0)),
+        stop_at_source_end: true,
+        pace_to_wall_clock: false,
+        stop: None,
+    };
+    run_loop(
+        &mut pipeline,
+        &mut robot,
+        &mut source,
+        None,
+        &mut reporter,
+        &options,
+    )
+    .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
+    let mut out = match reporter.telemetry {
+        TelemetrySink::Vec(v) => v,
+        TelemetrySink::Channel(_) => Vec::new(),
+    };
+    // The clip time of each tick: ClipSource plays the clip on the robot clock.
+    if let Some(first) = out.first().map(|t| t.time_s) {
+        for t in &mut out {
+            t.clip_t_s = Some(t0 + t.time_s - first);
+        }
+    }
+    Ok(out)
+}
+
+/// Joint count of the LoLA order (re-exported for the panels).
+pub const JOINTS: usize = JOINT_COUNT;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backend_names_parse() {
+        assert_eq!(Backend::parse("sim").ok(), Some(Backend::Sim));
+        assert_eq!(Backend::parse("lola").ok(), Some(Backend::Lola(None)));
+        assert_eq!(
+            Backend::parse("lola:/tmp/x").ok(),
+            Some(Backend::Lola(Some(PathBuf::from("/tmp/x"))))
+        );
+        assert_eq!(Backend::parse("mock").ok(), Some(Backend::MockLola));
+        assert!(Backend::parse("lola:").is_err());
+        assert!(Backend::parse("fly").is_err());
+    }
+}
