@@ -35,6 +35,7 @@ pub fn msaa_samples(adapter: &wgpu::Adapter) -> u32 {
 /// GPU side of the viewport, created on first use from the wgpu render state.
 struct ViewportGpu {
     renderer: SceneRenderer,
+    adapter_name: String,
     texture_id: Option<egui::TextureId>,
     frame: FrameSpec,
     shapes: Vec<(usize, LinkShape)>,
@@ -49,6 +50,12 @@ pub struct FrameTimer {
     pub last_ms: f64,
     /// Part of the last frame spent building, encoding and submitting the 3D scene, ms.
     pub scene_last_ms: f64,
+    /// Of which: building the scene description from the state, ms.
+    pub compose_last_ms: f64,
+    /// Of which: uploading and encoding the render pass, ms.
+    pub encode_last_ms: f64,
+    /// Of which: `queue.submit`, ms.
+    pub submit_last_ms: f64,
     pub frames: u64,
 }
 
@@ -102,6 +109,11 @@ impl WorkbenchApp {
             gpu: None,
             gpu_error: None,
         }
+    }
+
+    /// Name and backend of the adapter the 3D view renders on (after the first frame).
+    pub fn gpu_adapter_name(&self) -> Option<&str> {
+        self.gpu.as_ref().map(|g| g.adapter_name.as_str())
     }
 
     /// The whole UI for one frame. `render_state` is eframe's wgpu state (None: the 3D
@@ -311,14 +323,27 @@ impl WorkbenchApp {
     ) -> Result<(), String> {
         let gpu = self.gpu.get_or_insert_with(|| ViewportGpu {
             renderer: SceneRenderer::new(&rs.device, Some(&rs.adapter), msaa_samples(&rs.adapter)),
+            adapter_name: format!(
+                "{} / {:?}",
+                rs.adapter.get_info().name,
+                rs.adapter.get_info().backend
+            ),
             texture_id: None,
             frame: empty_frame(),
             shapes: Vec::new(),
         });
+        let t0 = Instant::now();
         compose_frame(&self.state, size_px, &mut gpu.frame, &mut gpu.shapes);
+        let t1 = Instant::now();
         let recreated = gpu.renderer.ensure_target(&rs.device, size_px);
         let cmd = gpu.renderer.render(&rs.device, &rs.queue, &gpu.frame);
+        let t2 = Instant::now();
         rs.queue.submit(std::iter::once(cmd));
+        let t3 = Instant::now();
+        let ms = |a: Instant, b: Instant| b.duration_since(a).as_secs_f64() * 1e3;
+        self.frame_timer.compose_last_ms = ms(t0, t1);
+        self.frame_timer.encode_last_ms = ms(t1, t2);
+        self.frame_timer.submit_last_ms = ms(t2, t3);
         if recreated || gpu.texture_id.is_none() {
             let view = gpu
                 .renderer

@@ -97,6 +97,17 @@ impl HeadlessRenderer {
         app: &mut crate::WorkbenchApp,
         size_px: [u32; 2],
     ) -> Result<RgbaImage, SnapshotError> {
+        let mut window = self.window(size_px);
+        // A few passes: egui lays out on the first and settles sizes on the next.
+        for _ in 0..3 {
+            window.frame(app, 0.0);
+        }
+        read_texture(&self.device, &self.queue, &window.target)
+    }
+
+    /// A headless "window" of `size_px`: runs frames of the app as eframe would (UI, egui
+    /// tessellation, egui's wgpu paint into a target texture, submit), without presenting.
+    pub fn window(&self, size_px: [u32; 2]) -> HeadlessWindow {
         let format = wgpu::TextureFormat::Rgba8Unorm;
         let egui_renderer = egui_wgpu::Renderer::new(
             &self.device,
@@ -114,35 +125,6 @@ impl HeadlessRenderer {
         };
         let ctx = egui::Context::default();
         crate::theme::apply(&ctx);
-        let screen = egui::Rect::from_min_size(
-            egui::Pos2::ZERO,
-            egui::vec2(size_px[0] as f32, size_px[1] as f32),
-        );
-        let mut output = None;
-        // A few passes: egui lays out on the first and settles sizes on the next.
-        for _ in 0..3 {
-            let input = egui::RawInput {
-                screen_rect: Some(screen),
-                ..Default::default()
-            };
-            let mut out = ctx.run_ui(input, |ui| app.workbench_ui(ui, Some(&render_state)));
-            let mut renderer = render_state.renderer.write();
-            for (id, deltas) in out.textures_delta.set.drain() {
-                for delta in &deltas {
-                    renderer.update_texture(&self.device, &self.queue, id, delta);
-                }
-            }
-            for id in out.textures_delta.free.drain() {
-                renderer.free_texture(&id);
-            }
-            output = Some(out);
-        }
-        let out = output.ok_or_else(|| SnapshotError::Readback("no egui output".into()))?;
-        let jobs = ctx.tessellate(out.shapes, 1.0);
-        let screen_desc = egui_wgpu::ScreenDescriptor {
-            size_in_pixels: size_px,
-            pixels_per_point: 1.0,
-        };
         let target = self.device.create_texture(&wgpu::TextureDescriptor {
             label: Some("mimic ui snapshot"),
             size: wgpu::Extent3d {
@@ -158,37 +140,26 @@ impl HeadlessRenderer {
             view_formats: &[],
         });
         let view = target.create_view(&Default::default());
-        let mut enc = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("mimic ui snapshot"),
-            });
-        {
-            let mut renderer = render_state.renderer.write();
-            let extra =
-                renderer.update_buffers(&self.device, &self.queue, &mut enc, &jobs, &screen_desc);
-            {
-                let mut pass = enc
-                    .begin_render_pass(&wgpu::RenderPassDescriptor {
-                        label: Some("mimic ui snapshot"),
-                        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                            view: &view,
-                            resolve_target: None,
-                            depth_slice: None,
-                            ops: wgpu::Operations {
-                                load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
-                                store: wgpu::StoreOp::Store,
-                            },
-                        })],
-                        ..Default::default()
-                    })
-                    .forget_lifetime();
-                renderer.render(&mut pass, &jobs, &screen_desc);
-            }
-            self.queue
-                .submit(extra.into_iter().chain(std::iter::once(enc.finish())));
+        HeadlessWindow {
+            ctx,
+            render_state,
+            target,
+            view,
+            size_px,
+            time_s: 0.0,
+            last_split_ms: [0.0; 3],
         }
-        read_texture(&self.device, &self.queue, &target)
+    }
+
+    /// Waits until the GPU (or the software rasteriser) has finished all submitted work.
+    pub fn wait_idle(&self) -> Result<(), SnapshotError> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: Some(WAIT),
+            })
+            .map(|_| ())
+            .map_err(|e| SnapshotError::Readback(e.to_string()))
     }
 
     /// Copies the renderer's colour texture into an image.
@@ -198,6 +169,85 @@ impl HeadlessRenderer {
             .color_texture()
             .ok_or_else(|| SnapshotError::Readback("nothing rendered".into()))?;
         read_texture(&self.device, &self.queue, tex)
+    }
+}
+
+/// A window without a window system: see [`HeadlessRenderer::window`].
+pub struct HeadlessWindow {
+    pub ctx: egui::Context,
+    pub render_state: egui_wgpu::RenderState,
+    pub target: wgpu::Texture,
+    view: wgpu::TextureView,
+    size_px: [u32; 2],
+    time_s: f64,
+    /// Wall time of the last frame's parts: run_ui (the app), tessellate, egui paint
+    /// (upload + encode + submit), ms.
+    pub last_split_ms: [f64; 3],
+}
+
+impl HeadlessWindow {
+    /// One frame `dt_s` after the previous: the app's UI, tessellation, egui's paint of
+    /// the window, submit (no wait for the GPU).
+    pub fn frame(&mut self, app: &mut crate::WorkbenchApp, dt_s: f64) {
+        self.time_s += dt_s;
+        let screen = egui::Rect::from_min_size(
+            egui::Pos2::ZERO,
+            egui::vec2(self.size_px[0] as f32, self.size_px[1] as f32),
+        );
+        let input = egui::RawInput {
+            screen_rect: Some(screen),
+            time: Some(self.time_s),
+            predicted_dt: dt_s as f32,
+            ..Default::default()
+        };
+        let rs = self.render_state.clone();
+        let t0 = std::time::Instant::now();
+        let no3d = std::env::var("MIMIC_PROF_NO3D").is_ok();
+        let mut out = self.ctx.run_ui(input, |ui| app.workbench_ui(ui, if no3d { None } else { Some(&rs) }));
+        let device = &self.render_state.device;
+        let queue = &self.render_state.queue;
+        let mut renderer = self.render_state.renderer.write();
+        for (id, deltas) in out.textures_delta.set.drain() {
+            for delta in &deltas {
+                renderer.update_texture(device, queue, id, delta);
+            }
+        }
+        let t1 = std::time::Instant::now();
+        let jobs = self.ctx.tessellate(std::mem::take(&mut out.shapes), 1.0);
+        let t2 = std::time::Instant::now();
+        let screen_desc = egui_wgpu::ScreenDescriptor {
+            size_in_pixels: self.size_px,
+            pixels_per_point: 1.0,
+        };
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("mimic ui"),
+        });
+        let extra = renderer.update_buffers(device, queue, &mut enc, &jobs, &screen_desc);
+        {
+            let mut pass = enc
+                .begin_render_pass(&wgpu::RenderPassDescriptor {
+                    label: Some("mimic ui"),
+                    color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                        view: &self.view,
+                        resolve_target: None,
+                        depth_slice: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    })],
+                    ..Default::default()
+                })
+                .forget_lifetime();
+            renderer.render(&mut pass, &jobs, &screen_desc);
+        }
+        queue.submit(extra.into_iter().chain(std::iter::once(enc.finish())));
+        let t3 = std::time::Instant::now();
+        let ms = |a: std::time::Instant, b: std::time::Instant| b.duration_since(a).as_secs_f64() * 1e3;
+        self.last_split_ms = [ms(t0, t1), ms(t1, t2), ms(t2, t3)];
+        for id in out.textures_delta.free.drain() {
+            renderer.free_texture(&id);
+        }
     }
 }
 

@@ -1,6 +1,7 @@
-//! After the warm-up (the retargeter is built on the first mocap frame), a runtime tick
-//! does not allocate: source poll, live parameter change, pipeline tick and the session
-//! recorder's append, checked with a counting global allocator on this thread.
+//! After the warm-up (the retargeter is built on the first mocap frame, the predictor after
+//! the tenth), a runtime tick does not allocate in any mode: source poll, live parameter
+//! change, pipeline tick and the session recorder's append, checked with a counting global
+//! allocator on this thread.
 
 #![allow(unsafe_code)] // a counting GlobalAlloc must implement an unsafe trait; it only forwards to System
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
@@ -10,6 +11,7 @@ use std::cell::Cell;
 use std::path::PathBuf;
 
 use mimic_core::mocap::load::load_clip;
+use mimic_core::primitives::PrimitiveDatabase;
 use mimic_core::robot::RobotState;
 use mimic_core::runtime::{
     ClipSource, InputSource, Mode, Pipeline, RuntimeParams, TickInput, TickObserver, TickOutput,
@@ -39,8 +41,8 @@ fn allocations() -> usize {
     COUNT.with(Cell::get)
 }
 
-#[test]
-fn steady_state_tick_does_not_allocate() {
+/// Allocations in 200 steady-state ticks of `mode` and the number of fresh ticks.
+fn steady_state(mode: Mode) -> (usize, usize) {
     let clip = load_clip(&PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../assets/mocap/cmu/subject07/07_01.bvh"
@@ -48,11 +50,16 @@ fn steady_state_tick_does_not_allocate() {
     .unwrap();
     let mut source = ClipSource::new(clip);
     let params = RuntimeParams::default();
-    let mut pipeline = Pipeline::nao_v50(params, Mode::Direct).unwrap();
+    let db = PrimitiveDatabase::load(&[PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/models/walking.json"
+    ))])
+    .unwrap();
+    let mut pipeline = Pipeline::nao_v50_with(params, mode, Some(db)).unwrap();
     let dir = std::env::temp_dir().join(format!("mimic-alloc-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let mut recorder = Recorder::create(&dir, Mode::Direct).unwrap();
+    let mut recorder = Recorder::create(&dir, mode).unwrap();
     recorder.on_params(0, &params).unwrap();
     let mut input = TickInput::empty();
     let mut output = TickOutput::empty();
@@ -74,23 +81,40 @@ fn steady_state_tick_does_not_allocate() {
         pipeline.tick(&input, &mut output);
         recorder.on_tick(&input, &output).unwrap();
         state.joints.position_rad = output.command.position_rad;
-        output.input_fresh
+        (output.input_fresh, output.primitive.valid)
     };
     for tick in 0..30 {
         run(tick, &mut pipeline, &mut recorder);
     }
     assert!(pipeline.is_tracking_ready());
+    assert_eq!(pipeline.is_predictor_ready(), mode == Mode::Predict);
     let before = allocations();
     let mut fresh = 0;
+    let mut valid = 0;
     for tick in 30..230 {
-        fresh += usize::from(run(tick, &mut pipeline, &mut recorder));
+        let (f, v) = run(tick, &mut pipeline, &mut recorder);
+        fresh += usize::from(f);
+        valid += usize::from(v);
     }
     let n = allocations() - before;
-    assert_eq!(n, 0, "{n} allocations in 200 steady-state ticks");
-    assert!(
-        fresh > 150,
-        "only {fresh} fresh ticks: the test did not exercise tracking"
-    );
     recorder.finish().unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(
+        valid > 150,
+        mode != Mode::Direct,
+        "{valid} ticks with a primitive"
+    );
+    (n, fresh)
+}
+
+#[test]
+fn steady_state_tick_does_not_allocate() {
+    for mode in [Mode::Direct, Mode::Predict, Mode::Reproduce] {
+        let (n, fresh) = steady_state(mode);
+        assert_eq!(n, 0, "{mode:?}: {n} allocations in 200 steady-state ticks");
+        assert!(
+            fresh > 150,
+            "{mode:?}: only {fresh} fresh ticks: the test did not exercise tracking"
+        );
+    }
 }

@@ -46,6 +46,7 @@ fn sigkill_keeps_the_last_second_and_older_sessions() {
             mode: None,
             mapping: None,
             model: None,
+            models: Vec::new(),
             params: None,
         },
     )

@@ -76,6 +76,7 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
         record: Some(session.clone()),
         duration_s: Some(3.5),
         params_files: Vec::new(),
+        ..RunConfig::default()
     };
     let summary = run(&config, None, Some(&params_rx)).unwrap();
     changer.join().unwrap();

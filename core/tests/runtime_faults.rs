@@ -70,6 +70,7 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
         record: Some(session.clone()),
         duration_s: Some(5.5),
         params_files: Vec::new(),
+        ..RunConfig::default()
     };
     let summary = run(&config, None, None).unwrap();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);

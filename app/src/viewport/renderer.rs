@@ -5,6 +5,9 @@
 //!
 //! Per view: one draw for the ground, one instanced draw each for bones, spheres and
 //! boxes, one draw for the blended overlays — five draw calls whatever the body count.
+//! Blending is on only where something can be translucent (bones and spheres: the HMM
+//! ghost and GMR path; the overlays): on software rasterisers the read-modify-write of
+//! blending the full-screen ground costs more than shading it.
 //! Colour values written are sRGB-encoded (see `shaders/common.wgsl`).
 
 use wgpu::util::DeviceExt;
@@ -232,14 +235,14 @@ impl SceneRenderer {
             step_mode: wgpu::VertexStepMode::Instance,
             attributes,
         };
-        let blend = Some(wgpu::BlendState::ALPHA_BLENDING);
         let pipeline = |label: &str,
                         module: &wgpu::ShaderModule,
                         vs: &str,
                         fs: &str,
                         buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
                         cull: Option<wgpu::Face>,
-                        depth_write: bool| {
+                        depth_write: bool,
+                        blend: Option<wgpu::BlendState>| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
                 layout: Some(&layout),
@@ -295,6 +298,7 @@ impl SceneRenderer {
             ],
             back,
             true,
+            Some(wgpu::BlendState::ALPHA_BLENDING),
         );
         let sphere_pipeline = pipeline(
             "mimic spheres",
@@ -310,6 +314,7 @@ impl SceneRenderer {
             ],
             back,
             true,
+            Some(wgpu::BlendState::ALPHA_BLENDING),
         );
         let box_pipeline = pipeline(
             "mimic boxes",
@@ -325,6 +330,7 @@ impl SceneRenderer {
             ],
             back,
             true,
+            None,
         );
         let ground_pipeline = pipeline(
             "mimic ground",
@@ -334,6 +340,7 @@ impl SceneRenderer {
             &[],
             None,
             true,
+            None,
         );
         let flat_pipeline = pipeline(
             "mimic overlays",
@@ -347,6 +354,7 @@ impl SceneRenderer {
             })],
             None,
             false,
+            Some(wgpu::BlendState::ALPHA_BLENDING),
         );
         SceneRenderer {
             sample_count,
@@ -357,7 +365,7 @@ impl SceneRenderer {
             ground_pipeline,
             flat_pipeline,
             cylinder: GpuMesh::new(device, "cylinder", &mesh::cylinder(16)),
-            sphere: GpuMesh::new(device, "sphere", &mesh::sphere(16, 10)),
+            sphere: GpuMesh::new(device, "sphere", &mesh::sphere(12, 8)),
             cube: GpuMesh::new(device, "cube", &mesh::cube()),
             bone_buf: GrowBuffer::new(device, "bone instances"),
             sphere_buf: GrowBuffer::new(device, "sphere instances"),

@@ -155,7 +155,8 @@ enum Command {
         command: EvalCommand,
     },
     /// Run the imitation loop: source (mvn://HOST:PORT, a motion file or a session folder)
-    /// onto a robot backend (sim, mock, lola or lola:PATH), optionally recording a session.
+    /// onto a robot backend (sim, mock, lola or lola:PATH), optionally recording a session
+    /// and logging to rerun.
     Run {
         #[arg(long)]
         source: String,
@@ -173,6 +174,16 @@ enum Command {
         /// Parameter TOML files applied over the defaults, in order (robot, session).
         #[arg(long)]
         params: Vec<PathBuf>,
+        /// Primitive model files for the predict and reproduce modes (repeat for a
+        /// database; default: the source session's `model`/`models`).
+        #[arg(long)]
+        model: Vec<PathBuf>,
+        /// Write a rerun recording (.rrd) of every tick.
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Stream every tick to a rerun viewer (HOST:PORT or rerun+http://HOST:PORT/proxy).
+        #[arg(long)]
+        rerun: Option<String>,
     },
     /// Run the full balanced imitation pipeline on the simulated NAO.
     Simulate {
@@ -192,11 +203,18 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Re-run a recorded session; --check compares every command bit for bit.
+    /// Re-run a recorded session; --check compares every command bit for bit; --rrd/--rerun
+    /// export the replayed ticks to rerun.
     Replay {
         session: PathBuf,
         #[arg(long)]
         check: bool,
+        /// Write a rerun recording (.rrd) of the replayed ticks.
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Stream the replayed ticks to a rerun viewer.
+        #[arg(long)]
+        rerun: Option<String>,
     },
 }
 
@@ -330,6 +348,9 @@ fn main() -> Result<()> {
             record,
             duration_s,
             params,
+            model,
+            rrd,
+            rerun,
         } => {
             let config = mimic_core::session::RunConfig {
                 source,
@@ -338,6 +359,9 @@ fn main() -> Result<()> {
                 record,
                 duration_s,
                 params_files: params,
+                models: model,
+                rrd,
+                rerun_addr: rerun,
             };
             let summary = mimic_core::session::run(&config, None, None)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -350,8 +374,34 @@ fn main() -> Result<()> {
             params,
             json,
         } => simulate(&file, &model, &prediction, params.as_deref(), json),
-        Command::Replay { session, check } => {
-            let report = mimic_core::session::replay::replay(&session, check)?;
+        Command::Replay {
+            session,
+            check,
+            rrd,
+            rerun,
+        } => {
+            use mimic_core::session::rerun_log::{RerunLogger, RerunSink};
+            let report = match (&rrd, &rerun) {
+                (None, None) => mimic_core::session::replay::replay(&session, check)?,
+                _ => {
+                    let sink = RerunSink::from_options(rrd.as_deref(), rerun.as_deref());
+                    let mut logger = RerunLogger::new(&sink, "mimic-replay")?;
+                    let file = mimic_core::session::SessionFile::load(&session)?;
+                    let names = mimic_core::session::load_primitives(&file.model_paths(&session))?
+                        .map(|db| {
+                            db.primitives()
+                                .iter()
+                                .map(|p| p.name().to_owned())
+                                .collect::<Vec<_>>()
+                        })
+                        .unwrap_or_default();
+                    logger.set_primitive_names(names);
+                    let report =
+                        mimic_core::session::replay::replay_observed(&session, check, &mut logger)?;
+                    logger.finish()?;
+                    report
+                }
+            };
             println!("{}", serde_json::to_string_pretty(&report)?);
             if check && !report.is_exact() {
                 anyhow::bail!(

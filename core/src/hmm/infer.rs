@@ -18,8 +18,10 @@ use super::{HmmError, Result};
 /// Per-sequence scratch buffers, grown on demand and reused across sequences and iterations.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Workspace {
-    /// `(N dc) x T` whitened frames.
+    /// `(h N) x CHUNK` whitened frames of one row block and chunk (see `log_emissions`).
     pub(crate) z: Vec<f64>,
+    /// `(D + 1) x CHUNK` frames of one chunk with a leading 1 (see `log_emissions`).
+    pub(crate) xa: Vec<f64>,
     /// `N x T` log emission densities.
     pub(crate) logb: Vec<f64>,
     /// `N x T` scaled emissions `b~`.
@@ -30,15 +32,25 @@ pub(crate) struct Workspace {
     pub(crate) beta: Vec<f64>,
     /// `T` scaling factors `c_t`.
     pub(crate) c: Vec<f64>,
-    /// `(T-1) x N`: `v_t(j) = b~_{t+1}(j) beta_{t+1}(j) / c_{t+1}`.
-    pub(crate) vt: Vec<f64>,
-    /// `T x N` posteriors.
+    /// Raw transition statistics of one sequence, one per entry of the cache's `a_nz` (see
+    /// [`backward`]).
+    pub(crate) xi: Vec<f64>,
+    /// `N x T` posteriors (frame `t` at `t N..`).
     pub(crate) gamma: Vec<f64>,
-    /// `P x T` packed outer products of the continuous frame values.
+    /// `STATS_CHUNK x (P + dc)` frame features of one chunk, one contiguous column per feature
+    /// (see `train::estep_sequence`).
     pub(crate) oo: Vec<f64>,
     /// `N` temporary.
     pub(crate) tmp: Vec<f64>,
 }
+
+/// Frames per chunk of the emission GEMMs: small enough for a chunk's products (`N dc` values
+/// per frame) to stay in the L2 cache, large enough for efficient GEMMs.
+const CHUNK: usize = 128;
+
+/// Frames per chunk of the sufficient-statistics GEMM (`train::estep_sequence`), whose
+/// features take `dc^2 / 2` values per frame (64 frames of 30 dimensions: 250 kB).
+pub(crate) const STATS_CHUNK: usize = 64;
 
 pub(crate) fn ensure(v: &mut Vec<f64>, n: usize) {
     if v.len() < n {
@@ -74,11 +86,10 @@ pub(crate) fn log_emissions(
     let n = hmm.n_states();
     let dc = hmm.continuous_dims().len();
     let t_len = x.ncols();
-    let nd = n * dc;
     dims_eq("observation dimension", hmm.dim(), x.nrows())?;
-    ensure(&mut ws.z, nd * t_len);
+    let nh_max = hmm.cache.blocks.iter().map(|b| b.h).max().unwrap_or(dc) * n;
+    ensure(&mut ws.z, nh_max * CHUNK.min(t_len));
     ensure(&mut ws.logb, n * t_len);
-    let w_mu = hmm.cache.w_mu.as_slice();
     let log_norm = &hmm.cache.log_norm;
     for (lb, ln) in ws.logb[..n * t_len]
         .chunks_exact_mut(n)
@@ -86,29 +97,47 @@ pub(crate) fn log_emissions(
     {
         lb.copy_from_slice(ln);
     }
-    // block r holds rows r0..r0+h of every L_k^-1; its product with the first `width` rows of
-    // the frames is `(N h) x T`, stored after the previous blocks in ws.z
-    let mut offset = 0;
-    for blk in &hmm.cache.blocks {
-        let nh = n * blk.h;
-        let len = nh * t_len;
-        let zb = &mut ws.z[offset..offset + len];
-        {
-            let mut z = DMatrixViewMut::from_slice(zb, nh, t_len);
-            z.gemm(1.0, &blk.w, &x.rows(0, blk.width), 0.0);
-        }
-        for (zc, lb) in zb
-            .chunks_exact(nh)
-            .zip(ws.logb[..n * t_len].chunks_exact_mut(n))
-        {
-            for (k, out) in lb.iter_mut().enumerate() {
-                let zk = &zc[k * blk.h..(k + 1) * blk.h];
-                let mk = &w_mu[k * dc + blk.r0..k * dc + blk.r0 + blk.h];
-                let q: f64 = zk.iter().zip(mk).map(|(a, b)| (a - b) * (a - b)).sum();
-                *out -= 0.5 * q;
+    // Block r holds rows r0..r0+h of every state's whitening (interleaved by state); its
+    // product with the first `1 + width` rows of a chunk of augmented frames `[1; x]` is
+    // `(h N) x len`, a column holding for each row i the N states' whitened values
+    // contiguously, so the squared distances add up as N-vectors.
+    let d = hmm.dim();
+    let chunk = CHUNK.min(t_len);
+    ensure(&mut ws.xa, (d + 1) * chunk);
+    ensure(&mut ws.tmp, n);
+    let q = &mut ws.tmp[..n];
+    let mut c0 = 0;
+    while c0 < t_len {
+        let len = chunk.min(t_len - c0);
+        for (t, dst) in ws.xa[..(d + 1) * len].chunks_exact_mut(d + 1).enumerate() {
+            let (one, rest) = dst.split_at_mut(1);
+            one.fill(1.0);
+            for (v, &xv) in rest.iter_mut().zip(x.column(c0 + t).as_slice()) {
+                *v = xv;
             }
         }
-        offset += len;
+        let xa = DMatrixView::from_slice(&ws.xa[..(d + 1) * len], d + 1, len);
+        let lbc = &mut ws.logb[c0 * n..(c0 + len) * n];
+        for blk in &hmm.cache.blocks {
+            let nh = n * blk.h;
+            let zb = &mut ws.z[..nh * len];
+            {
+                let mut z = DMatrixViewMut::from_slice(zb, nh, len);
+                z.gemm(1.0, &blk.w, &xa.rows(0, blk.width + 1), 0.0);
+            }
+            for (zc, lb) in zb.chunks_exact(nh).zip(lbc.chunks_exact_mut(n)) {
+                q.fill(0.0);
+                for zi in zc.chunks_exact(n) {
+                    for (qk, &zk) in q.iter_mut().zip(zi) {
+                        *qk += zk * zk;
+                    }
+                }
+                for (out, &qk) in lb.iter_mut().zip(q.iter()) {
+                    *out -= 0.5 * qk;
+                }
+            }
+        }
+        c0 += len;
     }
     if let Some(d) = hmm.discrete() {
         for t in 0..t_len {
@@ -135,7 +164,6 @@ pub(crate) fn log_emissions(
 /// Scaled forward pass over `ws.logb`; fills `ws.alpha`, `ws.bt`, `ws.c`; returns `ln P`.
 pub(crate) fn forward(hmm: &Hmm, t_len: usize, seq: usize, ws: &mut Workspace) -> Result<f64> {
     let n = hmm.n_states();
-    let a = &hmm.cache.a_rm;
     ensure(&mut ws.alpha, n * t_len);
     ensure(&mut ws.bt, n * t_len);
     ensure(&mut ws.c, t_len);
@@ -147,22 +175,20 @@ pub(crate) fn forward(hmm: &Hmm, t_len: usize, seq: usize, ws: &mut Workspace) -
             cur.copy_from_slice(hmm.start().as_slice());
         } else {
             let prev = &done[(t - 1) * n..];
-            cur.fill(0.0);
-            for (i, &ai) in prev.iter().enumerate() {
-                if ai == 0.0 {
-                    continue;
+            // the same sums, in the same order, as the dense `cur = prev A`
+            for (j, cj) in cur.iter_mut().enumerate() {
+                let mut sum = 0.0;
+                for &(i, aij) in hmm.cache.col_nz(j) {
+                    sum += prev.get(i).copied().unwrap_or(0.0) * aij;
                 }
-                for (cj, aij) in cur.iter_mut().zip(&a[i * n..(i + 1) * n]) {
-                    *cj += ai * aij;
-                }
+                *cj = sum;
             }
         }
         let lb = &ws.logb[t * n..(t + 1) * n];
+        // selects rather than branches: which states are reachable is data-dependent
         let mut s = f64::NEG_INFINITY;
         for (p, &l) in cur.iter().zip(lb) {
-            if *p > 0.0 && l > s {
-                s = l;
-            }
+            s = s.max(if *p > 0.0 { l } else { f64::NEG_INFINITY });
         }
         if s == f64::NEG_INFINITY {
             return Err(HmmError::ZeroLikelihood {
@@ -173,7 +199,9 @@ pub(crate) fn forward(hmm: &Hmm, t_len: usize, seq: usize, ws: &mut Workspace) -
         let bt = &mut ws.bt[t * n..(t + 1) * n];
         let mut sum = 0.0;
         for ((p, &l), b) in cur.iter_mut().zip(lb).zip(bt.iter_mut()) {
-            *b = if *p > 0.0 { (l - s).exp() } else { 0.0 };
+            // exp(x) is exactly 0 below -745.2: skip the call there
+            let x = if *p > 0.0 { l - s } else { f64::NEG_INFINITY };
+            *b = if x > -746.0 { x.exp() } else { 0.0 };
             *p *= *b;
             sum += *p;
         }
@@ -191,13 +219,19 @@ pub(crate) fn forward(hmm: &Hmm, t_len: usize, seq: usize, ws: &mut Workspace) -
     Ok(ll)
 }
 
-/// Scaled backward pass; fills `ws.beta` (`N x T`) and `ws.vt` (`(T-1) x N`).
-pub(crate) fn backward(hmm: &Hmm, t_len: usize, ws: &mut Workspace) {
+/// Scaled backward pass; fills `ws.beta` (`N x T`). With `xi`, also accumulates the raw
+/// transition statistics `sum_t alpha_t(i) v_t(j)` (`v_t(j) = b~_{t+1}(j) beta_{t+1}(j) /
+/// c_{t+1}`) of the non-zero transitions `(i, j)` of the cache's `a_nz` into `ws.xi` (zeroed
+/// here); the M-step multiplies them by `A[(i, j)]`.
+pub(crate) fn backward(hmm: &Hmm, t_len: usize, ws: &mut Workspace, xi: bool) {
     let n = hmm.n_states();
-    let a = &hmm.cache.a_rm;
+    let nz = &hmm.cache.a_nz;
     ensure(&mut ws.beta, n * t_len);
-    ensure(&mut ws.vt, n * t_len.saturating_sub(1));
     ensure(&mut ws.tmp, n);
+    if xi {
+        ensure(&mut ws.xi, nz.len());
+        ws.xi[..nz.len()].fill(0.0);
+    }
     if t_len == 0 {
         return;
     }
@@ -205,33 +239,51 @@ pub(crate) fn backward(hmm: &Hmm, t_len: usize, ws: &mut Workspace) {
     ws.beta[tm1 * n..t_len * n].fill(1.0);
     for t in (0..tm1).rev() {
         let inv = 1.0 / ws.c[t + 1];
-        for j in 0..n {
-            let v = ws.bt[(t + 1) * n + j] * ws.beta[(t + 1) * n + j] * inv;
-            ws.tmp[j] = v;
-            ws.vt[j * tm1 + t] = v;
+        let (now, next) = ws.beta.split_at_mut((t + 1) * n);
+        let tmp = &mut ws.tmp[..n];
+        for ((v, &b), &be) in tmp
+            .iter_mut()
+            .zip(&ws.bt[(t + 1) * n..(t + 2) * n])
+            .zip(&next[..n])
+        {
+            *v = b * be * inv;
         }
-        for i in 0..n {
-            let row = &a[i * n..(i + 1) * n];
-            ws.beta[t * n + i] = row.iter().zip(&ws.tmp[..n]).map(|(x, y)| x * y).sum();
+        // beta_t = A v, the same sums in the same order as the dense product
+        let beta_t = &mut now[t * n..];
+        for (i, b) in beta_t.iter_mut().enumerate() {
+            let mut sum = 0.0;
+            for &(_, j, a) in hmm.cache.row_nz(i) {
+                sum += a * tmp.get(j).copied().unwrap_or(0.0);
+            }
+            *b = sum;
+        }
+        if xi {
+            let alpha_t = &ws.alpha[t * n..(t + 1) * n];
+            for (x, &(i, j, _)) in ws.xi.iter_mut().zip(nz) {
+                if let (Some(a), Some(v)) = (alpha_t.get(i), tmp.get(j)) {
+                    *x += a * v;
+                }
+            }
         }
     }
 }
 
-/// Posteriors into `ws.gamma` (`T x N`), each frame normalised to sum 1.
+/// Posteriors into `ws.gamma` (`N x T`), each frame normalised to sum 1.
 pub(crate) fn posteriors_into(n: usize, t_len: usize, ws: &mut Workspace) {
     ensure(&mut ws.gamma, n * t_len);
-    for t in 0..t_len {
+    for ((g, a), b) in ws.gamma[..n * t_len]
+        .chunks_exact_mut(n)
+        .zip(ws.alpha.chunks_exact(n))
+        .zip(ws.beta.chunks_exact(n))
+    {
         let mut sum = 0.0;
-        for k in 0..n {
-            let g = ws.alpha[t * n + k] * ws.beta[t * n + k];
-            ws.gamma[k * t_len + t] = g;
-            sum += g;
+        for ((gk, &ak), &bk) in g.iter_mut().zip(a).zip(b) {
+            *gk = ak * bk;
+            sum += *gk;
         }
         if sum > 0.0 {
             let inv = 1.0 / sum;
-            for k in 0..n {
-                ws.gamma[k * t_len + t] *= inv;
-            }
+            g.iter_mut().for_each(|v| *v *= inv);
         }
     }
 }
@@ -275,9 +327,9 @@ impl Hmm {
             let x = data.sequence(s);
             let t_len = x.ncols();
             let ll = self.score_with(&x, s, &mut ws)?;
-            backward(self, t_len, &mut ws);
+            backward(self, t_len, &mut ws, false);
             posteriors_into(n, t_len, &mut ws);
-            let gamma = nalgebra::DMatrix::from_fn(n, t_len, |k, t| ws.gamma[k * t_len + t]);
+            let gamma = nalgebra::DMatrix::from_column_slice(n, t_len, &ws.gamma[..n * t_len]);
             out.push(Posteriors {
                 gamma,
                 log_likelihood: ll,

@@ -284,17 +284,53 @@ pub(crate) struct EmissionCache {
     pub(crate) log_norm: Vec<f64>,
     /// Transition matrix in row-major order (`a_rm[i * N + j] = A[(i, j)]`).
     pub(crate) a_rm: Vec<f64>,
+    /// The non-zero transitions `(i, j, A[(i, j)])` by increasing `i`, then `j`: the sparse
+    /// matrix of the forward-backward recursions (skipping exact zeros changes no bit of their
+    /// sums, and a periodic chain has 2 or 3 non-zeros per row instead of `N`).
+    pub(crate) a_nz: Vec<(usize, usize, f64)>,
+    /// Row `i` of `a_nz` is `a_nz[a_row[i]..a_row[i + 1]]` (`N + 1` entries).
+    pub(crate) a_row: Vec<usize>,
+    /// The non-zero transitions `(i, A[(i, j)])` of column `j` by increasing `i` are
+    /// `a_csc[a_col[j]..a_col[j + 1]]`.
+    pub(crate) a_csc: Vec<(usize, f64)>,
+    /// Column starts into `a_csc` (`N + 1` entries).
+    pub(crate) a_col: Vec<usize>,
     /// Row blocks of the `L_k^{-1}` for the batch emission GEMM. `L^{-1}` is lower triangular,
     /// so rows `r0..r0+h` only touch the first `width` observation columns: multiplying by
     /// `width`-row slices of the frames skips most zeros (a third of the flops for 3 blocks).
     pub(crate) blocks: Vec<WhiteningBlock>,
 }
 
-/// Rows `r0..r0 + h` of every state's `L_k^{-1}`, stacked by state: `(N h) x width`.
+impl EmissionCache {
+    /// The non-zero entries `(i, j, A[(i, j)])` of row `i`.
+    pub(crate) fn row_nz(&self, i: usize) -> &[(usize, usize, f64)] {
+        match (self.a_row.get(i), self.a_row.get(i + 1)) {
+            (Some(&a), Some(&b)) => self.a_nz.get(a..b).unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+    /// The non-zero entries `(i, A[(i, j)])` of column `j`.
+    pub(crate) fn col_nz(&self, j: usize) -> &[(usize, f64)] {
+        match (self.a_col.get(j), self.a_col.get(j + 1)) {
+            (Some(&a), Some(&b)) => self.a_csc.get(a..b).unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+}
+
+/// Rows of `L^{-1}` per block of the batch emission GEMM (about this many: more blocks skip
+/// more of the zeros above the diagonal, fewer make longer GEMMs).
+const ROWS_PER_BLOCK: usize = 6;
+
+/// Rows `r0..r0 + h` of every state's whitening `x -> L_k^{-1} (x - mu_k)`, interleaved by
+/// state, for frames augmented by a leading 1: row `i N + k` of `w` (`(h N) x (1 + width)`) is
+/// `[-(L_k^{-1} mu_k)[r0 + i], row r0 + i of L_k^{-1}]`, so that in a product column the `N`
+/// values of one row `i` are contiguous and the squared distances of all states are summed as
+/// vectors.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct WhiteningBlock {
-    pub(crate) r0: usize,
     pub(crate) h: usize,
+    /// Observation columns used (the rest of the block's rows of `L^{-1}` is zero).
     pub(crate) width: usize,
     pub(crate) w: DMatrix<f64>,
 }
@@ -341,6 +377,26 @@ pub(crate) fn cholesky_lower(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     } else {
         None
     }
+}
+
+/// Inverse of a lower-triangular matrix with a positive diagonal (from [`cholesky_lower`]):
+/// forward substitution on the columns of the identity, skipping the leading zeros of each
+/// column (the same operations, in the same order, as a full triangular solve of `I`, in a
+/// sixth of the flops).
+fn lower_triangular_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
+    let d = l.nrows();
+    let mut x = DMatrix::<f64>::identity(d, d);
+    for j in 0..d {
+        let mut col = x.column_mut(j);
+        for i in j..d {
+            let xi = col[i] / l[(i, i)];
+            col[i] = xi;
+            for r in i + 1..d {
+                col[r] -= l[(r, i)] * xi;
+            }
+        }
+    }
+    x
 }
 
 impl Hmm {
@@ -451,6 +507,10 @@ impl Hmm {
                 w_mu: DVector::zeros(0),
                 log_norm: Vec::new(),
                 a_rm: Vec::new(),
+                a_nz: Vec::new(),
+                a_row: Vec::new(),
+                a_csc: Vec::new(),
+                a_col: Vec::new(),
                 blocks: Vec::new(),
             },
         };
@@ -573,12 +633,7 @@ impl Hmm {
                 state: k,
                 context: context.to_string(),
             })?;
-            let l_inv = l
-                .solve_lower_triangular(&DMatrix::identity(dc, dc))
-                .ok_or_else(|| HmmError::NotPositiveDefinite {
-                    state: k,
-                    context: context.to_string(),
-                })?;
+            let l_inv = lower_triangular_inverse(&l);
             let wmu = &l_inv * &self.means[k];
             for (j, &d) in self.cont_dims.iter().enumerate() {
                 w_stack
@@ -589,7 +644,7 @@ impl Hmm {
             let log_det_half: f64 = l.diagonal().iter().map(|d| d.ln()).sum();
             log_norm.push(-(dc as f64) * half_log_2pi - log_det_half);
         }
-        let n_blocks = (dc / 8).clamp(1, 4);
+        let n_blocks = dc.div_ceil(ROWS_PER_BLOCK).clamp(1, 8);
         let mut blocks = Vec::with_capacity(n_blocks);
         for b in 0..n_blocks {
             let r0 = b * dc / n_blocks;
@@ -600,24 +655,53 @@ impl Hmm {
                 .get(r1 - 1)
                 .map(|c| c + 1)
                 .unwrap_or(self.dim);
-            let mut w = DMatrix::zeros(n * h, width);
+            // column 0 multiplies the constant 1 of the augmented frames: -L^-1 mu
+            let mut w = DMatrix::zeros(n * h, width + 1);
             for k in 0..n {
-                w.view_mut((k * h, 0), (h, width))
-                    .copy_from(&w_stack.view((k * dc + r0, 0), (h, width)));
+                for i in 0..h {
+                    let r = i * n + k;
+                    w[(r, 0)] = -w_mu[k * dc + r0 + i];
+                    w.view_mut((r, 1), (1, width))
+                        .copy_from(&w_stack.view((k * dc + r0 + i, 0), (1, width)));
+                }
             }
-            blocks.push(WhiteningBlock { r0, h, width, w });
+            blocks.push(WhiteningBlock { h, width, w });
         }
         let mut a_rm = vec![0.0; n * n];
+        let mut a_nz = Vec::new();
+        let mut a_row = Vec::with_capacity(n + 1);
         for i in 0..n {
+            a_row.push(a_nz.len());
             for j in 0..n {
-                a_rm[i * n + j] = self.trans[(i, j)];
+                let v = self.trans[(i, j)];
+                a_rm[i * n + j] = v;
+                if v != 0.0 {
+                    a_nz.push((i, j, v));
+                }
             }
         }
+        a_row.push(a_nz.len());
+        let mut a_csc = Vec::with_capacity(a_nz.len());
+        let mut a_col = Vec::with_capacity(n + 1);
+        for j in 0..n {
+            a_col.push(a_csc.len());
+            for i in 0..n {
+                let v = self.trans[(i, j)];
+                if v != 0.0 {
+                    a_csc.push((i, v));
+                }
+            }
+        }
+        a_col.push(a_csc.len());
         self.cache = EmissionCache {
             w_stack,
             w_mu,
             log_norm,
             a_rm,
+            a_nz,
+            a_row,
+            a_csc,
+            a_col,
             blocks,
         };
         Ok(())

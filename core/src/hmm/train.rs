@@ -9,17 +9,23 @@
 //! `Sigma_k = (C_k + P) / n_k + ridge I` with the prior `P` of [`ScatterPrior`].
 //! A state with no responsibility at all keeps its previous Gaussian.
 //!
-//! Speed: the emission log-densities of a sequence are one GEMM (stacked inverse Cholesky
-//! factors times the frames, `infer::log_emissions`), and all Gaussian sufficient statistics
-//! another: every frame is turned once into the features `[packed y y^T ; y]` with `y = x -
-//! centre` (the data mean of the continuous dimensions), multiplied by the posteriors. Centring
-//! makes the scatter formula (the same as hmmlearn's) lose fewer digits to cancellation.
+//! Speed (per sequence, all buffers reused): the emission log-densities are a few GEMMs per
+//! chunk of frames (row blocks of the stacked inverse Cholesky factors times the frames,
+//! `infer::log_emissions`); the scaled forward-backward runs on contiguous frame-major
+//! buffers over the non-zero transitions only (a periodic chain has 2 per row), accumulating
+//! the transition counts on the fly (no `xi` array); all Gaussian sufficient statistics are one
+//! GEMM per chunk: the chunk's frames are turned into the features `[packed y y^T ; y]` with
+//! `y = x - centre` (the data mean of the continuous dimensions), multiplied by the
+//! posteriors. Centring makes the scatter formula (the same as hmmlearn's) lose fewer digits
+//! to cancellation.
 
 use nalgebra::{DMatrix, DMatrixView, DVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::infer::{backward, ensure, forward, log_emissions, posteriors_into, Workspace};
+use super::infer::{
+    backward, ensure, forward, log_emissions, posteriors_into, Workspace, STATS_CHUNK,
+};
 use super::model::{dims_eq, Hmm};
 use super::{HmmError, Result};
 
@@ -258,8 +264,8 @@ pub(crate) struct Stats {
     /// Raw `sum_t alpha_t v_t^T` (`N x N`); multiplied by `A` elementwise in the M-step.
     pub(crate) trans_raw: DMatrix<f64>,
     pub(crate) post: Vec<f64>,
-    /// `(P + dc) x N`: rows `0..P` packed `sum_t g_tk y_t y_t^T`, rows `P..` `sum_t g_tk y_t`,
-    /// with `y_t = x_t - centre` over the continuous dimensions.
+    /// `(P + dc) x N`: rows `0..P` packed `sum_t g_tk y_t y_t^T` (upper triangle by rows),
+    /// rows `P..` `sum_t g_tk y_t`, with `y_t = x_t - centre` over the continuous dimensions.
     pub(crate) feat: DMatrix<f64>,
     /// `N x C` expected category counts.
     pub(crate) cats: Option<DMatrix<f64>>,
@@ -295,19 +301,27 @@ impl Stats {
     }
 }
 
+/// nalgebra 0.35's `gemm` hands products to matrixmultiply when the output and the left
+/// factor have more than this many rows and columns, and otherwise runs its own loops.
+const GEMM_SMALL_DIM: usize = 5;
+
 /// Mean of the continuous dimensions over all frames.
 fn data_centre(hmm: &Hmm, data: &SequenceSet) -> Vec<f64> {
     let cont = hmm.continuous_dims();
     let mut c = vec![0.0; cont.len()];
     let mut count = 0usize;
-    for s in 0..data.n_sequences() {
-        for t in 0..data.len_of(s) {
-            let f = data.frame(s, t);
-            for (ci, &d) in c.iter_mut().zip(cont) {
-                *ci += f[d];
+    let all = cont.len() == data.dim;
+    for f in data.values.chunks_exact(data.dim.max(1)) {
+        if all {
+            for (ci, &v) in c.iter_mut().zip(f) {
+                *ci += v;
             }
-            count += 1;
+        } else {
+            for (ci, &d) in c.iter_mut().zip(cont) {
+                *ci += f.get(d).copied().unwrap_or(0.0);
+            }
         }
+        count += 1;
     }
     if count > 0 {
         c.iter_mut().for_each(|v| *v /= count as f64);
@@ -329,57 +343,90 @@ fn estep_sequence(
     if t_len == 0 {
         return Ok(());
     }
+    // emissions: whitened frames, blocked GEMMs (see `infer::log_emissions`)
+    log_emissions(hmm, x, seq, ws)?;
+    let ll = forward(hmm, t_len, seq, ws)?;
+    backward(hmm, t_len, ws, true);
+    posteriors_into(n, t_len, ws);
+    st.loglik += ll;
+    let gamma = &ws.gamma[..n * t_len];
+    for (s, &g) in st.start.iter_mut().zip(gamma) {
+        *s += g;
+    }
+    for g in gamma.chunks_exact(n) {
+        for (p, &gk) in st.post.iter_mut().zip(g) {
+            *p += gk;
+        }
+    }
+    for (&(i, j, _), &v) in hmm.cache.a_nz.iter().zip(&ws.xi) {
+        if let Some(r) = st.trans_raw.get_mut((i, j)) {
+            *r += v;
+        }
+    }
+    if let (Some(cats), Some(d)) = (st.cats.as_mut(), hmm.discrete()) {
+        for (t, g) in gamma.chunks_exact(n).enumerate() {
+            // validated by `log_emissions`
+            if let Some(c) = d.category_of(x[(d.dim(), t)]) {
+                for (k, &gk) in g.iter().enumerate() {
+                    cats[(k, c)] += gk;
+                }
+            }
+        }
+    }
+    // Gaussian sufficient statistics, chunk by chunk: the features `[packed y y^T, y]` of the
+    // chunk's frames (y = x - centre; `len x (P + dc)`, one contiguous column per feature) times
+    // their posteriors, one GEMM per chunk.
     let cont = hmm.continuous_dims();
     let dc = cont.len();
     let p = dc * (dc + 1) / 2;
     let nf = p + dc;
-    // shared frame features
-    ensure(&mut ws.oo, nf * t_len);
-    ensure(&mut ws.tmp, n.max(dc));
-    for (t, dst) in ws.oo[..nf * t_len].chunks_exact_mut(nf).enumerate() {
-        let f = x.column(t);
-        let (quad, lin) = dst.split_at_mut(p);
-        for ((y, &ci), c) in lin.iter_mut().zip(cont).zip(centre) {
-            *y = f[ci] - c;
-        }
-        let mut idx = 0;
-        for i in 0..dc {
-            let yi = lin[i];
-            for &yj in &lin[i..] {
-                quad[idx] = yi * yj;
-                idx += 1;
-            }
-        }
-    }
-    // emissions: whitened frames, one GEMM (see `infer::log_emissions`)
-    log_emissions(hmm, x, seq, ws)?;
-    let ll = forward(hmm, t_len, seq, ws)?;
-    backward(hmm, t_len, ws);
-    posteriors_into(n, t_len, ws);
-    st.loglik += ll;
-    let gamma = DMatrixView::from_slice(&ws.gamma[..n * t_len], t_len, n);
-    for k in 0..n {
-        let col = gamma.column(k);
-        st.start[k] += col[0];
-        st.post[k] += col.sum();
-    }
-    if t_len > 1 {
-        let alpha = DMatrixView::from_slice(&ws.alpha[..n * (t_len - 1)], n, t_len - 1);
-        let vt = DMatrixView::from_slice(&ws.vt[..n * (t_len - 1)], t_len - 1, n);
-        st.trans_raw.gemm(1.0, &alpha, &vt, 1.0);
-    }
-    // sufficient statistics: one GEMM
-    let feat = DMatrixView::from_slice(&ws.oo[..nf * t_len], nf, t_len);
-    st.feat.gemm(1.0, &feat, &gamma, 1.0);
-    if let (Some(cats), Some(d)) = (st.cats.as_mut(), hmm.discrete()) {
-        for t in 0..t_len {
-            // validated above
-            if let Some(c) = d.category_of(x[(d.dim(), t)]) {
-                for k in 0..n {
-                    cats[(k, c)] += gamma[(t, k)];
+    let chunk = STATS_CHUNK.min(t_len);
+    ensure(&mut ws.oo, nf * chunk);
+    let mut c0 = 0;
+    while c0 < t_len {
+        let len = chunk.min(t_len - c0);
+        let oo = &mut ws.oo[..nf * len];
+        let (quad, lin) = oo.split_at_mut(p * len);
+        for t in 0..len {
+            let f = x.column(c0 + t);
+            let f = f.as_slice();
+            for ((y, &ci), &c) in lin.chunks_exact_mut(len).zip(cont).zip(centre) {
+                if let (Some(v), Some(&xv)) = (y.get_mut(t), f.get(ci)) {
+                    *v = xv - c;
                 }
             }
         }
+        let mut quad = quad;
+        for (i, yi) in lin.chunks_exact(len).enumerate() {
+            for yj in lin.chunks_exact(len).skip(i) {
+                let (dst, rest) = quad.split_at_mut(len);
+                for ((d, &a), &b) in dst.iter_mut().zip(yi).zip(yj) {
+                    *d = a * b;
+                }
+                quad = rest;
+            }
+        }
+        let g = &gamma[c0 * n..(c0 + len) * n];
+        if nf > GEMM_SMALL_DIM && n > GEMM_SMALL_DIM && len > GEMM_SMALL_DIM {
+            // `(P + dc) x len` features (a row-major view) times the `len x N` posteriors (a
+            // row-major view of the frame-major buffer), the long dimension in the rows of
+            // the product: matrixmultiply, which takes any strides
+            let feat = DMatrixView::from_slice_with_strides(oo, nf, len, len, 1);
+            let gv = DMatrixView::from_slice_with_strides(g, len, n, n, 1);
+            st.feat.gemm(1.0, &feat, &gv, 1.0);
+        } else {
+            // nalgebra's small-matrix fallback of `gemm` mis-handles row strides other than 1
+            for (k, mut col) in st.feat.column_iter_mut().enumerate() {
+                for (f, dst) in oo.chunks_exact(len).zip(col.iter_mut()) {
+                    let mut acc = 0.0;
+                    for (&v, gt) in f.iter().zip(g.chunks_exact(n)) {
+                        acc += v * gt.get(k).copied().unwrap_or(0.0);
+                    }
+                    *dst += acc;
+                }
+            }
+        }
+        c0 += len;
     }
     Ok(())
 }

@@ -24,24 +24,22 @@ impl RobotModel {
         if total <= 0.0 {
             return Err(KinematicsError::ZeroMass);
         }
-        for ((m, w), (mass, frame)) in scratch
-            .moment
-            .iter_mut()
-            .zip(&scratch.world_from_frame)
-            .zip(self.frame_mass.iter().zip(self.frames()))
-        {
-            *m = if *mass > 0.0 {
-                (w * nalgebra::Point3::from(frame.inertial.com_in_link)).coords * *mass
-            } else {
-                Vec3::zeros()
-            };
+        // m (R c + t) = R (m c) + m t per link with mass, then summed over the subtrees
+        // that have mass.
+        scratch.moment.iter_mut().for_each(|m| *m = Vec3::zeros());
+        for &(f, mass, ref mc) in &self.mass_frames {
+            if let (Some(m), Some(w)) = (scratch.moment.get_mut(f), scratch.world_from_frame.get(f))
+            {
+                *m = w.rotation * mc + w.translation.vector * mass;
+            }
         }
-        for step in self.steps.iter().rev() {
-            let Some(child) = scratch.moment.get(step.frame).copied() else {
+        for &(frame, parent) in self.mass_links.iter().rev() {
+            // Children come after their parents.
+            let Some((before, after)) = scratch.moment.split_at_mut_checked(frame) else {
                 continue;
             };
-            if let Some(p) = scratch.moment.get_mut(step.parent) {
-                *p += child;
+            if let (Some(p), Some(c)) = (before.get_mut(parent), after.first()) {
+                *p += *c;
             }
         }
         let com = scratch.moment.first().copied().unwrap_or_else(Vec3::zeros) / total;
@@ -61,21 +59,21 @@ impl RobotModel {
         out.fill(0.0);
         let inv_total = 1.0 / self.total_mass_kg();
         for jj in &self.jac_joints {
-            let (Some(w), Some(s), Some(fr)) = (
+            let (Some(w), Some(s)) = (
                 scratch.world_from_frame.get(jj.child),
                 scratch.moment.get(jj.child),
-                self.frames().get(jj.child),
             ) else {
                 continue;
             };
-            if jj.index >= out.ncols() || fr.subtree_mass_kg <= 0.0 {
+            let mass = jj.subtree_mass_kg;
+            if jj.index >= out.ncols() || mass <= 0.0 {
                 continue;
             }
-            let a = w.rotation * jj.axis_in_child;
+            let a = jj.axis_dir.in_world(w.rotation.matrix());
             let v = if jj.prismatic {
-                a * fr.subtree_mass_kg
+                a * mass
             } else {
-                a.cross(&(s - w.translation.vector * fr.subtree_mass_kg))
+                a.cross(&(s - w.translation.vector * mass))
             };
             let mut col = out.column_mut(jj.index);
             col += v * (jj.multiplier * inv_total);
@@ -93,7 +91,7 @@ impl RobotModel {
                     scratch.world_from_frame.get(jj.child),
                     jj.index < out.ncols(),
                 ) {
-                    let a = w.rotation * jj.axis_in_child;
+                    let a = jj.axis_dir.in_world(w.rotation.matrix());
                     let v = if jj.prismatic {
                         a
                     } else {

@@ -55,6 +55,7 @@ impl Default for Base {
 #[derive(Debug, Clone)]
 pub struct KinematicsScratch {
     pub(crate) dof: usize,
+    pub(crate) angles: Vec<f64>,
     pub(crate) sin_cos: Vec<(f64, f64)>,
     pub(crate) world_from_frame: Vec<IsoMat3>,
     pub(crate) moment: Vec<Vec3>,
@@ -70,6 +71,7 @@ impl KinematicsScratch {
         let n = model.frame_count();
         Self {
             dof: model.dof(),
+            angles: vec![0.0; model.slots.len()],
             sin_cos: vec![(0.0, 1.0); model.slots.len()],
             world_from_frame: vec![IsoMat3::identity(); n],
             moment: vec![Vec3::zeros(); n],
@@ -179,10 +181,10 @@ impl RobotModel {
             });
         }
         let qs = q.as_slice();
-        for (sc, slot) in scratch.sin_cos.iter_mut().zip(&self.slots) {
-            let a = slot.multiplier * qs.get(slot.index).copied().unwrap_or(0.0) + slot.offset;
-            *sc = a.sin_cos();
+        for (angle, slot) in scratch.angles.iter_mut().zip(&self.slots) {
+            *angle = slot.multiplier * qs.get(slot.index).copied().unwrap_or(0.0) + slot.offset;
         }
+        sin_cos_of(&scratch.angles, &mut scratch.sin_cos);
         let world_from_base = IsoMat3::from_parts(
             base.world_from_base.translation,
             base.world_from_base.rotation.to_rotation_matrix(),
@@ -208,13 +210,14 @@ impl RobotModel {
             *r = world_from_root;
         }
         for step in &self.steps {
-            let Some(parent) = world.get(step.parent).copied() else {
+            // Parents come first (topological order).
+            let Some((before, after)) = world.split_at_mut_checked(step.frame) else {
                 continue;
             };
-            let placed = apply_step(&parent, step, &scratch.sin_cos, qs);
-            if let Some(w) = world.get_mut(step.frame) {
-                *w = placed;
-            }
+            let (Some(parent), Some(child)) = (before.get(step.parent), after.first_mut()) else {
+                continue;
+            };
+            apply_step_into(parent, step, &scratch.sin_cos, qs, child);
         }
         scratch.base = *base;
         scratch.fk_valid = true;
@@ -234,8 +237,26 @@ impl RobotModel {
 /// `world_from_child = world_from_parent * origin * motion(q)`.
 #[inline]
 fn apply_step(parent: &IsoMat3, step: &FkStep, sin_cos: &[(f64, f64)], q: &[f64]) -> IsoMat3 {
+    let mut out = IsoMat3::identity();
+    apply_step_into(parent, step, sin_cos, q, &mut out);
+    out
+}
+
+/// [`apply_step`] written into `out`.
+#[inline]
+fn apply_step_into(
+    parent: &IsoMat3,
+    step: &FkStep,
+    sin_cos: &[(f64, f64)],
+    q: &[f64],
+    out: &mut IsoMat3,
+) {
     let pr = parent.rotation.matrix();
-    let t = parent.translation.vector + pr * step.origin_trans;
+    let t = if step.origin_trans_zero {
+        parent.translation.vector
+    } else {
+        parent.translation.vector + pr * step.origin_trans
+    };
     let rj = if step.origin_rot_identity {
         *pr
     } else {
@@ -257,10 +278,66 @@ fn apply_step(parent: &IsoMat3, step: &FkStep, sin_cos: &[(f64, f64)], q: &[f64]
             (rj, t + rj * (axis * d))
         }
     };
-    IsoMat3::from_parts(
-        na::Translation3::from(t),
-        na::Rotation3::from_matrix_unchecked(r),
-    )
+    out.translation.vector = t;
+    out.rotation = na::Rotation3::from_matrix_unchecked(r);
+}
+
+/// `sc[i] = (sin a, cos a)` of `a = angles[i]`, to within an ulp or two of `f64::sin_cos`:
+/// the fdlibm kernels on `[-π/4, π/4]` after a Cody-Waite reduction by π/2 (the
+/// first-order reduction is accurate to ~1e-16 absolute for |a| < 1e5; larger angles
+/// take `f64::sin_cos`). Branch-free over the batch, so it vectorises.
+pub(crate) fn sin_cos_of(angles: &[f64], sc: &mut [(f64, f64)]) {
+    const TOINT: f64 = 1.5 / f64::EPSILON;
+    const INV_PIO2: f64 = std::f64::consts::FRAC_2_PI;
+    const PIO2_HI: f64 = 1.570_796_326_734_125_6;
+    const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
+    for (v, &x) in sc.iter_mut().zip(angles) {
+        let f = (x * INV_PIO2 + TOINT) - TOINT;
+        let y = (x - f * PIO2_HI) - f * PIO2_LO;
+        let (s, c) = (kernel_sin(y), kernel_cos(y));
+        let n = f as i64;
+        let odd = n & 1 != 0;
+        let (s, c) = if odd { (c, -s) } else { (s, c) };
+        let sign = 1.0 - (n & 2) as f64;
+        *v = (s * sign, c * sign);
+    }
+    for (v, &x) in sc.iter_mut().zip(angles) {
+        if !(x.abs() < 1.0e5) {
+            *v = x.sin_cos();
+        }
+    }
+}
+
+/// sin on [-π/4, π/4] (fdlibm `__kernel_sin`, tail 0).
+#[inline]
+fn kernel_sin(x: f64) -> f64 {
+    const S1: f64 = -1.666_666_666_666_663_2e-1;
+    const S2: f64 = 8.333_333_333_322_49e-3;
+    const S3: f64 = -1.984_126_982_985_795e-4;
+    const S4: f64 = 2.755_731_370_707_006_8e-6;
+    const S5: f64 = -2.505_076_025_340_686_3e-8;
+    const S6: f64 = 1.589_690_995_211_55e-10;
+    let z = x * x;
+    let w = z * z;
+    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
+    x + z * x * (S1 + z * r)
+}
+
+/// cos on [-π/4, π/4] (fdlibm `__kernel_cos`, tail 0).
+#[inline]
+fn kernel_cos(x: f64) -> f64 {
+    const C1: f64 = 4.166_666_666_666_660_2e-2;
+    const C2: f64 = -1.388_888_888_887_411e-3;
+    const C3: f64 = 2.480_158_728_947_673e-5;
+    const C4: f64 = -2.755_731_435_139_066_3e-7;
+    const C5: f64 = 2.087_572_321_298_175e-9;
+    const C6: f64 = -1.135_964_755_778_819_5e-11;
+    let z = x * x;
+    let w = z * z;
+    let r = z * (C1 + z * (C2 + z * C3)) + w * w * (C4 + z * (C5 + z * C6));
+    let hz = 0.5 * z;
+    let w = 1.0 - hz;
+    w + (((1.0 - w) - hz) + z * r)
 }
 
 /// `m * R_axis(angle)` with `sin(angle) = s`, `cos(angle) = c`.

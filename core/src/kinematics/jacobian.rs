@@ -73,7 +73,7 @@ impl RobotModel {
                     scratch.world_from_frame.get(jj.child),
                     jj.index < out.ncols(),
                 ) {
-                    let a = w.rotation * jj.axis_in_child;
+                    let a = jj.axis_dir.in_world(w.rotation.matrix());
                     let k = sign * jj.multiplier;
                     let mut col = out.column_mut(jj.index);
                     if jj.prismatic {

@@ -294,6 +294,7 @@ pub(crate) struct FkStep {
     pub origin_rot: na::Matrix3<f64>,
     pub origin_rot_identity: bool,
     pub origin_trans: Vec3,
+    pub origin_trans_zero: bool,
     pub motion: Motion,
 }
 
@@ -315,6 +316,23 @@ pub(crate) struct JacJoint {
     pub multiplier: f64,
     pub prismatic: bool,
     pub axis_in_child: Vec3,
+    /// `axis_in_child`, specialised (a unit axis picks a column of the rotation).
+    pub axis_dir: AxisDir,
+    /// Mass of the child link's subtree, kg.
+    pub subtree_mass_kg: f64,
+}
+
+impl AxisDir {
+    /// The axis in world axes for a frame whose rotation is `world_from_child`.
+    #[inline]
+    pub(crate) fn in_world(&self, world_from_child: &na::Matrix3<f64>) -> Vec3 {
+        match *self {
+            AxisDir::X(s) => world_from_child.column(0) * s,
+            AxisDir::Y(s) => world_from_child.column(1) * s,
+            AxisDir::Z(s) => world_from_child.column(2) * s,
+            AxisDir::General(a) => world_from_child * a,
+        }
+    }
 }
 
 /// The kinematic model of a robot.
@@ -339,8 +357,10 @@ pub struct RobotModel {
     /// Per frame: the nearest ancestor frame (or itself excluded) whose parent joint is
     /// movable, i.e. where the walk up the tree continues.
     pub(crate) jac_joints: Vec<JacJoint>,
-    /// Per frame: mass moment needed (mass > 0).
-    pub(crate) frame_mass: Vec<f64>,
+    /// Links with mass: (frame, mass kg, mass times the centre of mass in link axes).
+    pub(crate) mass_frames: Vec<(usize, f64, Vec3)>,
+    /// (frame, parent) of the steps whose subtree has mass, in step order.
+    pub(crate) mass_links: Vec<(usize, usize)>,
 }
 
 impl RobotModel {
@@ -947,6 +967,8 @@ impl RobotModel {
                     multiplier,
                     prismatic: joint.kind == JointKind::Prismatic,
                     axis_in_child: axis,
+                    axis_dir: axis_dir(axis),
+                    subtree_mass_kg: 0.0,
                 });
             }
             steps.push(FkStep {
@@ -955,10 +977,24 @@ impl RobotModel {
                 origin_rot,
                 origin_rot_identity,
                 origin_trans: Vec3::new(rj.xyz[0], rj.xyz[1], rj.xyz[2]),
+                origin_trans_zero: rj.xyz == [0.0; 3],
                 motion,
             });
         }
-        let frame_mass = frames.iter().map(|f| f.inertial.mass_kg).collect();
+        let mass_frames = frames
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| f.inertial.mass_kg > 0.0)
+            .map(|(i, f)| (i, f.inertial.mass_kg, f.inertial.com_in_link * f.inertial.mass_kg))
+            .collect();
+        let mass_links = steps
+            .iter()
+            .filter(|s| frames.get(s.frame).is_some_and(|f| f.subtree_mass_kg > 0.0))
+            .map(|s| (s.frame, s.parent))
+            .collect();
+        for jj in &mut jac_joints {
+            jj.subtree_mass_kg = frames.get(jj.child).map_or(0.0, |f| f.subtree_mass_kg);
+        }
 
         // Independent joint tables.
         let joint_names: Vec<String> = chosen
@@ -999,7 +1035,8 @@ impl RobotModel {
             slots,
             frame_jac_joint,
             jac_joints,
-            frame_mass,
+            mass_frames,
+            mass_links,
         })
     }
 }

@@ -2,6 +2,8 @@
 //!
 //! * [`pipeline`]: [`Pipeline`], one tick = one robot state in, one safe command out
 //!   (stance → mapping → safety), pure over its [`TickInput`] so sessions replay bit for bit;
+//! * [`reproduce`]: [`reproduce::PrimitivePlayer`], a learned primitive played as human
+//!   frames (reproduce mode);
 //! * [`params`]: [`RuntimeParams`], the typed snapshot of every gain and threshold, loaded in
 //!   layers (defaults → robot file → session file) and swapped in live through a channel
 //!   drained at the start of each tick;
@@ -13,7 +15,8 @@
 //!
 //! The loop, per state: copy the state into a preallocated [`TickInput`] → drain parameter
 //! snapshots → poll the source (copies the latest frame into the input) → [`Pipeline::tick`]
-//! → `send_command` → [`TickObserver::on_tick`] (the session recorder) → timing. Operator
+//! → `send_command` → [`TickObserver::on_tick`] (the session recorder, the rerun logger) and
+//! [`TickObserver::on_safety_event`] for each safety event of the tick → timing. Operator
 //! requests ([`TickObserver::poll_request`]: stiffness on/off, emergency stop) are applied
 //! before the tick; they are not part of the recorded inputs. Nothing
 //! here allocates per tick (fixed-size arrays, reused buffers); see `pipeline` for the
@@ -25,11 +28,12 @@
 pub mod imitation;
 pub mod params;
 pub mod pipeline;
+pub mod reproduce;
 pub mod simulate;
 pub mod timing;
 
 pub use params::{params_channel, ParamsError, ParamsReceiver, ParamsSender, RuntimeParams};
-pub use pipeline::{Mode, OperatorRequest, Pipeline, TickInput, TickOutput};
+pub use pipeline::{Mode, OperatorRequest, Pipeline, PrimitiveStatus, TickInput, TickOutput};
 pub use timing::{TickTiming, TimingSummary};
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -40,7 +44,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::mocap::mvn_stream::{LatestSample, StreamSample};
 use crate::mocap::skeleton::HumanClip;
-use crate::robot::safety::{EventLog, SafetyError};
+use crate::robot::safety::{EventLog, SafetyError, SafetyEvent};
 use crate::robot::{LinkStats, RobotError, RobotInterface};
 
 /// Errors of the runtime.
@@ -76,6 +80,14 @@ pub enum RuntimeError {
         mode: &'static str,
         /// Why.
         reason: &'static str,
+    },
+    /// Reproduce mode asks for a primitive the database does not have.
+    #[error("reproduce_primitive = {index}, but the database has {count} primitive(s)")]
+    NoSuchPrimitive {
+        /// Index asked for.
+        index: usize,
+        /// Primitives in the database.
+        count: usize,
     },
     /// The tick observer (session recorder) failed.
     #[error("tick observer failed at tick {tick}: {source}")]
@@ -223,6 +235,41 @@ pub trait TickObserver {
     /// After each tick, the safety layer's event log (read new events with
     /// [`EventLog::since`]). Must not block or allocate. Default: ignored.
     fn on_safety_log(&mut self, _log: &EventLog) {}
+    /// A safety intervention logged by the tick just reported (called after `on_tick`, once
+    /// per event, oldest first).
+    fn on_safety_event(&mut self, _event: &SafetyEvent) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Two observers in turn (e.g. the session recorder and the rerun logger).
+pub struct BothObservers<'a> {
+    /// Called first.
+    pub first: &'a mut dyn TickObserver,
+    /// Called second.
+    pub second: &'a mut dyn TickObserver,
+}
+
+impl TickObserver for BothObservers<'_> {
+    fn on_params(&mut self, tick: u64, params: &RuntimeParams) -> std::io::Result<()> {
+        self.first.on_params(tick, params)?;
+        self.second.on_params(tick, params)
+    }
+    fn on_tick(&mut self, input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
+        self.first.on_tick(input, output)?;
+        self.second.on_tick(input, output)
+    }
+    fn poll_request(&mut self) -> Option<OperatorRequest> {
+        self.first.poll_request().or_else(|| self.second.poll_request())
+    }
+    fn on_safety_log(&mut self, log: &EventLog) {
+        self.first.on_safety_log(log);
+        self.second.on_safety_log(log);
+    }
+    fn on_safety_event(&mut self, event: &SafetyEvent) -> std::io::Result<()> {
+        self.first.on_safety_event(event)?;
+        self.second.on_safety_event(event)
+    }
 }
 
 /// An observer that does nothing.
@@ -261,6 +308,8 @@ pub struct RunReport {
     pub run_time_s: f64,
     /// Cycles skipped because a state was faulty or late (the backend auto-replied).
     pub skipped_cycles: u64,
+    /// Ticks whose controller input counted as live (fresh mocap, or a reproduction).
+    pub fresh_ticks: u64,
     /// Compute time per tick.
     pub timing: TimingSummary,
     /// Robot link counters at the end.
@@ -290,9 +339,11 @@ pub fn run_loop(
     let mut first_time_s: Option<f64> = None;
     let mut tick: u64 = 0;
     let mut skipped: u64 = 0;
+    let mut fresh_ticks: u64 = 0;
     let mut params_changes: u64 = 0;
     let mut run_time_s = 0.0;
     let mut source_finished = false;
+    let mut event_seq = pipeline.safety().log().next_seq();
     observer
         .on_params(0, pipeline.params())
         .map_err(|source| RuntimeError::Observer { tick: 0, source })?;
@@ -343,6 +394,7 @@ pub fn run_loop(
         }
         pipeline.tick(&input, &mut output);
         robot.send_command(&output.command)?;
+        fresh_ticks += u64::from(output.input_fresh);
         let compute_s = start.elapsed().as_secs_f64();
         timing.record(
             start.duration_since(wall0).as_secs_f64(),
@@ -353,6 +405,12 @@ pub fn run_loop(
             .on_tick(&input, &output)
             .map_err(|source| RuntimeError::Observer { tick, source })?;
         observer.on_safety_log(pipeline.safety().log());
+        for event in pipeline.safety().log().since(event_seq) {
+            observer
+                .on_safety_event(event)
+                .map_err(|source| RuntimeError::Observer { tick, source })?;
+        }
+        event_seq = pipeline.safety().log().next_seq();
         tick += 1;
         if options.duration_s.is_some_and(|d| run_time_s >= d)
             || (options.stop_at_source_end && source_finished)
@@ -370,6 +428,7 @@ pub fn run_loop(
         ticks: tick,
         run_time_s,
         skipped_cycles: skipped,
+        fresh_ticks,
         timing: timing.summary(),
         link: robot.link_stats(),
         safety_interventions: pipeline.safety().events().total(),

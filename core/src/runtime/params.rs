@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::balance::feedback::check_feedback_stability;
 use crate::balance::filter::LowPass;
 use crate::balance::BalanceParams;
+use super::pipeline::Mode;
 use crate::mocap::stance::StanceParams;
 use crate::retarget::retargeter::{RetargetError, RetargetTuning};
 
@@ -113,6 +114,19 @@ pub struct RuntimeParams {
     pub settle_steps: usize,
     /// Compute-time budget of one tick (s); longer ticks count as deadline misses.
     pub deadline_s: f64,
+    /// Mode requested by this snapshot (`direct`, `predict`, `reproduce`); absent keeps the
+    /// mode in force (the one the run started with, or the last one requested). A snapshot
+    /// asking for a mode the pipeline cannot run (no primitive model) is refused whole.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mode: Option<Mode>,
+    /// Predict mode: a predicted stance change due within this time (s) already sets the
+    /// support foot handed to the mapping (0: the observed support only; the predictions
+    /// still go to the output for the balance stage). `[0, 2]`.
+    pub predict_lead_s: f64,
+    /// Reproduce mode: index of the primitive (in the order the model files were given).
+    pub reproduce_primitive: usize,
+    /// Reproduce mode: phase speed relative to the learned cadence, `(0, 3]`.
+    pub reproduce_speed: f64,
     /// Stance estimator parameters.
     pub stance: StanceParams,
     /// Safety layer parameters.
@@ -133,6 +147,10 @@ impl Default for RuntimeParams {
             retarget_iterations: 2,
             settle_steps: 200,
             deadline_s: 0.010,
+            mode: None,
+            predict_lead_s: 0.0,
+            reproduce_primitive: 0,
+            reproduce_speed: 1.0,
             stance: StanceParams::default(),
             safety: SafetyParams::default(),
             retarget: RetargetTuning::default(),
@@ -223,6 +241,20 @@ impl RuntimeParams {
                 reason: "unstable feedback gains: need K_p >= 0, K_c > K_p, stable when sampled",
             });
         }
+        let l = self.predict_lead_s;
+        check(
+            "predict_lead_s",
+            l,
+            (0.0..=2.0).contains(&l),
+            "must be in [0, 2]",
+        )?;
+        let v = self.reproduce_speed;
+        check(
+            "reproduce_speed",
+            v,
+            v > 0.0 && v <= 3.0,
+            "must be in (0, 3]",
+        )?;
         Ok(())
     }
 
@@ -339,6 +371,19 @@ mod tests {
             SafetyParams::default().dropout_blend_s
         );
         assert_eq!(p.input_timeout_s, RuntimeParams::default().input_timeout_s);
+        assert_eq!(p.mode, None);
+        let q = p
+            .with_layer(
+                "mode = \"reproduce\"\nreproduce_speed = 1.5\n",
+                Path::new("m.toml"),
+            )
+            .unwrap();
+        assert_eq!(q.mode, Some(Mode::Reproduce));
+        assert_eq!(q.reproduce_speed, 1.5);
+        assert_eq!(q.command_stiffness, 0.5, "earlier layers kept");
+        assert!(p
+            .with_layer("mode = \"fly\"\n", Path::new("m.toml"))
+            .is_err());
     }
 
     #[test]

@@ -6,28 +6,52 @@
 //! arrived, the frame's age on the local clock) and the parameter snapshot in force. So a
 //! session that recorded the inputs and the parameter changes replays bit for bit.
 //!
-//! Stages: stance estimation (causal [`StanceEstimator`]) → (prediction: not available yet,
-//! see [`Mode`]) → mapping (the CLIK [`Retargeter`], built on the first mocap frame, which
-//! also calibrates the normaliser on that frame) → robot joint targets in the LoLA order
-//! (stand pose + `imitation_gain` × retargeted offset) → safety ([`SafetyLayer`]) → command.
-//! Balance (ZMP preview) is not in the loop yet: the retargeter's support-foot task and the
-//! safety layer's dropout/fall handling are what keeps the robot standing.
+//! Stages: stance estimation (causal [`StanceEstimator`]) → recognition/prediction or
+//! reproduction (by [`Mode`], below) → mapping (the CLIK [`Retargeter`], built on the first
+//! mocap frame, which also calibrates the normaliser on that frame) → robot joint targets in
+//! the LoLA order (stand pose + `imitation_gain` × retargeted offset) → safety
+//! ([`SafetyLayer`]) → command. Balance (ZMP preview) is not in this loop yet: the
+//! retargeter's support-foot task and the safety layer's dropout/fall handling are what keeps
+//! the robot standing.
 //!
-//! Allocation: after the first mocap frame (retargeter construction and calibration, done
-//! once), a tick copies fixed-size arrays only; the stance estimator, the CLIK step and the
-//! safety layer are allocation-free by their modules' contracts (checked by a counting
-//! allocator in `core/tests/runtime_alloc.rs`).
+//! Modes (the seed's three switches, [`Mode`]; switched with [`Pipeline::set_mode`] or a
+//! parameter snapshot whose `mode` is set, from the next tick, without stopping the loop):
+//! * `direct`: the retargeted human pose;
+//! * `predict`: as direct, and every new mocap frame also goes through the primitives
+//!   [`Predictor`] (online recognition, phase, velocity factor, the predicted stance changes of
+//!   the recognised primitive's timeline), reported in [`TickOutput::primitive`] for the stages
+//!   that follow (the balance stage's planner takes predicted stance changes). With
+//!   `predict_lead_s > 0` a change due within that time already sets the support foot given to
+//!   the mapping. The predictor is built once, after the first 10 mocap frames (their mean
+//!   interval is the input rate it adapts its transitions to);
+//! * `reproduce`: the learned primitive `reproduce_primitive` is played on the robot clock by a
+//!   [`PrimitivePlayer`] (GMR mean over the cycle, turned into a human frame on the body of the
+//!   latest mocap frame when the mode started) and mapped instead of the mocap frames; the
+//!   mocap stream is then only needed for that first frame (its dropouts do not stop the
+//!   reproduction).
+//!
+//! `predict` and `reproduce` need a primitive database ([`Pipeline::with_primitives`]);
+//! without one they are refused with [`RuntimeError::ModeUnavailable`].
+//!
+//! Allocation: after the warm-up (retargeter construction and calibration on the first mocap
+//! frame; the predictor after the tenth), a tick copies fixed-size arrays only; the stance
+//! estimator, the predictor, the player, the CLIK step and the safety layer are
+//! allocation-free by their modules' contracts (checked by a counting allocator in
+//! `core/tests/runtime_alloc.rs`).
 //!
 //! Conventions: joints in the LoLA order ([`crate::robot::LOLA_JOINT_NAMES`]), radians,
-//! seconds; `time_s` is the robot state's clock.
+//! seconds; `time_s` is the robot state's clock; predicted change times are on the mocap
+//! frames' clock in predict mode and on the robot clock in reproduce mode.
 
 use serde::{Deserialize, Serialize};
 
 use super::params::RuntimeParams;
+use super::reproduce::{state_at_phase, upcoming_changes, PrimitivePlayer};
 use super::RuntimeError;
 use crate::kinematics::RobotModel;
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit};
 use crate::mocap::stance::{Stance, StanceEstimator};
+use crate::primitives::{PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase};
 use crate::retarget::mapping::{Mapping, MappingFile};
 use crate::retarget::normalise::Normaliser;
 use crate::retarget::retargeter::{RetargetOptions, Retargeter};
@@ -45,9 +69,10 @@ pub enum Mode {
     /// Direct pass-through: the retargeted human pose, through safety.
     #[default]
     Direct,
-    /// Recognition/prediction with the HMM primitives (needs the primitives predictor).
+    /// Direct mapping plus online recognition/prediction with the HMM primitives (needs a
+    /// primitive database).
     Predict,
-    /// Reproduce a learned primitive (needs primitive → joint reproduction).
+    /// Reproduce a learned primitive by GMR (needs a primitive database).
     Reproduce,
 }
 
@@ -117,6 +142,62 @@ impl TickInput {
     }
 }
 
+/// Predicted stance changes kept per tick.
+pub const TICK_CHANGES: usize = 8;
+
+/// What the primitives stage said this tick (predict: the recognised primitive; reproduce:
+/// the primitive played).
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PrimitiveStatus {
+    /// Whether the fields below are meaningful (false in direct mode and before the first
+    /// recognition).
+    pub valid: bool,
+    /// Index of the primitive in the database.
+    pub primitive: usize,
+    /// Its current HMM state (predict: online Viterbi; reproduce: by phase).
+    pub state: usize,
+    /// Phase (s of the learned cycle).
+    pub phase_s: f64,
+    /// Velocity factor (1 at the learned cadence).
+    pub velocity_factor: f64,
+    /// The primitive's stance now (predict: the observed one as the predictor saw it;
+    /// reproduce: the reproduced one).
+    pub stance: Stance,
+    /// Valid entries of `changes`.
+    pub change_count: usize,
+    /// The next stance changes, in time order.
+    pub changes: [PredictedChange; TICK_CHANGES],
+    /// Frames the predictor rejected so far (no pelvis or foot, or no primitive fits).
+    pub rejected_frames: u64,
+}
+
+impl PrimitiveStatus {
+    /// Nothing known.
+    pub fn empty() -> Self {
+        Self {
+            valid: false,
+            primitive: 0,
+            state: 0,
+            phase_s: 0.0,
+            velocity_factor: 1.0,
+            stance: Stance::DS,
+            change_count: 0,
+            changes: [PredictedChange {
+                t_s: 0.0,
+                ahead_s: 0.0,
+                from: Stance::DS,
+                to: Stance::DS,
+            }; TICK_CHANGES],
+            rejected_frames: 0,
+        }
+    }
+
+    /// The valid predicted changes.
+    pub fn changes(&self) -> &[PredictedChange] {
+        self.changes.get(..self.change_count).unwrap_or(&[])
+    }
+}
+
 /// Everything one tick decided.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TickOutput {
@@ -138,6 +219,10 @@ pub struct TickOutput {
     pub safety: SafetyStatus,
     /// Retargeting failures so far.
     pub retarget_errors: u64,
+    /// Mode in force this tick.
+    pub mode: Mode,
+    /// The primitives stage (predict and reproduce modes).
+    pub primitive: PrimitiveStatus,
 }
 
 impl TickOutput {
@@ -161,6 +246,8 @@ impl TickOutput {
                 interventions: 0,
             },
             retarget_errors: 0,
+            mode: Mode::Direct,
+            primitive: PrimitiveStatus::empty(),
         }
     }
 }
@@ -208,6 +295,39 @@ fn apply_safety_params(config: &mut SafetyConfig, params: &RuntimeParams) {
     config.fallen_stiffness = s.fallen_stiffness;
 }
 
+/// Mocap frames whose mean interval sets the predictor's input rate.
+const RATE_FRAMES: u32 = 10;
+
+/// Mean interval of the first mocap frames (the predictor's input rate).
+#[derive(Copy, Clone, Debug, Default)]
+struct RateEstimate {
+    first_t_s: Option<f64>,
+    last_t_s: f64,
+    intervals: u32,
+}
+
+impl RateEstimate {
+    fn observe(&mut self, t_s: f64) {
+        match self.first_t_s {
+            None => {
+                self.first_t_s = Some(t_s);
+                self.last_t_s = t_s;
+            }
+            Some(_) if self.intervals < RATE_FRAMES && t_s > self.last_t_s => {
+                self.intervals += 1;
+                self.last_t_s = t_s;
+            }
+            Some(_) => {}
+        }
+    }
+
+    fn rate_hz(&self) -> Option<f64> {
+        let first = self.first_t_s?;
+        let span = self.last_t_s - first;
+        (self.intervals >= RATE_FRAMES && span > 0.0).then(|| f64::from(self.intervals) / span)
+    }
+}
+
 /// The per-tick pipeline (see the module docs).
 #[derive(Debug)]
 pub struct Pipeline {
@@ -222,10 +342,17 @@ pub struct Pipeline {
     model_index: [Option<usize>; JOINT_COUNT],
     stand_rad: JointArray,
     last_mocap_t_s: Option<f64>,
+    last_tick_time_s: Option<f64>,
     controller: ControllerOutput,
     retarget_errors: u64,
     last_retarget_ok: bool,
     emergency_stopped: bool,
+    primitives: Option<PrimitiveDatabase>,
+    predictor: Option<Predictor>,
+    predictor_failed: bool,
+    rate: RateEstimate,
+    player: PrimitivePlayer,
+    status: PrimitiveStatus,
 }
 
 /// An operator's request to the running loop (workbench robot panel, CLI key).
@@ -246,6 +373,16 @@ pub enum OperatorRequest {
 impl Pipeline {
     /// The pipeline for the bundled NAO V5 with its shipped mapping.
     pub fn nao_v50(params: RuntimeParams, mode: Mode) -> Result<Self, RuntimeError> {
+        Self::nao_v50_with(params, mode, None)
+    }
+
+    /// The bundled NAO V5 pipeline with an optional primitive database (needed by the predict
+    /// and reproduce modes).
+    pub fn nao_v50_with(
+        params: RuntimeParams,
+        mode: Mode,
+        primitives: Option<PrimitiveDatabase>,
+    ) -> Result<Self, RuntimeError> {
         let model = RobotModel::nao_v50().map_err(|e| RuntimeError::Setup {
             what: "robot model nao-v50",
             message: e.to_string(),
@@ -256,18 +393,32 @@ impl Pipeline {
                 what: "NAO mapping",
                 message: e.to_string(),
             })?;
-        Self::new(model, mapping, params, mode)
+        Self::with_primitives(model, mapping, params, mode, primitives)
     }
 
-    /// A pipeline for any model and mapping; the safety layer starts ramping stiffness up.
+    /// A pipeline for any model and mapping, without primitives (direct mode only); the
+    /// safety layer starts ramping stiffness up.
     pub fn new(
         model: RobotModel,
         mapping: Mapping,
         params: RuntimeParams,
         mode: Mode,
     ) -> Result<Self, RuntimeError> {
+        Self::with_primitives(model, mapping, params, mode, None)
+    }
+
+    /// A pipeline for any model and mapping with an optional primitive database. The mode is
+    /// `params.mode` if set, else `mode`.
+    pub fn with_primitives(
+        model: RobotModel,
+        mapping: Mapping,
+        params: RuntimeParams,
+        mode: Mode,
+        primitives: Option<PrimitiveDatabase>,
+    ) -> Result<Self, RuntimeError> {
         params.validate()?;
-        check_mode(mode)?;
+        let mode = params.mode.unwrap_or(mode);
+        check_mode(mode, primitives.as_ref(), &params)?;
         let mut safety =
             SafetyLayer::new(safety_config_for(&model, &params)?).map_err(RuntimeError::Safety)?;
         safety.start();
@@ -291,6 +442,7 @@ impl Pipeline {
             model_index,
             stand_rad,
             last_mocap_t_s: None,
+            last_tick_time_s: None,
             controller: ControllerOutput {
                 position_rad: stand_rad,
                 stiffness: [0.0; JOINT_COUNT],
@@ -299,6 +451,12 @@ impl Pipeline {
             retarget_errors: 0,
             last_retarget_ok: false,
             emergency_stopped: false,
+            primitives,
+            predictor: None,
+            predictor_failed: false,
+            rate: RateEstimate::default(),
+            player: PrimitivePlayer::new(),
+            status: PrimitiveStatus::empty(),
         })
     }
 
@@ -307,9 +465,12 @@ impl Pipeline {
         &self.params
     }
 
-    /// Replace the parameters from the next tick on (does not allocate).
+    /// Replace the parameters from the next tick on (does not allocate). A snapshot with
+    /// `mode` set also switches the mode; a snapshot the pipeline cannot run is refused whole.
     pub fn set_params(&mut self, params: RuntimeParams) -> Result<(), RuntimeError> {
         params.validate()?;
+        let mode = params.mode.unwrap_or(self.mode);
+        check_mode(mode, self.primitives.as_ref(), &params)?;
         let mut config = self.safety.config().clone();
         apply_safety_params(&mut config, &params);
         self.safety
@@ -323,7 +484,11 @@ impl Pipeline {
                 })?;
         }
         self.stance.set_params(params.stance);
+        if params.reproduce_primitive != self.params.reproduce_primitive {
+            self.player.reset();
+        }
         self.params = params;
+        self.switch_mode(mode);
         Ok(())
     }
 
@@ -366,9 +531,32 @@ impl Pipeline {
 
     /// Switch mode (from the next tick).
     pub fn set_mode(&mut self, mode: Mode) -> Result<(), RuntimeError> {
-        check_mode(mode)?;
-        self.mode = mode;
+        check_mode(mode, self.primitives.as_ref(), &self.params)?;
+        self.switch_mode(mode);
         Ok(())
+    }
+
+    fn switch_mode(&mut self, mode: Mode) {
+        if mode == self.mode {
+            return;
+        }
+        if let Some(p) = self.predictor.as_mut() {
+            p.reset();
+        }
+        self.player.reset();
+        self.status.valid = false;
+        self.status.change_count = 0;
+        self.mode = mode;
+    }
+
+    /// The primitive database, if one was given.
+    pub fn primitives(&self) -> Option<&PrimitiveDatabase> {
+        self.primitives.as_ref()
+    }
+
+    /// The robot model.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
     }
 
     /// The safety layer (counters, event log).
@@ -384,6 +572,11 @@ impl Pipeline {
     /// Whether the retargeter has been built (after the first mocap frame).
     pub fn is_tracking_ready(&self) -> bool {
         self.retargeter.is_some()
+    }
+
+    /// Whether the predictor has been built (predict mode, after the first mocap frames).
+    pub fn is_predictor_ready(&self) -> bool {
+        self.predictor.is_some()
     }
 
     fn build_retargeter(
@@ -430,51 +623,196 @@ impl Pipeline {
         Ok(rt)
     }
 
+    /// Step (or, on the first frame, build) the retargeter; returns whether it succeeded.
+    fn retarget(&mut self, frame: &HumanFrame, support: [bool; 2], dt_s: f64) -> bool {
+        match self.retargeter.as_mut() {
+            Some(rt) => rt.step(frame, support, dt_s).is_ok(),
+            None => match self.build_retargeter(frame, support) {
+                Ok(rt) => {
+                    self.retargeter = Some(rt);
+                    true
+                }
+                Err(message) => {
+                    tracing::warn!(%message, "cannot build the retargeter on this frame");
+                    false
+                }
+            },
+        }
+    }
+
+    /// Predict mode, on a new mocap frame: build the predictor once the rate is known, step
+    /// it and copy its output into the status.
+    fn predict(&mut self, frame: &HumanFrame) {
+        if self.predictor.is_none() && !self.predictor_failed {
+            if let (Some(rate_hz), Some(db)) = (self.rate.rate_hz(), self.primitives.as_ref()) {
+                match Predictor::new(db.clone(), rate_hz, PredictorOptions::default()) {
+                    Ok(p) => self.predictor = Some(p),
+                    Err(e) => {
+                        tracing::warn!(error = %e, "cannot build the predictor");
+                        self.predictor_failed = true;
+                    }
+                }
+            }
+        }
+        let Some(predictor) = self.predictor.as_mut() else {
+            return;
+        };
+        match predictor.step(frame) {
+            Ok(p) => {
+                let s = &mut self.status;
+                s.valid = true;
+                s.primitive = p.primitive;
+                s.state = p.state;
+                s.phase_s = p.phase_s;
+                s.velocity_factor = p.velocity_factor;
+                s.stance = p.stance;
+                s.change_count = 0;
+                for (slot, c) in s.changes.iter_mut().zip(&p.changes) {
+                    *slot = *c;
+                    s.change_count += 1;
+                }
+            }
+            Err(_) => self.status.rejected_frames += 1,
+        }
+    }
+
+    /// The support handed to the mapping in predict mode: the observed one, or the target of
+    /// a predicted change due within `predict_lead_s`.
+    fn anticipated_support(&self, observed: [bool; 2], frame_t_s: f64) -> [bool; 2] {
+        let lead = self.params.predict_lead_s;
+        if lead <= 0.0 || !self.status.valid {
+            return observed;
+        }
+        match self.status.changes().first() {
+            Some(c) if c.t_s - frame_t_s <= lead => c.to.support(),
+            _ => observed,
+        }
+    }
+
+    /// Reproduce mode, every tick: start the player on the latest mocap frame once the
+    /// retargeter exists, advance it and map its frame. Returns whether the mapping ran.
+    fn reproduce(&mut self, input: &TickInput, dt_s: f64) -> bool {
+        if self.retargeter.is_none() {
+            return false;
+        }
+        let index = self.params.reproduce_primitive;
+        let speed = self.params.reproduce_speed;
+        let Some(primitive) = self
+            .primitives
+            .as_ref()
+            .and_then(|db| db.primitives().get(index))
+        else {
+            return false;
+        };
+        if !self.player.is_started() {
+            if let Err(e) = self
+                .player
+                .start(primitive, &input.mocap, input.robot.time_s)
+            {
+                tracing::warn!(error = %e, "cannot start the reproduction on this frame");
+                return false;
+            }
+        }
+        if self
+            .player
+            .advance(primitive, input.robot.time_s, speed)
+            .is_err()
+        {
+            return false;
+        }
+        let phase = self.player.phase_s();
+        let stance = self.player.stance();
+        let s = &mut self.status;
+        s.valid = true;
+        s.primitive = index;
+        s.state = state_at_phase(primitive, phase);
+        s.phase_s = phase;
+        s.velocity_factor = speed;
+        s.stance = stance;
+        s.change_count = upcoming_changes(
+            &primitive.meta().stance_events,
+            primitive.period_s(),
+            phase,
+            speed,
+            input.robot.time_s,
+            PredictorOptions::default().lookahead_s(),
+            &mut s.changes,
+        );
+        let support = stance.support();
+        let Some(rt) = self.retargeter.as_mut() else {
+            return false;
+        };
+        rt.step(self.player.frame(), support, dt_s.max(1e-3))
+            .is_ok()
+    }
+
+    fn update_targets(&mut self) {
+        if let Some(rt) = self.retargeter.as_ref() {
+            let q = rt.joints().as_slice();
+            let g = self.params.imitation_gain;
+            for (j, target) in self.controller.position_rad.iter_mut().enumerate() {
+                let stand = self.stand_rad[j];
+                *target = match self.model_index[j].and_then(|i| q.get(i)) {
+                    Some(&qi) => stand + g * (qi - stand),
+                    None => stand,
+                };
+            }
+        }
+    }
+
     /// One tick: see the module docs. Writes every field of `out`.
     pub fn tick(&mut self, input: &TickInput, out: &mut TickOutput) {
+        let tick_dt_s = match self.last_tick_time_s {
+            Some(prev) if input.robot.time_s > prev => input.robot.time_s - prev,
+            _ => 0.0,
+        };
+        self.last_tick_time_s = Some(input.robot.time_s);
+        let reproducing = self.mode == Mode::Reproduce && self.retargeter.is_some();
         if input.mocap_new {
             let sample = self.stance.update(&input.mocap);
             out.support = sample.support;
+            self.rate.observe(input.mocap.t_s);
             let dt_s = match self.last_mocap_t_s {
                 Some(prev) if input.mocap.t_s > prev => input.mocap.t_s - prev,
                 _ => 0.01,
             };
             self.last_mocap_t_s = Some(input.mocap.t_s);
-            let ok = match self.retargeter.as_mut() {
-                Some(rt) => rt.step(&input.mocap, sample.support, dt_s).is_ok(),
-                None => match self.build_retargeter(&input.mocap, sample.support) {
-                    Ok(rt) => {
-                        self.retargeter = Some(rt);
-                        true
-                    }
-                    Err(message) => {
-                        tracing::warn!(%message, "cannot build the retargeter on this frame");
-                        false
-                    }
-                },
+            let support = if self.mode == Mode::Predict {
+                self.predict(&input.mocap);
+                self.anticipated_support(sample.support, input.mocap.t_s)
+            } else {
+                sample.support
             };
-            if !ok {
-                self.retarget_errors += 1;
-            }
-            self.last_retarget_ok = ok;
-            if ok {
-                if let Some(rt) = self.retargeter.as_ref() {
-                    let q = rt.joints().as_slice();
-                    let g = self.params.imitation_gain;
-                    for (j, target) in self.controller.position_rad.iter_mut().enumerate() {
-                        let stand = self.stand_rad[j];
-                        *target = match self.model_index[j].and_then(|i| q.get(i)) {
-                            Some(&qi) => stand + g * (qi - stand),
-                            None => stand,
-                        };
-                    }
+            if !reproducing {
+                let ok = self.retarget(&input.mocap, support, dt_s);
+                if !ok {
+                    self.retarget_errors += 1;
+                }
+                self.last_retarget_ok = ok;
+                if ok {
+                    self.update_targets();
                 }
             }
         }
+        let fresh = if self.mode == Mode::Reproduce {
+            let ok = self.reproduce(input, tick_dt_s);
+            if self.retargeter.is_some() && self.player.is_started() {
+                if !ok {
+                    self.retarget_errors += 1;
+                }
+                self.last_retarget_ok = ok;
+                if ok {
+                    self.update_targets();
+                }
+            }
+            ok
+        } else {
+            self.retargeter.is_some()
+                && self.last_retarget_ok
+                && input.mocap_age_s <= self.params.input_timeout_s
+        };
         self.controller.stiffness = [self.params.command_stiffness; JOINT_COUNT];
-        self.controller.input_fresh = self.retargeter.is_some()
-            && self.last_retarget_ok
-            && input.mocap_age_s <= self.params.input_timeout_s;
+        self.controller.input_fresh = fresh;
         out.tick = input.tick;
         out.time_s = input.robot.time_s;
         out.target_rad = self.controller.position_rad;
@@ -484,20 +822,33 @@ impl Pipeline {
             .safety
             .apply(&input.robot, &self.controller, &mut out.command);
         out.retarget_errors = self.retarget_errors;
+        out.mode = self.mode;
+        out.primitive = self.status;
     }
 }
 
-fn check_mode(mode: Mode) -> Result<(), RuntimeError> {
-    match mode {
-        Mode::Direct => Ok(()),
-        Mode::Predict => Err(RuntimeError::ModeUnavailable {
+fn check_mode(
+    mode: Mode,
+    primitives: Option<&PrimitiveDatabase>,
+    params: &RuntimeParams,
+) -> Result<(), RuntimeError> {
+    match (mode, primitives) {
+        (Mode::Direct, _) => Ok(()),
+        (Mode::Predict | Mode::Reproduce, None) => Err(RuntimeError::ModeUnavailable {
             mode: mode.name(),
-            reason: "the HMM predictor is not wired into the runtime yet",
+            reason: "no primitive model was given (--model FILE or `model` in session.toml)",
         }),
-        Mode::Reproduce => Err(RuntimeError::ModeUnavailable {
-            mode: mode.name(),
-            reason: "primitive reproduction to joint targets is not available yet",
-        }),
+        (Mode::Predict, Some(_)) => Ok(()),
+        (Mode::Reproduce, Some(db)) => {
+            if params.reproduce_primitive >= db.len() {
+                Err(RuntimeError::NoSuchPrimitive {
+                    index: params.reproduce_primitive,
+                    count: db.len(),
+                })
+            } else {
+                Ok(())
+            }
+        }
     }
 }
 
@@ -523,6 +874,50 @@ mod tests {
             })
         ));
         assert_eq!(p.mode(), Mode::Direct);
+    }
+
+    #[test]
+    fn mode_snapshots_switch_or_are_refused_whole() {
+        let predict = RuntimeParams {
+            mode: Some(Mode::Predict),
+            command_stiffness: 0.3,
+            ..RuntimeParams::default()
+        };
+        let mut p = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+        assert!(matches!(
+            p.set_params(predict),
+            Err(RuntimeError::ModeUnavailable {
+                mode: "predict",
+                ..
+            })
+        ));
+        assert_eq!(p.mode(), Mode::Direct);
+        assert_eq!(p.params().command_stiffness, 0.8);
+
+        let walking = std::path::PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../assets/models/walking.json"
+        ));
+        let db = PrimitiveDatabase::load(&[walking]).unwrap();
+        let mut p =
+            Pipeline::nao_v50_with(RuntimeParams::default(), Mode::Direct, Some(db)).unwrap();
+        p.set_params(predict).unwrap();
+        assert_eq!(p.mode(), Mode::Predict);
+        let missing = RuntimeParams {
+            mode: Some(Mode::Reproduce),
+            reproduce_primitive: 3,
+            ..RuntimeParams::default()
+        };
+        assert!(matches!(
+            p.set_params(missing),
+            Err(RuntimeError::NoSuchPrimitive { index: 3, count: 1 })
+        ));
+        assert_eq!(p.mode(), Mode::Predict);
+        // A snapshot without a mode keeps the one in force.
+        p.set_params(RuntimeParams::default()).unwrap();
+        assert_eq!(p.mode(), Mode::Predict);
+        p.set_mode(Mode::Reproduce).unwrap();
+        assert_eq!(p.mode(), Mode::Reproduce);
     }
 
     #[test]

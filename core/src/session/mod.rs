@@ -4,8 +4,10 @@
 //! * `session.toml` ([`SessionFile`]): `name`, `robot` (the robot model, `nao-v50`), and
 //!   optionally `clip` (a motion file, relative to the folder, for a file source), `source`
 //!   (what the run read: a file, `mvn://…` or another session), `backend` (`sim`, `mock`,
-//!   `lola:PATH`), `mode`, `mapping`, `model` (primitive model path) and `[params]` (a
-//!   [`RuntimeParams`] layer applied after the robot's parameter file);
+//!   `lola:PATH`), `mode`, `mapping`, `model` (one primitive model file) and `models` (more
+//!   of them: together the primitive database of the predict and reproduce modes, in this
+//!   order; relative paths are relative to the folder) and `[params]` (a [`RuntimeParams`]
+//!   layer applied after the robot's parameter file);
 //! * `records.mpk` (see [`record`]): the header, every parameter snapshot with the tick it
 //!   applies from, and every tick's whole input (robot state and mocap frame with their
 //!   timestamps, the frame's age) and output (command, stance, safety status), appended and
@@ -20,6 +22,7 @@
 
 pub mod record;
 pub mod replay;
+pub mod rerun_log;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -30,14 +33,16 @@ use serde::{Deserialize, Serialize};
 use crate::mocap::load::load_clip;
 use crate::mocap::mvn_stream::{is_mvn_url, ReceiverConfig, ReceiverThread};
 use crate::mocap::skeleton::{ClipMeta, HumanClip, LengthUnit};
+use crate::primitives::PrimitiveDatabase;
 use crate::robot::lola::{LolaBackend, LolaConfig};
 use crate::robot::mock::{MockConfig, MockLolaServer};
 use crate::robot::RobotInterface;
 use crate::runtime::{
-    run_loop, ClipSource, InputSource, LoopOptions, Mode, MvnSource, NoObserver, ParamsReceiver,
-    Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
+    run_loop, BothObservers, ClipSource, InputSource, LoopOptions, Mode, MvnSource, NoObserver,
+    ParamsReceiver, Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
 };
 use record::{read_records, Record, Recorder};
+use rerun_log::{RerunLogger, RerunSink};
 
 /// Name of the session description file.
 pub const SESSION_FILE: &str = "session.toml";
@@ -104,6 +109,15 @@ pub enum SessionError {
         /// What failed.
         message: String,
     },
+    /// A primitive model could not be loaded.
+    #[error("primitive model: {message}")]
+    Model {
+        /// Loader message (with the file).
+        message: String,
+    },
+    /// The rerun logger failed.
+    #[error(transparent)]
+    Rerun(#[from] rerun_log::RerunLogError),
     /// The runtime failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
@@ -132,9 +146,12 @@ pub struct SessionFile {
     /// Mapping file (default: the shipped one for the robot).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mapping: Option<String>,
-    /// Primitive model file.
+    /// Primitive model file (the first of the database).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
+    /// Further primitive model files.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<String>,
     /// Parameter layer.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub params: Option<toml::Table>,
@@ -164,6 +181,29 @@ impl SessionFile {
             None => p,
         })
     }
+}
+
+impl SessionFile {
+    /// The primitive model files (`model`, then `models`), resolved against `dir`.
+    pub fn model_paths(&self, dir: &Path) -> Vec<PathBuf> {
+        self.model
+            .iter()
+            .chain(&self.models)
+            .map(|m| dir.join(m))
+            .collect()
+    }
+}
+
+/// Load a primitive database from model files (`None` for no files).
+pub fn load_primitives(paths: &[PathBuf]) -> Result<Option<PrimitiveDatabase>, SessionError> {
+    if paths.is_empty() {
+        return Ok(None);
+    }
+    PrimitiveDatabase::load(paths)
+        .map(Some)
+        .map_err(|e| SessionError::Model {
+            message: e.to_string(),
+        })
 }
 
 /// Check a robot model name.
@@ -264,7 +304,7 @@ pub fn session_clip(dir: &Path) -> Result<HumanClip, SessionError> {
 }
 
 /// Options of `mimic run`.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct RunConfig {
     /// `mvn://HOST:PORT`, a motion file, or a session folder.
     pub source: String,
@@ -278,6 +318,13 @@ pub struct RunConfig {
     pub duration_s: Option<f64>,
     /// Parameter files applied in order over the defaults (robot file, session file).
     pub params_files: Vec<PathBuf>,
+    /// Primitive model files (the database of the predict and reproduce modes); empty: the
+    /// source session's models, if the source is a session.
+    pub models: Vec<PathBuf>,
+    /// Write a rerun recording to this `.rrd` file.
+    pub rrd: Option<PathBuf>,
+    /// Stream to a rerun viewer at this address (`HOST:PORT` or a `rerun+http://` URL).
+    pub rerun_addr: Option<String>,
 }
 
 /// Summary of `mimic run`.
@@ -325,7 +372,18 @@ pub fn run(
 ) -> Result<RunSummary, SessionError> {
     let files: Vec<&Path> = config.params_files.iter().map(PathBuf::as_path).collect();
     let params = RuntimeParams::load_layers(&files).map_err(RuntimeError::from)?;
-    let mut pipeline = Pipeline::nao_v50(params, config.mode)?;
+    let model_paths: Vec<PathBuf> = if config.models.is_empty() {
+        let src = Path::new(&config.source);
+        if is_session_dir(src) {
+            SessionFile::load(src)?.model_paths(src)
+        } else {
+            Vec::new()
+        }
+    } else {
+        config.models.clone()
+    };
+    let primitives = load_primitives(&model_paths)?;
+    let mut pipeline = Pipeline::nao_v50_with(params, config.mode, primitives)?;
     let mut source = open_source(&config.source)?;
     let live = matches!(source, Source::Mvn(..));
 
@@ -366,6 +424,15 @@ pub fn run(
         },
     };
 
+    let absolute_paths: Vec<String> = model_paths
+        .iter()
+        .map(|p| {
+            std::path::absolute(p)
+                .unwrap_or_else(|_| p.clone())
+                .display()
+                .to_string()
+        })
+        .collect();
     let mut recorder = match &config.record {
         Some(dir) => {
             let clip = if is_mvn_url(&config.source) || is_session_dir(Path::new(&config.source)) {
@@ -386,7 +453,11 @@ pub fn run(
                 backend: Some(config.backend.clone()),
                 mode: Some(config.mode),
                 mapping: None,
-                model: None,
+                model: absolute_paths.first().cloned(),
+                models: absolute_paths
+                    .get(1..)
+                    .map(<[String]>::to_vec)
+                    .unwrap_or_default(),
                 params: None,
             };
             create_session_dir(dir, &file)?;
@@ -396,7 +467,10 @@ pub fn run(
     };
     let options = LoopOptions {
         duration_s: config.duration_s,
-        stop_at_source_end: !live,
+        // A reproduction needs the source for its first frame only: with a duration it runs
+        // on after a file source's end.
+        stop_at_source_end: !live
+            && !(pipeline.mode() == Mode::Reproduce && config.duration_s.is_some()),
         pace_to_wall_clock: live && config.backend == "sim",
         stop,
     };
@@ -404,10 +478,36 @@ pub fn run(
         Source::Clip(c) => c,
         Source::Mvn(m, _) => m.as_mut(),
     };
+    let mut rerun = match (&config.rrd, &config.rerun_addr) {
+        (None, None) => None,
+        (rrd, addr) => Some(RerunLogger::new(
+            &RerunSink::from_options(rrd.as_deref(), addr.as_deref()),
+            "mimic-run",
+        )?),
+    };
+    if let (Some(r), Some(db)) = (rerun.as_mut(), pipeline.primitives()) {
+        r.set_primitive_names(db.primitives().iter().map(|p| p.name().to_owned()));
+    }
     let mut none = NoObserver;
-    let observer: &mut dyn TickObserver = match recorder.as_mut() {
-        Some(r) => r,
-        None => &mut none,
+    let mut none2 = NoObserver;
+    let mut both;
+    let observer: &mut dyn TickObserver = match (recorder.as_mut(), rerun.as_mut()) {
+        (Some(r), None) => r,
+        (None, Some(l)) => l,
+        (Some(r), Some(l)) => {
+            both = BothObservers {
+                first: r,
+                second: l,
+            };
+            &mut both
+        }
+        (None, None) => {
+            both = BothObservers {
+                first: &mut none,
+                second: &mut none2,
+            };
+            &mut both
+        }
     };
     let result = run_loop(
         &mut pipeline,
@@ -421,6 +521,9 @@ pub fn run(
         Some(r) => r.finish()?,
         None => 0,
     };
+    if let Some(r) = rerun {
+        r.finish()?;
+    }
     drop(robot);
     if let Some(server) = mock {
         let _ = server.stop();

@@ -27,7 +27,7 @@ use crate::runtime::{Mode, RuntimeParams, TickInput, TickObserver, TickOutput};
 /// File name of the records inside a session folder.
 pub const RECORDS_FILE: &str = "records.mpk";
 /// Records format version.
-pub const RECORDS_VERSION: u32 = 1;
+pub const RECORDS_VERSION: u32 = 2;
 /// Flush (to the kernel) and fsync period (s).
 pub const FLUSH_PERIOD_S: f64 = 1.0;
 
@@ -309,7 +309,7 @@ mod tests {
         assert!(matches!(
             read.records[0],
             Record::Header {
-                version: 1,
+                version: RECORDS_VERSION,
                 mode: Mode::Direct
             }
         ));

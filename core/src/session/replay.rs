@@ -5,16 +5,17 @@
 //! fed each recorded [`TickInput`] in order, with each recorded parameter snapshot applied
 //! before its tick. With `check`, every output command is compared with the recorded one
 //! bit for bit (`f64::to_bits` of every position and stiffness, every LED value, the sonar
-//! flags).
+//! flags). [`replay_observed`] also hands every replayed tick to a [`TickObserver`] (the
+//! rerun logger of `mimic replay --rrd`).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::record::{read_records, Record};
-use super::{SessionError, SessionFile};
+use super::record::{read_records, Record, RECORDS_VERSION};
+use super::{load_primitives, SessionError, SessionFile};
 use crate::robot::RobotCommand;
-use crate::runtime::{Mode, Pipeline, RuntimeParams, TickOutput};
+use crate::runtime::{Mode, NoObserver, Pipeline, RuntimeParams, TickObserver, TickOutput};
 
 /// First difference found by a check.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -108,11 +109,31 @@ pub fn command_difference(
 
 /// Replay the session in `dir`; with `check`, compare every command bit for bit.
 pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
+    replay_observed(dir, check, &mut NoObserver)
+}
+
+/// [`replay`], handing every parameter snapshot, replayed tick and safety event to
+/// `observer`.
+pub fn replay_observed(
+    dir: &Path,
+    check: bool,
+    observer: &mut dyn TickObserver,
+) -> Result<ReplayReport, SessionError> {
     let file = SessionFile::load(dir)?;
     let read = read_records(dir)?;
     let mut records = read.records.into_iter();
+    let io = |source| SessionError::Io {
+        path: dir.to_path_buf(),
+        source,
+    };
     let mode = match records.next() {
-        Some(Record::Header { mode, .. }) => mode,
+        Some(Record::Header { version, mode }) if version == RECORDS_VERSION => mode,
+        Some(Record::Header { .. }) => {
+            return Err(SessionError::BadRecords {
+                path: dir.to_path_buf(),
+                reason: "records of another format version",
+            })
+        }
         _ => {
             return Err(SessionError::BadRecords {
                 path: dir.to_path_buf(),
@@ -122,6 +143,7 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
     };
     let mut pipeline: Option<Pipeline> = None;
     let mut output = TickOutput::empty();
+    let mut event_seq = 0u64;
     let mut report = ReplayReport {
         ticks: 0,
         mismatched_ticks: 0,
@@ -138,13 +160,21 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
                     reason: "second header",
                 })
             }
-            Record::Params { params, .. } => match pipeline.as_mut() {
-                Some(p) => {
-                    p.set_params(*params)?;
-                    report.params_changes += 1;
+            Record::Params { tick, params } => {
+                let params = *params;
+                match pipeline.as_mut() {
+                    Some(p) => {
+                        p.set_params(params.clone())?;
+                        report.params_changes += 1;
+                    }
+                    None => {
+                        let p = build_pipeline(&file, dir, params.clone(), mode)?;
+                        event_seq = p.safety().log().next_seq();
+                        pipeline = Some(p);
+                    }
                 }
-                None => pipeline = Some(build_pipeline(&file, *params, mode)?),
-            },
+                observer.on_params(tick, &params).map_err(io)?;
+            }
             Record::Tick {
                 input,
                 output: recorded,
@@ -160,6 +190,11 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
                 };
                 p.tick(&input, &mut output);
                 report.ticks += 1;
+                observer.on_tick(&input, &output).map_err(io)?;
+                for event in p.safety().log().since(event_seq) {
+                    observer.on_safety_event(event).map_err(io)?;
+                }
+                event_seq = p.safety().log().next_seq();
                 if check {
                     if let Some((field, a, b)) =
                         command_difference(&recorded.command, &output.command)
@@ -183,9 +218,11 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
 
 fn build_pipeline(
     file: &SessionFile,
+    dir: &Path,
     params: RuntimeParams,
     mode: Mode,
 ) -> Result<Pipeline, SessionError> {
     super::check_robot_model(&file.robot)?;
-    Ok(Pipeline::nao_v50(params, mode)?)
+    let primitives = load_primitives(&file.model_paths(dir))?;
+    Ok(Pipeline::nao_v50_with(params, mode, primitives)?)
 }

@@ -1,0 +1,112 @@
+//! Fault test through the runtime: the mock LoLA server sends truncated and malformed state
+//! maps (garbage, a missing key, a short array, a wrong type, a map cut inside its frame),
+//! late packets and one packet later than the state timeout, while `run_loop` drives the
+//! pipeline on a CMU clip. No panic; every bad state is a typed error turned into a skipped,
+//! counted cycle (the backend answers it with the last command); late ones are counted and
+//! served; the robot still gets exactly one command per state, all inside the limits.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
+
+use std::path::PathBuf;
+
+use mimic_core::mocap::load::load_clip;
+use mimic_core::robot::lola::{LolaBackend, LolaConfig};
+use mimic_core::robot::mock::{
+    MalformedKind, MockConfig, MockFault, MockLolaServer, ScheduledFault,
+};
+use mimic_core::runtime::{
+    run_loop, ClipSource, LoopOptions, Mode, NoObserver, Pipeline, RuntimeParams,
+};
+
+#[test]
+fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
+    let clip = load_clip(&PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/mocap/cmu/subject07/07_05.bvh"
+    )))
+    .unwrap();
+    let mut pipeline = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+    let limits = pipeline.safety().config().limits.clone();
+    let path = std::env::temp_dir().join(format!("mimic-rt-faults-{}.sock", std::process::id()));
+    let n = 300u64;
+    let mut mc = MockConfig::new(&path);
+    mc.max_cycles = Some(n);
+    mc.initial_position_rad = *pipeline.stand_pose_rad();
+    let bad = [
+        (30, MockFault::Truncated { keep_bytes: 300 }),
+        (
+            50,
+            MockFault::Malformed(MalformedKind::Garbage { seed: 11 }),
+        ),
+        (70, MockFault::Malformed(MalformedKind::MissingKey)),
+        (90, MockFault::Malformed(MalformedKind::ShortArray)),
+        (110, MockFault::Malformed(MalformedKind::WrongType)),
+        (
+            130,
+            MockFault::Malformed(MalformedKind::CutInFrame { keep_bytes: 450 }),
+        ),
+        (150, MockFault::Truncated { keep_bytes: 1 }),
+    ];
+    let late = [
+        (170, MockFault::Late { delay_s: 0.030 }),
+        (190, MockFault::Late { delay_s: 0.025 }),
+    ];
+    // Later than the backend's state timeout: the wait times out once, then the state
+    // arrives and is served.
+    let too_late = (210, MockFault::Late { delay_s: 0.35 });
+    mc.faults = bad
+        .iter()
+        .chain(&late)
+        .chain(std::iter::once(&too_late))
+        .map(|(cycle, fault)| ScheduledFault {
+            cycle: *cycle,
+            fault: *fault,
+        })
+        .collect();
+    let server = MockLolaServer::start(mc).unwrap();
+    let mut lola = LolaConfig::with_socket_path(&path);
+    lola.state_timeout_s = 0.2;
+    let mut backend = LolaBackend::connect(lola).unwrap();
+    let mut source = ClipSource::new(clip);
+    let report = run_loop(
+        &mut pipeline,
+        &mut backend,
+        &mut source,
+        None,
+        &mut NoObserver,
+        &LoopOptions::default(),
+    )
+    .unwrap();
+    drop(backend);
+    let mock = server.stop();
+    println!("{report:?}");
+
+    let link = report.link;
+    assert_eq!(link.truncated_states, 2);
+    assert_eq!(link.malformed_states, 5);
+    assert_eq!(link.timeouts, 1);
+    assert!(link.late_states >= 3, "late {}", link.late_states);
+    assert!(link.max_inter_arrival_s > 0.3);
+    // Skipped: every bad state plus the timeout; every good state got a tick.
+    assert_eq!(report.skipped_cycles, bad.len() as u64 + 1);
+    assert_eq!(report.ticks, n - bad.len() as u64);
+    assert_eq!(link.states_received, report.ticks);
+    // One command per state message, the skipped ones answered by the backend.
+    assert_eq!(mock.commands.len() as u64, n);
+    assert_eq!(link.auto_replies, bad.len() as u64);
+    assert_eq!(mock.command_decode_errors, 0);
+    assert_eq!(mock.faults_injected.len(), bad.len() + late.len() + 1);
+    // The tracking ran on through the faults, inside the limits (f32 on the wire).
+    assert!(pipeline.is_tracking_ready());
+    for c in &mock.commands {
+        let p = c.command.position_rad;
+        let clamped: Vec<f64> = p
+            .iter()
+            .enumerate()
+            .map(|(j, v)| limits.clamp_position(j, *v))
+            .collect();
+        for (a, b) in p.iter().zip(&clamped) {
+            assert!((a - b).abs() < 1e-6, "command out of limits: {a} vs {b}");
+        }
+    }
+}
