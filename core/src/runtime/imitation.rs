@@ -201,6 +201,9 @@ pub struct ImitationController {
     robot_torso_z0: f64,
     weight_n: f64,
     q_meas: JointVec,
+    /// Upper-body (specified) joints from the caller's motion mapping, model order.
+    upper_body_rad: JointVec,
+    upper_body_set: bool,
     feet_history: Vec<HumanFeet>,
     feet_head: usize,
     swing_cmd: Option<(Foot, Iso3)>,
@@ -293,6 +296,8 @@ impl ImitationController {
             robot_torso_z0,
             weight_n: mass_kg * STANDARD_GRAVITY_MPS2,
             q_meas: q0.clone(),
+            upper_body_rad: q0.clone(),
+            upper_body_set: false,
             feet_history: vec![
                 HumanFeet::default();
                 ((b.preview.preview_s / params.dt_s).round() as usize).max(1) + 1
@@ -339,6 +344,30 @@ impl ImitationController {
     /// The last command.
     pub fn command(&self) -> &RobotCommand {
         &self.command
+    }
+
+    /// Upper-body joint positions (model order; only the whole-body controller's specified,
+    /// non-leg joints are read) for the following ticks, e.g. the retargeted human arms and
+    /// head; `None` holds the stand pose. Does not allocate.
+    ///
+    /// # Errors
+    /// [`ImitationError::Kinematics`] when `q` is not the model's length.
+    pub fn set_upper_body_rad(&mut self, q: Option<&JointVec>) -> Result<(), ImitationError> {
+        match q {
+            Some(q) => {
+                if q.len() != self.upper_body_rad.len() {
+                    return Err(ImitationError::Kinematics(KinematicsError::LengthMismatch {
+                        what: "upper-body joint vector",
+                        expected: self.upper_body_rad.len(),
+                        got: q.len(),
+                    }));
+                }
+                self.upper_body_rad.as_mut_slice().copy_from_slice(q.as_slice());
+                self.upper_body_set = true;
+            }
+            None => self.upper_body_set = false,
+        }
+        Ok(())
     }
 
     /// The whole-body controller (its joint state and feet).
@@ -577,7 +606,7 @@ impl ImitationController {
                 com_in_world: com_command,
                 swing_target,
                 torso_orientation: None,
-                specified_rad: None,
+                specified_rad: self.upper_body_set.then_some(&self.upper_body_rad),
             },
             dt,
         )?;

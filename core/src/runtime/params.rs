@@ -136,6 +136,12 @@ pub struct RuntimeParams {
     /// Balance parameters (preview length, feedback gains `K_p`/`K_c`, ZMP filter cut-off);
     /// carried in the snapshot for the balance stage and the workbench's ZMP display.
     pub balance: BalanceParams,
+    /// Run the balance stage in the loop ([`crate::runtime::imitation::ImitationController`]:
+    /// ZMP preview control, CoM-ZMP feedback, PSEM). Off by default: the simulated NAO does
+    /// not yet walk through every clip with it (see the README's balance section). Its
+    /// control period is `balance.preview.dt_s`, which must match the robot's cycle (0.01 s
+    /// in simulation, 0.012 s on LoLA). Read when the stage is built (the first frame).
+    pub balance_in_loop: bool,
 }
 
 impl Default for RuntimeParams {
@@ -155,6 +161,7 @@ impl Default for RuntimeParams {
             safety: SafetyParams::default(),
             retarget: RetargetTuning::default(),
             balance: BalanceParams::default(),
+            balance_in_loop: false,
         }
     }
 }

@@ -48,7 +48,10 @@ use serde::{Deserialize, Serialize};
 use super::params::RuntimeParams;
 use super::reproduce::{state_at_phase, upcoming_changes, PrimitivePlayer};
 use super::RuntimeError;
-use crate::kinematics::RobotModel;
+use crate::balance::planner::StanceChange;
+use crate::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
+use crate::runtime::imitation::{ImitationController, ImitationParams};
+use crate::spatial::Iso3;
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit};
 use crate::mocap::stance::{Stance, StanceEstimator};
 use crate::primitives::{PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase};
@@ -223,6 +226,49 @@ pub struct TickOutput {
     pub mode: Mode,
     /// The primitives stage (predict and reproduce modes).
     pub primitive: PrimitiveStatus,
+    /// The balance stage (when `balance_in_loop` is set).
+    pub balance: BalanceStatus,
+}
+
+/// What the balance stage did in one tick (world frame of the balance controller: Z up,
+/// fixed by the robot's left sole at the stand pose when the stage started).
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BalanceStatus {
+    /// Whether the balance controller produced this tick's joint targets.
+    pub active: bool,
+    /// Robot stance the controller planned for.
+    pub robot_stance: Stance,
+    /// Desired ZMP (m).
+    pub zmp_desired_in_world: [f64; 2],
+    /// ZMP measured from the FSRs (centre of pressure), when a foot is loaded.
+    pub zmp_measured_in_world: Option<[f64; 2]>,
+    /// Desired CoM (m).
+    pub com_desired_in_world: [f64; 3],
+    /// CoM of the measured joint angles (m).
+    pub com_measured_in_world: [f64; 3],
+    /// Signed distance of the measured ZMP inside the measured support polygon (m).
+    pub zmp_margin_m: Option<f64>,
+    /// Predicted DS→SS changes handed to the planner this tick.
+    pub predicted_lifts: u32,
+    /// Ticks the balance controller failed so far (its targets then fall back to the mapping).
+    pub errors: u64,
+}
+
+impl BalanceStatus {
+    /// Nothing run.
+    pub fn empty() -> Self {
+        Self {
+            active: false,
+            robot_stance: Stance::DS,
+            zmp_desired_in_world: [0.0; 2],
+            zmp_measured_in_world: None,
+            com_desired_in_world: [0.0; 3],
+            com_measured_in_world: [0.0; 3],
+            zmp_margin_m: None,
+            predicted_lifts: 0,
+            errors: 0,
+        }
+    }
 }
 
 impl TickOutput {
@@ -248,6 +294,7 @@ impl TickOutput {
             retarget_errors: 0,
             mode: Mode::Direct,
             primitive: PrimitiveStatus::empty(),
+            balance: BalanceStatus::empty(),
         }
     }
 }
@@ -353,6 +400,16 @@ pub struct Pipeline {
     rate: RateEstimate,
     player: PrimitivePlayer,
     status: PrimitiveStatus,
+    /// The balance stage (built on the first mocap frame while `balance_in_loop` is set).
+    balance: Option<ImitationController>,
+    balance_failed: bool,
+    balance_t0_s: Option<f64>,
+    balance_changes: Vec<StanceChange>,
+    balance_status: BalanceStatus,
+    /// The latest mocap frame (the balance stage reads it every tick).
+    last_frame: HumanFrame,
+    have_frame: bool,
+    upper_q: JointVec,
 }
 
 /// An operator's request to the running loop (workbench robot panel, CLI key).
@@ -423,6 +480,7 @@ impl Pipeline {
             SafetyLayer::new(safety_config_for(&model, &params)?).map_err(RuntimeError::Safety)?;
         safety.start();
         let stand_rad = safety.config().stand_pose_rad;
+        let upper_q = JointVec::zeros(&model);
         let mut model_index = [None; JOINT_COUNT];
         for (i, name) in model.joint_names().iter().enumerate() {
             if let Some(j) = joint_index(name) {
@@ -457,6 +515,14 @@ impl Pipeline {
             rate: RateEstimate::default(),
             player: PrimitivePlayer::new(),
             status: PrimitiveStatus::empty(),
+            balance: None,
+            balance_failed: false,
+            balance_t0_s: None,
+            balance_changes: Vec::with_capacity(TICK_CHANGES),
+            balance_status: BalanceStatus::empty(),
+            last_frame: HumanFrame::empty(0.0),
+            have_frame: false,
+            upper_q,
         })
     }
 
@@ -769,6 +835,8 @@ impl Pipeline {
         self.last_tick_time_s = Some(input.robot.time_s);
         let reproducing = self.mode == Mode::Reproduce && self.retargeter.is_some();
         if input.mocap_new {
+            self.last_frame.clone_from(&input.mocap);
+            self.have_frame = true;
             let sample = self.stance.update(&input.mocap);
             out.support = sample.support;
             self.rate.observe(input.mocap.t_s);
@@ -811,6 +879,11 @@ impl Pipeline {
                 && self.last_retarget_ok
                 && input.mocap_age_s <= self.params.input_timeout_s
         };
+        if self.params.balance_in_loop {
+            self.balance_tick(input);
+        } else {
+            self.balance_status.active = false;
+        }
         self.controller.stiffness = [self.params.command_stiffness; JOINT_COUNT];
         self.controller.input_fresh = fresh;
         out.tick = input.tick;
@@ -824,6 +897,128 @@ impl Pipeline {
         out.retarget_errors = self.retarget_errors;
         out.mode = self.mode;
         out.primitive = self.status;
+        out.balance = self.balance_status;
+    }
+
+    /// The balance stage: the imitation controller ([`ImitationController`]: stance-phase
+    /// ZMP/CoM planning with preview control, CoM-ZMP feedback from the FSRs, PSEM whole-body
+    /// step) turns the human frame and the measured robot state into the joint targets; the
+    /// upper body (head, arms) keeps the mapping's targets as PSEM's specified joints. Built on
+    /// the first tick with a frame (warm-up: it allocates then, never after). Predicted DS→SS
+    /// changes (predict and reproduce modes) go to the planner, so the robot's ZMP moves over
+    /// the new support foot before the human lifts; without them the planner lags by the
+    /// preview length (the seed's switch 3). A failure falls back to the mapping's targets
+    /// and is counted.
+    fn balance_tick(&mut self, input: &TickInput) {
+        let reproducing = self.mode == Mode::Reproduce && self.player.is_started();
+        if self.balance_failed || !(self.have_frame || reproducing) {
+            self.balance_status.active = false;
+            return;
+        }
+        if self.balance.is_none() {
+            match self.build_balance() {
+                Ok(b) => self.balance = Some(b),
+                Err(e) => {
+                    tracing::warn!(error = %e, "balance stage unavailable; mapping only");
+                    self.balance_failed = true;
+                    self.balance_status.active = false;
+                    return;
+                }
+            }
+        }
+        let Some(bal) = self.balance.as_mut() else {
+            return;
+        };
+        let t0 = *self.balance_t0_s.get_or_insert(input.robot.time_s);
+        let t_s = input.robot.time_s - t0;
+        let preview_s = bal.params().balance.preview.preview_s;
+        self.balance_changes.clear();
+        if self.status.valid && self.mode != Mode::Direct {
+            for c in self.status.changes() {
+                if c.from == Stance::DS
+                    && c.to != Stance::DS
+                    && c.ahead_s > 0.0
+                    && c.ahead_s <= preview_s
+                    && self.balance_changes.len() < self.balance_changes.capacity()
+                {
+                    self.balance_changes.push(StanceChange {
+                        t_s: t_s + c.ahead_s,
+                        stance: c.to,
+                    });
+                }
+            }
+        }
+        for (j, index) in self.model_index.iter().enumerate() {
+            if let Some(i) = *index {
+                // the model's length was checked when `upper_q` was made
+                let _ = self.upper_q.set(i, self.controller.position_rad[j]);
+            }
+        }
+        let frame = if reproducing {
+            self.player.frame()
+        } else {
+            &self.last_frame
+        };
+        let result = bal
+            .set_upper_body_rad(Some(&self.upper_q))
+            .and_then(|()| bal.tick(&self.model, t_s, frame, &self.balance_changes, &input.robot));
+        match result {
+            Ok(cmd) => {
+                self.controller.position_rad = cmd.position_rad;
+                let t = bal.telemetry();
+                let b = &mut self.balance_status;
+                b.active = true;
+                b.robot_stance = t.robot_stance;
+                b.zmp_desired_in_world = [t.zmp_desired_in_world.x, t.zmp_desired_in_world.y];
+                b.zmp_measured_in_world = t.zmp_measured_in_world.map(|p| [p.x, p.y]);
+                b.com_desired_in_world = [
+                    t.com_desired_in_world.x,
+                    t.com_desired_in_world.y,
+                    t.com_desired_in_world.z,
+                ];
+                b.com_measured_in_world = [
+                    t.com_measured_in_world.x,
+                    t.com_measured_in_world.y,
+                    t.com_measured_in_world.z,
+                ];
+                b.zmp_margin_m = t.zmp_margin_m;
+                b.predicted_lifts = u32::try_from(self.balance_changes.len()).unwrap_or(u32::MAX);
+            }
+            Err(_) => {
+                self.balance_status.active = false;
+                self.balance_status.errors += 1;
+            }
+        }
+    }
+
+    /// The balance controller for the stand pose, its world fixed by the left sole flat on
+    /// the ground at the origin (a flat-foot estimate, as on the real robot).
+    fn build_balance(&self) -> Result<ImitationController, RuntimeError> {
+        let setup = |e: &dyn std::fmt::Display| RuntimeError::Setup {
+            what: "balance stage",
+            message: e.to_string(),
+        };
+        let mut q = JointVec::zeros(&self.model);
+        for (j, index) in self.model_index.iter().enumerate() {
+            if let Some(i) = *index {
+                q.set(i, self.stand_rad[j]).map_err(|e| setup(&e))?;
+            }
+        }
+        let sole = self.model.frame_id("l_sole").map_err(|e| setup(&e))?;
+        let ankle = self.model.frame_id("l_ankle").map_err(|e| setup(&e))?;
+        let mut scratch = KinematicsScratch::new(&self.model);
+        self.model
+            .forward_kinematics(&q, &Base::new(sole, Iso3::identity()), &mut scratch)
+            .map_err(|e| setup(&e))?;
+        let world_from_left_ankle = scratch.world_from_frame(ankle).map_err(|e| setup(&e))?;
+        let params = ImitationParams {
+            balance: self.params.balance,
+            stance: self.params.stance,
+            dt_s: self.params.balance.preview.dt_s,
+            ..ImitationParams::default()
+        };
+        ImitationController::new(&self.model, &params, &self.stand_rad, &world_from_left_ankle)
+            .map_err(|e| setup(&e))
     }
 }
 

@@ -175,7 +175,18 @@ impl<'a> TickLog<'a> {
     pub fn from_tick(input: &'a TickInput, output: &'a TickOutput) -> Self {
         let has_human = input.mocap.pose(Segment::Pelvis).is_some();
         let p = &output.primitive;
+        let b = &output.balance;
+        let v3 = |c: [f64; 3]| Vec3::new(c[0], c[1], c[2]);
+        let v2 = |c: [f64; 2]| Vec2::new(c[0], c[1]);
         Self {
+            com_desired_in_world: b.active.then(|| v3(b.com_desired_in_world)),
+            com_measured_in_world: b.active.then(|| v3(b.com_measured_in_world)),
+            zmp_desired_in_world: b.active.then(|| v2(b.zmp_desired_in_world)),
+            zmp_measured_in_world: if b.active {
+                b.zmp_measured_in_world.map(v2)
+            } else {
+                None
+            },
             tick: output.tick,
             time_s: output.time_s,
             human: has_human.then_some(&input.mocap),

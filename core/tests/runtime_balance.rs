@@ -1,0 +1,97 @@
+//! The balance stage in the runtime loop (`balance_in_loop`): CMU walking in predict mode on
+//! the simulated NAO, the imitation controller (preview control, CoM-ZMP feedback, PSEM)
+//! producing the leg targets while the mapping keeps the arms; the predicted lifts reach
+//! the planner; the session replays bit for bit.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
+
+use std::path::{Path, PathBuf};
+
+use mimic_core::robot::safety::SafetyMode;
+use mimic_core::runtime::{Mode, TickInput, TickOutput};
+use mimic_core::session::record::{read_records, Record};
+use mimic_core::session::replay::replay;
+use mimic_core::session::{run, RunConfig};
+
+fn asset(rel: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../")).join(rel)
+}
+
+fn ticks(session: &Path) -> Vec<(Box<TickInput>, Box<TickOutput>)> {
+    read_records(session)
+        .unwrap()
+        .records
+        .into_iter()
+        .filter_map(|r| match r {
+            Record::Tick { input, output } => Some((input, output)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn run_clip(dir: &Path, name: &str, balance: bool, duration_s: f64) -> PathBuf {
+    let params = dir.join(format!("{name}.toml"));
+    std::fs::write(&params, format!("balance_in_loop = {balance}\n")).unwrap();
+    let session = dir.join(name);
+    let config = RunConfig {
+        source: asset("assets/mocap/cmu/subject07/07_05.bvh")
+            .display()
+            .to_string(),
+        backend: "sim".into(),
+        mode: Mode::Predict,
+        record: Some(session.clone()),
+        duration_s: Some(duration_s),
+        params_files: vec![params],
+        models: vec![asset("assets/models/walking.json")],
+        ..RunConfig::default()
+    };
+    run(&config, None, None).unwrap();
+    session
+}
+
+#[test]
+fn balance_stage_runs_in_the_loop_and_replays_bit_for_bit() {
+    let dir = std::env::temp_dir().join(format!("mimic-balance-loop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let duration_s = 2.5;
+    let on = ticks(&run_clip(&dir, "on", true, duration_s));
+    let off = ticks(&run_clip(&dir, "off", false, duration_s));
+    assert!(on.len() > 200, "{} ticks", on.len());
+
+    // The stage is active from the first frame on, and off when not asked for.
+    let active = on.iter().filter(|(_, o)| o.balance.active).count();
+    assert!(active + 5 >= on.len(), "{active} of {} ticks", on.len());
+    assert!(off.iter().all(|(_, o)| !o.balance.active));
+    assert!(on.iter().all(|(_, o)| o.balance.errors == 0));
+
+    // It changes the leg targets (the planner's CoM), not only passes the mapping through.
+    let leg = 7..18; // LHipYawPitch .. RAnkleRoll in the LoLA order
+    let max_leg_diff = on
+        .iter()
+        .zip(&off)
+        .flat_map(|((_, a), (_, b))| leg.clone().map(move |j| (a.target_rad[j] - b.target_rad[j]).abs()))
+        .fold(0.0, f64::max);
+    assert!(max_leg_diff > 1e-3, "leg targets differ by {max_leg_diff} rad at most");
+
+    // Predicted DS→SS changes reach the planner once walking is recognised.
+    assert!(on.iter().any(|(_, o)| o.balance.predicted_lifts > 0));
+
+    // Balanced: the robot stays up and, standing on both feet before the first step, its
+    // measured ZMP is inside the support polygon.
+    assert!(on.iter().all(|(_, o)| o.safety.mode != SafetyMode::Fallen));
+    let early: Vec<f64> = on
+        .iter()
+        .take(100)
+        .skip(20)
+        .filter_map(|(_, o)| o.balance.zmp_margin_m)
+        .collect();
+    assert!(early.len() > 50);
+    assert!(early.iter().all(|&m| m > 0.0), "{early:?}");
+
+    // Deterministic: the recorded session replays bit for bit.
+    let report = replay(&dir.join("on"), true).unwrap();
+    assert_eq!(report.mismatched_ticks, 0, "{:?}", report.first_mismatch);
+    assert_eq!(report.ticks as usize, on.len());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
