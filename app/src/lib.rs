@@ -24,6 +24,7 @@ pub mod analysis;
 pub mod app;
 pub mod cli;
 pub mod control;
+pub mod export;
 pub mod panels;
 pub mod robot_view;
 pub mod snapshot;

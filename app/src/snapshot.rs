@@ -203,7 +203,9 @@ impl HeadlessWindow {
         let rs = self.render_state.clone();
         let t0 = std::time::Instant::now();
         let no3d = std::env::var("MIMIC_PROF_NO3D").is_ok();
-        let mut out = self.ctx.run_ui(input, |ui| app.workbench_ui(ui, if no3d { None } else { Some(&rs) }));
+        let mut out = self.ctx.run_ui(input, |ui| {
+            app.workbench_ui(ui, if no3d { None } else { Some(&rs) })
+        });
         let device = &self.render_state.device;
         let queue = &self.render_state.queue;
         let mut renderer = self.render_state.renderer.write();
@@ -243,7 +245,8 @@ impl HeadlessWindow {
         }
         queue.submit(extra.into_iter().chain(std::iter::once(enc.finish())));
         let t3 = std::time::Instant::now();
-        let ms = |a: std::time::Instant, b: std::time::Instant| b.duration_since(a).as_secs_f64() * 1e3;
+        let ms =
+            |a: std::time::Instant, b: std::time::Instant| b.duration_since(a).as_secs_f64() * 1e3;
         self.last_split_ms = [ms(t0, t1), ms(t1, t2), ms(t2, t3)];
         for id in out.textures_delta.free.drain() {
             renderer.free_texture(&id);

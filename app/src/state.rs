@@ -426,6 +426,8 @@ pub struct WorkbenchState {
     pub params_error: Option<String>,
     /// Result of the last "save to session".
     pub save_status: Option<Result<PathBuf, String>>,
+    /// "Export .rrd" / "Open in rerun" of the current source.
+    pub rerun_export: crate::export::RerunExport,
     /// Human pose at the playhead (refreshed by [`WorkbenchState::refresh_pose`]).
     pub human_frame: Option<HumanFrame>,
     pub traces: Traces,
@@ -489,6 +491,7 @@ impl WorkbenchState {
             params: ParamBuffer::default(),
             params_error: None,
             save_status: None,
+            rerun_export: crate::export::RerunExport::default(),
             human_frame: None,
             traces: Traces::default(),
             robot: RobotView::nao(),

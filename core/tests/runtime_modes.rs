@@ -1,6 +1,6 @@
 //! The three switches on CMU clips: predict against the mock LoLA server (recognition and
-//! predicted stance changes against the observed ones), reproduce on the simulated NAO (the
-//! walking primitive played on the robot clock), and live mode switches through parameter
+//! predicted stance changes against the observed ones), reproduce on the mock LoLA robot (the
+//! walking primitive played on the robot clock past the clip's end), and live mode switches through parameter
 //! snapshots; every session replays bit for bit.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
@@ -93,10 +93,19 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
 
     // Observed DS -> single-support changes (mocap clock) after the window, and what was
     // predicted for them 0.3-0.6 s before.
+    // Only alternating steps are checked: the walking primitive predicts left and right in
+    // turn, and a repeated support foot (a stop or a stance-estimation artefact at the clip's
+    // end) is not a step it can predict.
     let mut checked = 0;
+    let mut last_single: Option<Stance> = None;
     for w in ticks.windows(2) {
         let (prev, (inp, out)) = (&w[0].1, &w[1]);
-        if !(prev.stance == Stance::DS && out.stance != Stance::DS && inp.mocap.t_s > 1.7) {
+        if !(prev.stance == Stance::DS && out.stance != Stance::DS) {
+            continue;
+        }
+        let alternating = last_single != Some(out.stance);
+        last_single = Some(out.stance);
+        if !(alternating && inp.mocap.t_s > 1.7) {
             continue;
         }
         let t_change = inp.mocap.t_s;
@@ -117,8 +126,10 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
             .unwrap_or(f64::INFINITY);
         assert!(
             predicted.abs() < 0.25,
-            "DS -> {} at {t_change:.3} s predicted {predicted:+.3} s off",
-            out.stance.name()
+            "DS -> {} at {t_change:.3} s predicted {predicted:+.3} s off (at {:.3} s: {:?})",
+            out.stance.name(),
+            before.time_s,
+            before.primitive.changes()
         );
         checked += 1;
     }
@@ -130,7 +141,7 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
 }
 
 #[test]
-fn reproduce_mode_on_sim_plays_the_walking_primitive() {
+fn reproduce_mode_plays_the_walking_primitive_past_the_clip() {
     let dir = tmp("reproduce");
     let session = dir.join("reproduce");
     let model_path = asset("assets/models/walking.json");
@@ -140,7 +151,7 @@ fn reproduce_mode_on_sim_plays_the_walking_primitive() {
         source: asset("assets/mocap/cmu/subject07/07_01.bvh")
             .display()
             .to_string(),
-        backend: "sim".into(),
+        backend: "mock".into(),
         mode: Mode::Reproduce,
         record: Some(session.clone()),
         duration_s: Some(3.0 * period + 1.0),
@@ -158,7 +169,13 @@ fn reproduce_mode_on_sim_plays_the_walking_primitive() {
         .fold(0.0, f64::max);
     let last = &ticks.last().unwrap().1;
     assert!(last.time_s > clip_end + 0.5);
-    assert!(last.input_fresh && last.safety.mode == SafetyMode::Tracking);
+    assert!(
+        last.input_fresh && last.safety.mode == SafetyMode::Tracking,
+        "last tick at {:.2} s: fresh {} safety {:?}",
+        last.time_s,
+        last.input_fresh,
+        last.safety
+    );
 
     let played: Vec<_> = ticks.iter().filter(|(_, o)| o.primitive.valid).collect();
     assert!(

@@ -48,8 +48,44 @@ impl Panel for SourcePanel {
         if let Some(e) = state.load_error.as_ref() {
             ui.colored_label(egui::Color32::from_rgb(255, 110, 110), e);
         }
-        if ui.button("Reload").clicked() {
-            state.reload();
+        ui.horizontal(|ui| {
+            if ui.button("Reload").clicked() {
+                state.reload();
+            }
+            let busy = state.rerun_export.busy();
+            let out = crate::export::default_rrd_path(&state.source);
+            if ui
+                .add_enabled(!busy, egui::Button::new("Export .rrd"))
+                .on_hover_text(format!("write {}", out.display()))
+                .clicked()
+            {
+                state.rerun_export.start(&state.source, out.clone(), false);
+            }
+            if ui
+                .add_enabled(!busy, egui::Button::new("Open in rerun"))
+                .on_hover_text("export, then start the rerun viewer on the file")
+                .clicked()
+            {
+                state.rerun_export.start(&state.source, out, true);
+            }
+        });
+        if state.rerun_export.busy() {
+            state.rerun_export.poll();
+            ui.horizontal(|ui| {
+                ui.spinner();
+                ui.label("exporting to rerun…");
+            });
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(100));
+        }
+        match state.rerun_export.status.as_ref() {
+            Some(Ok(p)) => {
+                ui.label(format!("wrote {}", p.display()));
+            }
+            Some(Err(e)) => {
+                ui.colored_label(egui::Color32::from_rgb(255, 110, 110), e);
+            }
+            None => {}
         }
     }
 }

@@ -380,27 +380,14 @@ fn main() -> Result<()> {
             rrd,
             rerun,
         } => {
-            use mimic_core::session::rerun_log::{RerunLogger, RerunSink};
             let report = match (&rrd, &rerun) {
                 (None, None) => mimic_core::session::replay::replay(&session, check)?,
-                _ => {
-                    let sink = RerunSink::from_options(rrd.as_deref(), rerun.as_deref());
-                    let mut logger = RerunLogger::new(&sink, "mimic-replay")?;
-                    let file = mimic_core::session::SessionFile::load(&session)?;
-                    let names = mimic_core::session::load_primitives(&file.model_paths(&session))?
-                        .map(|db| {
-                            db.primitives()
-                                .iter()
-                                .map(|p| p.name().to_owned())
-                                .collect::<Vec<_>>()
-                        })
-                        .unwrap_or_default();
-                    logger.set_primitive_names(names);
-                    let report =
-                        mimic_core::session::replay::replay_observed(&session, check, &mut logger)?;
-                    logger.finish()?;
-                    report
-                }
+                _ => mimic_core::session::replay::replay_to_rerun(
+                    &session,
+                    check,
+                    rrd.as_deref(),
+                    rerun.as_deref(),
+                )?,
             };
             println!("{}", serde_json::to_string_pretty(&report)?);
             if check && !report.is_exact() {

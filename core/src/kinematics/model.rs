@@ -985,7 +985,13 @@ impl RobotModel {
             .iter()
             .enumerate()
             .filter(|(_, f)| f.inertial.mass_kg > 0.0)
-            .map(|(i, f)| (i, f.inertial.mass_kg, f.inertial.com_in_link * f.inertial.mass_kg))
+            .map(|(i, f)| {
+                (
+                    i,
+                    f.inertial.mass_kg,
+                    f.inertial.com_in_link * f.inertial.mass_kg,
+                )
+            })
             .collect();
         let mass_links = steps
             .iter()

@@ -356,13 +356,17 @@ impl ImitationController {
         match q {
             Some(q) => {
                 if q.len() != self.upper_body_rad.len() {
-                    return Err(ImitationError::Kinematics(KinematicsError::LengthMismatch {
-                        what: "upper-body joint vector",
-                        expected: self.upper_body_rad.len(),
-                        got: q.len(),
-                    }));
+                    return Err(ImitationError::Kinematics(
+                        KinematicsError::LengthMismatch {
+                            what: "upper-body joint vector",
+                            expected: self.upper_body_rad.len(),
+                            got: q.len(),
+                        },
+                    ));
                 }
-                self.upper_body_rad.as_mut_slice().copy_from_slice(q.as_slice());
+                self.upper_body_rad
+                    .as_mut_slice()
+                    .copy_from_slice(q.as_slice());
                 self.upper_body_set = true;
             }
             None => self.upper_body_set = false,

@@ -260,7 +260,9 @@ impl TickObserver for BothObservers<'_> {
         self.second.on_tick(input, output)
     }
     fn poll_request(&mut self) -> Option<OperatorRequest> {
-        self.first.poll_request().or_else(|| self.second.poll_request())
+        self.first
+            .poll_request()
+            .or_else(|| self.second.poll_request())
     }
     fn on_safety_log(&mut self, log: &EventLog) {
         self.first.on_safety_log(log);

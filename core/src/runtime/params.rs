@@ -17,10 +17,10 @@ use std::sync::mpsc;
 
 use serde::{Deserialize, Serialize};
 
+use super::pipeline::Mode;
 use crate::balance::feedback::check_feedback_stability;
 use crate::balance::filter::LowPass;
 use crate::balance::BalanceParams;
-use super::pipeline::Mode;
 use crate::mocap::stance::StanceParams;
 use crate::retarget::retargeter::{RetargetError, RetargetTuning};
 
@@ -117,7 +117,6 @@ pub struct RuntimeParams {
     /// Mode requested by this snapshot (`direct`, `predict`, `reproduce`); absent keeps the
     /// mode in force (the one the run started with, or the last one requested). A snapshot
     /// asking for a mode the pipeline cannot run (no primitive model) is refused whole.
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub mode: Option<Mode>,
     /// Predict mode: a predicted stance change due within this time (s) already sets the
     /// support foot handed to the mapping (0: the observed support only; the predictions
@@ -292,9 +291,36 @@ impl RuntimeParams {
         Ok(out)
     }
 
+    /// The robot layer for a backend name: the shipped `assets/params/sim.toml` for `sim`
+    /// (LoLA and the mock LoLA server run on the defaults), as `(name, TOML text)`.
+    pub fn robot_layer(backend: &str) -> Option<(&'static str, &'static str)> {
+        match backend {
+            "sim" => Some((
+                "assets/params/sim.toml",
+                include_str!("../../../assets/params/sim.toml"),
+            )),
+            _ => None,
+        }
+    }
+
+    /// Defaults, then the robot layer of `backend` ([`RuntimeParams::robot_layer`]), then each
+    /// file in order (session file, `--params` files, ...).
+    pub fn load_for_backend(backend: &str, files: &[&Path]) -> Result<Self, ParamsError> {
+        let mut p = RuntimeParams::default();
+        if let Some((name, text)) = Self::robot_layer(backend) {
+            p = p.with_layer(text, Path::new(name))?;
+        }
+        p.apply_files(files)
+    }
+
     /// Defaults, then each file in order (robot file, session file, ...).
     pub fn load_layers(files: &[&Path]) -> Result<Self, ParamsError> {
-        let mut p = RuntimeParams::default();
+        RuntimeParams::default().apply_files(files)
+    }
+
+    /// `self`, then each file in order.
+    pub fn apply_files(&self, files: &[&Path]) -> Result<Self, ParamsError> {
+        let mut p = *self;
         for file in files {
             let text = std::fs::read_to_string(file).map_err(|source| ParamsError::Read {
                 file: file.to_path_buf(),
@@ -358,6 +384,26 @@ pub fn params_channel() -> (ParamsSender, ParamsReceiver) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_sim_layer_shortens_the_start_ramp_and_files_still_override_it() {
+        let d = RuntimeParams::default();
+        let sim = RuntimeParams::load_for_backend("sim", &[]).unwrap();
+        assert!(sim.safety.stiffness_ramp_up_s < 0.1 * d.safety.stiffness_ramp_up_s);
+        assert_eq!(
+            sim.safety.stiffness_ramp_down_s,
+            d.safety.stiffness_ramp_down_s
+        );
+        let lola = RuntimeParams::load_for_backend("lola:/tmp/x", &[]).unwrap();
+        assert_eq!(lola, d);
+        let dir = std::env::temp_dir().join(format!("mimic-layer-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("session.toml");
+        std::fs::write(&file, "[safety]\nstiffness_ramp_up_s = 0.5\n").unwrap();
+        let layered = RuntimeParams::load_for_backend("sim", &[file.as_path()]).unwrap();
+        assert_eq!(layered.safety.stiffness_ramp_up_s, 0.5);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn layers_override_and_merge_tables() {

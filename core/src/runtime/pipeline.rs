@@ -50,8 +50,6 @@ use super::reproduce::{state_at_phase, upcoming_changes, PrimitivePlayer};
 use super::RuntimeError;
 use crate::balance::planner::StanceChange;
 use crate::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
-use crate::runtime::imitation::{ImitationController, ImitationParams};
-use crate::spatial::Iso3;
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit};
 use crate::mocap::stance::{Stance, StanceEstimator};
 use crate::primitives::{PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase};
@@ -64,6 +62,8 @@ use crate::robot::safety::{
 use crate::robot::{
     joint_index, JointArray, RobotCommand, RobotState, JOINT_COUNT, LOLA_JOINT_NAMES,
 };
+use crate::runtime::imitation::{ImitationController, ImitationParams};
+use crate::spatial::Iso3;
 
 /// The seed's three switches.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -1017,8 +1017,13 @@ impl Pipeline {
             dt_s: self.params.balance.preview.dt_s,
             ..ImitationParams::default()
         };
-        ImitationController::new(&self.model, &params, &self.stand_rad, &world_from_left_ankle)
-            .map_err(|e| setup(&e))
+        ImitationController::new(
+            &self.model,
+            &params,
+            &self.stand_rad,
+            &world_from_left_ankle,
+        )
+        .map_err(|e| setup(&e))
     }
 }
 

@@ -371,7 +371,8 @@ pub fn run(
     params_rx: Option<&ParamsReceiver>,
 ) -> Result<RunSummary, SessionError> {
     let files: Vec<&Path> = config.params_files.iter().map(PathBuf::as_path).collect();
-    let params = RuntimeParams::load_layers(&files).map_err(RuntimeError::from)?;
+    let params =
+        RuntimeParams::load_for_backend(&config.backend, &files).map_err(RuntimeError::from)?;
     let model_paths: Vec<PathBuf> = if config.models.is_empty() {
         let src = Path::new(&config.source);
         if is_session_dir(src) {

@@ -13,6 +13,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::record::{read_records, Record, RECORDS_VERSION};
+use super::rerun_log::{RerunLogger, RerunSink};
 use super::{load_primitives, SessionError, SessionFile};
 use crate::robot::RobotCommand;
 use crate::runtime::{Mode, NoObserver, Pipeline, RuntimeParams, TickObserver, TickOutput};
@@ -110,6 +111,26 @@ pub fn command_difference(
 /// Replay the session in `dir`; with `check`, compare every command bit for bit.
 pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
     replay_observed(dir, check, &mut NoObserver)
+}
+
+/// [`replay`] into rerun: every replayed tick is logged to the `.rrd` file `rrd` and/or the
+/// viewer at `viewer` (the `mimic replay --rrd/--rerun` path and the workbench's export), with
+/// the session's primitive names on the HMM log. Blocks until the recording is flushed.
+pub fn replay_to_rerun(
+    dir: &Path,
+    check: bool,
+    rrd: Option<&Path>,
+    viewer: Option<&str>,
+) -> Result<ReplayReport, SessionError> {
+    let sink = RerunSink::from_options(rrd, viewer);
+    let mut logger = RerunLogger::new(&sink, "mimic-replay")?;
+    let file = SessionFile::load(dir)?;
+    if let Some(db) = load_primitives(&file.model_paths(dir))? {
+        logger.set_primitive_names(db.primitives().iter().map(|p| p.name().to_owned()));
+    }
+    let report = replay_observed(dir, check, &mut logger)?;
+    logger.finish()?;
+    Ok(report)
 }
 
 /// [`replay`], handing every parameter snapshot, replayed tick and safety event to
