@@ -87,10 +87,18 @@ pub fn open_in_viewer(file: &Path) -> Result<(), String> {
         })
 }
 
+/// A running export: output file, whether to open the viewer, the worker.
+#[derive(Debug)]
+struct ExportJob {
+    out: PathBuf,
+    open: bool,
+    handle: JoinHandle<Result<(), String>>,
+}
+
 /// One export at a time, polled by the UI each frame.
 #[derive(Debug, Default)]
 pub struct RerunExport {
-    job: Option<(PathBuf, bool, JoinHandle<Result<(), String>>)>,
+    job: Option<ExportJob>,
     /// Result of the last export: the file written, or why not.
     pub status: Option<Result<PathBuf, String>>,
 }
@@ -115,7 +123,11 @@ impl RerunExport {
         match handle {
             Ok(h) => {
                 self.status = None;
-                self.job = Some((out, open, h));
+                self.job = Some(ExportJob {
+                    out,
+                    open,
+                    handle: h,
+                });
             }
             Err(e) => self.status = Some(Err(format!("cannot start the export thread: {e}"))),
         }
@@ -123,7 +135,7 @@ impl RerunExport {
 
     /// Collects a finished export; returns whether one finished now.
     pub fn poll(&mut self) -> bool {
-        if !self.job.as_ref().is_some_and(|(_, _, h)| h.is_finished()) {
+        if !self.job.as_ref().is_some_and(|j| j.handle.is_finished()) {
             return false;
         }
         self.wait();
@@ -132,7 +144,7 @@ impl RerunExport {
 
     /// Waits for the running export (tests, shutdown).
     pub fn wait(&mut self) {
-        if let Some((out, open, handle)) = self.job.take() {
+        if let Some(ExportJob { out, open, handle }) = self.job.take() {
             let result = match handle.join() {
                 Ok(r) => r,
                 Err(_) => Err("the export thread panicked".to_owned()),

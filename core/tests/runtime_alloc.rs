@@ -42,14 +42,17 @@ fn allocations() -> usize {
 }
 
 /// Allocations in 200 steady-state ticks of `mode` and the number of fresh ticks.
-fn steady_state(mode: Mode) -> (usize, usize) {
+fn steady_state(mode: Mode, balance: bool) -> (usize, usize) {
     let clip = load_clip(&PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../assets/mocap/cmu/subject07/07_01.bvh"
     )))
     .unwrap();
     let mut source = ClipSource::new(clip);
-    let params = RuntimeParams::default();
+    let params = RuntimeParams {
+        balance_in_loop: balance,
+        ..RuntimeParams::default()
+    };
     let db = PrimitiveDatabase::load(&[PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../assets/models/walking.json"
@@ -81,6 +84,9 @@ fn steady_state(mode: Mode) -> (usize, usize) {
         pipeline.tick(&input, &mut output);
         recorder.on_tick(&input, &output).unwrap();
         state.joints.position_rad = output.command.position_rad;
+        if tick > 0 {
+            assert_eq!(output.balance.active, balance, "tick {tick}");
+        }
         (output.input_fresh, output.primitive.valid)
     };
     for tick in 0..30 {
@@ -109,9 +115,18 @@ fn steady_state(mode: Mode) -> (usize, usize) {
 
 #[test]
 fn steady_state_tick_does_not_allocate() {
-    for mode in [Mode::Direct, Mode::Predict, Mode::Reproduce] {
-        let (n, fresh) = steady_state(mode);
-        assert_eq!(n, 0, "{mode:?}: {n} allocations in 200 steady-state ticks");
+    for (mode, balance) in [
+        (Mode::Direct, false),
+        (Mode::Predict, false),
+        (Mode::Reproduce, false),
+        (Mode::Direct, true),
+        (Mode::Predict, true),
+    ] {
+        let (n, fresh) = steady_state(mode, balance);
+        assert_eq!(
+            n, 0,
+            "{mode:?} (balance {balance}): {n} allocations in 200 steady-state ticks"
+        );
         assert!(
             fresh > 150,
             "{mode:?}: only {fresh} fresh ticks: the test did not exercise tracking"

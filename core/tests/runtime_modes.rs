@@ -111,8 +111,7 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
         let t_change = inp.mocap.t_s;
         let Some((_, before)) = ticks
             .iter()
-            .filter(|(i, o)| o.primitive.valid && (0.3..=0.6).contains(&(t_change - i.mocap.t_s)))
-            .last()
+            .rfind(|(i, o)| o.primitive.valid && (0.3..=0.6).contains(&(t_change - i.mocap.t_s)))
         else {
             continue;
         };

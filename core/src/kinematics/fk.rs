@@ -302,7 +302,7 @@ pub(crate) fn sin_cos_of(angles: &[f64], sc: &mut [(f64, f64)]) {
         *v = (s * sign, c * sign);
     }
     for (v, &x) in sc.iter_mut().zip(angles) {
-        if !(x.abs() < 1.0e5) {
+        if x.is_nan() || x.abs() >= 1.0e5 {
             *v = x.sin_cos();
         }
     }
@@ -325,6 +325,10 @@ fn kernel_sin(x: f64) -> f64 {
 
 /// cos on [-π/4, π/4] (fdlibm `__kernel_cos`, tail 0).
 #[inline]
+#[allow(
+    clippy::excessive_precision,
+    reason = "fdlibm's coefficients, written as published"
+)]
 fn kernel_cos(x: f64) -> f64 {
     const C1: f64 = 4.166_666_666_666_660_2e-2;
     const C2: f64 = -1.388_888_888_887_411e-3;

@@ -470,8 +470,8 @@ pub fn run(
         duration_s: config.duration_s,
         // A reproduction needs the source for its first frame only: with a duration it runs
         // on after a file source's end.
-        stop_at_source_end: !live
-            && !(pipeline.mode() == Mode::Reproduce && config.duration_s.is_some()),
+        stop_at_source_end: !(live
+            || (pipeline.mode() == Mode::Reproduce && config.duration_s.is_some())),
         pace_to_wall_clock: live && config.backend == "sim",
         stop,
     };

@@ -185,11 +185,11 @@ pub fn replay_observed(
                 let params = *params;
                 match pipeline.as_mut() {
                     Some(p) => {
-                        p.set_params(params.clone())?;
+                        p.set_params(params)?;
                         report.params_changes += 1;
                     }
                     None => {
-                        let p = build_pipeline(&file, dir, params.clone(), mode)?;
+                        let p = build_pipeline(&file, dir, params, mode)?;
                         event_seq = p.safety().log().next_seq();
                         pipeline = Some(p);
                     }
