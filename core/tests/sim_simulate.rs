@@ -11,6 +11,7 @@ use std::path::Path;
 
 use mimic_core::mocap::load::load_clip;
 use mimic_core::runtime::simulate::{simulate, Prediction, SimulateOptions};
+use mimic_core::sim::SimulatedNao;
 
 #[test]
 fn cmu_walk_runs_through_the_pipeline() {
@@ -51,18 +52,36 @@ fn standing_human_start_is_smooth() {
     assert!(report.zmp_margin_m.min > 0.03, "{report:?}");
 }
 
-fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry) {
+fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
     let z = t.zmp_measured_in_world.unwrap_or_default();
+    let com = sim.center_of_mass_in_world();
+    let cop = sim.cop_in_world().unwrap_or_default();
+    let soles = sim.world_from_sole();
+    let torso = sim.world_from_torso();
+    let (roll, pitch, _) = torso.rotation.euler_angles();
+    let sole_rp = soles.map(|s| {
+        let (r, p, _) = s.rotation.euler_angles();
+        (r.to_degrees(), p.to_degrees(), s.translation.z * 1000.0)
+    });
+    let f = sim.sole_force_n();
     println!(
-        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] zd[{:+.3} {:+.3}] zm[{:+.3} {:+.3}] cd[{:+.3} {:+.3} {:.3}] cc[{:+.3} {:+.3}] cm[{:+.3} {:+.3} {:.3}] marg {:?} L[{:+.3} {:+.3}] R[{:+.3} {:+.3}]",
+        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] zd[{:+.3} {:+.3}] zm[{:+.3} {:+.3}] cop[{:+.3} {:+.3}] cd[{:+.3} {:+.3} {:.3}] cc[{:+.3} {:+.3}] cm[{:+.3} {:+.3} {:.3}] ct[{:+.3} {:+.3} {:.3}] marg {:?} L[{:+.3} {:+.3}] R[{:+.3} {:+.3}] sw {:?} tl[{:+.1} {:+.1}] solL[{:+.1} {:+.1} {:.1}] solR[{:+.1} {:+.1} {:.1}] Ft[{:.0} {:.0}]",
         t.t_s, t.human_stance, t.robot_stance, t.measured_stance, t.foot_force_n[0], t.foot_force_n[1],
-        t.zmp_desired_in_world.x, t.zmp_desired_in_world.y, z.x, z.y,
+        t.zmp_desired_in_world.x, t.zmp_desired_in_world.y, z.x, z.y, cop.x, cop.y,
         t.com_desired_in_world.x, t.com_desired_in_world.y, t.com_desired_in_world.z,
         t.com_command_in_world.x, t.com_command_in_world.y,
         t.com_measured_in_world.x, t.com_measured_in_world.y, t.com_measured_in_world.z,
+        com.x, com.y, com.z,
         t.zmp_margin_m.map(|m| (m * 1000.0).round() / 1000.0),
         t.world_from_foot[0].translation.x, t.world_from_foot[0].translation.y,
         t.world_from_foot[1].translation.x, t.world_from_foot[1].translation.y,
+        t.swing_target.map(|s| {
+            let v = s.translation.vector;
+            ((v.x * 1000.0).round(), (v.y * 1000.0).round(), (v.z * 1000.0).round())
+        }),
+        roll.to_degrees(), pitch.to_degrees(),
+        sole_rp[0].0, sole_rp[0].1, sole_rp[0].2, sole_rp[1].0, sole_rp[1].1, sole_rp[1].2,
+        f[0], f[1],
     );
 }
 
@@ -95,6 +114,28 @@ fn trace_clip() {
     }
     if let Some(v) = std::env::var("FWD").ok().and_then(|v| v.parse().ok()) {
         options.control.wholebody.step_limits.max_forward_m = v;
+    }
+    let env_f64 = |name: &str| std::env::var(name).ok().and_then(|v| v.parse::<f64>().ok());
+    if let Some(v) = env_f64("KP") {
+        options.control.balance.feedback.k_p_per_s = v;
+    }
+    if let Some(v) = env_f64("KC") {
+        options.control.balance.feedback.k_c_per_s = v;
+    }
+    if let Some(v) = env_f64("SOLVER") {
+        options.sim.solver_iterations = v as usize;
+    }
+    if let Some(v) = env_f64("CLIK") {
+        options.control.wholebody.clik_steps_per_tick = v as usize;
+    }
+    if let Some(v) = env_f64("LIFTLOAD") {
+        options.control.lift_max_load_fraction = v;
+    }
+    if let Some(v) = env_f64("SETTLE") {
+        options.settle_s = v;
+    }
+    if std::env::var("SOC").is_ok() {
+        options.control.wholebody.swing_over_com = true;
     }
     if std::env::var("OPEN").is_ok() {
         options.control.balance.feedback.enabled = false;

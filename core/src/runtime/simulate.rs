@@ -76,8 +76,9 @@ pub struct SimulateOptions {
     pub prediction: Prediction,
     /// Extra simulated time after the clip (s), to see the robot settle.
     pub settle_s: f64,
-    /// Called with each tick's telemetry (diagnostics, logging).
-    pub trace: Option<fn(&super::imitation::ImitationTelemetry)>,
+    /// Called with each tick's telemetry and the simulated robot (its ground truth), after
+    /// the command was sent (diagnostics, logging).
+    pub trace: Option<fn(&super::imitation::ImitationTelemetry, &SimulatedNao)>,
 }
 
 impl Default for SimulateOptions {
@@ -303,10 +304,10 @@ pub fn simulate_with_predictor(
             }
         }
         loaded_prev = loaded;
-        if let Some(trace) = options.trace {
-            trace(tel);
-        }
         sim.send_command(&command)?;
+        if let Some(trace) = options.trace {
+            trace(controller.telemetry(), &sim);
+        }
         ticks += 1;
         last_frame = frame;
         if sim.has_fallen() {
