@@ -83,6 +83,44 @@ fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simu
         sole_rp[0].0, sole_rp[0].1, sole_rp[0].2, sole_rp[1].0, sole_rp[1].1, sole_rp[1].2,
         f[0], f[1],
     );
+    if std::env::var("JOINTS").is_ok() {
+        let q = sim.state().joints.position_rad;
+        let c = sim.command().position_rad;
+        let names = mimic_core::robot::LOLA_JOINT_NAMES;
+        let mut line = String::from("   err(deg)");
+        for (k, n) in names.iter().enumerate() {
+            if n.contains("Hip") || n.contains("Knee") || n.contains("Ankle") {
+                line += &format!(" {}:{:+.1}", n, (q[k] - c[k]).to_degrees());
+            }
+        }
+        let s = soles.map(|s| s.translation.vector);
+        if std::env::var("CMDS").is_ok() {
+            line += " cmd(deg)";
+            for (k, n) in names.iter().enumerate() {
+                if n.contains("Hip") || n.contains("Knee") || n.contains("Ankle") {
+                    line += &format!(" {}:{:+.1}", n, c[k].to_degrees());
+                }
+            }
+        }
+        let (r, p, _) = t.world_from_torso_solved.rotation.euler_angles();
+        let cs = t.com_solved_in_world;
+        line += &format!(
+            " tl_cmd[{:+.1} {:+.1}] c_solved[{:+.3} {:+.3}] sw_solved {:?}",
+            r.to_degrees(),
+            p.to_degrees(),
+            cs.x,
+            cs.y,
+            t.swing_solved.map(|s| {
+                let v = s.translation.vector;
+                ((v.x * 1000.0).round(), (v.y * 1000.0).round(), (v.z * 1000.0).round())
+            })
+        );
+        line += &format!(
+            " soleL[{:+.3} {:+.3}] soleR[{:+.3} {:+.3}]",
+            s[0].x, s[0].y, s[1].x, s[1].y
+        );
+        println!("{line}");
+    }
 }
 
 #[test]
@@ -133,6 +171,18 @@ fn trace_clip() {
     }
     if let Some(v) = env_f64("SETTLE") {
         options.settle_s = v;
+    }
+    if let Some(v) = env_f64("TYAW") {
+        options.control.wholebody.torso_axis_weights[2] = v;
+    }
+    if let Some(v) = env_f64("TPRIO") {
+        options.control.wholebody.torso_priority = v as u32;
+    }
+    if let Some(v) = env_f64("TW") {
+        options.control.wholebody.torso_weight = v;
+    }
+    if let Some(v) = env_f64("RISE") {
+        options.control.com_max_rise_m = v;
     }
     if std::env::var("SOC").is_ok() {
         options.control.wholebody.swing_over_com = true;

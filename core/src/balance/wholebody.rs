@@ -143,6 +143,13 @@ pub struct WholeBodyParams {
     pub com_axis_weights: [f64; 3],
     /// Torso orientation task weight.
     pub torso_weight: f64,
+    /// Torso orientation task per-axis weights about the world `[x, y, z]` axes (roll,
+    /// pitch, yaw). In single support NAO's 11 leg joints meet exactly the swing foot (6),
+    /// the CoM (3) and the torso's roll and pitch (2); a zero yaw weight frees the yaw
+    /// (measured on CMU 07_01-06 in simulation it did not help: default all 1).
+    pub torso_axis_weights: [f64; 3],
+    /// Priority level of the torso orientation task.
+    pub torso_priority: u32,
     /// Solve the swing foot at the support feet's priority, above the CoM, so the CoM task
     /// cannot drag the swing foot (its leg then serves the CoM only in its null space).
     pub swing_over_com: bool,
@@ -157,6 +164,8 @@ impl Default for WholeBodyParams {
             clik_steps_per_tick: 2,
             com_axis_weights: [1.0, 1.0, 1.0],
             torso_weight: 0.3,
+            torso_axis_weights: [1.0, 1.0, 1.0],
+            torso_priority: PRIORITY_TORSO,
             swing_over_com: false,
         }
     }
@@ -191,6 +200,10 @@ pub struct WholeBodyOutput {
     pub com_in_world: Vec3,
     /// `|c_d - c|` after the tick (m).
     pub com_error_m: f64,
+    /// Torso pose of the new joint positions (`world_from_torso`).
+    pub world_from_torso: Iso3,
+    /// Swing-foot (ankle) pose the new joint positions reach, in single support.
+    pub swing_reached: Option<Iso3>,
 }
 
 /// PSEM whole-body controller (see the module docs).
@@ -291,8 +304,12 @@ impl WholeBodyController {
         )?;
         let task_torso = solver.add_task(
             model,
-            Task::frame_orientation("torso", torso, Quat::identity(), PRIORITY_TORSO)
-                .with_weight(params.torso_weight),
+            Task::frame_orientation("torso", torso, Quat::identity(), params.torso_priority)
+                .with_weight(params.torso_weight)
+                .with_axis_weights({
+                    let [rx, ry, rz] = params.torso_axis_weights;
+                    [0.0, 0.0, 0.0, rx, ry, rz]
+                }),
         )?;
         let mut specified = vec![true; model.dof()];
         for name in lower_body {
@@ -510,12 +527,22 @@ impl WholeBodyController {
         }
         model.forward_kinematics(&self.q, &base, &mut self.scratch)?;
         let com = model.center_of_mass(&mut self.scratch)?;
+        let world_from_torso = self.scratch.world_from_frame(self.torso)?;
+        let swing_reached = match swing_foot(self.stance) {
+            Some(f) => {
+                let frame = self.feet.get(Self::foot_index(f)).copied();
+                frame.map(|fr| self.scratch.world_from_frame(fr)).transpose()?
+            }
+            None => None,
+        };
         Ok(WholeBodyOutput {
             stance: self.stance,
             world_from_foot: self.world_from_foot,
             swing_target,
             com_in_world: com,
             com_error_m: (input.com_in_world - com).norm(),
+            world_from_torso,
+            swing_reached,
         })
     }
 

@@ -12,7 +12,8 @@
 //! * horizontal quantities are mapped *relative to the feet*: the CoM target is the robot's
 //!   supporting feet's midpoint plus `k` times the human pelvis offset from the human
 //!   supporting feet's midpoint, rotated by the human's initial heading; its height is the
-//!   robot's initial CoM height plus `k` times the pelvis height change (squats);
+//!   robot's initial CoM height plus `k` times the pelvis height change (squats), limited
+//!   to `[-com_max_drop_m, com_max_rise_m]` (the stand pose is near straight legs);
 //! * the swing-foot target is the robot support ankle plus `k` times the human swing foot
 //!   offset from the human support foot (heights: `k` times the lift above the ground), with the
 //!   human foot's relative yaw; the whole-body controller limits it to NAO's steps.
@@ -89,6 +90,14 @@ pub struct ImitationParams {
     pub swing_clearance_m: f64,
     /// See `swing_clearance_m` (m).
     pub swing_clearance_distance_m: f64,
+    /// Largest rise of the CoM height target above the stand pose's (m). NAO's stand pose
+    /// bends the knees by 0.8 rad, only about 2 cm short of straight legs: a human pelvis
+    /// rising by a few centimetres while walking would otherwise straighten the robot's
+    /// knees into their limit, where the whole-body solver loses the leg's DoF (measured on
+    /// CMU 07_01: knees at the -5.3 degree limit, torso rolled 8-20 degrees, a fall).
+    pub com_max_rise_m: f64,
+    /// Largest drop of the CoM height target below the stand pose's (m, squats).
+    pub com_max_drop_m: f64,
 }
 
 impl Default for ImitationParams {
@@ -104,6 +113,8 @@ impl Default for ImitationParams {
             swing_vertical_speed_m_s: 0.2,
             swing_clearance_m: 0.015,
             swing_clearance_distance_m: 0.02,
+            com_max_rise_m: 0.005,
+            com_max_drop_m: 0.1,
         }
     }
 }
@@ -141,6 +152,12 @@ pub struct ImitationTelemetry {
     pub zmp_margin_m: Option<f64>,
     /// The robot's next planned lift, `(time, foot)`.
     pub next_lift: Option<(f64, Foot)>,
+    /// CoM of the commanded joint positions (the whole-body solution).
+    pub com_solved_in_world: Vec3,
+    /// Torso pose of the commanded joint positions.
+    pub world_from_torso_solved: Iso3,
+    /// Swing-foot pose the commanded joint positions reach.
+    pub swing_solved: Option<Iso3>,
 }
 
 /// Model joint index of each LoLA joint.
@@ -246,6 +263,14 @@ impl ImitationController {
                 return Err(ImitationError::InvalidParameter { name, value });
             }
         }
+        for (name, value) in [
+            ("com_max_rise_m", params.com_max_rise_m),
+            ("com_max_drop_m", params.com_max_drop_m),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ImitationError::InvalidParameter { name, value });
+            }
+        }
         let index = index_lola_joints(model)?;
         let mut q0 = JointVec::zeros(model);
         for (k, &i) in index.iter().enumerate() {
@@ -321,6 +346,9 @@ impl ImitationController {
                 world_from_foot: feet,
                 zmp_margin_m: None,
                 next_lift: None,
+                com_solved_in_world: robot_com0,
+                world_from_torso_solved: Iso3::identity(),
+                swing_solved: None,
             },
             wb,
         })
@@ -436,7 +464,9 @@ impl ImitationController {
                 Vec3::new(
                     robot_ref.x + d.x,
                     robot_ref.y + d.y,
-                    self.robot_com0.z + map.scale * (p.z - map.pelvis_z0),
+                    self.robot_com0.z
+                        + (map.scale * (p.z - map.pelvis_z0))
+                            .clamp(-self.params.com_max_drop_m, self.params.com_max_rise_m),
                 )
             }
             None => self.robot_com0,
@@ -603,6 +633,9 @@ impl ImitationController {
             world_from_foot: out.world_from_foot,
             zmp_margin_m,
             next_lift: plan.next_lift,
+            com_solved_in_world: out.com_in_world,
+            world_from_torso_solved: out.world_from_torso,
+            swing_solved: out.swing_reached,
         };
         Ok(&self.command)
     }

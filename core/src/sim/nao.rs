@@ -226,6 +226,11 @@ impl SimulatedNao {
         &self.state
     }
 
+    /// The command the servos follow (the last one sent, or the initial hold).
+    pub fn command(&self) -> &RobotCommand {
+        &self.command
+    }
+
     /// Applies `force_in_world` (N) to the torso origin for `duration_s` from now.
     pub fn push(&mut self, force_in_world: Vec3, duration_s: f64) {
         self.push = Some(Push {
