@@ -112,7 +112,11 @@ fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simu
             cs.y,
             t.swing_solved.map(|s| {
                 let v = s.translation.vector;
-                ((v.x * 1000.0).round(), (v.y * 1000.0).round(), (v.z * 1000.0).round())
+                (
+                    (v.x * 1000.0).round(),
+                    (v.y * 1000.0).round(),
+                    (v.z * 1000.0).round(),
+                )
             })
         );
         line += &format!(
@@ -181,8 +185,20 @@ fn trace_clip() {
     if let Some(v) = env_f64("TW") {
         options.control.wholebody.torso_weight = v;
     }
+    if let Some(v) = env_f64("MINPHASE") {
+        options.control.balance.planner.min_phase_s = v;
+    }
+    if let Some(v) = env_f64("LEAD") {
+        options.control.balance.planner.zmp_lead_s = v;
+    }
+    if let Some(v) = env_f64("FWD") {
+        options.control.wholebody.step_limits.max_forward_m = v;
+    }
     if let Some(v) = env_f64("RISE") {
         options.control.com_max_rise_m = v;
+    }
+    if std::env::var("HOLDS").is_ok() {
+        options.control.plan_footholds = true;
     }
     if std::env::var("SOC").is_ok() {
         options.control.wholebody.swing_over_com = true;

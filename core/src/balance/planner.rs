@@ -118,6 +118,12 @@ pub struct PlannerInput<'a> {
     pub world_from_right_foot: Iso3,
     /// Predicted future human stance changes, sorted by time; empty without prediction.
     pub predicted_changes: &'a [StanceChange],
+    /// Where each foot (`[left, right]`, ankle frame) lands at the end of its current or
+    /// next swing, when known (the footstep plan); `None`: where it is now. The reference
+    /// window uses it for the phases after that swing, so a landing does not move the
+    /// previewed ZMP (an unannounced step forces a replan whose CoM catch-up asks for more
+    /// ankle torque than NAO has).
+    pub footholds: [Option<Iso3>; 2],
 }
 
 /// How the CoM is produced this tick.
@@ -768,14 +774,27 @@ impl StancePlanner {
                 ds_live
             }
         };
-        let value_of = |s: Stance, after: Option<Foot>, k: usize| match s {
-            Stance::DS => match after {
-                Some(Foot::Left) => centre_l,
-                Some(Foot::Right) => centre_r,
-                None => ds_at(k),
-            },
-            Stance::LS => centre_l,
-            Stance::RS => centre_r,
+        let hold = [
+            input.footholds[0].map_or(centre_l, |w| self.sole.centre_in_world(Foot::Left, &w)),
+            input.footholds[1].map_or(centre_r, |w| self.sole.centre_in_world(Foot::Right, &w)),
+        ];
+        // `landed[f]`: foot f has finished a swing earlier in the window (it stands at its
+        // foothold from then on).
+        let value_of = |s: Stance, after: Option<Foot>, k: usize, landed: [bool; 2]| {
+            let centre = |f: Foot| match f {
+                Foot::Left if landed[0] => hold[0],
+                Foot::Left => centre_l,
+                Foot::Right if landed[1] => hold[1],
+                Foot::Right => centre_r,
+            };
+            match s {
+                Stance::DS => match after {
+                    Some(f) => centre(f),
+                    None => ds_at(k),
+                },
+                Stance::LS => centre(Foot::Left),
+                Stance::RS => centre(Foot::Right),
+            }
         };
         let zmp_ref_in_world;
         let mut gains_recomputed = false;
@@ -787,10 +806,17 @@ impl StancePlanner {
             let plan = self.queue.as_slice();
             let len = self.ring.len();
             let mut replanned = false;
+            let mut landed = [false; 2];
             for k in 0..len {
                 let tau = t + k as f64 * dt;
                 while let Some(p) = plan.get(next) {
                     if self.switch_time(p) <= tau + EPS_S {
+                        if let Some(f) = super::swing_foot(stance) {
+                            let i = usize::from(f == Foot::Right);
+                            if let Some(l) = landed.get_mut(i) {
+                                *l = true;
+                            }
+                        }
                         stance = p.stance;
                         after = support_foot(p.stance).or(after);
                         next += 1;
@@ -798,7 +824,7 @@ impl StancePlanner {
                         break;
                     }
                 }
-                let v = value_of(stance, after, k);
+                let v = value_of(stance, after, k, landed);
                 // The previous tick's window, one sample on, is still intact at k + 1.
                 if let Some(old) = self.ring.get((k + 1).min(len - 1)) {
                     replanned |= (old - v).amax() > self.params.replan_threshold_m;
@@ -967,6 +993,7 @@ mod tests {
                 world_from_left_foot: l,
                 world_from_right_foot: r,
                 predicted_changes: if predict { &changes } else { &[] },
+                footholds: [None; 2],
             };
             out.push(p.update(&input).unwrap());
         }
@@ -1164,6 +1191,7 @@ mod tests {
                     world_from_left_foot: l,
                     world_from_right_foot: r,
                     predicted_changes: preds,
+                    footholds: [None; 2],
                 })
                 .unwrap();
             saw_plan |= o.next_lift.is_some();
@@ -1223,6 +1251,7 @@ mod tests {
                 world_from_left_foot: l,
                 world_from_right_foot: r,
                 predicted_changes: &[],
+                footholds: [None; 2],
             })
             .unwrap_err();
         assert!(matches!(err, PlannerError::NonFiniteInput { .. }));

@@ -531,7 +531,9 @@ impl WholeBodyController {
         let swing_reached = match swing_foot(self.stance) {
             Some(f) => {
                 let frame = self.feet.get(Self::foot_index(f)).copied();
-                frame.map(|fr| self.scratch.world_from_frame(fr)).transpose()?
+                frame
+                    .map(|fr| self.scratch.world_from_frame(fr))
+                    .transpose()?
             }
             None => None,
         };

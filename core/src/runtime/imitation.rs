@@ -29,7 +29,7 @@ use crate::balance::planner::{
 };
 use crate::balance::support::SupportPolygon;
 use crate::balance::wholebody::{
-    WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
+    limit_swing_target, WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
 };
 use crate::balance::{support_foot, swing_foot, BalanceParams, Foot, Stance};
 use crate::kinematics::{JointVec, KinematicsError, RobotModel};
@@ -98,6 +98,12 @@ pub struct ImitationParams {
     pub com_max_rise_m: f64,
     /// Largest drop of the CoM height target below the stand pose's (m, squats).
     pub com_max_drop_m: f64,
+    /// Give the planner the footstep plan (switch 3 only): the swing foot's landing, from
+    /// the delayed human feet, limited to NAO's steps. Off by default: measured on CMU
+    /// 07_01-12 it made every clip fall within about 2 s, because in short robot single
+    /// supports the speed-limited swing foot lands centimetres short of the planned
+    /// foothold and the CoM, planned over it, ends up ahead of the real foot.
+    pub plan_footholds: bool,
 }
 
 impl Default for ImitationParams {
@@ -115,6 +121,7 @@ impl Default for ImitationParams {
             swing_clearance_distance_m: 0.02,
             com_max_rise_m: 0.005,
             com_max_drop_m: 0.1,
+            plan_footholds: false,
         }
     }
 }
@@ -172,11 +179,54 @@ fn index_lola_joints(model: &RobotModel) -> Result<LolaIndex, KinematicsError> {
 }
 
 /// What the swing-foot mapping needs of one human frame (kept for the delayed reference).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 struct HumanFeet {
     centre: [Option<Vec3>; 2],
     yaw_rad: [Option<f64>; 2],
     lift_m: [f64; 2],
+    stance: Stance,
+}
+
+impl Default for HumanFeet {
+    fn default() -> Self {
+        Self {
+            centre: [None; 2],
+            yaw_rad: [None; 2],
+            lift_m: [0.0; 2],
+            stance: Stance::DS,
+        }
+    }
+}
+
+/// The robot pose (ankle frame, on the ground) of the human swing foot `kw` mapped relative
+/// to the human support foot `ks`, placed relative to the robot support foot
+/// `support_pose`, before the step limits; `None` without both human feet.
+fn mapped_foot(
+    map: &Mapping,
+    human: &HumanFeet,
+    ks: usize,
+    kw: usize,
+    support_pose: &Iso3,
+    ground_z_m: f64,
+) -> Option<Iso3> {
+    let s = human.centre.get(ks).copied().flatten()?;
+    let w = human.centre.get(kw).copied().flatten()?;
+    let d = (map.heading_inv * (w - s)) * map.scale;
+    let lift = human.lift_m.get(kw).copied().unwrap_or(0.0);
+    let yaw_rel = match (
+        human.yaw_rad.get(kw).copied().flatten(),
+        human.yaw_rad.get(ks).copied().flatten(),
+    ) {
+        (Some(a), Some(c)) => wrap_angle_rad(a - c),
+        _ => 0.0,
+    };
+    let support_yaw = heading_rad(&support_pose.rotation);
+    let p = support_pose.translation.vector
+        + Quat::from_axis_angle(&Vec3::z_axis(), support_yaw) * Vec3::new(d.x, d.y, 0.0);
+    Some(Iso3::from_parts(
+        na::Translation3::new(p.x, p.y, ground_z_m + map.scale * lift),
+        Quat::from_axis_angle(&Vec3::z_axis(), support_yaw + yaw_rel),
+    ))
 }
 
 impl HumanFeet {
@@ -192,6 +242,7 @@ impl HumanFeet {
                     .unwrap_or(0.0)
                     .max(0.0)
             }),
+            stance: Stance::DS,
         }
     }
 }
@@ -374,6 +425,49 @@ impl ImitationController {
         &self.wb
     }
 
+    /// The footstep plan under switch 3: for each foot, where it lands at the end of its
+    /// current swing (or its next one within the human history, which is the robot's next
+    /// `preview_s`): the human foot at its touchdown mapped relative to the other foot,
+    /// limited to NAO's steps (the swing target the robot will follow then). `None` when the
+    /// history holds no touchdown of that foot.
+    fn footholds(&self, map: &Mapping, feet: &[Iso3; 2]) -> [Option<Iso3>; 2] {
+        let n = self.feet_history.len().max(1);
+        let ground = -self.params.balance.sole.sole_z_in_foot_m;
+        let mut out = [None; 2];
+        for (kw, foot) in [Foot::Left, Foot::Right].into_iter().enumerate() {
+            let ks = 1 - kw;
+            let mut swinging = swing_foot(self.telemetry.robot_stance) == Some(foot);
+            for i in 0..n {
+                let Some(h) = self.feet_history.get((self.feet_head + 1 + i) % n) else {
+                    break;
+                };
+                if swing_foot(h.stance) == Some(foot) {
+                    swinging = true;
+                } else if swinging {
+                    let Some(support_pose) = feet.get(ks) else {
+                        break;
+                    };
+                    let mut landing = *h;
+                    landing.lift_m = [0.0; 2];
+                    if let (Some(target), Some(slot)) = (
+                        mapped_foot(map, &landing, ks, kw, support_pose, ground),
+                        out.get_mut(kw),
+                    ) {
+                        *slot = Some(limit_swing_target(
+                            foot.other(),
+                            support_pose,
+                            &target,
+                            &self.params.wholebody.step_limits,
+                            self.params.wholebody.sole.sole_z_in_foot_m,
+                        ));
+                    }
+                    break;
+                }
+            }
+        }
+        out
+    }
+
     /// One control tick at controller time `t_s`: `frame` is the human now, `predicted` the
     /// stance changes expected within the preview horizon (empty without prediction),
     /// `state` the robot's latest state. Returns the command to send.
@@ -471,6 +565,22 @@ impl ImitationController {
             }
             None => self.robot_com0,
         };
+        // --- human feet history (the robot's future under switch 3) and footholds ---
+        let n_hist = self.feet_history.len().max(1);
+        let mut now_feet = HumanFeet::of(frame);
+        now_feet.stance = human_stance;
+        if self.telemetry.t_s == 0.0 && t_s <= dt {
+            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
+        }
+        self.feet_head = (self.feet_head + 1) % n_hist;
+        if let Some(h) = self.feet_history.get_mut(self.feet_head) {
+            *h = now_feet;
+        }
+        let footholds = if b.planner.delayed_reference && self.params.plan_footholds {
+            self.footholds(&map, &feet)
+        } else {
+            [None; 2]
+        };
         let plan: PlannerOutput = self.planner.update(&PlannerInput {
             t_s,
             human_stance,
@@ -478,6 +588,7 @@ impl ImitationController {
             world_from_left_foot: feet[0],
             world_from_right_foot: feet[1],
             predicted_changes: predicted,
+            footholds,
         })?;
         // --- feedback ---
         let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
@@ -498,15 +609,6 @@ impl ImitationController {
         };
         self.c_cmd = Some(cmd);
         // --- swing foot target (from the human delayed like the plan, switch 3) ---
-        let n_hist = self.feet_history.len().max(1);
-        let now_feet = HumanFeet::of(frame);
-        if self.telemetry.t_s == 0.0 && t_s <= dt {
-            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
-        }
-        self.feet_head = (self.feet_head + 1) % n_hist;
-        if let Some(h) = self.feet_history.get_mut(self.feet_head) {
-            *h = now_feet;
-        }
         let human_feet = if b.planner.delayed_reference {
             self.feet_history
                 .get((self.feet_head + 1) % n_hist)
@@ -526,34 +628,18 @@ impl ImitationController {
                 };
                 let still_loaded = foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.lift_max_load_fraction * self.weight_n;
-                let centres = (
-                    human_feet.centre.get(ks).copied().flatten(),
-                    human_feet.centre.get(kw).copied().flatten(),
-                );
-                match centres {
-                    _ if still_loaded => feet.get(kw).copied(),
-                    (Some(s), Some(w)) => {
-                        let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
-                        let d = (map.heading_inv * (w - s)) * map.scale;
-                        let lift = human_feet.lift_m.get(kw).copied().unwrap_or(0.0);
-                        let yaw_rel = match (
-                            human_feet.yaw_rad.get(kw).copied().flatten(),
-                            human_feet.yaw_rad.get(ks).copied().flatten(),
-                        ) {
-                            (Some(a), Some(c)) => wrap_angle_rad(a - c),
-                            _ => 0.0,
-                        };
-                        let support_yaw = heading_rad(&support_pose.rotation);
-                        let p = support_pose.translation.vector
-                            + Quat::from_axis_angle(&Vec3::z_axis(), support_yaw)
-                                * Vec3::new(d.x, d.y, 0.0);
-                        let ground = -b.sole.sole_z_in_foot_m;
-                        Some(Iso3::from_parts(
-                            na::Translation3::new(p.x, p.y, ground + map.scale * lift),
-                            Quat::from_axis_angle(&Vec3::z_axis(), support_yaw + yaw_rel),
-                        ))
-                    }
-                    _ => None,
+                if still_loaded {
+                    feet.get(kw).copied()
+                } else {
+                    let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
+                    mapped_foot(
+                        &map,
+                        &human_feet,
+                        ks,
+                        kw,
+                        &support_pose,
+                        -b.sole.sole_z_in_foot_m,
+                    )
                 }
             }
             _ => None,
