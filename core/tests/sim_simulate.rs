@@ -197,6 +197,9 @@ fn trace_clip() {
     if let Some(v) = env_f64("RISE") {
         options.control.com_max_rise_m = v;
     }
+    if let Some(v) = env_f64("UNLOAD") {
+        options.control.unload_lift_m = v;
+    }
     if std::env::var("HOLDS").is_ok() {
         options.control.plan_footholds = true;
     }

@@ -98,6 +98,11 @@ pub struct ImitationParams {
     pub com_max_rise_m: f64,
     /// Largest drop of the CoM height target below the stand pose's (m, squats).
     pub com_max_drop_m: f64,
+    /// While the swing foot still carries more than `lift_max_load_fraction` of the weight
+    /// its target is its ground pose raised by this much (m), so the servos unload it.
+    /// Default 0: 4 mm lets the built single-leg clip lift its foot (it then falls after
+    /// 1 s on one leg) but made CMU 07_01 and 07_03 fall.
+    pub unload_lift_m: f64,
     /// Give the planner the footstep plan (switch 3 only): the swing foot's landing, from
     /// the delayed human feet, limited to NAO's steps. Off by default: measured on CMU
     /// 07_01-12 it made every clip fall within about 2 s, because in short robot single
@@ -122,6 +127,7 @@ impl Default for ImitationParams {
             com_max_rise_m: 0.005,
             com_max_drop_m: 0.1,
             plan_footholds: false,
+            unload_lift_m: 0.0,
         }
     }
 }
@@ -317,6 +323,7 @@ impl ImitationController {
         for (name, value) in [
             ("com_max_rise_m", params.com_max_rise_m),
             ("com_max_drop_m", params.com_max_drop_m),
+            ("unload_lift_m", params.unload_lift_m),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(ImitationError::InvalidParameter { name, value });
@@ -629,7 +636,18 @@ impl ImitationController {
                 let still_loaded = foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.lift_max_load_fraction * self.weight_n;
                 if still_loaded {
-                    feet.get(kw).copied()
+                    // Two position-controlled legs on the ground press against each other:
+                    // with the CoM over the support foot the swing foot may still carry
+                    // 30 % of the weight (the built single-leg clip: 16 N of 52 N, the
+                    // support foot on its outer edge), and holding it at the ground pose
+                    // never unloads it. Ask for a few millimetres of lift instead: if the
+                    // CoM is over the support foot the load goes; if not, the foot stays
+                    // down under the weight.
+                    feet.get(kw).map(|w| {
+                        let mut w = *w;
+                        w.translation.vector.z += self.params.unload_lift_m;
+                        w
+                    })
                 } else {
                     let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
                     mapped_foot(
