@@ -12,7 +12,8 @@
 //! * horizontal quantities are mapped *relative to the feet*: the CoM target is the robot's
 //!   supporting feet's midpoint plus `k` times the human pelvis offset from the human
 //!   supporting feet's midpoint, rotated by the human's initial heading; its height is the
-//!   robot's initial CoM height plus `k` times the pelvis height change (squats);
+//!   robot's initial CoM height plus `k` times the pelvis height change (squats), limited
+//!   to `[-com_max_drop_m, com_max_rise_m]` (the stand pose is near straight legs);
 //! * the swing-foot target is the robot support ankle plus `k` times the human swing foot
 //!   offset from the human support foot (heights: `k` times the lift above the ground), with the
 //!   human foot's relative yaw; the whole-body controller limits it to NAO's steps.
@@ -28,7 +29,7 @@ use crate::balance::planner::{
 };
 use crate::balance::support::SupportPolygon;
 use crate::balance::wholebody::{
-    WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
+    limit_swing_target, WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
 };
 use crate::balance::{support_foot, swing_foot, BalanceParams, Foot, Stance};
 use crate::kinematics::{JointVec, KinematicsError, RobotModel};
@@ -89,6 +90,25 @@ pub struct ImitationParams {
     pub swing_clearance_m: f64,
     /// See `swing_clearance_m` (m).
     pub swing_clearance_distance_m: f64,
+    /// Largest rise of the CoM height target above the stand pose's (m). NAO's stand pose
+    /// bends the knees by 0.8 rad, only about 2 cm short of straight legs: a human pelvis
+    /// rising by a few centimetres while walking would otherwise straighten the robot's
+    /// knees into their limit, where the whole-body solver loses the leg's DoF (measured on
+    /// CMU 07_01: knees at the -5.3 degree limit, torso rolled 8-20 degrees, a fall).
+    pub com_max_rise_m: f64,
+    /// Largest drop of the CoM height target below the stand pose's (m, squats).
+    pub com_max_drop_m: f64,
+    /// While the swing foot still carries more than `lift_max_load_fraction` of the weight
+    /// its target is its ground pose raised by this much (m), so the servos unload it.
+    /// Default 0: 4 mm lets the built single-leg clip lift its foot (it then falls after
+    /// 1 s on one leg) but made CMU 07_01 and 07_03 fall.
+    pub unload_lift_m: f64,
+    /// Give the planner the footstep plan (switch 3 only): the swing foot's landing, from
+    /// the delayed human feet, limited to NAO's steps. Off by default: measured on CMU
+    /// 07_01-12 it made every clip fall within about 2 s, because in short robot single
+    /// supports the speed-limited swing foot lands centimetres short of the planned
+    /// foothold and the CoM, planned over it, ends up ahead of the real foot.
+    pub plan_footholds: bool,
 }
 
 impl Default for ImitationParams {
@@ -104,6 +124,10 @@ impl Default for ImitationParams {
             swing_vertical_speed_m_s: 0.2,
             swing_clearance_m: 0.015,
             swing_clearance_distance_m: 0.02,
+            com_max_rise_m: 0.005,
+            com_max_drop_m: 0.1,
+            plan_footholds: false,
+            unload_lift_m: 0.0,
         }
     }
 }
@@ -141,6 +165,12 @@ pub struct ImitationTelemetry {
     pub zmp_margin_m: Option<f64>,
     /// The robot's next planned lift, `(time, foot)`.
     pub next_lift: Option<(f64, Foot)>,
+    /// CoM of the commanded joint positions (the whole-body solution).
+    pub com_solved_in_world: Vec3,
+    /// Torso pose of the commanded joint positions.
+    pub world_from_torso_solved: Iso3,
+    /// Swing-foot pose the commanded joint positions reach.
+    pub swing_solved: Option<Iso3>,
 }
 
 /// Model joint index of each LoLA joint.
@@ -155,11 +185,54 @@ fn index_lola_joints(model: &RobotModel) -> Result<LolaIndex, KinematicsError> {
 }
 
 /// What the swing-foot mapping needs of one human frame (kept for the delayed reference).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 struct HumanFeet {
     centre: [Option<Vec3>; 2],
     yaw_rad: [Option<f64>; 2],
     lift_m: [f64; 2],
+    stance: Stance,
+}
+
+impl Default for HumanFeet {
+    fn default() -> Self {
+        Self {
+            centre: [None; 2],
+            yaw_rad: [None; 2],
+            lift_m: [0.0; 2],
+            stance: Stance::DS,
+        }
+    }
+}
+
+/// The robot pose (ankle frame, on the ground) of the human swing foot `kw` mapped relative
+/// to the human support foot `ks`, placed relative to the robot support foot
+/// `support_pose`, before the step limits; `None` without both human feet.
+fn mapped_foot(
+    map: &Mapping,
+    human: &HumanFeet,
+    ks: usize,
+    kw: usize,
+    support_pose: &Iso3,
+    ground_z_m: f64,
+) -> Option<Iso3> {
+    let s = human.centre.get(ks).copied().flatten()?;
+    let w = human.centre.get(kw).copied().flatten()?;
+    let d = (map.heading_inv * (w - s)) * map.scale;
+    let lift = human.lift_m.get(kw).copied().unwrap_or(0.0);
+    let yaw_rel = match (
+        human.yaw_rad.get(kw).copied().flatten(),
+        human.yaw_rad.get(ks).copied().flatten(),
+    ) {
+        (Some(a), Some(c)) => wrap_angle_rad(a - c),
+        _ => 0.0,
+    };
+    let support_yaw = heading_rad(&support_pose.rotation);
+    let p = support_pose.translation.vector
+        + Quat::from_axis_angle(&Vec3::z_axis(), support_yaw) * Vec3::new(d.x, d.y, 0.0);
+    Some(Iso3::from_parts(
+        na::Translation3::new(p.x, p.y, ground_z_m + map.scale * lift),
+        Quat::from_axis_angle(&Vec3::z_axis(), support_yaw + yaw_rel),
+    ))
 }
 
 impl HumanFeet {
@@ -175,6 +248,7 @@ impl HumanFeet {
                     .unwrap_or(0.0)
                     .max(0.0)
             }),
+            stance: Stance::DS,
         }
     }
 }
@@ -246,6 +320,15 @@ impl ImitationController {
             ),
         ] {
             if !(value.is_finite() && value > 0.0) {
+                return Err(ImitationError::InvalidParameter { name, value });
+            }
+        }
+        for (name, value) in [
+            ("com_max_rise_m", params.com_max_rise_m),
+            ("com_max_drop_m", params.com_max_drop_m),
+            ("unload_lift_m", params.unload_lift_m),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
                 return Err(ImitationError::InvalidParameter { name, value });
             }
         }
@@ -326,6 +409,9 @@ impl ImitationController {
                 world_from_foot: feet,
                 zmp_margin_m: None,
                 next_lift: None,
+                com_solved_in_world: robot_com0,
+                world_from_torso_solved: Iso3::identity(),
+                swing_solved: None,
             },
             wb,
         })
@@ -377,6 +463,49 @@ impl ImitationController {
     /// The whole-body controller (its joint state and feet).
     pub fn wholebody(&self) -> &WholeBodyController {
         &self.wb
+    }
+
+    /// The footstep plan under switch 3: for each foot, where it lands at the end of its
+    /// current swing (or its next one within the human history, which is the robot's next
+    /// `preview_s`): the human foot at its touchdown mapped relative to the other foot,
+    /// limited to NAO's steps (the swing target the robot will follow then). `None` when the
+    /// history holds no touchdown of that foot.
+    fn footholds(&self, map: &Mapping, feet: &[Iso3; 2]) -> [Option<Iso3>; 2] {
+        let n = self.feet_history.len().max(1);
+        let ground = -self.params.balance.sole.sole_z_in_foot_m;
+        let mut out = [None; 2];
+        for (kw, foot) in [Foot::Left, Foot::Right].into_iter().enumerate() {
+            let ks = 1 - kw;
+            let mut swinging = swing_foot(self.telemetry.robot_stance) == Some(foot);
+            for i in 0..n {
+                let Some(h) = self.feet_history.get((self.feet_head + 1 + i) % n) else {
+                    break;
+                };
+                if swing_foot(h.stance) == Some(foot) {
+                    swinging = true;
+                } else if swinging {
+                    let Some(support_pose) = feet.get(ks) else {
+                        break;
+                    };
+                    let mut landing = *h;
+                    landing.lift_m = [0.0; 2];
+                    if let (Some(target), Some(slot)) = (
+                        mapped_foot(map, &landing, ks, kw, support_pose, ground),
+                        out.get_mut(kw),
+                    ) {
+                        *slot = Some(limit_swing_target(
+                            foot.other(),
+                            support_pose,
+                            &target,
+                            &self.params.wholebody.step_limits,
+                            self.params.wholebody.sole.sole_z_in_foot_m,
+                        ));
+                    }
+                    break;
+                }
+            }
+        }
+        out
     }
 
     /// One control tick at controller time `t_s`: `frame` is the human now, `predicted` the
@@ -469,10 +598,28 @@ impl ImitationController {
                 Vec3::new(
                     robot_ref.x + d.x,
                     robot_ref.y + d.y,
-                    self.robot_com0.z + map.scale * (p.z - map.pelvis_z0),
+                    self.robot_com0.z
+                        + (map.scale * (p.z - map.pelvis_z0))
+                            .clamp(-self.params.com_max_drop_m, self.params.com_max_rise_m),
                 )
             }
             None => self.robot_com0,
+        };
+        // --- human feet history (the robot's future under switch 3) and footholds ---
+        let n_hist = self.feet_history.len().max(1);
+        let mut now_feet = HumanFeet::of(frame);
+        now_feet.stance = human_stance;
+        if self.telemetry.t_s == 0.0 && t_s <= dt {
+            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
+        }
+        self.feet_head = (self.feet_head + 1) % n_hist;
+        if let Some(h) = self.feet_history.get_mut(self.feet_head) {
+            *h = now_feet;
+        }
+        let footholds = if b.planner.delayed_reference && self.params.plan_footholds {
+            self.footholds(&map, &feet)
+        } else {
+            [None; 2]
         };
         let plan: PlannerOutput = self.planner.update(&PlannerInput {
             t_s,
@@ -481,6 +628,7 @@ impl ImitationController {
             world_from_left_foot: feet[0],
             world_from_right_foot: feet[1],
             predicted_changes: predicted,
+            footholds,
         })?;
         // --- feedback ---
         let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
@@ -501,15 +649,6 @@ impl ImitationController {
         };
         self.c_cmd = Some(cmd);
         // --- swing foot target (from the human delayed like the plan, switch 3) ---
-        let n_hist = self.feet_history.len().max(1);
-        let now_feet = HumanFeet::of(frame);
-        if self.telemetry.t_s == 0.0 && t_s <= dt {
-            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
-        }
-        self.feet_head = (self.feet_head + 1) % n_hist;
-        if let Some(h) = self.feet_history.get_mut(self.feet_head) {
-            *h = now_feet;
-        }
         let human_feet = if b.planner.delayed_reference {
             self.feet_history
                 .get((self.feet_head + 1) % n_hist)
@@ -529,34 +668,29 @@ impl ImitationController {
                 };
                 let still_loaded = foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.lift_max_load_fraction * self.weight_n;
-                let centres = (
-                    human_feet.centre.get(ks).copied().flatten(),
-                    human_feet.centre.get(kw).copied().flatten(),
-                );
-                match centres {
-                    _ if still_loaded => feet.get(kw).copied(),
-                    (Some(s), Some(w)) => {
-                        let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
-                        let d = (map.heading_inv * (w - s)) * map.scale;
-                        let lift = human_feet.lift_m.get(kw).copied().unwrap_or(0.0);
-                        let yaw_rel = match (
-                            human_feet.yaw_rad.get(kw).copied().flatten(),
-                            human_feet.yaw_rad.get(ks).copied().flatten(),
-                        ) {
-                            (Some(a), Some(c)) => wrap_angle_rad(a - c),
-                            _ => 0.0,
-                        };
-                        let support_yaw = heading_rad(&support_pose.rotation);
-                        let p = support_pose.translation.vector
-                            + Quat::from_axis_angle(&Vec3::z_axis(), support_yaw)
-                                * Vec3::new(d.x, d.y, 0.0);
-                        let ground = -b.sole.sole_z_in_foot_m;
-                        Some(Iso3::from_parts(
-                            na::Translation3::new(p.x, p.y, ground + map.scale * lift),
-                            Quat::from_axis_angle(&Vec3::z_axis(), support_yaw + yaw_rel),
-                        ))
-                    }
-                    _ => None,
+                if still_loaded {
+                    // Two position-controlled legs on the ground press against each other:
+                    // with the CoM over the support foot the swing foot may still carry
+                    // 30 % of the weight (the built single-leg clip: 16 N of 52 N, the
+                    // support foot on its outer edge), and holding it at the ground pose
+                    // never unloads it. Ask for a few millimetres of lift instead: if the
+                    // CoM is over the support foot the load goes; if not, the foot stays
+                    // down under the weight.
+                    feet.get(kw).map(|w| {
+                        let mut w = *w;
+                        w.translation.vector.z += self.params.unload_lift_m;
+                        w
+                    })
+                } else {
+                    let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
+                    mapped_foot(
+                        &map,
+                        &human_feet,
+                        ks,
+                        kw,
+                        &support_pose,
+                        -b.sole.sole_z_in_foot_m,
+                    )
                 }
             }
             _ => None,
@@ -636,6 +770,9 @@ impl ImitationController {
             world_from_foot: out.world_from_foot,
             zmp_margin_m,
             next_lift: plan.next_lift,
+            com_solved_in_world: out.com_in_world,
+            world_from_torso_solved: out.world_from_torso,
+            swing_solved: out.swing_reached,
         };
         Ok(&self.command)
     }
