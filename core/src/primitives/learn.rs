@@ -721,7 +721,9 @@ fn synthetic_meta(source: &str) -> ClipMeta {
     }
 }
 
-const UPPER_BODY: [Segment; 15] = [
+/// Pelvis, spine, head and arms: the segments above the hips (also what the reproduction
+/// player carries over from its template frame).
+pub(crate) const UPPER_BODY: [Segment; 15] = [
     Segment::Pelvis,
     Segment::L5,
     Segment::L3,

@@ -24,6 +24,7 @@
 
 use crate::mocap::skeleton::{HumanFrame, Segment, Side};
 use crate::mocap::stance::Stance;
+use crate::primitives::learn::UPPER_BODY;
 use crate::primitives::{PhaseEvent, PredictedChange, PrimitiveModel};
 use crate::spatial::{heading_rad, Quat, Vec3};
 
@@ -49,24 +50,6 @@ pub enum PlayerError {
     #[error("the player has not started")]
     NotStarted,
 }
-
-const UPPER_BODY: [Segment; 15] = [
-    Segment::Pelvis,
-    Segment::L5,
-    Segment::L3,
-    Segment::T12,
-    Segment::T8,
-    Segment::Neck,
-    Segment::Head,
-    Segment::RightShoulder,
-    Segment::RightUpperArm,
-    Segment::RightForeArm,
-    Segment::RightHand,
-    Segment::LeftShoulder,
-    Segment::LeftUpperArm,
-    Segment::LeftForeArm,
-    Segment::LeftHand,
-];
 
 /// `(hip, knee, ankle, toe)` segments per side (index 0 left).
 const LEGS: [(Segment, Segment, Segment, Segment); 2] = [
