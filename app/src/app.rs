@@ -369,6 +369,48 @@ impl WorkbenchApp {
         Ok(())
     }
 
+    /// The demo overlay's "what the human does" and "predicted next step": from the running
+    /// loop when it imitates a live stream or predicts (its stance estimator and online
+    /// predictor), else from the offline analysis of the clip at the playhead.
+    fn demo_status(&self) -> (&'static str, String) {
+        use mimic_core::mocap::stance::Stance;
+        let step = |changes: &[mimic_core::primitives::predictor::PredictedChange]| {
+            changes
+                .iter()
+                .find(|c| c.from == Stance::DS && c.to != c.from)
+                .map_or_else(
+                    || "no step predicted".to_owned(),
+                    |c| format!("next step: {} in {:.2} s", c.to.name(), c.ahead_s),
+                )
+        };
+        let from_loop = self.state.loop_view.latest.filter(|t| {
+            self.state.control.is_some()
+                && (self.state.live.is_some() || t.mode == mimic_core::runtime::Mode::Predict)
+        });
+        if let Some(t) = from_loop {
+            let next = if t.primitive.valid {
+                step(t.primitive.changes())
+            } else if t.mode == mimic_core::runtime::Mode::Predict {
+                "recognising...".to_owned()
+            } else {
+                "no step prediction (direct mode)".to_owned()
+            };
+            return (t.stance.name(), next);
+        }
+        let t = self.state.playback.t_s;
+        let stance = self
+            .state
+            .loaded
+            .as_ref()
+            .and_then(|l| l.observed_at(t))
+            .map_or("-", |(s, _)| s.name());
+        let next = match self.state.analysis.hmm.as_ref().and_then(|h| h.at(t)) {
+            Some(fp) => step(&fp.changes),
+            None => "no step prediction (no model loaded)".to_owned(),
+        };
+        (stance, next)
+    }
+
     fn view_labels_ui(&self, painter: &egui::Painter, rect: egui::Rect, ppp: f32) {
         let demo = self.state.demo_mode;
         let size = if demo { theme::DEMO_TEXT_SIZE } else { 14.0 };
@@ -431,24 +473,7 @@ impl WorkbenchApp {
             );
         }
         if demo {
-            let stance = self
-                .state
-                .loaded
-                .as_ref()
-                .and_then(|l| l.observed_at(self.state.playback.t_s))
-                .map_or("-", |(s, _)| s.name());
-            let t = self.state.playback.t_s;
-            let next = match self.state.analysis.hmm.as_ref().and_then(|h| h.at(t)) {
-                Some(fp) => fp
-                    .changes
-                    .iter()
-                    .find(|c| c.from == mimic_core::mocap::stance::Stance::DS && c.to != c.from)
-                    .map_or_else(
-                        || "no step predicted".to_owned(),
-                        |c| format!("next step: {} in {:.2} s", c.to.name(), c.ahead_s),
-                    ),
-                None => "no step prediction (no model loaded)".to_owned(),
-            };
+            let (stance, next) = self.demo_status();
             let bottom = rect.left_bottom() + egui::vec2(margin.x, -margin.y * 2.0);
             painter.text(
                 bottom,

@@ -5,8 +5,9 @@
 //! Channels (the UI never blocks the loop and the loop never blocks the UI):
 //! * UI → loop: parameter snapshots ([`ParamsSender`], drained at the start of each tick),
 //!   operator requests (stiffness on/off, emergency stop; polled before each tick), the
-//!   clip to imitate, and the playhead (an atomic: the input frame is the clip's frame at
-//!   the playhead, so the robot imitates what the human view shows, playing or scrubbed);
+//!   input ([`InputChoice`]: the clip to imitate, or a live MVN stream's mailbox), and the
+//!   playhead (an atomic: with a clip, the input frame is the clip's frame at the
+//!   playhead, so the robot imitates what the human view shows, playing or scrubbed);
 //! * loop → UI: one [`Telemetry`] per tick (the command, the measured joints, stance,
 //!   safety status, the parameter snapshot the tick used, CoM and ZMP when the backend
 //!   knows them) and [`LoopEvent`]s (safety events, the end of the run) over bounded
@@ -15,6 +16,9 @@
 //!
 //! The same observer also serves [`simulate_to`], a synchronous, deterministic run of the
 //! simulated loop over a clip (headless snapshots and tests).
+//!
+//! The pipeline gets the primitive database, so the predict and reproduce modes (a
+//! parameter snapshot's `mode`) can be switched on while it runs.
 //!
 //! Per tick the observer copies fixed-size data only (no allocation). Conventions: joints in
 //! the LoLA order, radians; world Z up; seconds of the robot clock.
@@ -30,6 +34,7 @@ use std::thread::JoinHandle;
 use mimic_core::balance::filter::LowPassVec2;
 use mimic_core::mocap::skeleton::HumanClip;
 use mimic_core::mocap::stance::Stance;
+use mimic_core::primitives::PrimitiveDatabase;
 use mimic_core::robot::lola::{LolaBackend, LolaConfig};
 use mimic_core::robot::mock::{MockConfig, MockLolaServer};
 use mimic_core::robot::safety::{EventLog, SafetyEvent, SafetyStatus};
@@ -38,8 +43,9 @@ use mimic_core::robot::{
     JOINT_COUNT,
 };
 use mimic_core::runtime::{
-    params_channel, run_loop, InputSource, LoopOptions, Mode, OperatorRequest, ParamsSender,
-    Pipeline, RunReport, RuntimeParams, SourceStatus, TickInput, TickObserver, TickOutput,
+    params_channel, run_loop, InputSource, LoopOptions, Mode, MvnSource, OperatorRequest,
+    ParamsSender, Pipeline, PrimitiveStatus, RunReport, RuntimeParams, SourceStatus, TickInput,
+    TickObserver, TickOutput,
 };
 use mimic_core::sim::{SimConfig, SimulatedNao};
 use mimic_core::spatial::{Iso3, Vec2};
@@ -125,6 +131,10 @@ pub struct Telemetry {
     pub support: [bool; 2],
     pub input_fresh: bool,
     pub safety: SafetyStatus,
+    /// Mode in force this tick, and what the primitives stage said (predict: the
+    /// recognised primitive, its state and the predicted stance changes).
+    pub mode: Mode,
+    pub primitive: PrimitiveStatus,
     /// The parameter snapshot this tick ran with, and the tick it came into force.
     pub params: RuntimeParams,
     pub params_since_tick: u64,
@@ -176,6 +186,10 @@ pub enum LinkState {
 
 struct Shared {
     stop: Arc<AtomicBool>,
+    /// Whether the input is a live stream (no clip clock).
+    live: AtomicBool,
+    /// Whether a clip is loaded (the playhead means something).
+    has_clip: AtomicBool,
     playhead_bits: AtomicU64,
     ticks: AtomicU64,
     dropped: AtomicU64,
@@ -278,20 +292,57 @@ impl RobotInterface for Instrumented {
     }
 }
 
-/// The input: the clip's frame at the playhead (fresh while a clip is loaded; the frame's
-/// time is the robot clock, so the stance estimator sees the playback's real pace).
+/// What the loop imitates (sent from the UI; built there, so the loop thread only moves it).
+#[derive(Debug)]
+pub enum InputChoice {
+    /// The clip's frame at the playhead.
+    Clip(Arc<HumanClip>),
+    /// A live MVN stream (the receiver thread's mailbox, read without allocation).
+    Live(Box<MvnSource>),
+}
+
+/// The input: a live stream's latest sample, or the clip's frame at the playhead (fresh
+/// while a clip is loaded; the frame's time is the robot clock, so the stance estimator
+/// sees the playback's real pace).
 struct PlayheadSource {
     clip: Option<Arc<HumanClip>>,
-    clips: Receiver<Arc<HumanClip>>,
+    live: Option<Box<MvnSource>>,
+    /// Robot time minus stream time at the live stream's first frame: the stream's frames
+    /// keep their own spacing on the robot clock (no jump back when switching inputs).
+    live_offset_s: Option<f64>,
+    inputs: Receiver<InputChoice>,
     shared: Arc<Shared>,
     last: Option<usize>,
 }
 
 impl InputSource for PlayheadSource {
     fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus {
-        if let Ok(c) = self.clips.try_recv() {
-            self.clip = Some(c);
+        while let Ok(c) = self.inputs.try_recv() {
+            match c {
+                InputChoice::Clip(c) => {
+                    self.clip = Some(c);
+                    self.live = None;
+                }
+                InputChoice::Live(l) => self.live = Some(l),
+            }
             self.last = None;
+            self.live_offset_s = None;
+            self.shared
+                .live
+                .store(self.live.is_some(), Ordering::Relaxed);
+            self.shared
+                .has_clip
+                .store(self.clip.is_some(), Ordering::Relaxed);
+        }
+        if let Some(live) = self.live.as_mut() {
+            let status = live.poll(run_time_s, input);
+            if input.mocap_new {
+                let offset = *self
+                    .live_offset_s
+                    .get_or_insert(run_time_s - input.mocap.t_s);
+                input.mocap.t_s += offset;
+            }
+            return status;
         }
         input.mocap_new = false;
         let Some(clip) = self.clip.as_ref() else {
@@ -332,7 +383,6 @@ struct Reporter {
     safety_seq: u64,
     emergency_stopped: bool,
     playhead: Option<Arc<Shared>>,
-    clip_loaded: bool,
 }
 
 enum TelemetrySink {
@@ -391,7 +441,7 @@ impl TickObserver for Reporter {
         let clip_t_s = self
             .playhead
             .as_ref()
-            .filter(|_| self.clip_loaded)
+            .filter(|s| s.has_clip.load(Ordering::Relaxed) && !s.live.load(Ordering::Relaxed))
             .map(|s| f64::from_bits(s.playhead_bits.load(Ordering::Relaxed)));
         let t = Telemetry {
             tick: output.tick,
@@ -405,6 +455,8 @@ impl TickObserver for Reporter {
             support: output.support,
             input_fresh: output.input_fresh,
             safety: output.safety,
+            mode: output.mode,
+            primitive: output.primitive,
             params: self.params,
             params_since_tick: self.params_since_tick,
             emergency_stopped: self.emergency_stopped,
@@ -464,7 +516,7 @@ pub struct ControlLoop {
     pub backend: Backend,
     params_tx: ParamsSender,
     requests_tx: Sender<OperatorRequest>,
-    clips_tx: Sender<Arc<HumanClip>>,
+    inputs_tx: Sender<InputChoice>,
     telemetry_rx: Receiver<Telemetry>,
     events_rx: Receiver<LoopEvent>,
     shared: Arc<Shared>,
@@ -523,24 +575,35 @@ fn open_robot(
 static MOCK_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl ControlLoop {
-    /// Starts the loop on its own thread. The backend is opened on that thread; a failure
-    /// to open it arrives as [`LoopEvent::Finished`] with the error.
+    /// Starts the loop on its own thread, imitating `input` (none: the robot stands until
+    /// one arrives) with the primitive database (needed by the predict and reproduce
+    /// modes). The mode is `params.mode` (direct when unset). The backend is opened on
+    /// that thread; a failure to open it arrives as [`LoopEvent::Finished`] with the error.
     pub fn start(
         backend: Backend,
         params: RuntimeParams,
-        clip: Option<Arc<HumanClip>>,
+        input: Option<InputChoice>,
         playhead_s: f64,
+        database: Option<Arc<PrimitiveDatabase>>,
     ) -> Result<ControlLoop, ControlError> {
         params
             .validate()
             .map_err(|e| ControlError::Pipeline(e.to_string()))?;
         let (params_tx, params_rx) = params_channel();
         let (requests_tx, requests_rx) = mpsc::channel();
-        let (clips_tx, clips_rx) = mpsc::channel();
+        let (inputs_tx, inputs_rx) = mpsc::channel();
+        let live = matches!(input, Some(InputChoice::Live(_)));
+        let (clip, live_source) = match input {
+            Some(InputChoice::Clip(c)) => (Some(c), None),
+            Some(InputChoice::Live(l)) => (None, Some(l)),
+            None => (None, None),
+        };
         let (telemetry_tx, telemetry_rx) = mpsc::sync_channel(TELEMETRY_CAPACITY);
         let (events_tx, events_rx) = mpsc::sync_channel(EVENT_CAPACITY);
         let shared = Arc::new(Shared {
             stop: Arc::new(AtomicBool::new(false)),
+            live: AtomicBool::new(live),
+            has_clip: AtomicBool::new(clip.is_some()),
             playhead_bits: AtomicU64::new(playhead_s.to_bits()),
             ticks: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
@@ -554,7 +617,8 @@ impl ControlLoop {
                     // The end must arrive: block for it (the UI drains every frame).
                     let _ = events_tx.send(LoopEvent::Finished { report, error });
                 };
-                let mut pipeline = match Pipeline::nao_v50(params, Mode::Direct) {
+                let db = database.map(|d| PrimitiveDatabase::clone(&d));
+                let mut pipeline = match Pipeline::nao_v50_with(params, Mode::Direct, db) {
                     Ok(p) => p,
                     Err(e) => return finish(None, Some(e.to_string())),
                 };
@@ -568,10 +632,11 @@ impl ControlLoop {
                     extras: Rc::clone(&extras),
                     torso_frame: torso_frame(),
                 };
-                let clip_loaded = clip.is_some();
                 let mut source = PlayheadSource {
                     clip,
-                    clips: clips_rx,
+                    live: live_source,
+                    live_offset_s: None,
+                    inputs: inputs_rx,
                     shared: Arc::clone(&thread_shared),
                     last: None,
                 };
@@ -587,7 +652,6 @@ impl ControlLoop {
                     safety_seq: 0,
                     emergency_stopped: false,
                     playhead: Some(Arc::clone(&thread_shared)),
-                    clip_loaded,
                 };
                 let options = LoopOptions {
                     duration_s: None,
@@ -617,7 +681,7 @@ impl ControlLoop {
             backend,
             params_tx,
             requests_tx,
-            clips_tx,
+            inputs_tx,
             telemetry_rx,
             events_rx,
             shared,
@@ -640,9 +704,14 @@ impl ControlLoop {
         let _ = self.requests_tx.send(request);
     }
 
-    /// Sends the clip to imitate.
+    /// Sends the clip to imitate (replaces a live input).
     pub fn set_clip(&self, clip: Arc<HumanClip>) {
-        let _ = self.clips_tx.send(clip);
+        let _ = self.inputs_tx.send(InputChoice::Clip(clip));
+    }
+
+    /// Imitates a live stream from the next tick (until a clip is sent again).
+    pub fn set_live(&self, source: MvnSource) {
+        let _ = self.inputs_tx.send(InputChoice::Live(Box::new(source)));
     }
 
     /// Moves the playhead the input follows.
@@ -734,7 +803,6 @@ pub fn simulate_to(
         safety_seq: 0,
         emergency_stopped: false,
         playhead: None,
-        clip_loaded: true,
     };
     let options = LoopOptions {
         duration_s: Some(duration_s.max(0.0)),

@@ -11,6 +11,7 @@
 //!   the control-loop link and its traces);
 //! * [`control`]: the core runtime on its own thread, channels to and from the UI;
 //! * [`analysis`]: offline retargeting and primitive prediction over the loaded clip;
+//! * [`live`]: the live MVN stream input (receiver thread, packet statistics, rate);
 //! * [`panels`]: one file per panel behind [`panels::Panel`];
 //! * [`viewport`]: camera, scene description, GPU types and the wgpu renderer
 //!   (WGSL in `shaders/`);
@@ -25,6 +26,7 @@ pub mod app;
 pub mod cli;
 pub mod control;
 pub mod export;
+pub mod live;
 pub mod panels;
 pub mod robot_view;
 pub mod snapshot;

@@ -3,8 +3,15 @@
 //! and cameras, the parameter edit buffer, the control loop link and its traces. Nothing
 //! here depends on egui, so tests drive it directly and panels only read and edit it.
 //!
-//! The robot pose shown: the running loop's last command while playing, else the
-//! retargeter's output for the playhead frame, else the neutral pose.
+//! The robot pose shown: the running loop's last command while playing (or while a live
+//! stream is the input), else the retargeter's output for the playhead frame, else the
+//! neutral pose. The human pose: the live stream's latest frame while one is open, else
+//! the clip at the playhead.
+//!
+//! Parameters are layered defaults → robot (the backend's layer, e.g. the simulator's
+//! short stiffness ramp) → session (`session.toml`'s `[params]`, then `params.toml`) →
+//! the panel's edits; starting the loop on another backend moves the session's and the
+//! user's changes onto that backend's layer ([`RuntimeParams::rebased`]).
 //!
 //! Times are seconds from the start of the clip; positions metres, world Z up.
 
@@ -20,7 +27,8 @@ use mimic_core::runtime::{OperatorRequest, RuntimeParams};
 use thiserror::Error;
 
 use crate::analysis::{AnalysisJob, ClipAnalysis};
-use crate::control::{Backend, ControlError, ControlLoop, LoopEvent, Telemetry};
+use crate::control::{Backend, ControlError, ControlLoop, InputChoice, LoopEvent, Telemetry};
+use crate::live::LiveStream;
 use crate::robot_view::{PoseSource, RobotView};
 use crate::viewport::camera::OrbitCamera;
 
@@ -50,6 +58,23 @@ pub enum StateError {
     SaveParams { path: String, message: String },
     #[error(transparent)]
     Control(#[from] ControlError),
+    #[error("robot parameter layer for {backend}: {message}")]
+    RobotLayer { backend: String, message: String },
+    #[error(transparent)]
+    Live(#[from] crate::live::LiveError),
+}
+
+/// Defaults with the robot layer of `backend` ([`RuntimeParams::for_backend`]).
+pub fn robot_params(backend: &Backend) -> Result<RuntimeParams, StateError> {
+    let name = match backend {
+        Backend::Sim => "sim",
+        Backend::Lola(_) => "lola",
+        Backend::MockLola => "mock",
+    };
+    RuntimeParams::for_backend(name).map_err(|e| StateError::RobotLayer {
+        backend: name.to_owned(),
+        message: e.to_string(),
+    })
 }
 
 /// Name of the parameter file the workbench saves into a session folder (a
@@ -265,7 +290,8 @@ pub struct ParamBuffer {
     pub edit: RuntimeParams,
     /// The snapshot applied last (valid).
     pub applied: RuntimeParams,
-    /// What "reset to defaults" restores (the core defaults).
+    /// What "reset to defaults" restores (the core defaults with the robot layer of the
+    /// backend the buffer is layered for).
     pub defaults: RuntimeParams,
 }
 
@@ -453,6 +479,15 @@ pub struct WorkbenchState {
     pub loop_view: LoopView,
     /// The backend the robot panel starts.
     pub backend_choice: Backend,
+    /// The backend whose robot layer is under the parameter buffer.
+    pub params_backend: Backend,
+    /// The live MVN stream, when one is open (it is then the loop's input and the human
+    /// pose).
+    pub live: Option<LiveStream>,
+    /// The address the source panel listens on (`mvn://HOST:PORT`).
+    pub live_url: String,
+    /// Why the last live stream could not be opened.
+    pub live_error: Option<String>,
     /// Every telemetry message of the running loop since it started, when recording is
     /// on (tests; off by default).
     pub telemetry_log: Option<Vec<Telemetry>>,
@@ -476,6 +511,16 @@ impl WorkbenchState {
             Ok(db) => (Some(Arc::new(db)), None),
             Err(e) => (None, Some(e)),
         };
+        let (params, params_error) = match robot_params(&Backend::Sim) {
+            Ok(p) => (
+                ParamBuffer {
+                    defaults: p,
+                    ..ParamBuffer::starting_at(p)
+                },
+                None,
+            ),
+            Err(e) => (ParamBuffer::default(), Some(e.to_string())),
+        };
         WorkbenchState {
             source,
             loaded: None,
@@ -488,8 +533,8 @@ impl WorkbenchState {
                 OrbitCamera::framing(glam::Vec3::new(0.0, 0.0, 0.9), 1.8),
                 OrbitCamera::framing(glam::Vec3::new(0.0, 0.0, 0.3), 0.6),
             ],
-            params: ParamBuffer::default(),
-            params_error: None,
+            params,
+            params_error,
             save_status: None,
             rerun_export: crate::export::RerunExport::default(),
             human_frame: None,
@@ -506,6 +551,10 @@ impl WorkbenchState {
             control: None,
             loop_view: LoopView::default(),
             backend_choice: Backend::Sim,
+            params_backend: Backend::Sim,
+            live: None,
+            live_url: crate::live::DEFAULT_URL.to_owned(),
+            live_error: None,
             telemetry_log: None,
             pinned_tick: None,
             telemetry_scratch: Vec::with_capacity(crate::control::TELEMETRY_CAPACITY),
@@ -557,9 +606,21 @@ impl WorkbenchState {
     /// (Re)loads the source (and a session's parameters).
     pub fn reload(&mut self) {
         if let Some(dir) = self.session_dir().map(Path::to_path_buf) {
-            match Self::session_params(&dir) {
-                Ok(p) => {
-                    self.params = ParamBuffer::starting_at(p);
+            let layered = robot_params(&self.params_backend).and_then(|base| {
+                let p = Self::session_params(&dir)?
+                    .rebased(&RuntimeParams::default(), &base)
+                    .map_err(|e| StateError::SessionParams {
+                        path: dir.display().to_string(),
+                        message: e.to_string(),
+                    })?;
+                Ok((base, p))
+            });
+            match layered {
+                Ok((base, p)) => {
+                    self.params = ParamBuffer {
+                        defaults: base,
+                        ..ParamBuffer::starting_at(p)
+                    };
                     self.params_error = None;
                 }
                 Err(e) => self.params_error = Some(e.to_string()),
@@ -583,7 +644,8 @@ impl WorkbenchState {
             }
         }
         self.start_analysis();
-        if let (Some(c), Some(l)) = (self.control.as_ref(), self.loaded.as_ref()) {
+        if let (Some(c), Some(l), None) = (self.control.as_ref(), self.loaded.as_ref(), &self.live)
+        {
             c.set_clip(Arc::clone(&l.clip));
         }
         self.playback.t_s = 0.0;
@@ -653,7 +715,72 @@ impl WorkbenchState {
         if let Some(c) = self.control.as_ref() {
             c.set_playhead(self.playback.t_s);
         }
-        self.refresh_robot_pose();
+        if self
+            .live
+            .as_mut()
+            .is_some_and(|l| l.poll(std::time::Instant::now()))
+        {
+            self.refresh_pose();
+        } else {
+            self.refresh_robot_pose();
+        }
+    }
+
+    /// Opens a live MVN stream at `url` (`mvn://HOST:PORT`): it becomes the human pose and,
+    /// from its next tick, the running loop's input (a loop started later takes it too).
+    /// A stream already open is closed first.
+    pub fn start_live(&mut self, url: &str) -> Result<(), StateError> {
+        self.stop_live();
+        match LiveStream::start(url) {
+            Ok(l) => {
+                if let (Some(c), Some(src)) = (self.control.as_ref(), l.loop_source()) {
+                    c.set_live(src);
+                }
+                self.live_url = l.url.clone();
+                self.live = Some(l);
+                self.live_error = None;
+                Ok(())
+            }
+            Err(e) => {
+                self.live_error = Some(e.to_string());
+                Err(e.into())
+            }
+        }
+    }
+
+    /// Closes the live stream; the loop goes back to the clip at the playhead.
+    pub fn stop_live(&mut self) {
+        let Some(mut l) = self.live.take() else {
+            return;
+        };
+        l.stop();
+        if let (Some(c), Some(loaded)) = (self.control.as_ref(), self.loaded.as_ref()) {
+            c.set_clip(Arc::clone(&loaded.clip));
+        }
+        self.refresh_pose();
+    }
+
+    /// Moves the parameter buffer onto `backend`'s robot layer (the session's and the
+    /// user's changes stay).
+    fn layer_params_for(&mut self, backend: &Backend) -> Result<(), StateError> {
+        if *backend == self.params_backend {
+            return Ok(());
+        }
+        let from = robot_params(&self.params_backend)?;
+        let onto = robot_params(backend)?;
+        let err = |e: mimic_core::runtime::ParamsError| StateError::RobotLayer {
+            backend: backend.label().to_owned(),
+            message: e.to_string(),
+        };
+        let applied = self.params.applied.rebased(&from, &onto).map_err(err)?;
+        let edit = self.params.edit.rebased(&from, &onto).unwrap_or(applied);
+        self.params = ParamBuffer {
+            edit,
+            applied,
+            defaults: onto,
+        };
+        self.params_backend = backend.clone();
+        Ok(())
     }
 
     fn drain_loop(&mut self) {
@@ -712,12 +839,20 @@ impl WorkbenchState {
     /// loaded clip at the playhead. A loop already running is stopped first.
     pub fn start_loop(&mut self, backend: Backend) -> Result<(), StateError> {
         self.stop_loop();
-        let clip = self.loaded.as_ref().map(|l| Arc::clone(&l.clip));
+        self.layer_params_for(&backend)?;
+        let input = match self.live.as_ref().and_then(LiveStream::loop_source) {
+            Some(src) => Some(InputChoice::Live(Box::new(src))),
+            None => self
+                .loaded
+                .as_ref()
+                .map(|l| InputChoice::Clip(Arc::clone(&l.clip))),
+        };
         let c = ControlLoop::start(
             backend.clone(),
             self.params.applied,
-            clip,
+            input,
             self.playback.t_s,
+            self.database.clone(),
         )?;
         self.control = Some(c);
         self.backend_choice = backend;
@@ -777,12 +912,16 @@ impl WorkbenchState {
         }
     }
 
-    /// Samples the human at the playhead and moves following cameras.
+    /// Samples the human (the live stream's latest frame, else the clip at the playhead)
+    /// and moves following cameras.
     pub fn refresh_pose(&mut self) {
-        self.human_frame = self
-            .loaded
-            .as_ref()
-            .and_then(|l| l.clip.sample(self.playback.t_s));
+        self.human_frame = match self.live.as_ref().and_then(LiveStream::frame) {
+            Some(f) => Some(f.clone()),
+            None => self
+                .loaded
+                .as_ref()
+                .and_then(|l| l.clip.sample(self.playback.t_s)),
+        };
         if let Some(p) = self
             .human_frame
             .as_ref()
@@ -806,7 +945,7 @@ impl WorkbenchState {
         let live = self
             .loop_view
             .latest
-            .filter(|_| self.control.is_some() && self.playback.playing)
+            .filter(|_| self.control.is_some() && (self.playback.playing || self.live.is_some()))
             .or(self.pinned_tick);
         match live {
             Some(t) => {
@@ -891,7 +1030,7 @@ impl WorkbenchState {
             .session_dir()
             .map(Path::to_path_buf)
             .ok_or(StateError::NotASession)?;
-        let result = write_params_file(&dir, &self.params.applied);
+        let result = write_params_file(&dir, &self.params.applied, &self.params.defaults);
         self.save_status = Some(match &result {
             Ok(p) => Ok(p.clone()),
             Err(e) => Err(e.to_string()),
@@ -900,8 +1039,14 @@ impl WorkbenchState {
     }
 }
 
-/// Writes `params` as `dir/params.toml` through `dir/params.toml.tmp` and a rename.
-pub fn write_params_file(dir: &Path, params: &RuntimeParams) -> Result<PathBuf, StateError> {
+/// Writes `params` as `dir/params.toml` through `dir/params.toml.tmp` and a rename: only
+/// the values that differ from `base` (the defaults with the robot layer), so a layer
+/// the simulator needs never becomes part of a session that later runs on a robot.
+pub fn write_params_file(
+    dir: &Path,
+    params: &RuntimeParams,
+    base: &RuntimeParams,
+) -> Result<PathBuf, StateError> {
     use std::io::Write;
     let path = dir.join(SESSION_PARAMS_FILE);
     let err = |message: String| StateError::SaveParams {
@@ -909,9 +1054,11 @@ pub fn write_params_file(dir: &Path, params: &RuntimeParams) -> Result<PathBuf, 
         message,
     };
     params.validate().map_err(|e| err(e.to_string()))?;
-    let body = toml::to_string(params).map_err(|e| err(e.to_string()))?;
+    let layer = params.layer_over(base).map_err(|e| err(e.to_string()))?;
+    let body = toml::to_string(&layer).map_err(|e| err(e.to_string()))?;
     let text = format!(
-        "# Runtime parameters saved by the Mimic workbench (a layer over session.toml's [params]).\n{body}"
+        "# Runtime parameters saved by the Mimic workbench: the values changed over the defaults\n\
+         # (a layer over session.toml's [params]).\n{body}"
     );
     let tmp = dir.join(format!("{SESSION_PARAMS_FILE}.tmp"));
     let write = || -> std::io::Result<()> {

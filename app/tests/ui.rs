@@ -26,6 +26,7 @@ use mimic_workbench::panels::hmm::{HEATMAP_LABEL, STATES_LABEL};
 use mimic_workbench::panels::params::{K_P_LABEL, SAVE_LABEL};
 use mimic_workbench::panels::timeline::SCRUB_LABEL;
 use mimic_workbench::robot_view::PoseSource;
+use mimic_workbench::state::robot_params;
 
 const WAIT: Duration = Duration::from_secs(120);
 
@@ -96,8 +97,10 @@ fn parameter_panel_snapshot_and_reset() {
     h.get_by_label("Reset to defaults").click();
     h.run();
     let s = &h.state().state;
-    assert_eq!(s.params.edit, RuntimeParams::default());
-    assert_eq!(s.params.applied, RuntimeParams::default());
+    // The defaults of the simulated robot: the core defaults under its robot layer.
+    let sim_defaults = robot_params(&Backend::Sim).unwrap();
+    assert_eq!(s.params.edit, sim_defaults);
+    assert_eq!(s.params.applied, sim_defaults);
     assert_eq!(
         s.loaded.as_ref().map(|l| l.observed.changes.len()),
         before_changes,
@@ -353,11 +356,23 @@ fn save_to_session_writes_the_parameters_file_only_when_asked() {
     h.get_by_label(SAVE_LABEL).click();
     h.run();
     let text = std::fs::read_to_string(&file).expect("saved");
-    let saved = RuntimeParams::default()
+    // Only what changed over the robot layer is saved: the simulator's start ramp is not.
+    assert!(text.contains("k_p_per_s"), "{text}");
+    assert!(!text.contains("stiffness_ramp_up_s"), "{text}");
+    let saved = robot_params(&Backend::Sim)
+        .unwrap()
         .with_layer(&text, &file)
         .expect("the saved file is a valid layer");
     assert_eq!(saved, h.state().state.params.applied);
     assert_eq!(saved.balance.feedback.k_p_per_s, 0.5);
+    let on_lola = RuntimeParams::default()
+        .with_layer(&text, &file)
+        .expect("valid over the plain defaults too");
+    assert_eq!(
+        on_lola.safety.stiffness_ramp_up_s,
+        RuntimeParams::default().safety.stiffness_ramp_up_s,
+        "a robot run of the session keeps the robot's own ramp"
+    );
     // Reopening the session applies the saved layer.
     let reopened =
         mimic_workbench::WorkbenchState::open(mimic_workbench::state::Source::Session(dir.clone()));

@@ -91,3 +91,52 @@ fn run_and_replay_write_rrd_files() {
     assert!(bad.is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn simulate_writes_an_rrd_without_changing_the_run() {
+    use mimic_core::kinematics::RobotModel;
+    use mimic_core::runtime::simulate::{simulate_with_predictor, Prediction, SimulateOptions};
+    use mimic_core::session::rerun_log::RerunSink;
+    let dir = std::env::temp_dir().join(format!("mimic-sim-rerun-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut clip =
+        mimic_core::mocap::load::load_clip(&asset("assets/mocap/cmu/subject07/07_01.bvh")).unwrap();
+    // 1.5 s: standing and the first weight shift (the prediction-off run balances here).
+    let keep = clip.frames.partition_point(|f| f.t_s <= 1.5);
+    clip.frames.truncate(keep);
+    let model = RobotModel::nao_v50().unwrap();
+    let options = SimulateOptions {
+        prediction: Prediction::Off,
+        settle_s: 0.1,
+        ..SimulateOptions::default()
+    };
+    let plain = simulate_with_predictor(&model, &clip, &options, None).unwrap();
+    let rrd = dir.join("simulate.rrd");
+    let logged = mimic_core::session::simulate_to_rerun(
+        &model,
+        &clip,
+        &options,
+        None,
+        &RerunSink::from_options(Some(&rrd), None),
+    )
+    .unwrap();
+    assert_eq!(logged.ticks, plain.ticks);
+    assert_eq!(logged.fell, plain.fell);
+    assert_eq!(
+        logged.zmp_margin_m, plain.zmp_margin_m,
+        "the simulation is unchanged"
+    );
+    assert!(logged.ticks >= 150, "{} ticks", logged.ticks);
+    check_rrd(&rrd);
+    // A sink that cannot be opened is a typed error.
+    let bad = mimic_core::session::simulate_to_rerun(
+        &model,
+        &clip,
+        &options,
+        None,
+        &RerunSink::from_options(Some(&dir.join("no-such-dir").join("x.rrd")), None),
+    );
+    assert!(bad.is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,13 +1,16 @@
 //! Parameter panel: the runtime parameter snapshot, edited live. Every change is checked
 //! ([`RuntimeParams::validate`]) and, when valid, applied at once: the observed stance track
 //! is recomputed (stance thresholds) and the snapshot goes to the running control loop,
-//! which uses it from its next tick. Sections: stance estimation, balance (preview length,
-//! feedback gains K_p and K_c, ZMP filter cut-off), retargeting (CLIK damping and task
-//! weights), imitation (gain, stiffness). "Reset to defaults" restores the core defaults;
-//! "Save to session" writes the session's `params.toml` (only when pressed).
+//! which uses it from its next tick. Sections: the mode (the seed's three switches:
+//! direct, predict, reproduce a chosen primitive at a chosen speed; the last two need the
+//! primitive database), stance estimation, balance (preview length, feedback gains K_p and
+//! K_c, ZMP filter cut-off, the balance stage in the loop), retargeting (CLIK damping and
+//! task weights), imitation (gain, stiffness). "Reset to defaults" restores the defaults
+//! of the robot the buffer is layered for; "Save to session" writes the session's
+//! `params.toml` (only when pressed).
 
 use mimic_core::mocap::stance::StanceParams;
-use mimic_core::runtime::RuntimeParams;
+use mimic_core::runtime::{Mode, RuntimeParams};
 
 use super::Panel;
 use crate::state::WorkbenchState;
@@ -22,6 +25,13 @@ pub const K_P_LABEL: &str = "K_p (ZMP gain)";
 pub const K_C_LABEL: &str = "K_c (CoM gain)";
 pub const IMITATION_GAIN_LABEL: &str = "imitation gain";
 pub const SAVE_LABEL: &str = "Save to session";
+pub const BALANCE_IN_LOOP_LABEL: &str = "balance stage in the loop";
+/// Labels of the mode buttons (the mode's name).
+pub const MODE_LABELS: [(&str, Mode); 3] = [
+    ("direct", Mode::Direct),
+    ("predict", Mode::Predict),
+    ("reproduce", Mode::Reproduce),
+];
 
 fn param_ui(
     ui: &mut egui::Ui,
@@ -70,6 +80,59 @@ fn section_ui(ui: &mut egui::Ui, title: &str) {
 }
 
 impl ParamsPanel {
+    /// The mode section (`primitives`: names of the database's primitives, empty when none
+    /// is loaded); true when something changed.
+    pub fn mode_ui(ui: &mut egui::Ui, p: &mut RuntimeParams, primitives: &[String]) -> bool {
+        let mut changed = false;
+        let current = p.mode.unwrap_or_default();
+        ui.horizontal(|ui| {
+            for (label, mode) in MODE_LABELS {
+                let needs_db = mode != Mode::Direct;
+                let r = ui
+                    .add_enabled(
+                        !needs_db || !primitives.is_empty(),
+                        egui::Button::selectable(current == mode, label),
+                    )
+                    .on_disabled_hover_text("needs a primitive database (none loaded)");
+                if r.clicked() && current != mode {
+                    p.mode = Some(mode);
+                    changed = true;
+                }
+            }
+        });
+        if current == Mode::Reproduce {
+            egui::Grid::new("reproduce_params")
+                .num_columns(2)
+                .show(ui, |ui| {
+                    let name = ui.label("primitive");
+                    let shown = primitives
+                        .get(p.reproduce_primitive)
+                        .map_or("?", String::as_str);
+                    egui::ComboBox::from_id_salt("reproduce_primitive")
+                        .selected_text(shown)
+                        .show_ui(ui, |ui| {
+                            for (i, n) in primitives.iter().enumerate() {
+                                changed |= ui
+                                    .selectable_value(&mut p.reproduce_primitive, i, n.as_str())
+                                    .changed();
+                            }
+                        })
+                        .response
+                        .labelled_by(name.id);
+                    ui.end_row();
+                    changed |= param_ui(ui, "speed", &mut p.reproduce_speed, 0.1..=3.0, "×");
+                });
+        }
+        if current == Mode::Predict {
+            egui::Grid::new("predict_params")
+                .num_columns(2)
+                .show(ui, |ui| {
+                    changed |= param_ui(ui, "support lead", &mut p.predict_lead_s, 0.0..=2.0, "s");
+                });
+        }
+        changed
+    }
+
     /// The stance section; true when something changed.
     pub fn stance_ui(ui: &mut egui::Ui, p: &mut StanceParams) -> bool {
         let mut changed = false;
@@ -138,6 +201,13 @@ impl ParamsPanel {
                     "Hz",
                 );
             });
+        changed |= ui
+            .checkbox(&mut p.balance_in_loop, BALANCE_IN_LOOP_LABEL)
+            .on_hover_text(
+                "ZMP preview control, CoM-ZMP feedback and PSEM drive the legs (read when the \
+                 loop starts; off by default: the simulated NAO still falls in some walks)",
+            )
+            .changed();
         section_ui(ui, "Retargeting (CLIK)");
         egui::Grid::new("clik_params")
             .num_columns(2)
@@ -191,8 +261,13 @@ impl Panel for ParamsPanel {
     }
 
     fn panel_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
-        ui.label(egui::RichText::new("Stance estimation").strong());
-        let mut changed = Self::stance_ui(ui, &mut state.params.edit.stance);
+        ui.label(egui::RichText::new("Mode").strong());
+        let names: Vec<String> = state.database.as_ref().map_or_else(Vec::new, |d| {
+            d.primitives().iter().map(|p| p.name().to_owned()).collect()
+        });
+        let mut changed = Self::mode_ui(ui, &mut state.params.edit, &names);
+        section_ui(ui, "Stance estimation");
+        changed |= Self::stance_ui(ui, &mut state.params.edit.stance);
         changed |= Self::runtime_ui(ui, &mut state.params.edit);
         if changed {
             state.apply_params();

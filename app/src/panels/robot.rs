@@ -139,6 +139,17 @@ impl RobotPanel {
                             ),
                         );
                         row_ui(ui, "input", if t.input_fresh { "fresh" } else { "stale" });
+                        let primitive = if t.primitive.valid {
+                            let name = state
+                                .database
+                                .as_ref()
+                                .and_then(|d| d.primitives().get(t.primitive.primitive))
+                                .map_or("?", |p| p.name());
+                            format!("{}: {name}, state {}", t.mode.name(), t.primitive.state)
+                        } else {
+                            t.mode.name().to_owned()
+                        };
+                        row_ui(ui, "mode", primitive);
                         row_ui(ui, "human stance", t.stance.name());
                         if t.emergency_stopped {
                             ui.colored_label(theme::ERROR, "EMERGENCY STOP");

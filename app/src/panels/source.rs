@@ -1,11 +1,106 @@
-//! Source panel: what is loaded (file or session), its format facts, load errors.
+//! Source panel: what is loaded (file or session), its format facts, load errors; the
+//! live MVN stream (listen address, start/stop, packet statistics: datagrams, complete
+//! samples and their rate, lost, incomplete, duplicated, reordered, late, truncated and
+//! malformed datagrams, age of the latest sample, the performer); rerun export.
 
 use super::{row_ui, Panel};
 use crate::state::{Source, WorkbenchState};
+use crate::theme;
 
 /// Source panel.
 #[derive(Default)]
 pub struct SourcePanel;
+
+/// Labels tests find.
+pub const LISTEN_LABEL: &str = "Listen";
+pub const STOP_LISTEN_LABEL: &str = "Stop listening";
+pub const LIVE_ADDRESS_LABEL: &str = "stream address";
+
+impl SourcePanel {
+    fn live_ui(ui: &mut egui::Ui, state: &mut WorkbenchState) {
+        ui.label(egui::RichText::new("Live MVN stream").strong());
+        let now = std::time::Instant::now();
+        match state.live.as_ref() {
+            None => {
+                ui.horizontal(|ui| {
+                    let l = ui.label(LIVE_ADDRESS_LABEL);
+                    ui.add(
+                        egui::TextEdit::singleline(&mut state.live_url)
+                            .hint_text(crate::live::DEFAULT_URL)
+                            .desired_width(150.0),
+                    )
+                    .labelled_by(l.id);
+                    if ui
+                        .button(LISTEN_LABEL)
+                        .on_hover_text(
+                            "receive Xsens MVN network streaming (UDP); the stream becomes \
+                             the human pose and the control loop's input",
+                        )
+                        .clicked()
+                    {
+                        let url = state.live_url.clone();
+                        let _ = state.start_live(&url);
+                    }
+                });
+            }
+            Some(l) => {
+                let st = &l.stats;
+                egui::Grid::new("live_grid").num_columns(2).show(ui, |ui| {
+                    row_ui(ui, "listening on", l.addr.to_string());
+                    if let Some(c) = l.character.as_ref() {
+                        row_ui(ui, "performer", c.as_str());
+                    }
+                    row_ui(
+                        ui,
+                        "samples",
+                        format!("{} complete, {:.0} Hz", st.samples_complete, l.rate_hz()),
+                    );
+                    row_ui(ui, "datagrams", format!("{} received", st.received));
+                    row_ui(
+                        ui,
+                        "lost / incomplete",
+                        format!("{} / {}", st.lost, st.incomplete),
+                    );
+                    row_ui(
+                        ui,
+                        "dup / reordered / late",
+                        format!("{} / {} / {}", st.duplicates, st.reordered, st.late),
+                    );
+                    row_ui(
+                        ui,
+                        "truncated / malformed",
+                        format!("{} / {}", st.truncated, st.malformed),
+                    );
+                    let age = match l.age_s(now) {
+                        Some(a) if a < 0.5 => {
+                            egui::RichText::new(format!("{:.0} ms", a * 1e3)).color(theme::OK)
+                        }
+                        Some(a) => {
+                            egui::RichText::new(format!("{a:.1} s (stalled)")).color(theme::ERROR)
+                        }
+                        None => egui::RichText::new("no sample yet").color(theme::TEXT_DIM),
+                    };
+                    row_ui(ui, "latest sample", age);
+                    if let Some(s) = l.sample() {
+                        row_ui(
+                            ui,
+                            "sample / time code",
+                            format!("#{} / {} ms", s.sample_counter, s.time_code_ms),
+                        );
+                    }
+                });
+                if ui.button(STOP_LISTEN_LABEL).clicked() {
+                    state.stop_live();
+                }
+                ui.ctx()
+                    .request_repaint_after(std::time::Duration::from_millis(50));
+            }
+        }
+        if let Some(e) = state.live_error.as_ref() {
+            ui.colored_label(theme::ERROR, e);
+        }
+    }
+}
 
 impl Panel for SourcePanel {
     fn title(&self) -> &'static str {
@@ -43,11 +138,13 @@ impl Panel for SourcePanel {
                     );
                     row_ui(ui, "steps (observed)", l.observed.step_count().to_string());
                 }
-                row_ui(ui, "live stream", "not connected");
             });
         if let Some(e) = state.load_error.as_ref() {
-            ui.colored_label(egui::Color32::from_rgb(255, 110, 110), e);
+            ui.colored_label(theme::ERROR, e);
         }
+        ui.separator();
+        Self::live_ui(ui, state);
+        ui.separator();
         ui.horizontal(|ui| {
             if ui.button("Reload").clicked() {
                 state.reload();

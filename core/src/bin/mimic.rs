@@ -202,6 +202,12 @@ enum Command {
         params: Option<PathBuf>,
         #[arg(long)]
         json: bool,
+        /// Write a rerun recording (.rrd) of every simulated tick.
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Stream every simulated tick to a rerun viewer (HOST:PORT or rerun+http://…).
+        #[arg(long)]
+        rerun: Option<String>,
     },
     /// Re-run a recorded session; --check compares every command bit for bit; --rrd/--rerun
     /// export the replayed ticks to rerun.
@@ -373,7 +379,16 @@ fn main() -> Result<()> {
             prediction,
             params,
             json,
-        } => simulate(&file, &model, &prediction, params.as_deref(), json),
+            rrd,
+            rerun,
+        } => simulate(
+            &file,
+            &model,
+            &prediction,
+            params.as_deref(),
+            json,
+            (rrd.as_deref(), rerun.as_deref()),
+        ),
         Command::Replay {
             session,
             check,
@@ -948,6 +963,7 @@ fn simulate(
     prediction: &str,
     params: Option<&std::path::Path>,
     as_json: bool,
+    (rrd, viewer): (Option<&std::path::Path>, Option<&str>),
 ) -> Result<()> {
     use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase};
     use mimic_core::runtime::imitation::ImitationParams;
@@ -987,7 +1003,12 @@ fn simulate(
         None
     };
     let robot = mimic_core::kinematics::RobotModel::nao_v50()?;
-    let report = simulate_with_predictor(&robot, &clip, &options, predictor.as_mut())?;
+    let report = if rrd.is_some() || viewer.is_some() {
+        let sink = mimic_core::session::rerun_log::RerunSink::from_options(rrd, viewer);
+        mimic_core::session::simulate_to_rerun(&robot, &clip, &options, predictor.as_mut(), &sink)?
+    } else {
+        simulate_with_predictor(&robot, &clip, &options, predictor.as_mut())?
+    };
     if as_json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

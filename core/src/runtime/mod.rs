@@ -89,6 +89,17 @@ pub enum RuntimeError {
         /// Primitives in the database.
         count: usize,
     },
+    /// The balance stage's control period is not the robot's cycle.
+    #[error(
+        "balance_in_loop: balance.preview.dt_s = {dt_s} s, but the robot's cycle is \
+         {robot_cycle_s} s (the robot layer of the backend sets it)"
+    )]
+    CycleMismatch {
+        /// The balance stage's period.
+        dt_s: f64,
+        /// The robot's nominal cycle.
+        robot_cycle_s: f64,
+    },
     /// The tick observer (session recorder) failed.
     #[error("tick observer failed at tick {tick}: {source}")]
     Observer {
@@ -324,8 +335,23 @@ pub struct RunReport {
     pub source_finished: bool,
 }
 
+/// With the balance stage in the loop, its period must be the robot's cycle (the preview
+/// gains and the feedback's stability check assume it).
+pub fn check_cycle(params: &RuntimeParams, robot_cycle_s: f64) -> Result<(), RuntimeError> {
+    let dt_s = params.balance.preview.dt_s;
+    if params.balance_in_loop && (dt_s - robot_cycle_s).abs() > 1e-6 * robot_cycle_s.abs() {
+        return Err(RuntimeError::CycleMismatch {
+            dt_s,
+            robot_cycle_s,
+        });
+    }
+    Ok(())
+}
+
 /// Run the loop until the duration, the source's end, a stop request or a fatal robot
-/// error. `params_rx` delivers live snapshots; `observer` sees every tick.
+/// error (and, with the balance stage in the loop, not when its period is not the robot's
+/// cycle: [`check_cycle`]). `params_rx` delivers live snapshots; `observer` sees every
+/// tick.
 pub fn run_loop(
     pipeline: &mut Pipeline,
     robot: &mut dyn RobotInterface,
@@ -334,6 +360,7 @@ pub fn run_loop(
     observer: &mut dyn TickObserver,
     options: &LoopOptions,
 ) -> Result<RunReport, RuntimeError> {
+    check_cycle(pipeline.params(), robot.nominal_cycle_s())?;
     let mut input = TickInput::empty();
     let mut output = TickOutput::empty();
     let mut timing = TickTiming::new();
@@ -437,4 +464,28 @@ pub fn run_loop(
         params_changes,
         source_finished,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_balance_period_must_be_the_robot_cycle() {
+        let sim = RuntimeParams::for_backend("sim").unwrap();
+        let lola = RuntimeParams::for_backend("lola").unwrap();
+        // Without the balance stage any period goes.
+        check_cycle(&sim, crate::robot::lola::LOLA_CYCLE_S).unwrap();
+        let (mut sim_on, mut lola_on) = (sim, lola);
+        sim_on.balance_in_loop = true;
+        lola_on.balance_in_loop = true;
+        check_cycle(&sim_on, crate::sim::SimConfig::default().control_dt_s).unwrap();
+        check_cycle(&lola_on, crate::robot::lola::LOLA_CYCLE_S).unwrap();
+        let e = check_cycle(&sim_on, crate::robot::lola::LOLA_CYCLE_S).unwrap_err();
+        assert!(
+            matches!(e, RuntimeError::CycleMismatch { dt_s, .. } if dt_s == 0.01),
+            "{e}"
+        );
+        assert!(e.to_string().contains("0.012"), "{e}");
+    }
 }

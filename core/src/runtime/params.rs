@@ -291,14 +291,17 @@ impl RuntimeParams {
         Ok(out)
     }
 
-    /// The robot layer for a backend name: the shipped `assets/params/sim.toml` for `sim`
-    /// (LoLA and the mock LoLA server run on the defaults), as `(name, TOML text)`.
+    /// The robot layer for a backend name, as `(name, TOML text)`: the shipped
+    /// `assets/params/sim.toml` for `sim`, `assets/params/lola.toml` for `lola`,
+    /// `lola:PATH` and `mock` (the mock LoLA server runs LoLA's 12 ms cycle).
     pub fn robot_layer(backend: &str) -> Option<(&'static str, &'static str)> {
         match backend {
             "sim" => Some((
                 "assets/params/sim.toml",
                 include_str!("../../../assets/params/sim.toml"),
             )),
+            "lola" | "mock" => Some(LOLA_LAYER),
+            b if b.starts_with("lola:") => Some(LOLA_LAYER),
             _ => None,
         }
     }
@@ -311,6 +314,32 @@ impl RuntimeParams {
             p = p.with_layer(text, Path::new(name))?;
         }
         p.apply_files(files)
+    }
+
+    /// Defaults with the robot layer of `backend` ([`RuntimeParams::robot_layer`]) applied.
+    pub fn for_backend(backend: &str) -> Result<Self, ParamsError> {
+        Self::load_for_backend(backend, &[])
+    }
+
+    /// Moves the layers above `base` onto `onto`: every value in which `self` differs from
+    /// `base` (what a session or a user changed over `base`) applied over `onto`; values
+    /// equal to `base` take `onto`'s. The workbench uses it to swap the robot layer under
+    /// a session's and the user's edits when the backend changes (defaults → robot →
+    /// session stays the order). A value a layer set equal to `base` is not seen as set.
+    pub fn rebased(&self, base: &RuntimeParams, onto: &RuntimeParams) -> Result<Self, ParamsError> {
+        onto.with_table(self.layer_over(base)?, Path::new("<rebase>"))
+    }
+
+    /// The TOML layer that turns `base` into `self`: only the values that differ (what a
+    /// session file saved over a robot layer holds).
+    pub fn layer_over(&self, base: &RuntimeParams) -> Result<toml::Table, ParamsError> {
+        let to_table = |p: &RuntimeParams| {
+            toml::Table::try_from(p).map_err(|e| ParamsError::Parse {
+                file: PathBuf::from("<layer>"),
+                message: e.to_string(),
+            })
+        };
+        Ok(table_diff(to_table(self)?, &to_table(base)?))
     }
 
     /// Defaults, then each file in order (robot file, session file, ...).
@@ -331,6 +360,32 @@ impl RuntimeParams {
         Ok(p)
     }
 }
+
+/// The entries of `table` that differ from `base` (recursing into tables; keys missing
+/// from `base` count as different).
+fn table_diff(table: toml::Table, base: &toml::Table) -> toml::Table {
+    let mut out = toml::Table::new();
+    for (k, v) in table {
+        match (v, base.get(&k)) {
+            (toml::Value::Table(t), Some(toml::Value::Table(b))) => {
+                let d = table_diff(t, b);
+                if !d.is_empty() {
+                    out.insert(k, toml::Value::Table(d));
+                }
+            }
+            (v, Some(b)) if &v == b => {}
+            (v, _) => {
+                out.insert(k, v);
+            }
+        }
+    }
+    out
+}
+
+const LOLA_LAYER: (&str, &str) = (
+    "assets/params/lola.toml",
+    include_str!("../../../assets/params/lola.toml"),
+);
 
 fn merge(mut base: toml::Table, layer: toml::Table) -> toml::Table {
     for (k, v) in layer {
@@ -394,8 +449,19 @@ mod tests {
             sim.safety.stiffness_ramp_down_s,
             d.safety.stiffness_ramp_down_s
         );
-        let lola = RuntimeParams::load_for_backend("lola:/tmp/x", &[]).unwrap();
-        assert_eq!(lola, d);
+        // LoLA and the mock run the 12 ms cycle; the default gains stay, and pass the
+        // sampled stability check thanks to the layer's filter cut-off.
+        for backend in ["lola", "lola:/tmp/x", "mock"] {
+            let lola = RuntimeParams::load_for_backend(backend, &[]).unwrap();
+            assert_eq!(lola.balance.preview.dt_s, 0.012, "{backend}");
+            assert_eq!(lola.balance.feedback, d.balance.feedback);
+            assert_eq!(lola.safety, d.safety);
+            lola.validate().unwrap();
+            let mut at_10_hz = lola;
+            at_10_hz.balance.zmp_filter = d.balance.zmp_filter;
+            assert!(at_10_hz.validate().is_err(), "10 Hz at 12 ms is unstable");
+        }
+        assert_eq!(RuntimeParams::load_for_backend("other", &[]).unwrap(), d);
         let dir = std::env::temp_dir().join(format!("mimic-layer-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("session.toml");
@@ -403,6 +469,33 @@ mod tests {
         let layered = RuntimeParams::load_for_backend("sim", &[file.as_path()]).unwrap();
         assert_eq!(layered.safety.stiffness_ramp_up_s, 0.5);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn rebase_moves_edits_onto_another_robot_layer() {
+        let d = RuntimeParams::default();
+        let sim = RuntimeParams::for_backend("sim").unwrap();
+        // A session/user layer over the sim robot: K_p and the mode changed.
+        let mut edited = sim;
+        edited.balance.feedback.k_p_per_s = 1.5;
+        edited.mode = Some(Mode::Predict);
+        // Onto LoLA (the defaults): the edits stay, the sim ramp goes.
+        let lola = edited.rebased(&sim, &d).unwrap();
+        assert_eq!(lola.balance.feedback.k_p_per_s, 1.5);
+        assert_eq!(lola.mode, Some(Mode::Predict));
+        assert_eq!(
+            lola.safety.stiffness_ramp_up_s,
+            d.safety.stiffness_ramp_up_s
+        );
+        // And back: the sim layer returns under the same edits.
+        let back = lola.rebased(&d, &sim).unwrap();
+        assert_eq!(back, edited);
+        // Nothing edited: the result is the target layer itself.
+        assert_eq!(d.rebased(&d, &sim).unwrap(), sim);
+        // A rebase still validates.
+        let mut bad = d;
+        bad.command_stiffness = 2.0;
+        assert!(bad.rebased(&d, &sim).is_err());
     }
 
     #[test]

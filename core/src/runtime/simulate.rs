@@ -15,17 +15,20 @@
 //! weight), the number of human stance changes, the delays of the robot's own foot lifts (from
 //! the FSRs) after the human's DS→SS changes (0 when earlier), and the controller time per tick
 //! (stance estimation to command, physics excluded).
+//!
+//! [`simulate_observed`] also hands every tick ([`SimTick`]) to an observer (the rerun
+//! logger of `mimic simulate --rrd`, in `session`).
 
 use std::time::Instant;
 
-use super::imitation::{ImitationController, ImitationError, ImitationParams};
+use super::imitation::{ImitationController, ImitationError, ImitationParams, ImitationTelemetry};
 use crate::balance::planner::StanceChange;
 use crate::balance::{swing_foot, Foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
-use crate::mocap::skeleton::{HumanClip, Segment, Side};
+use crate::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
 use crate::mocap::stance::estimate_clip;
 use crate::primitives::Predictor;
-use crate::robot::{RobotError, RobotInterface};
+use crate::robot::{RobotCommand, RobotError, RobotInterface, RobotState};
 use crate::sim::{nao_stand_pose, SimConfig, SimError, SimulatedNao};
 
 /// Errors of the pipeline.
@@ -52,7 +55,39 @@ pub enum SimulateError {
     /// Kinematics.
     #[error(transparent)]
     Kinematics(#[from] KinematicsError),
+    /// The tick observer failed.
+    #[error("tick observer failed at tick {tick}: {message}")]
+    Observer {
+        /// Tick index.
+        tick: u64,
+        /// Its message.
+        message: String,
+    },
 }
+
+/// One simulated tick, as [`simulate_observed`]'s observer sees it (after the command was
+/// sent; `robot` is the state the controller read this tick).
+pub struct SimTick<'a> {
+    /// Tick index.
+    pub tick: u64,
+    /// Clip and controller time (s).
+    pub t_s: f64,
+    /// The human frame imitated.
+    pub frame: &'a HumanFrame,
+    /// The command sent.
+    pub command: &'a RobotCommand,
+    /// The robot state read this tick (joints, FSRs, IMU).
+    pub robot: &'a RobotState,
+    /// The controller's telemetry.
+    pub telemetry: &'a ImitationTelemetry,
+    /// The predicted stance changes handed to the planner (prediction on or oracle).
+    pub predicted: &'a [StanceChange],
+    /// The simulated robot (ground truth).
+    pub sim: &'a SimulatedNao,
+}
+
+/// The per-tick observer of [`simulate_observed`].
+pub type SimObserver<'o> = dyn FnMut(&SimTick<'_>) -> Result<(), String> + 'o;
 
 /// Where the planner's predicted stance changes come from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -199,7 +234,22 @@ pub fn simulate_with_predictor(
     model: &RobotModel,
     clip: &HumanClip,
     options: &SimulateOptions,
+    predictor: Option<&mut Predictor>,
+) -> Result<SimulateReport, SimulateError> {
+    simulate_observed(model, clip, options, predictor, None)
+}
+
+/// [`simulate_with_predictor`], handing every tick to `observer` (which may stop the run
+/// with an error).
+///
+/// # Errors
+/// As [`simulate_with_predictor`]; [`SimulateError::Observer`] when the observer fails.
+pub fn simulate_observed(
+    model: &RobotModel,
+    clip: &HumanClip,
+    options: &SimulateOptions,
     mut predictor: Option<&mut Predictor>,
+    mut observer: Option<&mut SimObserver<'_>>,
 ) -> Result<SimulateReport, SimulateError> {
     if options.prediction == Prediction::Model && predictor.is_none() {
         return Err(SimulateError::NoPredictor);
@@ -307,6 +357,22 @@ pub fn simulate_with_predictor(
         sim.send_command(&command)?;
         if let Some(trace) = options.trace {
             trace(controller.telemetry(), &sim);
+        }
+        if let Some(obs) = observer.as_deref_mut() {
+            let view = SimTick {
+                tick: tick as u64,
+                t_s: t,
+                frame: &frame,
+                command: &command,
+                robot: sim.state(),
+                telemetry: controller.telemetry(),
+                predicted: &oracle,
+                sim: &sim,
+            };
+            obs(&view).map_err(|message| SimulateError::Observer {
+                tick: tick as u64,
+                message,
+            })?;
         }
         ticks += 1;
         last_frame = frame;

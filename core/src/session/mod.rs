@@ -18,7 +18,7 @@
 //!
 //! [`run`] is the `mimic run` entry point: source (file, live MVN stream, or a session's
 //! recorded mocap frames) × robot backend (simulator, LoLA socket, in-process mock LoLA
-//! server) × optional recording.
+//! server) × optional recording. [`simulate_to_rerun`] is `mimic simulate --rrd/--rerun`.
 
 pub mod record;
 pub mod replay;
@@ -118,6 +118,8 @@ pub enum SessionError {
     /// The rerun logger failed.
     #[error(transparent)]
     Rerun(#[from] rerun_log::RerunLogError),
+    #[error(transparent)]
+    Simulate(#[from] crate::runtime::simulate::SimulateError),
     /// The runtime failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
@@ -537,4 +539,72 @@ pub fn run(
         recorded: config.record.clone(),
         records,
     })
+}
+
+/// `mimic simulate --rrd FILE / --rerun ADDR`: the balanced imitation on the simulated NAO
+/// ([`crate::runtime::simulate::simulate_observed`]) with every tick logged to rerun: the
+/// human frame, the commanded and measured robot (drawn at the simulator's true torso pose),
+/// desired and measured CoM and ZMP, the support polygon of the feet that carry load, the
+/// observed human stance and the predicted DS→SS changes handed to the planner.
+pub fn simulate_to_rerun(
+    model: &crate::kinematics::RobotModel,
+    clip: &HumanClip,
+    options: &crate::runtime::simulate::SimulateOptions,
+    predictor: Option<&mut crate::primitives::Predictor>,
+    sink: &RerunSink,
+) -> Result<crate::runtime::simulate::SimulateReport, SessionError> {
+    use crate::balance::support::SupportPolygon;
+    use crate::primitives::PredictedChange;
+    use crate::runtime::simulate::{simulate_observed, SimTick};
+    let mut logger = RerunLogger::with_model(sink, "mimic-simulate", model.clone())?;
+    if let Some(p) = predictor.as_ref() {
+        logger.set_primitive_names(
+            p.database()
+                .primitives()
+                .iter()
+                .map(|m| m.name().to_owned()),
+        );
+    }
+    let torso = model.frame_id("torso").ok();
+    let sole = options.control.balance.sole;
+    let mut predicted: Vec<PredictedChange> = Vec::with_capacity(16);
+    let mut observe = |t: &SimTick<'_>| -> Result<(), String> {
+        let tel = t.telemetry;
+        predicted.clear();
+        let mut from = tel.human_stance;
+        for c in t.predicted.iter().take(predicted.capacity()) {
+            predicted.push(PredictedChange {
+                t_s: c.t_s,
+                ahead_s: c.t_s - t.t_s,
+                from,
+                to: c.stance,
+            });
+            from = c.stance;
+        }
+        let polygon = tel.measured_stance.and_then(|st| {
+            let [l, r] = &tel.world_from_foot;
+            SupportPolygon::of_stance(st, &sole, l, r).ok()
+        });
+        let log = rerun_log::TickLog {
+            tick: t.tick,
+            time_s: t.t_s,
+            human: Some(t.frame),
+            joints_commanded_rad: Some(&t.command.position_rad),
+            joints_measured_rad: Some(&t.robot.joints.position_rad),
+            world_from_torso: torso.and_then(|f| t.sim.world().world_from_frame(f)),
+            fsr: Some(&t.robot.fsr),
+            com_desired_in_world: Some(tel.com_desired_in_world),
+            com_measured_in_world: Some(tel.com_measured_in_world),
+            zmp_desired_in_world: Some(tel.zmp_desired_in_world),
+            zmp_measured_in_world: tel.zmp_measured_in_world,
+            support_polygon_in_world: polygon.as_ref().map(SupportPolygon::vertices),
+            stance_observed: Some(tel.human_stance),
+            predicted_changes: &predicted,
+            ..rerun_log::TickLog::default()
+        };
+        logger.log_tick(&log).map_err(|e| e.to_string())
+    };
+    let report = simulate_observed(model, clip, options, predictor, Some(&mut observe))?;
+    logger.finish()?;
+    Ok(report)
 }
