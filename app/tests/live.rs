@@ -58,6 +58,21 @@ fn stream_until(addr: std::net::SocketAddr, stop: Arc<AtomicBool>) -> std::threa
     })
 }
 
+/// Like `common::run_until`, stepping frame by frame: a playing clip repaints every frame, so
+/// the harness never settles.
+fn step_until(
+    h: &mut egui_kittest::Harness<'static, mimic_workbench::WorkbenchApp>,
+    what: &str,
+    done: impl Fn(&mimic_workbench::WorkbenchApp) -> bool,
+) {
+    let start = std::time::Instant::now();
+    while !done(h.state()) {
+        assert!(start.elapsed() < WAIT, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+        h.step();
+    }
+}
+
 fn pelvis_x(app: &mimic_workbench::WorkbenchApp) -> f64 {
     app.state
         .human_frame
@@ -159,18 +174,17 @@ fn the_mode_buttons_switch_the_running_loop_to_prediction() {
     assert_ne!(sim, RuntimeParams::default());
     assert_eq!(state.params.applied, sim);
     let mut h = harness(state, egui::vec2(1280.0, 1000.0));
-    run_until(&mut h, WAIT, "direct-mode ticks", |a| {
+    step_until(&mut h, "direct-mode ticks", |a| {
         a.state
             .loop_view
             .latest
             .is_some_and(|t| t.mode == Mode::Direct)
     });
     h.get_by_label("predict").click();
-    h.run();
+    h.step();
     assert_eq!(h.state().state.params.applied.mode, Some(Mode::Predict));
-    run_until(
+    step_until(
         &mut h,
-        WAIT,
         "predict-mode ticks with a recognised primitive",
         |a| {
             a.state

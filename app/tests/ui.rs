@@ -94,6 +94,9 @@ fn parameter_panel_snapshot_and_reset() {
     h.get_by_role_and_label(Role::Slider, "ZMP filter cut-off");
     h.get_by_role_and_label(Role::Slider, "preview length");
     h.snapshot("parameter_panel_tuned");
+    // The button sits below the fold of the scrolling side panel at this size.
+    h.get_by_label("Reset to defaults").scroll_to_me();
+    h.run();
     h.get_by_label("Reset to defaults").click();
     h.run();
     let s = &h.state().state;
@@ -353,6 +356,8 @@ fn save_to_session_writes_the_parameters_file_only_when_asked() {
         .set_value_accesskit(0.5);
     h.run();
     assert!(!file.exists(), "edits never write the file by themselves");
+    h.get_by_label(SAVE_LABEL).scroll_to_me();
+    h.run();
     h.get_by_label(SAVE_LABEL).click();
     h.run();
     let text = std::fs::read_to_string(&file).expect("saved");
@@ -385,6 +390,8 @@ fn save_to_session_writes_the_parameters_file_only_when_asked() {
     .unwrap();
     h.get_by_role_and_label(Role::Slider, K_P_LABEL)
         .set_value_accesskit(0.7);
+    h.run();
+    h.get_by_label(SAVE_LABEL).scroll_to_me();
     h.run();
     h.get_by_label(SAVE_LABEL).click();
     h.run();

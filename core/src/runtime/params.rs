@@ -477,19 +477,26 @@ mod tests {
         let sim = RuntimeParams::for_backend("sim").unwrap();
         // A session/user layer over the sim robot: K_p and the mode changed.
         let mut edited = sim;
-        edited.balance.feedback.k_p_per_s = 1.5;
+        edited.balance.feedback.k_p_per_s = 0.5;
         edited.mode = Some(Mode::Predict);
-        // Onto LoLA (the defaults): the edits stay, the sim ramp goes.
-        let lola = edited.rebased(&sim, &d).unwrap();
-        assert_eq!(lola.balance.feedback.k_p_per_s, 1.5);
-        assert_eq!(lola.mode, Some(Mode::Predict));
+        // Onto the plain defaults: the edits stay, the sim ramp goes.
+        let plain = edited.rebased(&sim, &d).unwrap();
+        assert_eq!(plain.balance.feedback.k_p_per_s, 0.5);
+        assert_eq!(plain.mode, Some(Mode::Predict));
         assert_eq!(
-            lola.safety.stiffness_ramp_up_s,
+            plain.safety.stiffness_ramp_up_s,
             d.safety.stiffness_ramp_up_s
         );
         // And back: the sim layer returns under the same edits.
-        let back = lola.rebased(&d, &sim).unwrap();
+        let back = plain.rebased(&d, &sim).unwrap();
         assert_eq!(back, edited);
+        // Onto the LoLA layer: its 12 ms period and filter come in, the edits stay.
+        let lola = RuntimeParams::for_backend("lola").unwrap();
+        let on_lola = edited.rebased(&sim, &lola).unwrap();
+        assert_eq!(on_lola.balance.preview.dt_s, 0.012);
+        assert_eq!(on_lola.balance.zmp_filter, lola.balance.zmp_filter);
+        assert_eq!(on_lola.balance.feedback.k_p_per_s, 0.5);
+        assert_eq!(on_lola.mode, Some(Mode::Predict));
         // Nothing edited: the result is the target layer itself.
         assert_eq!(d.rebased(&d, &sim).unwrap(), sim);
         // A rebase still validates.
