@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use common::{clip_path, harness, run_until, test_state};
+use common::{clip_path, harness, test_state};
 use egui_kittest::kittest::Queryable;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
@@ -58,8 +58,8 @@ fn stream_until(addr: std::net::SocketAddr, stop: Arc<AtomicBool>) -> std::threa
     })
 }
 
-/// Like `common::run_until`, stepping frame by frame: a playing clip repaints every frame, so
-/// the harness never settles.
+/// Like `common::run_until`, stepping frame by frame: a playing clip, a live stream and the
+/// running loop keep requesting repaints, so the harness may not settle within `run`'s steps.
 fn step_until(
     h: &mut egui_kittest::Harness<'static, mimic_workbench::WorkbenchApp>,
     what: &str,
@@ -102,17 +102,17 @@ fn a_live_stream_is_the_human_pose_and_the_loop_input_with_its_statistics_shown(
     let sender = stream_until(addr, Arc::clone(&stop));
 
     let mut h = harness(state, egui::vec2(1280.0, 1000.0));
-    run_until(&mut h, WAIT, "streamed frames in the human view", |a| {
+    step_until(&mut h, "streamed frames in the human view", |a| {
         pelvis_x(a) > SHIFT_X_M - 2.0
     });
-    run_until(&mut h, WAIT, "a second of stream statistics", |a| {
+    step_until(&mut h, "a second of stream statistics", |a| {
         a.state
             .live
             .as_ref()
             .is_some_and(|l| l.stats.samples_complete > 150 && l.rate_hz() > 20.0)
     });
     // The loop imitates the stream: fresh ticks without a clip clock.
-    run_until(&mut h, WAIT, "loop ticks fed by the stream", |a| {
+    step_until(&mut h, "loop ticks fed by the stream", |a| {
         a.state.telemetry_log.as_ref().is_some_and(|log| {
             log.iter()
                 .filter(|t| t.input_fresh && t.clip_t_s.is_none())
@@ -134,16 +134,16 @@ fn a_live_stream_is_the_human_pose_and_the_loop_input_with_its_statistics_shown(
 
     // Closing the stream gives the loop the clip back.
     h.get_by_label(STOP_LISTEN_LABEL).click();
-    h.run();
+    h.step();
     assert!(h.state().state.live.is_none());
     let n = h.state().state.telemetry_log.as_ref().unwrap().len();
-    run_until(&mut h, WAIT, "ticks on the clip clock again", |a| {
+    step_until(&mut h, "ticks on the clip clock again", |a| {
         a.state
             .telemetry_log
             .as_ref()
             .is_some_and(|log| log.iter().skip(n).any(|t| t.clip_t_s.is_some()))
     });
-    run_until(&mut h, WAIT, "the clip's pose", |a| pelvis_x(a) < 2.0);
+    step_until(&mut h, "the clip's pose", |a| pelvis_x(a) < 2.0);
     stop.store(true, Ordering::Relaxed);
     assert!(sender.join().unwrap() > 150);
     h.state_mut().state.stop_loop();

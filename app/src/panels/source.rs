@@ -92,8 +92,12 @@ impl SourcePanel {
                 if ui.button(STOP_LISTEN_LABEL).clicked() {
                     state.stop_live();
                 }
-                ui.ctx()
-                    .request_repaint_after(std::time::Duration::from_millis(50));
+                if state.control.is_none() {
+                    // New samples arrive on the receiver thread (the running loop already
+                    // keeps the UI repainting).
+                    ui.ctx()
+                        .request_repaint_after(std::time::Duration::from_millis(50));
+                }
             }
         }
         if let Some(e) = state.live_error.as_ref() {
