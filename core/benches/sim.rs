@@ -1,6 +1,6 @@
-//! Simulated NAO benchmarks: one control tick of physics (10 physics steps of 1 ms; the real-time
-//! factor is 10 ms divided by the median) and one whole-body controller tick (PSEM + CLIK with
-//! the measured-CoM estimate).
+//! Simulated NAO benchmarks: one control tick of physics (10 physics steps of 1 ms; the
+//! real-time factor is 10 ms divided by the median; also with 1 and 2 solver substeps instead
+//! of 4) and one whole-body controller tick (PSEM + CLIK with the measured-CoM estimate).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -28,6 +28,24 @@ fn bench_physics_tick(c: &mut Criterion) {
             sim.send_command(&command).unwrap();
         })
     });
+    // What the solver substeps cost (the default is 4): rapier rebuilds and factorises the
+    // multibody mass matrix in each, which dominates the step (issue 5's real-time factor).
+    for iterations in [1, 2] {
+        let mut sim = SimulatedNao::nao_v50(SimConfig {
+            solver_iterations: iterations,
+            ..SimConfig::default()
+        })
+        .unwrap();
+        c.bench_function(
+            &format!("sim_physics_control_tick_10ms_solver_iterations_{iterations}"),
+            |b| {
+                b.iter(|| {
+                    sim.wait_for_state().unwrap();
+                    sim.send_command(&command).unwrap();
+                })
+            },
+        );
+    }
 }
 
 fn bench_wholebody_tick(c: &mut Criterion) {
