@@ -401,7 +401,7 @@ pub fn run(
             })?,
         ),
         "mock" => {
-            let path = std::env::temp_dir().join(format!("mimic-mock-{}.sock", std::process::id()));
+            let path = mock_socket_path();
             let mut mc = MockConfig::new(&path);
             mc.initial_position_rad = *pipeline.stand_pose_rad();
             let server = MockLolaServer::start(mc).map_err(RuntimeError::from)?;
@@ -541,6 +541,14 @@ pub fn run(
     })
 }
 
+/// A fresh socket path for the in-process mock LoLA server: process id and a per-process
+/// counter, so concurrent runs in one process (tests, the workbench) never share a socket.
+fn mock_socket_path() -> PathBuf {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    std::env::temp_dir().join(format!("mimic-mock-{}-{n}.sock", std::process::id()))
+}
+
 /// `mimic simulate --rrd FILE / --rerun ADDR`: the balanced imitation on the simulated NAO
 /// ([`crate::runtime::simulate::simulate_observed`]) with every tick logged to rerun: the
 /// human frame, the commanded and measured robot (drawn at the simulator's true torso pose),
@@ -607,4 +615,21 @@ pub fn simulate_to_rerun(
     let report = simulate_observed(model, clip, options, predictor, Some(&mut observe))?;
     logger.finish()?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mock_socket_paths_are_unique_within_a_process() {
+        // Regression: two `--robot mock` runs in one process (the parallel tests of
+        // runtime_modes) shared `mimic-mock-PID.sock`, and the second failed with AddrInUse.
+        let a = mock_socket_path();
+        let b = mock_socket_path();
+        assert_ne!(a, b);
+        assert!(a
+            .to_string_lossy()
+            .contains(&format!("mimic-mock-{}-", std::process::id())));
+    }
 }
