@@ -8,25 +8,13 @@
 use std::path::{Path, PathBuf};
 
 use mimic_core::robot::safety::SafetyMode;
-use mimic_core::runtime::{Mode, TickInput, TickOutput};
-use mimic_core::session::record::{read_records, Record};
+use mimic_core::runtime::Mode;
+use mimic_core::session::record::read_records;
 use mimic_core::session::replay::replay;
 use mimic_core::session::{run, RunConfig};
 
 fn asset(rel: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../")).join(rel)
-}
-
-fn ticks(session: &Path) -> Vec<(Box<TickInput>, Box<TickOutput>)> {
-    read_records(session)
-        .unwrap()
-        .records
-        .into_iter()
-        .filter_map(|r| match r {
-            Record::Tick { input, output } => Some((input, output)),
-            _ => None,
-        })
-        .collect()
 }
 
 fn run_clip(dir: &Path, name: &str, balance: bool, duration_s: f64) -> PathBuf {
@@ -57,8 +45,9 @@ fn balance_stage_runs_in_the_loop_and_replays_bit_for_bit() {
     // 2 s: standing, the weight shift and the first single support. Later in this walk the
     // simulated robot still falls (issue 5's open work, traced by `sim_simulate`).
     let duration_s = 2.0;
-    let on = ticks(&run_clip(&dir, "on", true, duration_s));
-    let off = ticks(&run_clip(&dir, "off", false, duration_s));
+    let on_read = read_records(&run_clip(&dir, "on", true, duration_s)).unwrap();
+    let off_read = read_records(&run_clip(&dir, "off", false, duration_s)).unwrap();
+    let (on, off): (Vec<_>, Vec<_>) = (on_read.ticks().collect(), off_read.ticks().collect());
     assert!(on.len() > 180, "{} ticks", on.len());
 
     // The stage is active from the first frame on, and off when not asked for.

@@ -117,14 +117,7 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     // The session: every tick recorded, two parameter snapshots.
     let read = read_records(&session).unwrap();
     assert_eq!(read.skipped_tail_bytes, 0);
-    let ticks: Vec<_> = read
-        .records
-        .iter()
-        .filter_map(|r| match r {
-            Record::Tick { input, output } => Some((input, output)),
-            _ => None,
-        })
-        .collect();
+    let ticks: Vec<_> = read.ticks().collect();
     assert_eq!(ticks.len() as u64, report.ticks);
     let changes: Vec<u64> = read
         .records

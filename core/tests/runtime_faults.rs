@@ -14,7 +14,7 @@ use mimic_core::mocap::mvn_stream::{FaultConfig, MvnSender, Outage, SenderConfig
 use mimic_core::robot::mock::{MockConfig, MockLolaServer};
 use mimic_core::robot::safety::SafetyMode;
 use mimic_core::runtime::{Mode, Pipeline, RuntimeParams};
-use mimic_core::session::record::{read_records, Record};
+use mimic_core::session::record::read_records;
 use mimic_core::session::replay::replay;
 use mimic_core::session::{run, RunConfig};
 
@@ -81,14 +81,7 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
     assert!(send_report.faults.datagrams_dropped > send_report.faults.outage_datagrams);
 
     let read = read_records(&session).unwrap();
-    let ticks: Vec<_> = read
-        .records
-        .iter()
-        .filter_map(|r| match r {
-            Record::Tick { input, output } => Some((input, output)),
-            _ => None,
-        })
-        .collect();
+    let ticks: Vec<_> = read.ticks().collect();
     assert_eq!(ticks.len() as u64, summary.report.ticks);
     // The outage: the longest run of ticks without a new frame.
     let (mut best, mut cur) = ((0, 0), (0, 0));

@@ -12,8 +12,8 @@ use mimic_core::mocap::stance::Stance;
 use mimic_core::primitives::PrimitiveModel;
 use mimic_core::robot::safety::SafetyMode;
 use mimic_core::runtime::pipeline::safety_config_for;
-use mimic_core::runtime::{params_channel, Mode, RuntimeParams, TickInput, TickOutput};
-use mimic_core::session::record::{read_records, Record};
+use mimic_core::runtime::{params_channel, Mode, RuntimeParams, TickOutput};
+use mimic_core::session::record::read_records;
 use mimic_core::session::replay::replay;
 use mimic_core::session::{run, RunConfig};
 
@@ -26,18 +26,6 @@ fn tmp(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn ticks(session: &std::path::Path) -> Vec<(Box<TickInput>, Box<TickOutput>)> {
-    read_records(session)
-        .unwrap()
-        .records
-        .into_iter()
-        .filter_map(|r| match r {
-            Record::Tick { input, output } => Some((input, output)),
-            _ => None,
-        })
-        .collect()
 }
 
 fn limits() -> mimic_core::robot::safety::JointLimits {
@@ -68,7 +56,8 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
     };
     let summary = run(&config, None, None).unwrap();
     assert!(summary.report.source_finished);
-    let ticks = ticks(&session);
+    let read = read_records(&session).unwrap();
+    let ticks: Vec<_> = read.ticks().collect();
     assert_eq!(ticks.len() as u64, summary.report.ticks);
     let limits = limits();
     assert!(ticks
@@ -158,7 +147,8 @@ fn reproduce_mode_plays_the_walking_primitive_past_the_clip() {
         ..RunConfig::default()
     };
     let summary = run(&config, None, None).unwrap();
-    let ticks = ticks(&session);
+    let read = read_records(&session).unwrap();
+    let ticks: Vec<_> = read.ticks().collect();
     assert_eq!(ticks.len() as u64, summary.report.ticks);
     // The clip (2.6 s) ends before the run: the reproduction goes on without mocap.
     let clip_end = ticks
@@ -277,7 +267,8 @@ fn modes_switch_live_through_parameter_snapshots() {
     let summary = run(&config, None, Some(&rx)).unwrap();
     sender.join().unwrap();
     assert_eq!(summary.report.params_changes, 2);
-    let ticks = ticks(&session);
+    let read = read_records(&session).unwrap();
+    let ticks: Vec<_> = read.ticks().collect();
     let modes: Vec<Mode> = ticks.iter().map(|(_, o)| o.mode).collect();
     let first_predict = modes.iter().position(|m| *m == Mode::Predict).unwrap();
     let first_reproduce = modes.iter().position(|m| *m == Mode::Reproduce).unwrap();

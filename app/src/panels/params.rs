@@ -10,6 +10,7 @@
 //! `params.toml` (only when pressed).
 
 use mimic_core::mocap::stance::StanceParams;
+use mimic_core::primitives::{PrimitiveDatabase, PrimitiveModel};
 use mimic_core::runtime::{Mode, RuntimeParams};
 
 use super::Panel;
@@ -80,9 +81,14 @@ fn section_ui(ui: &mut egui::Ui, title: &str) {
 }
 
 impl ParamsPanel {
-    /// The mode section (`primitives`: names of the database's primitives, empty when none
-    /// is loaded); true when something changed.
-    pub fn mode_ui(ui: &mut egui::Ui, p: &mut RuntimeParams, primitives: &[String]) -> bool {
+    /// The mode section (`database`: the primitives predict and reproduce use, when one is
+    /// loaded); true when something changed.
+    pub fn mode_ui(
+        ui: &mut egui::Ui,
+        p: &mut RuntimeParams,
+        database: Option<&PrimitiveDatabase>,
+    ) -> bool {
+        let primitives = database.map_or(&[][..], PrimitiveDatabase::primitives);
         let mut changed = false;
         let current = p.mode.unwrap_or_default();
         ui.horizontal(|ui| {
@@ -107,13 +113,13 @@ impl ParamsPanel {
                     let name = ui.label("primitive");
                     let shown = primitives
                         .get(p.reproduce_primitive)
-                        .map_or("?", String::as_str);
+                        .map_or("?", PrimitiveModel::name);
                     egui::ComboBox::from_id_salt("reproduce_primitive")
                         .selected_text(shown)
                         .show_ui(ui, |ui| {
                             for (i, n) in primitives.iter().enumerate() {
                                 changed |= ui
-                                    .selectable_value(&mut p.reproduce_primitive, i, n.as_str())
+                                    .selectable_value(&mut p.reproduce_primitive, i, n.name())
                                     .changed();
                             }
                         })
@@ -262,10 +268,7 @@ impl Panel for ParamsPanel {
 
     fn panel_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
         ui.label(egui::RichText::new("Mode").strong());
-        let names: Vec<String> = state.database.as_ref().map_or_else(Vec::new, |d| {
-            d.primitives().iter().map(|p| p.name().to_owned()).collect()
-        });
-        let mut changed = Self::mode_ui(ui, &mut state.params.edit, &names);
+        let mut changed = Self::mode_ui(ui, &mut state.params.edit, state.database.as_deref());
         section_ui(ui, "Stance estimation");
         changed |= Self::stance_ui(ui, &mut state.params.edit.stance);
         changed |= Self::runtime_ui(ui, &mut state.params.edit);

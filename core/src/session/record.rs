@@ -235,6 +235,16 @@ pub struct RecordsRead {
     pub skipped_tail_bytes: usize,
 }
 
+impl RecordsRead {
+    /// The tick records, in order: each tick's input and output.
+    pub fn ticks(&self) -> impl Iterator<Item = (&TickInput, &TickOutput)> {
+        self.records.iter().filter_map(|r| match r {
+            Record::Tick { input, output } => Some((input.as_ref(), output.as_ref())),
+            _ => None,
+        })
+    }
+}
+
 /// Read `records.mpk` of a session folder, skipping a torn tail.
 pub fn read_records(dir: &Path) -> Result<RecordsRead, SessionError> {
     let path = dir.join(RECORDS_FILE);
