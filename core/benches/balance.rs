@@ -115,6 +115,7 @@ fn planner_tick(c: &mut Criterion) {
                     world_from_right_foot: r,
                     predicted_changes: &preds,
                     footholds: [None; 2],
+                    landing_pending: false,
                 })
                 .unwrap_or_else(|e| panic!("planner tick {k}: {e}"));
             k += 1;

@@ -72,6 +72,7 @@ fn bench_wholebody_tick(c: &mut Criterion) {
                     stance: Stance::DS,
                     com_in_world: Vec3::new(0.0 + s, 0.01, c_meas.z),
                     swing_target: None,
+                    swing_target_planned: false,
                     torso_orientation: None,
                     specified_rad: None,
                 },

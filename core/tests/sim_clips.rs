@@ -138,13 +138,17 @@ fn trace(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simulated
 }
 
 fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
-    let options = SimulateOptions {
+    let mut options = SimulateOptions {
         prediction,
         trace: std::env::var("TRACE")
             .is_ok_and(|v| v == name)
             .then_some(trace as fn(&_, &_)),
         ..SimulateOptions::default()
     };
+    // PARAMS=file.toml: controller parameters (exploration).
+    if let Ok(path) = std::env::var("PARAMS") {
+        options.control = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    }
     let r = simulate(clip, &options).unwrap();
     println!(
         "{name:>10} {prediction:?}: fell {} ticks {} margin min {:.4} median {:.4} m, changes {}, \
@@ -210,6 +214,10 @@ fn every_subject07_clip_balances() {
         })
         .collect();
     clips.extend(built_clips());
+    // CLIPS=07_01,single-leg narrows the set (exploration).
+    if let Ok(only) = std::env::var("CLIPS") {
+        clips.retain(|(name, _)| only.split(',').any(|o| o == name));
+    }
     let mut failures = Vec::new();
     for prediction in [Prediction::Off, Prediction::Oracle] {
         for (name, clip) in &clips {

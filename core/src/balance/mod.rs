@@ -13,7 +13,8 @@
 //!
 //! Modules: [`lipm`] (model), [`dare`] (Riccati solver), [`preview`] (gains and the per-tick
 //! controller), [`support`] (soles, support polygon, FSR centre of pressure), [`planner`]
-//! (stance-phase ZMP/CoM planner), [`feedback`] (eq. 10), [`filter`] (low-pass filters).
+//! (stance-phase ZMP/CoM planner), [`feedback`] (eq. 10), [`filter`] (low-pass filters),
+//! [`swing`] (timed swing-foot trajectories), [`wholebody`] (PSEM on CLIK).
 
 pub mod dare;
 pub mod feedback;
@@ -22,6 +23,7 @@ pub mod lipm;
 pub mod planner;
 pub mod preview;
 pub mod support;
+pub mod swing;
 pub mod wholebody;
 
 /// A foot of the robot (or the human).

@@ -7,7 +7,8 @@
 //! robot may lift which foot.
 //!
 //! Phases:
-//! * **single support** (robot): desired ZMP at the centre of the support sole;
+//! * **single support** (robot): desired ZMP at the centre of the support sole (optionally moved
+//!   inwards / forwards by [`PlannerParams::single_support_zmp_inward_m`] and `_forward_m`);
 //! * **double support**: the CoM target projected onto the segment between the two sole
 //!   centres, clamped to the nearer centre at its ends; ZMP = CoM (quasi-static). The CoM
 //!   follows this target *directly* (phase [`PlannerPhase::Direct`]) through a critically damped
@@ -59,8 +60,22 @@ pub struct PlannerParams {
     pub lift_margin_m: f64,
     /// A predicted lift the human has not made is dropped this long after its time (s).
     pub ready_timeout_s: f64,
-    /// Minimum duration of any planned robot stance phase (s).
+    /// Minimum duration of any planned robot stance phase (s). A double support before a
+    /// lift lasts at least `zmp_lead_s + min_phase_s`, so the ZMP reference never steps to a
+    /// foot that has not landed.
     pub min_phase_s: f64,
+    /// Shortest robot single support (the swing foot's flight) (s). With prediction the
+    /// robot lands with the human, but never sooner than this after its own lift.
+    pub min_single_support_s: f64,
+    /// Switch 2: a human lift no prediction announced is followed this long after it (the
+    /// ZMP step still goes through the preview window), instead of a preview length (s).
+    pub unpredicted_lift_delay_s: f64,
+    /// A human stance (observed or predicted) lasting less than this is a flicker of the
+    /// stance estimate and is ignored; an observed change counts from when it began (s).
+    pub min_human_phase_s: f64,
+    /// Switch 2: the robot lifts this long before the predicted human lift, without waiting
+    /// for the human (the foot needs a few ticks to leave the ground) (s).
+    pub predicted_lift_anticipation_s: f64,
     /// Switch 3 (no prediction): the double-support CoM/ZMP target is the human's delayed by
     /// the preview length, so the preview window holds the robot's true future reference.
     /// Set false when predicted stance changes drive the plan (switch 2).
@@ -75,6 +90,12 @@ pub struct PlannerParams {
     /// When the ZMP plan changes by more than this without having been previewed (an
     /// unannounced change), the preview controller restarts bumplessly from its state (m).
     pub replan_threshold_m: f64,
+    /// The single-support ZMP reference lies this far from the sole centre towards the other
+    /// foot, along the sole's lateral axis (m; 0 = the seed's sole centre). A smaller lateral
+    /// CoM sway asks less of the hip and ankle roll servos.
+    pub single_support_zmp_inward_m: f64,
+    /// The single-support ZMP reference lies this far ahead of the sole centre (m).
+    pub single_support_zmp_forward_m: f64,
 }
 
 impl Default for PlannerParams {
@@ -87,9 +108,15 @@ impl Default for PlannerParams {
             delayed_reference: true,
             ready_timeout_s: 0.6,
             min_phase_s: 0.05,
+            min_single_support_s: 0.25,
+            unpredicted_lift_delay_s: 1.2,
+            min_human_phase_s: 0.08,
+            predicted_lift_anticipation_s: 0.05,
             com_height_tolerance_m: 0.002,
             com_height_range_m: [0.1, 0.4],
             replan_threshold_m: 0.005,
+            single_support_zmp_inward_m: 0.0,
+            single_support_zmp_forward_m: 0.0,
         }
     }
 }
@@ -124,6 +151,9 @@ pub struct PlannerInput<'a> {
     /// previewed ZMP (an unannounced step forces a replan whose CoM catch-up asks for more
     /// ankle torque than NAO has).
     pub footholds: [Option<Iso3>; 2],
+    /// The swing foot of the last single support is still in the air (its timed swing has
+    /// not landed): no new lift until it is down.
+    pub landing_pending: bool,
 }
 
 /// How the CoM is produced this tick.
@@ -175,6 +205,8 @@ pub struct PlannerOutput {
     pub zmp_margin_m: f64,
     /// Next planned robot lift: (time, support foot).
     pub next_lift: Option<(f64, Foot)>,
+    /// In single support: the planned touchdown ending it (s), once the human has landed.
+    pub next_touchdown_s: Option<f64>,
     /// Set on the tick the robot lifts a foot.
     pub lift: Option<LiftEvent>,
     /// Whether the preview gains were recomputed this tick (CoM height reset).
@@ -291,9 +323,13 @@ pub struct StancePlanner {
     com_z: CartState,
     robot_stance: Stance,
     last_human: Stance,
+    /// A human stance seen but not yet held for `min_human_phase_s`: (stance, since).
+    pending_human: Option<(Stance, f64)>,
     queue: Queue,
     /// Delay of the step the robot is in (robot lift - human lift).
     current_delay_s: f64,
+    /// When the robot made its last lift (s).
+    last_lift_t_s: f64,
     /// Support foot of the last robot single support, until the CoM returns to direct control.
     last_support: Option<Foot>,
     started: bool,
@@ -331,6 +367,26 @@ impl StancePlanner {
             ),
             ("min_phase_s", params.min_phase_s, params.min_phase_s >= 0.0),
             (
+                "min_single_support_s",
+                params.min_single_support_s,
+                params.min_single_support_s >= 0.0,
+            ),
+            (
+                "unpredicted_lift_delay_s",
+                params.unpredicted_lift_delay_s,
+                params.unpredicted_lift_delay_s >= 0.0,
+            ),
+            (
+                "min_human_phase_s",
+                params.min_human_phase_s,
+                params.min_human_phase_s >= 0.0,
+            ),
+            (
+                "predicted_lift_anticipation_s",
+                params.predicted_lift_anticipation_s,
+                params.predicted_lift_anticipation_s >= 0.0,
+            ),
+            (
                 "com_height_tolerance_m",
                 params.com_height_tolerance_m,
                 params.com_height_tolerance_m >= 0.0,
@@ -339,6 +395,16 @@ impl StancePlanner {
                 "replan_threshold_m",
                 params.replan_threshold_m,
                 params.replan_threshold_m >= 0.0,
+            ),
+            (
+                "single_support_zmp_inward_m",
+                params.single_support_zmp_inward_m,
+                params.single_support_zmp_inward_m.abs() < 0.5 * sole.width_m,
+            ),
+            (
+                "single_support_zmp_forward_m",
+                params.single_support_zmp_forward_m,
+                params.single_support_zmp_forward_m.abs() < 0.5 * sole.length_m,
             ),
             (
                 "com_height_range_m",
@@ -366,11 +432,13 @@ impl StancePlanner {
             com_z: CartState::default(),
             robot_stance: Stance::DS,
             last_human: Stance::DS,
+            pending_human: None,
             queue: Queue {
                 items: [EMPTY; PLAN_CAPACITY],
                 len: 0,
             },
             current_delay_s: 0.0,
+            last_lift_t_s: 0.0,
             last_support: None,
             started: false,
         })
@@ -420,10 +488,34 @@ impl StancePlanner {
         }
     }
 
-    fn earliest_next(&self, t: f64) -> f64 {
-        self.queue
-            .last_t_s()
-            .map_or(t, |last| last + self.params.min_phase_s)
+    /// Shortest time between a planned change to `prev` and the next one to `next`.
+    fn min_gap_s(&self, prev: Stance, next: Stance) -> f64 {
+        match (prev, next) {
+            (Stance::DS, Stance::LS | Stance::RS) => {
+                self.params.zmp_lead_s + self.params.min_phase_s
+            }
+            _ => self.params.min_phase_s,
+        }
+    }
+
+    /// Earliest time for a new last entry of stance `next`.
+    fn earliest_next(&self, t: f64, next: Stance) -> f64 {
+        match self.queue.as_slice().last() {
+            Some(last) => last.t_s + self.min_gap_s(last.stance, next),
+            None if self.robot_stance == Stance::DS && next != Stance::DS => t,
+            None => t,
+        }
+    }
+
+    /// Keeps the planned changes from `from` on at least their minimum gaps apart.
+    fn respace_from(&mut self, from: usize) {
+        for i in from.max(1)..self.queue.len {
+            let (prev, cur) = (self.queue.items[i - 1], self.queue.items[i]);
+            let floor = prev.t_s + self.min_gap_s(prev.stance, cur.stance);
+            if let Some(p) = self.queue.items.get_mut(i) {
+                p.t_s = p.t_s.max(floor);
+            }
+        }
     }
 
     /// Index of the last planned lift the robot has not made yet.
@@ -447,7 +539,12 @@ impl StancePlanner {
                 self.queue.truncate(i);
             }
         }
-        let t_plan = (t + self.preview_s()).max(self.earliest_next(t));
+        let delay = if self.params.delayed_reference {
+            self.preview_s()
+        } else {
+            self.params.unpredicted_lift_delay_s.min(self.preview_s())
+        };
+        let t_plan = (t + delay).max(self.earliest_next(t, stance));
         self.push(
             Planned {
                 t_s: t_plan,
@@ -459,8 +556,32 @@ impl StancePlanner {
         )
     }
 
+    /// Robot touchdown for a step of the prediction-driven robot (switch 2): with the human,
+    /// but not sooner than `min_single_support_s` after the robot's lift.
+    fn predicted_touchdown_s(&self, human_t_s: f64) -> f64 {
+        human_t_s.max(self.last_lift_t_s + self.params.min_single_support_s)
+    }
+
     fn on_human_touchdown(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
         let stance = single_support(foot);
+        // The robot is in this step and its touchdown was planned from a prediction: the
+        // human has now landed, so it is fixed (robot lands with the human).
+        if self.robot_stance == stance {
+            if let Some(i) = self
+                .queue
+                .as_slice()
+                .iter()
+                .position(|p| p.stance == Stance::DS && p.human_t_s.is_none())
+            {
+                let t_plan = self.predicted_touchdown_s(t).max(t);
+                if let Some(p) = self.queue.as_mut_slice().get_mut(i) {
+                    p.t_s = t_plan;
+                    p.human_t_s = Some(t);
+                }
+                self.respace_from(i + 1);
+                return Ok(());
+            }
+        }
         // The step in progress: a planned lift of this foot the human has made, or the robot's
         // current single support on it.
         let planned_step = self
@@ -472,6 +593,9 @@ impl StancePlanner {
             Some(i) => self.queue.as_slice()[i]
                 .human_t_s
                 .map(|h| self.queue.as_slice()[i].t_s - h),
+            None if self.robot_stance == stance && !self.params.delayed_reference => {
+                Some((self.predicted_touchdown_s(t) - t).max(0.0))
+            }
             None if self.robot_stance == stance => Some(self.current_delay_s),
             None => None,
         };
@@ -483,7 +607,8 @@ impl StancePlanner {
         let floor = if at == 0 {
             t
         } else {
-            self.queue.as_slice()[at - 1].t_s + self.params.min_phase_s
+            let prev = self.queue.as_slice()[at - 1];
+            prev.t_s + self.min_gap_s(prev.stance, Stance::DS)
         };
         let t_plan = (t + d.max(0.0)).max(floor);
         let entry = Planned {
@@ -495,11 +620,52 @@ impl StancePlanner {
         if !self.queue.insert(at, entry) {
             return Err(PlannerError::QueueFull { t_s: t });
         }
-        let min_phase = self.params.min_phase_s;
-        let mut prev = t_plan;
-        for p in self.queue.as_mut_slice().iter_mut().skip(at + 1) {
-            p.t_s = p.t_s.max(prev + min_phase);
-            prev = p.t_s;
+        self.respace_from(at + 1);
+        Ok(())
+    }
+
+    /// Switch 2: while the robot is in single support, its touchdown from the predicted human
+    /// touchdown (planned before any later lift, so the ZMP reference steps to a foot only
+    /// after it has landed), moved while the prediction moves, until the human lands.
+    fn refresh_predicted_touchdown(
+        &mut self,
+        t: f64,
+        predicted: &[StanceChange],
+    ) -> Result<(), PlannerError> {
+        if self.robot_stance == Stance::DS || self.last_human == Stance::DS {
+            return Ok(());
+        }
+        let horizon = t + self.preview_s();
+        let next_ds = steady_changes(predicted, self.params.min_human_phase_s)
+            .find(|c| c.stance == Stance::DS && c.t_s > t + EPS_S && c.t_s.is_finite());
+        let planned = self
+            .queue
+            .as_slice()
+            .iter()
+            .position(|p| p.stance == Stance::DS);
+        match (planned, next_ds) {
+            (None, Some(c)) if c.t_s <= horizon + EPS_S => {
+                let entry = Planned {
+                    t_s: self.predicted_touchdown_s(c.t_s),
+                    stance: Stance::DS,
+                    predicted: true,
+                    human_t_s: None,
+                };
+                if !self.queue.insert(0, entry) {
+                    return Err(PlannerError::QueueFull { t_s: t });
+                }
+                self.respace_from(1);
+            }
+            (Some(i), Some(c)) => {
+                let t_plan = self.predicted_touchdown_s(c.t_s).max(t + EPS_S);
+                if let Some(p) = self.queue.as_mut_slice().get_mut(i) {
+                    if p.predicted && p.human_t_s.is_none() && p.t_s > t + EPS_S {
+                        p.t_s = t_plan;
+                    }
+                }
+                self.respace_from(i + 1);
+            }
+            _ => {}
         }
         Ok(())
     }
@@ -509,12 +675,18 @@ impl StancePlanner {
         t: f64,
         predicted: &[StanceChange],
     ) -> Result<(), PlannerError> {
+        self.refresh_predicted_touchdown(t, predicted)?;
+        // In single support a lift is planned only after the robot's touchdown.
+        if self.robot_stance != Stance::DS
+            && !self.queue.as_slice().iter().any(|p| p.stance == Stance::DS)
+        {
+            return Ok(());
+        }
         let horizon = t + self.preview_s();
         // The next predicted lift; while the human is in single support, the one after the
         // predicted touchdown.
         let mut seen_ds = self.last_human == Stance::DS;
-        let next = predicted
-            .iter()
+        let next = steady_changes(predicted, self.params.min_human_phase_s)
             .filter(|c| c.t_s > t + EPS_S && c.t_s.is_finite())
             .find(|c| {
                 if c.stance == Stance::DS {
@@ -535,9 +707,11 @@ impl StancePlanner {
                     let floor = if i == 0 {
                         t
                     } else {
-                        self.queue.as_slice()[i - 1].t_s + self.params.min_phase_s
+                        let prev = self.queue.as_slice()[i - 1];
+                        prev.t_s + self.min_gap_s(prev.stance, p.stance)
                     };
-                    self.queue.as_mut_slice()[i].t_s = c.t_s.max(floor);
+                    self.queue.as_mut_slice()[i].t_s =
+                        (c.t_s - self.params.predicted_lift_anticipation_s).max(floor);
                 }
                 Some(c) if c.stance == p.stance && c.t_s <= horizon + EPS_S => {}
                 _ if !committed => self.queue.truncate(i),
@@ -550,7 +724,8 @@ impl StancePlanner {
         }
         if let Some(c) = next {
             if c.t_s <= horizon + EPS_S {
-                let t_plan = c.t_s.max(self.earliest_next(t));
+                let t_plan = (c.t_s - self.params.predicted_lift_anticipation_s)
+                    .max(self.earliest_next(t, c.stance));
                 self.push(
                     Planned {
                         t_s: t_plan,
@@ -673,14 +848,29 @@ impl StancePlanner {
         }
 
         // 1. Human stance changes.
-        let h = input.human_stance;
-        if h != self.last_human {
+        // A new human stance counts once it has lasted `min_human_phase_s`, from its start.
+        let seen = input.human_stance;
+        let mut accepted = None;
+        if seen == self.last_human {
+            self.pending_human = None;
+        } else {
+            let since = match self.pending_human {
+                Some((st, since)) if st == seen => since,
+                _ => t,
+            };
+            self.pending_human = Some((seen, since));
+            if t - since + EPS_S >= self.params.min_human_phase_s {
+                accepted = Some((seen, since));
+                self.pending_human = None;
+            }
+        }
+        if let Some((h, t_h)) = accepted {
             match (support_foot(self.last_human), support_foot(h)) {
-                (None, Some(f)) => self.on_human_lift(f, t)?,
-                (Some(f), None) => self.on_human_touchdown(f, t)?,
+                (None, Some(f)) => self.on_human_lift(f, t_h)?,
+                (Some(f), None) => self.on_human_touchdown(f, t_h)?,
                 (Some(f), Some(g)) => {
-                    self.on_human_touchdown(f, t)?;
-                    self.on_human_lift(g, t)?;
+                    self.on_human_touchdown(f, t_h)?;
+                    self.on_human_lift(g, t_h)?;
                 }
                 (None, None) => {}
             }
@@ -697,15 +887,15 @@ impl StancePlanner {
             }
             match support_foot(p.stance) {
                 Some(f) => {
-                    if self.robot_stance != Stance::DS {
+                    if self.robot_stance != Stance::DS || input.landing_pending {
                         break;
                     }
-                    let Some(human_t) = p.human_t_s else {
-                        if p.predicted && t > p.t_s + self.params.ready_timeout_s {
-                            self.queue.pop_front();
-                            continue;
-                        }
-                        break;
+                    // A predicted lift goes ahead on its time (the prediction is trusted:
+                    // the human lifts `predicted_lift_anticipation_s` later).
+                    let human_t = match (p.human_t_s, p.predicted) {
+                        (Some(h), _) => h,
+                        (None, true) => p.t_s + self.params.predicted_lift_anticipation_s,
+                        (None, false) => break,
                     };
                     let com = self.current_com();
                     let zmp = Vec2::new(self.model().zmp_m(&com[0]), self.model().zmp_m(&com[1]));
@@ -719,12 +909,21 @@ impl StancePlanner {
                     }
                     let delay = t - human_t;
                     self.current_delay_s = delay.max(0.0);
-                    // The replayed touchdown keeps the human's single-support duration.
+                    self.last_lift_t_s = t;
+                    // The replayed touchdown keeps the human's single-support duration
+                    // (switch 3); with prediction the robot lands with the human, after at
+                    // least `min_single_support_s`.
+                    let delayed_plan = self.params.delayed_reference;
+                    let min_ss = self.params.min_single_support_s;
                     if let Some(next) = self.queue.as_mut_slice().get_mut(1) {
-                        if let (Stance::DS, Some(h_td)) = (next.stance, next.human_t_s) {
-                            next.t_s = next.t_s.max(h_td + delay);
+                        if next.stance == Stance::DS {
+                            next.t_s = match next.human_t_s {
+                                Some(h_td) if delayed_plan => next.t_s.max(h_td + delay),
+                                _ => next.t_s.max(t + min_ss),
+                            };
                         }
                     }
+                    self.respace_from(2);
                     lift = Some(LiftEvent {
                         support: f,
                         human_t_s: human_t,
@@ -774,18 +973,33 @@ impl StancePlanner {
                 ds_live
             }
         };
+        // Single-support ZMP point of a foot at `w`: the sole centre moved inwards/forwards.
+        let (inward, forward) = (
+            self.params.single_support_zmp_inward_m,
+            self.params.single_support_zmp_forward_m,
+        );
+        let sole = self.sole;
+        let ss_point = move |f: Foot, w: &Iso3| {
+            let side = match f {
+                Foot::Left => -1.0,
+                Foot::Right => 1.0,
+            };
+            let d = w.rotation * Vec3::new(forward, side * inward, 0.0);
+            sole.centre_in_world(f, w) + Vec2::new(d.x, d.y)
+        };
+        let (ss_l, ss_r) = (ss_point(Foot::Left, wl), ss_point(Foot::Right, wr));
         let hold = [
-            input.footholds[0].map_or(centre_l, |w| self.sole.centre_in_world(Foot::Left, &w)),
-            input.footholds[1].map_or(centre_r, |w| self.sole.centre_in_world(Foot::Right, &w)),
+            input.footholds[0].map_or(ss_l, |w| ss_point(Foot::Left, &w)),
+            input.footholds[1].map_or(ss_r, |w| ss_point(Foot::Right, &w)),
         ];
         // `landed[f]`: foot f has finished a swing earlier in the window (it stands at its
         // foothold from then on).
         let value_of = |s: Stance, after: Option<Foot>, k: usize, landed: [bool; 2]| {
             let centre = |f: Foot| match f {
                 Foot::Left if landed[0] => hold[0],
-                Foot::Left => centre_l,
+                Foot::Left => ss_l,
                 Foot::Right if landed[1] => hold[1],
-                Foot::Right => centre_r,
+                Foot::Right => ss_r,
             };
             match s {
                 Stance::DS => match after {
@@ -906,6 +1120,15 @@ impl StancePlanner {
             .as_slice()
             .iter()
             .find_map(|p| support_foot(p.stance).map(|f| (p.t_s, f)));
+        let next_touchdown_s = if self.robot_stance == Stance::DS {
+            None
+        } else {
+            self.queue
+                .as_slice()
+                .iter()
+                .find(|p| p.stance == Stance::DS)
+                .map(|p| p.t_s)
+        };
         Ok(PlannerOutput {
             t_s: t,
             phase: self.phase,
@@ -918,10 +1141,25 @@ impl StancePlanner {
             model_com_height_m: self.preview.params().com_height_m,
             zmp_margin_m: polygon.signed_distance_m(zmp_xy),
             next_lift,
+            next_touchdown_s,
             lift,
             gains_recomputed,
         })
     }
+}
+
+/// The predicted changes whose stance lasts at least `min_phase_s` (until the next change;
+/// the last one always counts): a flicker of the estimate is no step.
+fn steady_changes(
+    predicted: &[StanceChange],
+    min_phase_s: f64,
+) -> impl Iterator<Item = &StanceChange> {
+    predicted.iter().enumerate().filter_map(move |(i, c)| {
+        let lasts = predicted
+            .get(i + 1)
+            .is_none_or(|n| n.t_s - c.t_s + EPS_S >= min_phase_s);
+        lasts.then_some(c)
+    })
 }
 
 /// `p` projected onto the segment `a`-`b`, clamped to its ends.
@@ -994,6 +1232,7 @@ mod tests {
                 world_from_right_foot: r,
                 predicted_changes: if predict { &changes } else { &[] },
                 footholds: [None; 2],
+                landing_pending: false,
             };
             out.push(p.update(&input).unwrap());
         }
@@ -1192,6 +1431,7 @@ mod tests {
                     world_from_right_foot: r,
                     predicted_changes: preds,
                     footholds: [None; 2],
+                landing_pending: false,
                 })
                 .unwrap();
             saw_plan |= o.next_lift.is_some();
@@ -1252,6 +1492,7 @@ mod tests {
                 world_from_right_foot: r,
                 predicted_changes: &[],
                 footholds: [None; 2],
+                landing_pending: false,
             })
             .unwrap_err();
         assert!(matches!(err, PlannerError::NonFiniteInput { .. }));

@@ -180,6 +180,11 @@ pub struct WholeBodyInput<'a> {
     pub com_in_world: Vec3,
     /// Mapped human target of the swing foot (ankle frame); `None` keeps it where it is.
     pub swing_target: Option<Iso3>,
+    /// `swing_target` is a point of a planned swing trajectory whose foothold was already
+    /// limited to the robot's steps: it is only made flat and kept between the ground and
+    /// `max_height_m` (limiting every point would make a foot that starts outside the
+    /// limits, behind a long step, jump).
+    pub swing_target_planned: bool,
     /// Desired torso orientation (`world_from_torso`); `None`: upright, heading of the feet.
     pub torso_orientation: Option<Quat>,
     /// Specified (upper-body) joint positions, model order; only the specified joints are read.
@@ -493,13 +498,29 @@ impl WholeBodyController {
                     .copied()
                     .unwrap_or(support_pose)
             });
-            let limited = limit_swing_target(
-                support,
-                &support_pose,
-                &raw,
-                &self.params.step_limits,
-                self.params.sole.sole_z_in_foot_m,
-            );
+            let limited = if input.swing_target_planned {
+                let ground_z = -self.params.sole.sole_z_in_foot_m;
+                let p = raw.translation.vector;
+                Iso3::from_parts(
+                    na::Translation3::new(
+                        p.x,
+                        p.y,
+                        p.z.clamp(ground_z, ground_z + self.params.step_limits.max_height_m),
+                    ),
+                    Quat::from_axis_angle(
+                        &Vec3::z_axis(),
+                        crate::spatial::heading_rad(&raw.rotation),
+                    ),
+                )
+            } else {
+                limit_swing_target(
+                    support,
+                    &support_pose,
+                    &raw,
+                    &self.params.step_limits,
+                    self.params.sole.sole_z_in_foot_m,
+                )
+            };
             if let Some(id) = self.task_foot.get(kw) {
                 self.solver.set_target(*id, FrameTarget::Pose(limited))?;
             }
@@ -684,6 +705,7 @@ mod tests {
                         stance: Stance::DS,
                         com_in_world: target,
                         swing_target: None,
+                        swing_target_planned: false,
                         torso_orientation: None,
                         specified_rad: Some(&arms),
                     },
@@ -729,6 +751,7 @@ mod tests {
                     stance,
                     com_in_world: over_left,
                     swing_target: Some(far),
+                    swing_target_planned: false,
                     torso_orientation: None,
                     specified_rad: None,
                 },

@@ -25,13 +25,14 @@
 
 use crate::balance::feedback::{ComZmpFeedback, FeedbackError, FeedbackInput};
 use crate::balance::planner::{
-    PlannerError, PlannerInput, PlannerOutput, StanceChange, StancePlanner,
+    LiftEvent, PlannerError, PlannerInput, PlannerOutput, StanceChange, StancePlanner,
 };
 use crate::balance::support::SupportPolygon;
+use crate::balance::swing::{Swing, SwingParams};
 use crate::balance::wholebody::{
     limit_swing_target, WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
 };
-use crate::balance::{support_foot, swing_foot, BalanceParams, Foot, Stance};
+use crate::balance::{single_support, support_foot, swing_foot, BalanceParams, Foot, Stance};
 use crate::kinematics::{JointVec, KinematicsError, RobotModel};
 use crate::mocap::skeleton::{HumanFrame, Segment, Side};
 use crate::mocap::stance::{StanceEstimator, StanceParams};
@@ -81,15 +82,8 @@ pub struct ImitationParams {
     /// The swing foot stays on the ground until its sole carries less than this fraction of
     /// the weight, so the robot never lifts a foot it still stands on (measured by the FSRs).
     pub lift_max_load_fraction: f64,
-    /// Largest horizontal speed of the swing-foot target (m/s).
-    pub swing_speed_m_s: f64,
-    /// Largest vertical speed of the swing-foot target (m/s).
-    pub swing_vertical_speed_m_s: f64,
-    /// Sole clearance kept while the swing foot still has this far to go horizontally
-    /// (`clearance` at >= `swing_clearance_distance_m`, proportionally less closer) (m).
-    pub swing_clearance_m: f64,
-    /// See `swing_clearance_m` (m).
-    pub swing_clearance_distance_m: f64,
+    /// The timed swing (clearance, nominal and shortest duration).
+    pub swing: SwingParams,
     /// Largest rise of the CoM height target above the stand pose's (m). NAO's stand pose
     /// bends the knees by 0.8 rad, only about 2 cm short of straight legs: a human pelvis
     /// rising by a few centimetres while walking would otherwise straighten the robot's
@@ -103,12 +97,20 @@ pub struct ImitationParams {
     /// Default 0: 4 mm lets the built single-leg clip lift its foot (it then falls after
     /// 1 s on one leg) but made CMU 07_01 and 07_03 fall.
     pub unload_lift_m: f64,
-    /// Give the planner the footstep plan (switch 3 only): the swing foot's landing, from
-    /// the delayed human feet, limited to NAO's steps. Off by default: measured on CMU
-    /// 07_01-12 it made every clip fall within about 2 s, because in short robot single
-    /// supports the speed-limited swing foot lands centimetres short of the planned
-    /// foothold and the CoM, planned over it, ends up ahead of the real foot.
+    /// Give the planner the footstep plan: the foothold of the coming or current swing
+    /// (switch 3: the delayed human touchdown; with prediction: the human step at lift-off
+    /// mirrored ahead of the support foot), limited to NAO's steps. The timed swing lands
+    /// on it, so a landing does not move the previewed ZMP. (Before the timed swing the
+    /// speed-limited swing foot landed centimetres short of it and this made every CMU
+    /// clip fall; now on by default.)
     pub plan_footholds: bool,
+    /// Longest wait for the swing foot's load to drop below `lift_max_load_fraction` before
+    /// it lifts anyway (s): two position-controlled legs press against each other, and a
+    /// foot holding 30 % of the weight with the CoM over the other one would never lift.
+    pub lift_wait_max_s: f64,
+    /// In its second half a swing foot carrying more than this fraction of the weight has
+    /// touched down (early): the swing ends there.
+    pub touchdown_load_fraction: f64,
 }
 
 impl Default for ImitationParams {
@@ -120,13 +122,12 @@ impl Default for ImitationParams {
             contact_fraction: 0.05,
             dt_s: 0.01,
             lift_max_load_fraction: 0.15,
-            swing_speed_m_s: 0.3,
-            swing_vertical_speed_m_s: 0.2,
-            swing_clearance_m: 0.015,
-            swing_clearance_distance_m: 0.02,
+            swing: SwingParams::default(),
             com_max_rise_m: 0.005,
             com_max_drop_m: 0.1,
-            plan_footholds: false,
+            plan_footholds: true,
+            lift_wait_max_s: 0.15,
+            touchdown_load_fraction: 0.1,
             unload_lift_m: 0.0,
         }
     }
@@ -171,6 +172,11 @@ pub struct ImitationTelemetry {
     pub world_from_torso_solved: Iso3,
     /// Swing-foot pose the commanded joint positions reach.
     pub swing_solved: Option<Iso3>,
+    /// Set on the tick the planner lifts a robot foot (human lift time, delay).
+    pub lift: Option<LiftEvent>,
+    /// The stance the whole-body controller ran (the planner's, except while a swing the
+    /// planner has already ended is still landing).
+    pub wholebody_stance: Stance,
 }
 
 /// Model joint index of each LoLA joint.
@@ -280,10 +286,30 @@ pub struct ImitationController {
     upper_body_set: bool,
     feet_history: Vec<HumanFeet>,
     feet_head: usize,
-    swing_cmd: Option<(Foot, Iso3)>,
+    /// The timed swing in progress (or landed, until the next lift).
+    swing: Option<Swing>,
+    /// Robot lift delay of the swing in progress (s).
+    swing_delay_s: f64,
+    /// When the swing foot started waiting to unload (s).
+    unload_wait_since_s: Option<f64>,
+    /// Deadline of a landing the planner's touchdown came before (s).
+    landing_deadline_s: Option<f64>,
+    /// The human feet when the human last lifted each foot (`[left, right]`).
+    human_at_lift: [Option<HumanFeet>; 2],
+    /// The human feet in the last double-support frame (both flat: their yaws are sound).
+    human_last_ds: Option<HumanFeet>,
+    last_human_stance: Stance,
     c_cmd: Option<Vec2>,
     command: RobotCommand,
     telemetry: ImitationTelemetry,
+}
+
+/// `[left, right]` index of a foot.
+fn foot_index(foot: Foot) -> usize {
+    match foot {
+        Foot::Left => 0,
+        Foot::Right => 1,
+    }
 }
 
 fn foot_centre(frame: &HumanFrame, side: Side) -> Option<Vec3> {
@@ -312,12 +338,6 @@ impl ImitationController {
             ("contact_fraction", params.contact_fraction),
             ("dt_s", params.dt_s),
             ("lift_max_load_fraction", params.lift_max_load_fraction),
-            ("swing_speed_m_s", params.swing_speed_m_s),
-            ("swing_vertical_speed_m_s", params.swing_vertical_speed_m_s),
-            (
-                "swing_clearance_distance_m",
-                params.swing_clearance_distance_m,
-            ),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(ImitationError::InvalidParameter { name, value });
@@ -327,11 +347,19 @@ impl ImitationController {
             ("com_max_rise_m", params.com_max_rise_m),
             ("com_max_drop_m", params.com_max_drop_m),
             ("unload_lift_m", params.unload_lift_m),
+            ("lift_wait_max_s", params.lift_wait_max_s),
+            ("touchdown_load_fraction", params.touchdown_load_fraction),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(ImitationError::InvalidParameter { name, value });
             }
         }
+        params
+            .swing
+            .validate()
+            .map_err(|crate::balance::swing::SwingError::InvalidParameter { name, value }| {
+                ImitationError::InvalidParameter { name, value }
+            })?;
         let index = index_lola_joints(model)?;
         let mut q0 = JointVec::zeros(model);
         for (k, &i) in index.iter().enumerate() {
@@ -351,6 +379,7 @@ impl ImitationController {
                 stance: Stance::DS,
                 com_in_world: robot_com0,
                 swing_target: None,
+                swing_target_planned: false,
                 torso_orientation: None,
                 specified_rad: None,
             },
@@ -386,7 +415,13 @@ impl ImitationController {
                 ((b.preview.preview_s / params.dt_s).round() as usize).max(1) + 1
             ],
             feet_head: 0,
-            swing_cmd: None,
+            swing: None,
+            swing_delay_s: 0.0,
+            unload_wait_since_s: None,
+            landing_deadline_s: None,
+            human_at_lift: [None; 2],
+            human_last_ds: None,
+            last_human_stance: Stance::DS,
             c_cmd: None,
             command: RobotCommand {
                 position_rad: *stand_lola,
@@ -412,6 +447,8 @@ impl ImitationController {
                 com_solved_in_world: robot_com0,
                 world_from_torso_solved: Iso3::identity(),
                 swing_solved: None,
+                lift: None,
+                wholebody_stance: Stance::DS,
             },
             wb,
         })
@@ -463,6 +500,66 @@ impl ImitationController {
     /// The whole-body controller (its joint state and feet).
     pub fn wholebody(&self) -> &WholeBodyController {
         &self.wb
+    }
+
+    /// Where `foot` lands at the end of its coming or current swing, limited to NAO's steps:
+    /// under switch 3 the delayed human touchdown (the history holds it); otherwise, or when
+    /// the history has none, the human step at lift-off (or now, before the human lifts)
+    /// mirrored ahead of the support foot: a foot that lifts `d` behind lands `d` ahead.
+    fn foothold_estimate(
+        &self,
+        map: &Mapping,
+        feet: &[Iso3; 2],
+        foot: Foot,
+        now_feet: &HumanFeet,
+    ) -> Option<Iso3> {
+        let kw = foot_index(foot);
+        let ks = 1 - kw;
+        let support_pose = *feet.get(ks)?;
+        let limits = &self.params.wholebody.step_limits;
+        let sole_z = self.params.wholebody.sole.sole_z_in_foot_m;
+        let delayed = self.params.balance.planner.delayed_reference;
+        if delayed {
+            if let Some(hold) = self.footholds(map, feet).get(kw).copied().flatten() {
+                return Some(hold);
+            }
+        }
+        let mut human = if delayed {
+            let n = self.feet_history.len().max(1);
+            self.feet_history
+                .get((self.feet_head + 1) % n)
+                .copied()
+                .unwrap_or(*now_feet)
+        } else if swing_foot(now_feet.stance) == Some(foot) {
+            self.human_at_lift
+                .get(kw)
+                .copied()
+                .flatten()
+                .unwrap_or(*now_feet)
+        } else {
+            *now_feet
+        };
+        human.lift_m = [0.0; 2];
+        // Yaw from the last double support: a foot at toe-off has its heel up and its
+        // heel-toe yaw is noise.
+        if let Some(ds) = self.human_last_ds {
+            human.yaw_rad = ds.yaw_rad;
+        }
+        let ground = -self.params.balance.sole.sole_z_in_foot_m;
+        let mapped = mapped_foot(map, &human, ks, kw, &support_pose, ground)?;
+        let yaw = heading_rad(&support_pose.rotation);
+        let r = Quat::from_axis_angle(&Vec3::z_axis(), yaw);
+        let mut rel = r.inverse() * (mapped.translation.vector - support_pose.translation.vector);
+        rel.x = -rel.x;
+        let p = support_pose.translation.vector + r * rel;
+        let target = Iso3::from_parts(na::Translation3::new(p.x, p.y, ground), mapped.rotation);
+        Some(limit_swing_target(
+            foot.other(),
+            &support_pose,
+            &target,
+            limits,
+            sole_z,
+        ))
     }
 
     /// The footstep plan under switch 3: for each foot, where it lands at the end of its
@@ -616,11 +713,40 @@ impl ImitationController {
         if let Some(h) = self.feet_history.get_mut(self.feet_head) {
             *h = now_feet;
         }
-        let footholds = if b.planner.delayed_reference && self.params.plan_footholds {
-            self.footholds(&map, &feet)
-        } else {
-            [None; 2]
-        };
+        // The human feet at each human lift: the step the robot mirrors ahead (prediction).
+        if human_stance == Stance::DS {
+            self.human_last_ds = Some(now_feet);
+        }
+        if human_stance != self.last_human_stance {
+            if let Some(f) = swing_foot(human_stance) {
+                if let Some(slot) = self.human_at_lift.get_mut(foot_index(f)) {
+                    *slot = Some(now_feet);
+                }
+            }
+            self.last_human_stance = human_stance;
+        }
+        // --- footholds: the current swing's, or the coming one's ---
+        let mut footholds = [None; 2];
+        if self.params.plan_footholds {
+            let swinging = self
+                .swing
+                .filter(|sw| swing_foot(self.telemetry.robot_stance) == Some(sw.foot()) || !sw.landed());
+            match (swinging, self.telemetry.next_lift) {
+                (Some(sw), _) => {
+                    if let Some(slot) = footholds.get_mut(foot_index(sw.foot())) {
+                        *slot = Some(*sw.goal());
+                    }
+                }
+                (None, Some((_, support))) => {
+                    let foot = support.other();
+                    if let Some(slot) = footholds.get_mut(foot_index(foot)) {
+                        *slot = self.foothold_estimate(&map, &feet, foot, &now_feet);
+                    }
+                }
+                (None, None) => {}
+            }
+        }
+        let landing_pending = self.swing.is_some_and(|sw| !sw.landed());
         let plan: PlannerOutput = self.planner.update(&PlannerInput {
             t_s,
             human_stance,
@@ -629,6 +755,7 @@ impl ImitationController {
             world_from_right_foot: feet[1],
             predicted_changes: predicted,
             footholds,
+            landing_pending,
         })?;
         // --- feedback ---
         let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
@@ -648,101 +775,90 @@ impl ImitationController {
             _ => c_d,
         };
         self.c_cmd = Some(cmd);
-        // --- swing foot target (from the human delayed like the plan, switch 3) ---
-        let human_feet = if b.planner.delayed_reference {
-            self.feet_history
-                .get((self.feet_head + 1) % n_hist)
-                .copied()
-                .unwrap_or(now_feet)
-        } else {
-            now_feet
-        };
-        let swing_target = match (
-            support_foot(plan.robot_stance),
-            swing_foot(plan.robot_stance),
-        ) {
-            (Some(sup), Some(_)) => {
-                let (ks, kw) = match sup {
-                    Foot::Left => (0, 1),
-                    Foot::Right => (1, 0),
-                };
-                let still_loaded = foot_n.get(kw).copied().unwrap_or(0.0)
+        // --- the timed swing ---
+        let sp = self.params.swing;
+        if let Some(lift) = plan.lift {
+            let foot = lift.support.other();
+            let start = feet.get(foot_index(foot)).copied().unwrap_or_else(Iso3::identity);
+            let goal = self
+                .foothold_estimate(&map, &feet, foot, &now_feet)
+                .unwrap_or(start);
+            self.swing = Some(Swing::new(foot, t_s, &start, &goal, sp.height_m));
+            self.swing_delay_s = lift.delay_s.max(0.0);
+            self.unload_wait_since_s = Some(t_s);
+            self.landing_deadline_s = None;
+        }
+        let mut wb_stance = plan.robot_stance;
+        let mut swing_target = None;
+        let active = self
+            .swing
+            .filter(|sw| !sw.landed() || swing_foot(plan.robot_stance) == Some(sw.foot()));
+        match (active, self.swing.as_mut()) {
+            (Some(_), Some(sw)) => {
+                let foot = sw.foot();
+                let kw = foot_index(foot);
+                wb_stance = single_support(foot.other());
+                let loaded = foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.lift_max_load_fraction * self.weight_n;
-                if still_loaded {
-                    // Two position-controlled legs on the ground press against each other:
-                    // with the CoM over the support foot the swing foot may still carry
-                    // 30 % of the weight (the built single-leg clip: 16 N of 52 N, the
-                    // support foot on its outer edge), and holding it at the ground pose
-                    // never unloads it. Ask for a few millimetres of lift instead: if the
-                    // CoM is over the support foot the load goes; if not, the foot stays
-                    // down under the weight.
-                    feet.get(kw).map(|w| {
-                        let mut w = *w;
-                        w.translation.vector.z += self.params.unload_lift_m;
-                        w
-                    })
+                let may_wait = self
+                    .unload_wait_since_s
+                    .is_some_and(|t0| t_s - t0 < self.params.lift_wait_max_s);
+                let touching = foot_n.get(kw).copied().unwrap_or(0.0)
+                    > self.params.touchdown_load_fraction * self.weight_n;
+                if sw.landed() {
+                    // Down on its foothold (or early, on the ground): both feet support.
+                    wb_stance = Stance::DS;
+                } else if sw.phase() >= 0.5 && touching {
+                    // Early touchdown (the robot leans, the ground came sooner): the foot
+                    // stays where it touched and both feet support from now on.
+                    sw.touch_down();
+                    wb_stance = Stance::DS;
+                } else if sw.phase() <= 0.0 && loaded && may_wait {
+                    // Still carrying weight: hold it down (raised by `unload_lift_m`) and start
+                    // the swing from here once it has unloaded.
+                    let start = feet.get(kw).copied().unwrap_or_else(Iso3::identity);
+                    *sw = Swing::new(foot, t_s, &start, sw.goal(), sp.height_m);
+                    let mut hold = start;
+                    hold.translation.vector.z += self.params.unload_lift_m;
+                    swing_target = Some(hold);
                 } else {
-                    let support_pose = feet.get(ks).copied().unwrap_or_else(Iso3::identity);
-                    mapped_foot(
-                        &map,
-                        &human_feet,
-                        ks,
-                        kw,
-                        &support_pose,
-                        -b.sole.sole_z_in_foot_m,
-                    )
+                    self.unload_wait_since_s = None;
+                    let (phase_goal, at_s) = if swing_foot(plan.robot_stance) == Some(foot) {
+                        let planned = plan.next_touchdown_s.or_else(|| {
+                            predicted
+                                .iter()
+                                .find(|c| c.stance == Stance::DS && c.t_s > t_s)
+                                .map(|c| c.t_s + self.swing_delay_s)
+                        });
+                        match planned {
+                            Some(td) => (1.0, td.max(sw.started_s() + sp.min_duration_s)),
+                            // Touchdown unknown (a long human single support): rise to the
+                            // apex and hover there.
+                            None => (0.5, sw.started_s() + 0.5 * sp.nominal_duration_s),
+                        }
+                    } else {
+                        // The robot's touchdown came first: land within `late_landing_s`.
+                        let deadline = *self
+                            .landing_deadline_s
+                            .get_or_insert(t_s + sp.late_landing_s);
+                        (1.0, deadline)
+                    };
+                    swing_target = Some(sw.advance_to(phase_goal, at_s - t_s + dt, dt));
                 }
             }
-            _ => None,
-        };
-        // Shape the swing: from where the foot is, at bounded speed, with sole clearance
-        // while it still has far to go (no scuffing, no stamping).
-        let swing_target = match (swing_target, swing_foot(plan.robot_stance)) {
-            (Some(goal), Some(foot)) => {
-                let k = if foot == Foot::Left { 0 } else { 1 };
-                let start = match self.swing_cmd {
-                    Some((f, pose)) if f == foot => pose,
-                    _ => feet.get(k).copied().unwrap_or(goal),
-                };
-                let ground = -b.sole.sole_z_in_foot_m;
-                let from = start.translation.vector;
-                let to = goal.translation.vector;
-                let dxy = Vec2::new(to.x - from.x, to.y - from.y);
-                let dist = dxy.norm();
-                let max_xy = self.params.swing_speed_m_s * dt;
-                let step = if dist > max_xy {
-                    dxy * (max_xy / dist)
-                } else {
-                    dxy
-                };
-                let to_go = dist - step.norm();
-                let clearance = self.params.swing_clearance_m.max(0.0)
-                    * (to_go / self.params.swing_clearance_distance_m).min(1.0);
-                let z_goal = to.z.max(ground + clearance);
-                let max_z = self.params.swing_vertical_speed_m_s * dt;
-                let z = from.z + (z_goal - from.z).clamp(-max_z, max_z);
-                let yaw_from = heading_rad(&start.rotation);
-                let yaw_to = heading_rad(&goal.rotation);
-                let yaw = yaw_from + wrap_angle_rad(yaw_to - yaw_from).clamp(-0.02, 0.02);
-                let pose = Iso3::from_parts(
-                    na::Translation3::new(from.x + step.x, from.y + step.y, z),
-                    Quat::from_axis_angle(&Vec3::z_axis(), yaw),
-                );
-                self.swing_cmd = Some((foot, pose));
-                Some(pose)
-            }
             _ => {
-                self.swing_cmd = None;
-                None
+                self.swing = None;
+                self.landing_deadline_s = None;
             }
-        };
+        }
         let com_command = Vec3::new(cmd.x, cmd.y, plan.com_in_world.z);
         let out = self.wb.step(
             model,
             &WholeBodyInput {
-                stance: plan.robot_stance,
+                stance: wb_stance,
                 com_in_world: com_command,
                 swing_target,
+                swing_target_planned: true,
                 torso_orientation: None,
                 specified_rad: self.upper_body_set.then_some(&self.upper_body_rad),
             },
@@ -773,6 +889,8 @@ impl ImitationController {
             com_solved_in_world: out.com_in_world,
             world_from_torso_solved: out.world_from_torso,
             swing_solved: out.swing_reached,
+            lift: plan.lift,
+            wholebody_stance: wb_stance,
         };
         Ok(&self.command)
     }

@@ -10,11 +10,15 @@
 //! or [`Prediction::Oracle`], the clip's own future stance changes (an upper bound for a
 //! predictor) fed to the planner within its preview horizon.
 //!
-//! Figures ([`SimulateReport`]): fall, ticks, the measured ZMP's (FSR centre of pressure) margin
-//! to the robot's measured support polygon (feet carrying more than `contact_fraction` of the
-//! weight), the number of human stance changes, the delays of the robot's own foot lifts (from
-//! the FSRs) after the human's DS→SS changes (0 when earlier), and the controller time per tick
-//! (stance estimation to command, physics excluded).
+//! Figures ([`SimulateReport`]), all from the simulator's ground truth, not from what the
+//! controller believes: fall; ticks; the margin of the true centre of pressure (from the
+//! contact forces, not the FSR estimate, which can never leave the hull of the FSRs) to the
+//! support polygon of the soles in contact (carrying more than `contact_fraction` of the
+//! weight); the number of human stance changes; for every human DS→SS change, the delay of the
+//! robot's own foot leaving the ground (its sole's contact force vanishing after the
+//! planner's lift of that step) after the human's change, 0 when earlier, or a miss when the
+//! robot never made that step; the controller time per tick (stance estimation to command,
+//! physics excluded).
 //!
 //! [`simulate_observed`] also hands every tick ([`SimTick`]) to an observer (the rerun
 //! logger of `mimic simulate --rrd`, in `session`).
@@ -22,7 +26,9 @@
 use std::time::Instant;
 
 use super::imitation::{ImitationController, ImitationError, ImitationParams, ImitationTelemetry};
-use crate::balance::planner::StanceChange;
+use crate::balance::planner::{LiftEvent, StanceChange};
+use crate::balance::support::SupportPolygon;
+use crate::spatial::Iso3;
 use crate::balance::{swing_foot, Foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
 use crate::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
@@ -63,6 +69,23 @@ pub enum SimulateError {
         /// Its message.
         message: String,
     },
+}
+
+/// A sole carrying at most this is off the ground (N).
+const AIRBORNE_FORCE_N: f64 = 0.5;
+/// A planner lift belongs to the human lift nearest to the time it was made for (observed, or
+/// predicted and not waited for), within this (s).
+const HUMAN_MATCH_S: f64 = 0.25;
+const EPS_TICK_S: f64 = 1e-6;
+
+/// Single, double or no support from per-foot contact `[left, right]`.
+fn stance_of(contact: [bool; 2]) -> Option<Stance> {
+    match contact {
+        [true, true] => Some(Stance::DS),
+        [true, false] => Some(Stance::LS),
+        [false, true] => Some(Stance::RS),
+        [false, false] => None,
+    }
 }
 
 /// One simulated tick, as [`simulate_observed`]'s observer sees it (after the command was
@@ -295,8 +318,12 @@ pub fn simulate_observed(
     let ticks_total = (duration / dt).floor() as usize;
     let mut margins: Vec<f64> = Vec::with_capacity(ticks_total);
     let mut tick_us: Vec<f64> = Vec::with_capacity(ticks_total);
-    let mut robot_lifts: Vec<(f64, Foot)> = Vec::with_capacity(64);
-    let mut loaded_prev = [true, true];
+    let mut planned_lifts: Vec<LiftEvent> = Vec::with_capacity(256);
+    let mut left_ground: [Vec<f64>; 2] = [Vec::with_capacity(256), Vec::with_capacity(256)];
+    let mut airborne_prev = [false, false];
+    let weight_n = model.total_mass_kg() * crate::robot::STANDARD_GRAVITY_MPS2;
+    // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
+    let sole_from_ankle = Iso3::translation(0.0, 0.0, -control.balance.sole.sole_z_in_foot_m);
     let mut fell = false;
     let mut ticks = 0usize;
     let mut last_frame = first.clone();
@@ -311,9 +338,10 @@ pub fn simulate_observed(
         oracle.clear();
         if let (Prediction::Model, Some(p)) = (options.prediction, predictor.as_deref_mut()) {
             if let Ok(pred) = p.step(&frame) {
+                // Lifts and touchdowns: the planner plans the lift after a predicted
+                // touchdown, and the timed swing lands at it.
                 for c in &pred.changes {
-                    if c.from == Stance::DS
-                        && c.to != Stance::DS
+                    if c.from != c.to
                         && c.t_s > t
                         && c.t_s <= t + preview_s
                         && oracle.len() < oracle.capacity()
@@ -339,22 +367,29 @@ pub fn simulate_observed(
         let command = *controller.tick(model, t, &frame, &oracle, state)?;
         tick_us.push(started.elapsed().as_secs_f64() * 1e6);
         let tel = controller.telemetry();
-        if let Some(m) = tel.zmp_margin_m {
-            margins.push(m);
-        }
-        let loaded = match tel.measured_stance {
-            Some(Stance::DS) => [true, true],
-            Some(Stance::LS) => [true, false],
-            Some(Stance::RS) => [false, true],
-            None => [false, false],
-        };
-        for (k, foot) in [Foot::Left, Foot::Right].into_iter().enumerate() {
-            if loaded_prev[k] && !loaded[k] {
-                robot_lifts.push((t, foot));
+        if let Some(lift) = tel.lift {
+            if planned_lifts.len() < planned_lifts.capacity() {
+                planned_lifts.push(lift);
             }
         }
-        loaded_prev = loaded;
         sim.send_command(&command)?;
+        // Ground truth after the physics ran this command's period: the true centre of
+        // pressure against the soles in contact, and when a lifted foot left the ground.
+        let force = sim.sole_force_n();
+        let in_contact = force.map(|f| f > control.contact_fraction * weight_n);
+        if let (Some(cop), Some(stance)) = (sim.cop_in_world(), stance_of(in_contact)) {
+            let [l, r] = sim.world_from_sole().map(|w| w * sole_from_ankle);
+            if let Ok(poly) = SupportPolygon::of_stance(stance, &control.balance.sole, &l, &r) {
+                margins.push(poly.signed_distance_m(cop));
+            }
+        }
+        for (k, leave) in left_ground.iter_mut().enumerate() {
+            let airborne = force.get(k).copied().unwrap_or(0.0) <= AIRBORNE_FORCE_N;
+            if airborne && !airborne_prev.get(k).copied().unwrap_or(true) {
+                leave.push(t + dt);
+            }
+        }
+        airborne_prev = force.map(|f| f <= AIRBORNE_FORCE_N);
         if let Some(trace) = options.trace {
             trace(controller.telemetry(), &sim);
         }
@@ -382,34 +417,28 @@ pub fn simulate_observed(
         }
     }
 
-    // Delays: each human DS→SS change to the robot's next lift of the same swing foot.
+    // Delays: each human DS→SS change to the planner's lift of that step, timed by when the
+    // robot's foot really left the ground (its sole's contact force vanished) at or after
+    // the lift command; 0 when earlier than the human.
     let mut delays = Vec::new();
     let mut missed = 0usize;
-    let mut used = vec![false; robot_lifts.len()];
     for &(tc, from, to) in &human_changes {
         if from != Stance::DS {
             continue;
         }
         let Some(sw) = swing_foot(to) else { continue };
-        let window_start = tc - preview_s;
-        let window_end = tc + 2.0 * preview_s;
-        let found = robot_lifts
+        let k = usize::from(sw == Foot::Right);
+        let lift = planned_lifts
             .iter()
-            .enumerate()
-            .find(|(k, (t, f))| {
-                *f == sw
-                    && *t >= window_start
-                    && *t <= window_end
-                    && !used.get(*k).copied().unwrap_or(true)
-            })
-            .map(|(k, (t, _))| (k, *t));
-        match found {
-            Some((k, t)) => {
-                if let Some(u) = used.get_mut(k) {
-                    *u = true;
-                }
-                delays.push((t - tc).max(0.0));
-            }
+            .filter(|l| l.support == sw.other() && (l.human_t_s - tc).abs() <= HUMAN_MATCH_S)
+            .min_by(|a, b| (a.human_t_s - tc).abs().total_cmp(&(b.human_t_s - tc).abs()));
+        let left = lift.and_then(|l| {
+            left_ground
+                .get(k)
+                .and_then(|v| v.iter().copied().find(|&t| t >= l.robot_t_s - EPS_TICK_S))
+        });
+        match left {
+            Some(t_leave) => delays.push((t_leave - tc).max(0.0)),
             None => missed += 1,
         }
     }
