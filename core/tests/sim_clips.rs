@@ -151,12 +151,15 @@ fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
     }
     let r = simulate(clip, &options).unwrap();
     println!(
-        "{name:>10} {prediction:?}: fell {} ticks {} margin min {:.4} median {:.4} m, changes {}, \
-         delay mean {:.3} s sd {:.3} max {:.3} zero {} missed {}",
+        "{name:>10} {prediction:?}: fell {} ticks {} margin min {:.4} median {:.4} m (true CoP \
+         min {:.4} median {:.4} m), changes {}, delay mean {:.3} s sd {:.3} max {:.3} zero {} \
+         missed {}",
         r.fell,
         r.ticks,
         r.zmp_margin_m.min,
         r.zmp_margin_m.median,
+        r.cop_margin_m.min,
+        r.cop_margin_m.median,
         r.stance_changes,
         r.delay_s.mean,
         r.delay_s.sd,

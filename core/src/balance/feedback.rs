@@ -47,7 +47,7 @@ impl Default for FeedbackParams {
         Self {
             enabled: true,
             k_p_per_s: 1.0,
-            k_c_per_s: 5.0,
+            k_c_per_s: 2.5,
         }
     }
 }
@@ -458,7 +458,13 @@ mod tests {
             enabled: false,
             ..FeedbackParams::default()
         });
-        let closed = run(FeedbackParams::default());
+        // The simulator-tuned default K_c (2.5) decays slower; the law is checked with the
+        // seed's K_p = 1, K_c = 5.
+        let closed = run(FeedbackParams {
+            k_p_per_s: 1.0,
+            k_c_per_s: 5.0,
+            ..FeedbackParams::default()
+        });
         // The push moves the CoM 0.02 m; open loop keeps that error, feedback removes it.
         assert!((open.0 - 0.02).abs() < 1e-3, "open {open:?}");
         assert!(closed.0 < 1e-4, "closed {closed:?}");
@@ -490,7 +496,7 @@ mod tests {
     #[test]
     fn params_deny_unknown_fields() {
         let p: FeedbackParams = toml::from_str("k_p_per_s = 0.5").unwrap();
-        assert_eq!(p.k_c_per_s, 5.0);
+        assert_eq!(p.k_c_per_s, 2.5);
         assert!(toml::from_str::<FeedbackParams>("kp = 0.5").is_err());
     }
 }

@@ -70,9 +70,15 @@ pub struct PlannerParams {
     /// Switch 2: a human lift no prediction announced is followed this long after it (the
     /// ZMP step still goes through the preview window), instead of a preview length (s).
     pub unpredicted_lift_delay_s: f64,
-    /// A human stance (observed or predicted) lasting less than this is a flicker of the
-    /// stance estimate and is ignored; an observed change counts from when it began (s).
+    /// A human single support (observed or predicted) lasting less than this is a flicker of
+    /// the stance estimate and is ignored (no foot swings that fast; double supports of
+    /// fast walks can be shorter and always count); an observed lift counts from when it
+    /// began (s).
     pub min_human_phase_s: f64,
+    /// Switch 2: the robot lands this long before the predicted human touchdown, so the
+    /// ZMP can move to the next support foot although the human's double support is short
+    /// (CMU walks: 40-120 ms) (s).
+    pub predicted_touchdown_lead_s: f64,
     /// Switch 2: the robot lifts this long before the predicted human lift, without waiting
     /// for the human (the foot needs a few ticks to leave the ground) (s).
     pub predicted_lift_anticipation_s: f64,
@@ -111,6 +117,7 @@ impl Default for PlannerParams {
             min_single_support_s: 0.25,
             unpredicted_lift_delay_s: 1.2,
             min_human_phase_s: 0.08,
+            predicted_touchdown_lead_s: 0.1,
             predicted_lift_anticipation_s: 0.05,
             com_height_tolerance_m: 0.002,
             com_height_range_m: [0.1, 0.4],
@@ -301,9 +308,6 @@ impl Queue {
     fn truncate(&mut self, len: usize) {
         self.len = self.len.min(len);
     }
-    fn last_t_s(&self) -> Option<f64> {
-        self.as_slice().last().map(|p| p.t_s)
-    }
 }
 
 /// Stance-phase ZMP/CoM planner. Build once per parameter set, call
@@ -330,6 +334,11 @@ pub struct StancePlanner {
     current_delay_s: f64,
     /// When the robot made its last lift (s).
     last_lift_t_s: f64,
+    /// The robot's current single support began on a prediction the human has not yet
+    /// confirmed by lifting.
+    step_unconfirmed: bool,
+    /// When the robot last came down into double support (s).
+    last_touchdown_t_s: f64,
     /// Support foot of the last robot single support, until the CoM returns to direct control.
     last_support: Option<Foot>,
     started: bool,
@@ -380,6 +389,11 @@ impl StancePlanner {
                 "min_human_phase_s",
                 params.min_human_phase_s,
                 params.min_human_phase_s >= 0.0,
+            ),
+            (
+                "predicted_touchdown_lead_s",
+                params.predicted_touchdown_lead_s,
+                params.predicted_touchdown_lead_s >= 0.0,
             ),
             (
                 "predicted_lift_anticipation_s",
@@ -439,6 +453,8 @@ impl StancePlanner {
             },
             current_delay_s: 0.0,
             last_lift_t_s: 0.0,
+            step_unconfirmed: false,
+            last_touchdown_t_s: f64::NEG_INFINITY,
             last_support: None,
             started: false,
         })
@@ -498,17 +514,33 @@ impl StancePlanner {
         }
     }
 
+    /// Earliest time for a first planned change to `next` (after the robot's own stance now).
+    fn earliest_first(&self, t: f64, next: Stance) -> f64 {
+        if self.robot_stance == Stance::DS && next != Stance::DS {
+            t.max(self.last_touchdown_t_s + self.min_gap_s(Stance::DS, next))
+        } else {
+            t
+        }
+    }
+
     /// Earliest time for a new last entry of stance `next`.
     fn earliest_next(&self, t: f64, next: Stance) -> f64 {
         match self.queue.as_slice().last() {
             Some(last) => last.t_s + self.min_gap_s(last.stance, next),
-            None if self.robot_stance == Stance::DS && next != Stance::DS => t,
-            None => t,
+            None => self.earliest_first(t, next),
         }
     }
 
     /// Keeps the planned changes from `from` on at least their minimum gaps apart.
     fn respace_from(&mut self, from: usize) {
+        if from == 0 {
+            if let Some(&first) = self.queue.as_slice().first() {
+                let floor = self.earliest_first(first.t_s, first.stance);
+                if let Some(p) = self.queue.as_mut_slice().first_mut() {
+                    p.t_s = floor;
+                }
+            }
+        }
         for i in from.max(1)..self.queue.len {
             let (prev, cur) = (self.queue.items[i - 1], self.queue.items[i]);
             let floor = prev.t_s + self.min_gap_s(prev.stance, cur.stance);
@@ -528,6 +560,11 @@ impl StancePlanner {
 
     fn on_human_lift(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
         let stance = single_support(foot);
+        // The robot already made this step on the prediction: the human confirms it.
+        if self.step_unconfirmed && self.robot_stance == stance {
+            self.step_unconfirmed = false;
+            return Ok(());
+        }
         if let Some(i) = self.pending_lift() {
             let p = self.queue.as_slice()[i];
             if p.human_t_s.is_none() {
@@ -559,7 +596,8 @@ impl StancePlanner {
     /// Robot touchdown for a step of the prediction-driven robot (switch 2): with the human,
     /// but not sooner than `min_single_support_s` after the robot's lift.
     fn predicted_touchdown_s(&self, human_t_s: f64) -> f64 {
-        human_t_s.max(self.last_lift_t_s + self.params.min_single_support_s)
+        (human_t_s - self.params.predicted_touchdown_lead_s)
+            .max(self.last_lift_t_s + self.params.min_single_support_s)
     }
 
     fn on_human_touchdown(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
@@ -705,7 +743,7 @@ impl StancePlanner {
             match next {
                 Some(c) if c.stance == p.stance && c.t_s <= horizon + EPS_S && !committed => {
                     let floor = if i == 0 {
-                        t
+                        self.earliest_first(t, p.stance)
                     } else {
                         let prev = self.queue.as_slice()[i - 1];
                         prev.t_s + self.min_gap_s(prev.stance, p.stance)
@@ -853,6 +891,10 @@ impl StancePlanner {
         let mut accepted = None;
         if seen == self.last_human {
             self.pending_human = None;
+        } else if seen == Stance::DS {
+            // Touchdowns count at once.
+            accepted = Some((seen, t));
+            self.pending_human = None;
         } else {
             let since = match self.pending_human {
                 Some((st, since)) if st == seen => since,
@@ -892,6 +934,7 @@ impl StancePlanner {
                     }
                     // A predicted lift goes ahead on its time (the prediction is trusted:
                     // the human lifts `predicted_lift_anticipation_s` later).
+                    let unconfirmed = p.human_t_s.is_none();
                     let human_t = match (p.human_t_s, p.predicted) {
                         (Some(h), _) => h,
                         (None, true) => p.t_s + self.params.predicted_lift_anticipation_s,
@@ -932,6 +975,7 @@ impl StancePlanner {
                         predicted: p.predicted,
                     });
                     self.robot_stance = p.stance;
+                    self.step_unconfirmed = unconfirmed;
                     self.last_support = Some(f);
                     let g = match f {
                         Foot::Left => ground[0],
@@ -941,10 +985,12 @@ impl StancePlanner {
                 }
                 None => {
                     self.robot_stance = Stance::DS;
+                    self.last_touchdown_t_s = t;
                     new_height = self.new_com_height(0.5 * (ground[0] + ground[1]));
                 }
             }
             self.queue.pop_front();
+            self.respace_from(0);
         }
 
         // 4. Phase, reference window and CoM.
@@ -1148,16 +1194,17 @@ impl StancePlanner {
     }
 }
 
-/// The predicted changes whose stance lasts at least `min_phase_s` (until the next change;
-/// the last one always counts): a flicker of the estimate is no step.
+/// The predicted changes without single supports shorter than `min_phase_s` (until the next
+/// change; the last one always counts): such a flicker of the estimate is no step.
 fn steady_changes(
     predicted: &[StanceChange],
     min_phase_s: f64,
 ) -> impl Iterator<Item = &StanceChange> {
     predicted.iter().enumerate().filter_map(move |(i, c)| {
-        let lasts = predicted
-            .get(i + 1)
-            .is_none_or(|n| n.t_s - c.t_s + EPS_S >= min_phase_s);
+        let lasts = c.stance == Stance::DS
+            || predicted
+                .get(i + 1)
+                .is_none_or(|n| n.t_s - c.t_s + EPS_S >= min_phase_s);
         lasts.then_some(c)
     })
 }
@@ -1320,12 +1367,15 @@ mod tests {
         {
             assert!(lift.predicted);
             assert_eq!(lift.support, foot);
-            assert!(lift.delay_s.abs() < 1e-6, "delay {}", lift.delay_s);
-            // One tick before the human lifts, the model ZMP is already inside the new sole.
+            // The robot lifts `predicted_lift_anticipation_s` before the predicted human lift.
+            let lead = PlannerParams::default().predicted_lift_anticipation_s;
+            assert!((lift.delay_s + lead).abs() < 1e-6, "delay {}", lift.delay_s);
+            assert!((lift.robot_t_s - (t_h - lead)).abs() < 1e-6, "{lift:?}");
+            // One tick before the robot lifts, the model ZMP is already inside the new sole.
             let before = r
                 .out
                 .iter()
-                .find(|o| (o.t_s - (t_h - DT)).abs() < 1e-9)
+                .find(|o| (o.t_s - (t_h - lead - DT)).abs() < 1e-6)
                 .unwrap();
             let poly = SupportPolygon::hull(&sole.corners_in_world(foot, &w)).unwrap();
             let m = poly.signed_distance_m(before.zmp_in_world);
@@ -1339,10 +1389,11 @@ mod tests {
                 o.zmp_margin_m
             );
         }
-        // Touchdown imitated directly.
-        let td = r.out.iter().find(|o| (o.t_s - 2.6).abs() < 1e-9).unwrap();
+        // The robot lands `predicted_touchdown_lead_s` before the predicted human touchdown.
+        let land = 2.6 - PlannerParams::default().predicted_touchdown_lead_s;
+        let td = r.out.iter().find(|o| (o.t_s - land).abs() < 1e-6).unwrap();
         assert_eq!(td.robot_stance, Stance::DS);
-        let ss = r.out.iter().find(|o| (o.t_s - 2.59).abs() < 1e-9).unwrap();
+        let ss = r.out.iter().find(|o| (o.t_s - (land - DT)).abs() < 1e-6).unwrap();
         assert_eq!(ss.robot_stance, Stance::RS);
     }
 
@@ -1391,7 +1442,8 @@ mod tests {
             let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
             assert_eq!(lifts.len(), 6, "predict {predict}: {lifts:?}");
             for l in &lifts {
-                let expect = if predict { 0.0 } else { 1.2 };
+                let lead = PlannerParams::default().predicted_lift_anticipation_s;
+                let expect = if predict { -lead } else { 1.2 };
                 assert!(
                     (l.delay_s - expect).abs() < 1e-6,
                     "predict {predict}: {l:?}"

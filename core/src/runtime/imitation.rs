@@ -107,6 +107,10 @@ pub struct ImitationParams {
     /// Longest wait for the swing foot's load to drop below `lift_max_load_fraction` before
     /// it lifts anyway (s): two position-controlled legs press against each other, and a
     /// foot holding 30 % of the weight with the CoM over the other one would never lift.
+    /// Default 0 (no wait): the timed swing rises slowly out of the ground (zero vertical
+    /// speed at lift-off), and holding a loaded foot down while the planner is in single
+    /// support made the legs press harder (load spikes of twice the weight); measured on
+    /// CMU 07_01-12 with 0, 0.1 and 0.15 s, no wait had the fewest falls.
     pub lift_wait_max_s: f64,
     /// In its second half a swing foot carrying more than this fraction of the weight has
     /// touched down (early): the swing ends there.
@@ -126,7 +130,7 @@ impl Default for ImitationParams {
             com_max_rise_m: 0.005,
             com_max_drop_m: 0.1,
             plan_footholds: true,
-            lift_wait_max_s: 0.15,
+            lift_wait_max_s: 0.0,
             touchdown_load_fraction: 0.1,
             unload_lift_m: 0.0,
         }

@@ -10,11 +10,12 @@
 //! or [`Prediction::Oracle`], the clip's own future stance changes (an upper bound for a
 //! predictor) fed to the planner within its preview horizon.
 //!
-//! Figures ([`SimulateReport`]), all from the simulator's ground truth, not from what the
-//! controller believes: fall; ticks; the margin of the true centre of pressure (from the
-//! contact forces, not the FSR estimate, which can never leave the hull of the FSRs) to the
-//! support polygon of the soles in contact (carrying more than `contact_fraction` of the
-//! weight); the number of human stance changes; for every human DS→SS change, the delay of the
+//! Figures ([`SimulateReport`]): fall; ticks; the margin of the measured ZMP (FSR centre of
+//! pressure) to the measured support polygon, as the issue asks, and, from the simulator's
+//! ground truth, the margin of the true centre of pressure (contact forces; the FSR estimate
+//! can never leave the hull of the FSRs) to the support polygon of the soles really in
+//! contact (carrying more than `contact_fraction` of the weight); the number of human stance
+//! changes; for every human DS→SS change, the delay of the
 //! robot's own foot leaving the ground (its sole's contact force vanishing after the
 //! planner's lift of that step) after the human's change, 0 when earlier, or a miss when the
 //! robot never made that step; the controller time per tick (stance estimation to command,
@@ -191,8 +192,14 @@ pub struct SimulateReport {
     pub fell: bool,
     /// Control ticks run.
     pub ticks: usize,
-    /// Measured ZMP margin to the measured support polygon.
+    /// Margin of the measured ZMP (the FSR centre of pressure, what the controller sees) to
+    /// the support polygon of the soles the FSRs find loaded. Bounded below by the FSRs'
+    /// inset from the sole edges (17.5 mm on NAO) whenever one sole carries the weight.
     pub zmp_margin_m: MarginStats,
+    /// Margin of the true centre of pressure (simulator contact forces) to the support
+    /// polygon of the soles really in contact: 0 whenever a sole rocks on an edge.
+    #[serde(default)]
+    pub cop_margin_m: MarginStats,
     /// Human stance changes.
     pub stance_changes: usize,
     /// Robot lift delays after the human's DS→SS changes.
@@ -317,6 +324,7 @@ pub fn simulate_observed(
     let duration = clip.duration_s() + options.settle_s;
     let ticks_total = (duration / dt).floor() as usize;
     let mut margins: Vec<f64> = Vec::with_capacity(ticks_total);
+    let mut cop_margins: Vec<f64> = Vec::with_capacity(ticks_total);
     let mut tick_us: Vec<f64> = Vec::with_capacity(ticks_total);
     let mut planned_lifts: Vec<LiftEvent> = Vec::with_capacity(256);
     let mut left_ground: [Vec<f64>; 2] = [Vec::with_capacity(256), Vec::with_capacity(256)];
@@ -367,6 +375,9 @@ pub fn simulate_observed(
         let command = *controller.tick(model, t, &frame, &oracle, state)?;
         tick_us.push(started.elapsed().as_secs_f64() * 1e6);
         let tel = controller.telemetry();
+        if let Some(m) = tel.zmp_margin_m {
+            margins.push(m);
+        }
         if let Some(lift) = tel.lift {
             if planned_lifts.len() < planned_lifts.capacity() {
                 planned_lifts.push(lift);
@@ -380,7 +391,7 @@ pub fn simulate_observed(
         if let (Some(cop), Some(stance)) = (sim.cop_in_world(), stance_of(in_contact)) {
             let [l, r] = sim.world_from_sole().map(|w| w * sole_from_ankle);
             if let Ok(poly) = SupportPolygon::of_stance(stance, &control.balance.sole, &l, &r) {
-                margins.push(poly.signed_distance_m(cop));
+                cop_margins.push(poly.signed_distance_m(cop));
             }
         }
         for (k, leave) in left_ground.iter_mut().enumerate() {
@@ -460,19 +471,24 @@ pub fn simulate_observed(
         zero_count: delays.iter().filter(|d| **d <= 1e-9).count(),
         missed,
     };
-    let zmp_margin_m = MarginStats {
-        min: margins.iter().copied().fold(f64::INFINITY, f64::min),
-        median: median_of(&mut margins),
+    let stats = |v: &mut Vec<f64>| {
+        let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+        if min.is_finite() {
+            MarginStats {
+                min,
+                median: median_of(v),
+            }
+        } else {
+            MarginStats::default()
+        }
     };
-    let zmp_margin_m = if zmp_margin_m.min.is_finite() {
-        zmp_margin_m
-    } else {
-        MarginStats::default()
-    };
+    let zmp_margin_m = stats(&mut margins);
+    let cop_margin_m = stats(&mut cop_margins);
     Ok(SimulateReport {
         fell,
         ticks,
         zmp_margin_m,
+        cop_margin_m,
         stance_changes: human_changes.len(),
         delay_s,
         tick_time_us: TickTimeStats {
