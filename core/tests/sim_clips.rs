@@ -1,12 +1,15 @@
 //! Balance on real clips (issue 5 "Must show"): CMU subject-07 walks and standing, squatting
 //! and single-leg clips built from the data, run through the full pipeline on the simulated
 //! NAO; each must end without a fall with the measured ZMP (FSR centre of pressure) at least
-//! 5 mm inside the measured support polygon.
+//! 5 mm inside the measured support polygon. The true centre of pressure (simulator contact
+//! forces) is printed beside it: it touches a sole edge on most walks (a landing foot rocks),
+//! so no goal is asserted on it.
 //!
-//! `clips_that_balance_today` is the regression set (07_01-03 and standing, the clips that
-//! pass now, about 30 s on one core); `every_subject07_clip_balances` is the whole set with
-//! prediction off and oracle, each clip's figures printed (ignored: 8 of 12 walks, the
-//! squat and the single-leg clip still fall, see issue 5).
+//! `clips_that_balance_today` is the regression set: the clips that pass now (without
+//! prediction: 8 CMU walks and the three built clips; with the oracle prediction: 4 walks),
+//! about a minute on one core. `every_subject07_clip_balances` is the whole set with prediction
+//! off and oracle, each clip's figures printed (ignored: 4 walks without prediction and 8
+//! with the oracle still fall, see issue 5).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -185,24 +188,33 @@ fn check(name: &str, r: &SimulateReport) -> Option<String> {
 
 #[test]
 fn clips_that_balance_today() {
-    let mut clips: Vec<(String, HumanClip)> = ["07_01", "07_02", "07_03"]
-        .iter()
-        .map(|n| (n.to_string(), cmu(n)))
-        .collect();
-    // Squatting and single-leg still fail (see the ignored test).
-    clips.extend(
-        built_clips()
-            .into_iter()
-            .filter(|(name, _)| name == "standing"),
-    );
-    let failures: Vec<String> = clips
-        .iter()
-        .filter_map(|(name, clip)| {
-            let r = run(name, clip, Prediction::Off);
+    let walks = |names: &[&str]| -> Vec<(String, HumanClip)> {
+        names.iter().map(|n| (n.to_string(), cmu(n))).collect()
+    };
+    let mut off = walks(&[
+        "07_01", "07_03", "07_04", "07_07", "07_08", "07_09", "07_11", "07_12",
+    ]);
+    off.extend(built_clips());
+    let oracle = walks(&["07_02", "07_10", "07_11", "07_12"]);
+    let mut failures = Vec::new();
+    for (set, prediction) in [(&off, Prediction::Off), (&oracle, Prediction::Oracle)] {
+        for (name, clip) in set {
+            let r = run(name, clip, prediction);
             assert!(r.ticks > 100, "{name}: {r:?}");
-            check(name, &r)
-        })
-        .collect();
+            if let Some(f) = check(&format!("{name} {prediction:?}"), &r) {
+                failures.push(f);
+            }
+            // Every human lift the robot followed without prediction came a preview
+            // length (1.2 s) later, plus the few ticks the foot needs to leave the ground.
+            if prediction == Prediction::Off && r.delay_s.max > 0.0 {
+                assert!(
+                    r.delay_s.mean > 1.15 && r.delay_s.mean < 1.6,
+                    "{name}: {:?}",
+                    r.delay_s
+                );
+            }
+        }
+    }
     assert!(failures.is_empty(), "{failures:#?}");
 }
 

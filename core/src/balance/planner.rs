@@ -24,13 +24,25 @@
 //!   `T + preview_s`: the preview controller then sees the whole ZMP step in its window, and
 //!   the delay equals the preview length;
 //! * with prediction (switch 2), a predicted DS→SS change at `t_s` within the preview horizon is
-//!   planned at `t_s` as soon as it enters the horizon, so the ZMP is over the new support foot
-//!   when the human lifts; the prediction is followed while it moves, dropped if it vanishes
-//!   (before the ZMP has started to move) and timed out after `ready_timeout_s` if the human
-//!   does not lift;
-//! * the robot lifts at the planned time only once the human has lifted that foot and the
-//!   model ZMP is at least `lift_margin_m` inside the new support sole; the human touchdown is
-//!   replayed with the same delay (delay 0: directly), so single-support durations are kept;
+//!   planned at `t_s - predicted_lift_anticipation_s` as soon as it enters the horizon, so the
+//!   ZMP is over the new support foot when the human lifts and the robot's foot leaves the
+//!   ground with the human's; the prediction is followed while it moves and dropped if it
+//!   vanishes (before the ZMP has started to move); a predicted lift goes ahead on its time
+//!   without waiting for the human (the human's lift then confirms it); the robot's touchdown
+//!   is planned from the predicted human touchdown, `predicted_touchdown_lead_s` earlier but
+//!   at least `min_single_support_s` after its lift, and fixed when the human lands; while the
+//!   robot stands on one foot a lift is planned only after its touchdown, and a double support
+//!   before a lift lasts at least `zmp_lead_s + min_phase_s`, so the ZMP reference never steps
+//!   onto a foot in the air (human double supports in CMU walks last 40-120 ms);
+//! * an observed human lift no prediction announced is followed `unpredicted_lift_delay_s`
+//!   later (default the preview length: switch 3 for that step);
+//! * observed human single supports shorter than `min_human_phase_s` are flickers of the
+//!   stance estimate and ignored (an observed lift counts from when it began), also in the
+//!   predicted changes;
+//! * the robot lifts at the planned time only once the human has lifted that foot (or the lift
+//!   was predicted), no swing of the last step is still landing (`landing_pending`) and the
+//!   model ZMP is at least `lift_margin_m` inside the new support sole; without prediction the
+//!   human touchdown is replayed with the same delay, so single-support durations are kept;
 //! * the CoM height of the cart-table model is reset at every robot stance change from the
 //!   current CoM target height above the support soles (gains are recomputed in place, without
 //!   allocation, when it moved by more than `com_height_tolerance_m`), so squats work.
@@ -1393,7 +1405,11 @@ mod tests {
         let land = 2.6 - PlannerParams::default().predicted_touchdown_lead_s;
         let td = r.out.iter().find(|o| (o.t_s - land).abs() < 1e-6).unwrap();
         assert_eq!(td.robot_stance, Stance::DS);
-        let ss = r.out.iter().find(|o| (o.t_s - (land - DT)).abs() < 1e-6).unwrap();
+        let ss = r
+            .out
+            .iter()
+            .find(|o| (o.t_s - (land - DT)).abs() < 1e-6)
+            .unwrap();
         assert_eq!(ss.robot_stance, Stance::RS);
     }
 
@@ -1483,7 +1499,7 @@ mod tests {
                     world_from_right_foot: r,
                     predicted_changes: preds,
                     footholds: [None; 2],
-                landing_pending: false,
+                    landing_pending: false,
                 })
                 .unwrap();
             saw_plan |= o.next_lift.is_some();
@@ -1555,5 +1571,88 @@ mod tests {
         let p: PlannerParams = toml::from_str("zmp_lead_s = 0.05").unwrap();
         assert_eq!(p.zmp_lead_s, 0.05);
         assert!(toml::from_str::<PlannerParams>("lead = 0.05").is_err());
+    }
+
+    #[test]
+    fn a_flicker_of_the_human_stance_is_no_step() {
+        // DS, a 40 ms "right support" (the left foot seemingly lifted), then a real left
+        // support: only the left support is a step, counted from when it began.
+        let timeline = [
+            (0.0, Stance::DS),
+            (1.0, Stance::RS),
+            (1.04, Stance::LS),
+            (1.6, Stance::DS),
+        ];
+        for predict in [false, true] {
+            let mut p = planner();
+            let r = run(&mut p, &timeline, 4.0, predict, &pelvis_mid);
+            let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+            assert_eq!(lifts.len(), 1, "predict {predict}: {lifts:?}");
+            assert_eq!(lifts[0].support, Foot::Left);
+            assert!((lifts[0].human_t_s - 1.04).abs() < 1e-6, "{lifts:?}");
+            assert!(r.out.iter().all(|o| o.robot_stance != Stance::RS));
+        }
+    }
+
+    #[test]
+    fn with_prediction_the_zmp_reference_stays_on_the_support_foot_until_touchdown() {
+        // A walk with short double supports (60 ms, like CMU 07): the robot lands before the
+        // predicted human touchdown, and while it stands on one foot the ZMP reference of the
+        // tick never lies on the other (still swinging) foot.
+        let mut timeline = vec![(0.0, Stance::DS)];
+        let mut t = 1.0;
+        for i in 0..6 {
+            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
+            timeline.push((t + 0.45, Stance::DS));
+            t += 0.51;
+        }
+        let mut p = planner();
+        let r = run(&mut p, &timeline, 6.0, true, &pelvis_mid);
+        let (l, rt) = feet();
+        let sole = SoleGeometry::default();
+        let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+        assert!(lifts.len() >= 5, "{lifts:?}");
+        let params = PlannerParams::default();
+        let mut lifted_at = f64::NEG_INFINITY;
+        for o in &r.out {
+            if let Some(lift) = o.lift {
+                lifted_at = lift.robot_t_s;
+            }
+            let support = match o.robot_stance {
+                Stance::LS => (Foot::Left, l),
+                Stance::RS => (Foot::Right, rt),
+                Stance::DS => continue,
+            };
+            let poly = SupportPolygon::hull(&sole.corners_in_world(support.0, &support.1)).unwrap();
+            assert!(
+                poly.signed_distance_m(o.zmp_ref_in_world) > 0.0,
+                "t = {}: reference {} off the support foot",
+                o.t_s,
+                o.zmp_ref_in_world
+            );
+            // The robot's touchdown is planned once the human's lift is confirmed (the robot
+            // lifted on the prediction, the human follows; a lift counts after
+            // `min_human_phase_s`).
+            let confirm = params.predicted_lift_anticipation_s + params.min_human_phase_s;
+            assert!(
+                o.next_touchdown_s.is_some() || o.t_s <= lifted_at + confirm + 1e-6,
+                "t = {}: no touchdown planned (lift at {lifted_at})",
+                o.t_s
+            );
+        }
+        // Every double support before a lift lasts at least the ZMP lead plus the minimum
+        // phase, although the human's last 60 ms.
+        let mut last_ds = None;
+        for w in r.out.windows(2) {
+            if w[0].robot_stance != Stance::DS && w[1].robot_stance == Stance::DS {
+                last_ds = Some(w[1].t_s);
+            }
+            if let (Some(lift), Some(ds)) = (w[1].lift, last_ds) {
+                assert!(
+                    lift.robot_t_s - ds >= params.zmp_lead_s + params.min_phase_s - 1e-6,
+                    "{lift:?} after touchdown at {ds}"
+                );
+            }
+        }
     }
 }

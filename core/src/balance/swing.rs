@@ -79,7 +79,11 @@ impl SwingParams {
                 self.min_duration_s,
                 self.min_duration_s > 0.0 && self.min_duration_s <= self.nominal_duration_s,
             ),
-            ("late_landing_s", self.late_landing_s, self.late_landing_s > 0.0),
+            (
+                "late_landing_s",
+                self.late_landing_s,
+                self.late_landing_s > 0.0,
+            ),
         ];
         for (name, value, ok) in checks {
             if !(value.is_finite() && ok) {

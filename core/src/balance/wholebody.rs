@@ -728,6 +728,46 @@ mod tests {
     }
 
     #[test]
+    fn a_planned_swing_point_is_only_made_flat_and_kept_above_the_ground() {
+        let model = RobotModel::nao_v50().unwrap();
+        let q0 = stand(&model);
+        let left = Iso3::translation(0.0, 0.05, 0.04511);
+        // A point 9 cm behind the support ankle (the start of a swing after a long step,
+        // outside the step limits), tilted and below the ground: x, y kept, flat, z on the
+        // ground. The same point as a mapped human target is clamped to the limits.
+        let tilted = Quat::from_euler_angles(0.2, 0.1, 0.05);
+        let behind = Iso3::from_parts(na::Translation3::new(-0.09, -0.05, 0.03), tilted);
+        let heading = crate::spatial::heading_rad(&tilted);
+        for (planned, expect_x) in [(true, -0.09), (false, -0.05)] {
+            let mut wb =
+                WholeBodyController::nao(&model, WholeBodyParams::default(), &q0, &left).unwrap();
+            let out = wb
+                .step(
+                    &model,
+                    &WholeBodyInput {
+                        stance: Stance::LS,
+                        com_in_world: Vec3::new(0.02, 0.05, 0.26),
+                        swing_target: Some(behind),
+                        swing_target_planned: planned,
+                        torso_orientation: None,
+                        specified_rad: None,
+                    },
+                    0.01,
+                )
+                .unwrap();
+            let t = out.swing_target.unwrap();
+            assert!((t.translation.x - expect_x).abs() < 1e-9, "{planned}: {t}");
+            assert!((t.translation.z - 0.04511).abs() < 1e-9, "{planned}: {t}");
+            let (r, p, y) = t.rotation.euler_angles();
+            assert!(r.abs() < 1e-9 && p.abs() < 1e-9, "{planned}: {r} {p}");
+            assert!(
+                (y - heading).abs() < 1e-9,
+                "{planned}: yaw {y} vs {heading}"
+            );
+        }
+    }
+
+    #[test]
     fn swing_foot_steps_at_most_the_limit() {
         let model = RobotModel::nao_v50().unwrap();
         let q0 = stand(&model);

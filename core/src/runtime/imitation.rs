@@ -14,9 +14,15 @@
 //!   supporting feet's midpoint, rotated by the human's initial heading; its height is the
 //!   robot's initial CoM height plus `k` times the pelvis height change (squats), limited
 //!   to `[-com_max_drop_m, com_max_rise_m]` (the stand pose is near straight legs);
-//! * the swing-foot target is the robot support ankle plus `k` times the human swing foot
-//!   offset from the human support foot (heights: `k` times the lift above the ground), with the
-//!   human foot's relative yaw; the whole-body controller limits it to NAO's steps.
+//! * the swing foot follows a timed trajectory ([`crate::balance::swing`]): from its lift-off
+//!   pose to a foothold limited to NAO's steps, landing at the planner's touchdown (or the
+//!   predicted one; hovering at the apex while none is known), 2 cm clearance; the foothold is
+//!   the human touchdown mapped relative to the support foot (switch 3: the delayed human
+//!   feet hold it) or, with prediction, the human step at lift-off mirrored ahead of the
+//!   support foot (a foot lifting `d` behind lands `d` ahead), yaw from the last human double
+//!   support; the planner gets the footholds so a landing does not move the previewed ZMP; a
+//!   swing foot carrying `touchdown_load_fraction` of the weight in its second half has
+//!   landed early.
 //!
 //! Conventions: world Z up; the world is fixed by the pose of the robot's left ankle given at
 //! construction (the simulator's ground truth, or a flat-foot estimate on a real robot); robot
@@ -90,7 +96,10 @@ pub struct ImitationParams {
     /// knees into their limit, where the whole-body solver loses the leg's DoF (measured on
     /// CMU 07_01: knees at the -5.3 degree limit, torso rolled 8-20 degrees, a fall).
     pub com_max_rise_m: f64,
-    /// Largest drop of the CoM height target below the stand pose's (m, squats).
+    /// Largest drop of the CoM height target below the stand pose's (m, squats). NAO's knee
+    /// and ankle pitch limits stop the simulated robot's CoM about 7 cm below the stand
+    /// pose; asking for 10 cm saturated the legs at the bottom of the built squat clip, the
+    /// CoM task failed and the robot tipped over (measured); 6 cm keeps a margin.
     pub com_max_drop_m: f64,
     /// While the swing foot still carries more than `lift_max_load_fraction` of the weight
     /// its target is its ground pose raised by this much (m), so the servos unload it.
@@ -128,7 +137,7 @@ impl Default for ImitationParams {
             lift_max_load_fraction: 0.15,
             swing: SwingParams::default(),
             com_max_rise_m: 0.005,
-            com_max_drop_m: 0.1,
+            com_max_drop_m: 0.06,
             plan_footholds: true,
             lift_wait_max_s: 0.0,
             touchdown_load_fraction: 0.1,
@@ -358,12 +367,11 @@ impl ImitationController {
                 return Err(ImitationError::InvalidParameter { name, value });
             }
         }
-        params
-            .swing
-            .validate()
-            .map_err(|crate::balance::swing::SwingError::InvalidParameter { name, value }| {
+        params.swing.validate().map_err(
+            |crate::balance::swing::SwingError::InvalidParameter { name, value }| {
                 ImitationError::InvalidParameter { name, value }
-            })?;
+            },
+        )?;
         let index = index_lola_joints(model)?;
         let mut q0 = JointVec::zeros(model);
         for (k, &i) in index.iter().enumerate() {
@@ -732,9 +740,9 @@ impl ImitationController {
         // --- footholds: the current swing's, or the coming one's ---
         let mut footholds = [None; 2];
         if self.params.plan_footholds {
-            let swinging = self
-                .swing
-                .filter(|sw| swing_foot(self.telemetry.robot_stance) == Some(sw.foot()) || !sw.landed());
+            let swinging = self.swing.filter(|sw| {
+                swing_foot(self.telemetry.robot_stance) == Some(sw.foot()) || !sw.landed()
+            });
             match (swinging, self.telemetry.next_lift) {
                 (Some(sw), _) => {
                     if let Some(slot) = footholds.get_mut(foot_index(sw.foot())) {
@@ -783,7 +791,10 @@ impl ImitationController {
         let sp = self.params.swing;
         if let Some(lift) = plan.lift {
             let foot = lift.support.other();
-            let start = feet.get(foot_index(foot)).copied().unwrap_or_else(Iso3::identity);
+            let start = feet
+                .get(foot_index(foot))
+                .copied()
+                .unwrap_or_else(Iso3::identity);
             let goal = self
                 .foothold_estimate(&map, &feet, foot, &now_feet)
                 .unwrap_or(start);

@@ -29,7 +29,6 @@ use std::time::Instant;
 use super::imitation::{ImitationController, ImitationError, ImitationParams, ImitationTelemetry};
 use crate::balance::planner::{LiftEvent, StanceChange};
 use crate::balance::support::SupportPolygon;
-use crate::spatial::Iso3;
 use crate::balance::{swing_foot, Foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
 use crate::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
@@ -37,6 +36,7 @@ use crate::mocap::stance::estimate_clip;
 use crate::primitives::Predictor;
 use crate::robot::{RobotCommand, RobotError, RobotInterface, RobotState};
 use crate::sim::{nao_stand_pose, SimConfig, SimError, SimulatedNao};
+use crate::spatial::Iso3;
 
 /// Errors of the pipeline.
 #[derive(Debug, thiserror::Error)]
@@ -442,7 +442,11 @@ pub fn simulate_observed(
         let lift = planned_lifts
             .iter()
             .filter(|l| l.support == sw.other() && (l.human_t_s - tc).abs() <= HUMAN_MATCH_S)
-            .min_by(|a, b| (a.human_t_s - tc).abs().total_cmp(&(b.human_t_s - tc).abs()));
+            .min_by(|a, b| {
+                (a.human_t_s - tc)
+                    .abs()
+                    .total_cmp(&(b.human_t_s - tc).abs())
+            });
         let left = lift.and_then(|l| {
             left_ground
                 .get(k)
