@@ -83,6 +83,9 @@ fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simu
         sole_rp[0].0, sole_rp[0].1, sole_rp[0].2, sole_rp[1].0, sole_rp[1].1, sole_rp[1].2,
         f[0], f[1],
     );
+    if let Some(l) = t.lift {
+        println!("LIFT {l:?}");
+    }
     if std::env::var("JOINTS").is_ok() {
         let q = sim.state().joints.position_rad;
         let c = sim.command().position_rad;
