@@ -6,10 +6,10 @@
 //! so no goal is asserted on it.
 //!
 //! `clips_that_balance_today` is the regression set: the clips that pass now (without
-//! prediction: 8 CMU walks and the three built clips; with the oracle prediction: 4 walks),
-//! about a minute on one core. `every_subject07_clip_balances` is the whole set with prediction
-//! off and oracle, each clip's figures printed (ignored: 4 walks without prediction and 8
-//! with the oracle still fall, see issue 5).
+//! prediction: 10 CMU walks and the three built clips; with the oracle prediction: 6 walks),
+//! about two minutes on one core. `every_subject07_clip_balances` is the whole set with
+//! prediction off and oracle, each clip's figures printed (ignored: 2 walks without prediction
+//! and 6 with the oracle still fall, see issue 5).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -192,10 +192,10 @@ fn clips_that_balance_today() {
         names.iter().map(|n| (n.to_string(), cmu(n))).collect()
     };
     let mut off = walks(&[
-        "07_01", "07_03", "07_04", "07_07", "07_08", "07_09", "07_11", "07_12",
+        "07_01", "07_03", "07_04", "07_05", "07_06", "07_07", "07_08", "07_09", "07_11", "07_12",
     ]);
     off.extend(built_clips());
-    let oracle = walks(&["07_02", "07_10", "07_11", "07_12"]);
+    let oracle = walks(&["07_02", "07_06", "07_09", "07_10", "07_11", "07_12"]);
     let mut failures = Vec::new();
     for (set, prediction) in [(&off, Prediction::Off), (&oracle, Prediction::Oracle)] {
         for (name, clip) in set {

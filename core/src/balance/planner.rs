@@ -119,14 +119,14 @@ pub struct PlannerParams {
 impl Default for PlannerParams {
     fn default() -> Self {
         Self {
-            zmp_lead_s: 0.1,
+            zmp_lead_s: 0.05,
             direct_bandwidth_hz: 1.0,
             lift_margin_m: 0.01,
             direct_zmp_extent_m: 0.01,
             delayed_reference: true,
             ready_timeout_s: 0.6,
             min_phase_s: 0.05,
-            min_single_support_s: 0.25,
+            min_single_support_s: 0.2,
             unpredicted_lift_delay_s: 1.2,
             min_human_phase_s: 0.08,
             predicted_touchdown_lead_s: 0.1,
