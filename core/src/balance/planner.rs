@@ -129,7 +129,7 @@ impl Default for PlannerParams {
             min_single_support_s: 0.2,
             unpredicted_lift_delay_s: 1.2,
             min_human_phase_s: 0.08,
-            predicted_touchdown_lead_s: 0.1,
+            predicted_touchdown_lead_s: 0.05,
             predicted_lift_anticipation_s: 0.05,
             com_height_tolerance_m: 0.002,
             com_height_range_m: [0.1, 0.4],
