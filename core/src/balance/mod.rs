@@ -36,6 +36,14 @@ pub enum Foot {
 }
 
 impl Foot {
+    /// Index in `[left, right]` arrays.
+    pub fn index(self) -> usize {
+        match self {
+            Foot::Left => 0,
+            Foot::Right => 1,
+        }
+    }
+
     /// The other foot.
     pub fn other(self) -> Foot {
         match self {

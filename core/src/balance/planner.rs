@@ -1084,7 +1084,7 @@ impl StancePlanner {
                 while let Some(p) = plan.get(next) {
                     if self.switch_time(p) <= tau + EPS_S {
                         if let Some(f) = super::swing_foot(stance) {
-                            let i = usize::from(f == Foot::Right);
+                            let i = f.index();
                             if let Some(l) = landed.get_mut(i) {
                                 *l = true;
                             }

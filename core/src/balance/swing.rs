@@ -163,11 +163,6 @@ impl Swing {
         self.phase = 1.0;
     }
 
-    /// Moves the foothold (the pose follows it in proportion to the phase already done).
-    pub fn set_goal(&mut self, world_from_goal: &Iso3) {
-        self.world_from_goal = *world_from_goal;
-    }
-
     /// Advances one tick of `dt_s` towards a touchdown `time_left_s` from now and returns the
     /// new pose. `time_left_s <= dt_s` lands the foot this tick.
     pub fn advance(&mut self, time_left_s: f64, dt_s: f64) -> Iso3 {

@@ -387,16 +387,9 @@ impl WholeBodyController {
         &self.params
     }
 
-    fn foot_index(foot: Foot) -> usize {
-        match foot {
-            Foot::Left => 0,
-            Foot::Right => 1,
-        }
-    }
-
     /// The kinematic base: the support foot, or the left foot in double support.
     fn base(&self) -> Base {
-        let k = Self::foot_index(support_foot(self.stance).unwrap_or(Foot::Left));
+        let k = support_foot(self.stance).unwrap_or(Foot::Left).index();
         let frame = self.feet.get(k).copied().unwrap_or(self.feet[0]);
         let pose = self
             .world_from_foot
@@ -410,7 +403,7 @@ impl WholeBodyController {
         self.stance = stance;
         let base_foot = support_foot(stance).unwrap_or(Foot::Left);
         for foot in [Foot::Left, Foot::Right] {
-            let k = Self::foot_index(foot);
+            let k = foot.index();
             let id = self.task_foot[k];
             if foot == base_foot {
                 self.solver.set_enabled(id, false)?;
@@ -442,7 +435,7 @@ impl WholeBodyController {
             &self.q
         };
         model.forward_kinematics(q, &base, &mut self.scratch)?;
-        let k = Self::foot_index(foot);
+        let k = foot.index();
         let frame = self.feet.get(k).copied().unwrap_or(self.feet[0]);
         let pose = self.scratch.world_from_frame(frame)?;
         let yaw = crate::spatial::heading_rad(&pose.rotation);
@@ -485,8 +478,8 @@ impl WholeBodyController {
         }
         let mut swing_target = None;
         if let (Some(support), Some(swing)) = (support_foot(self.stance), swing_foot(self.stance)) {
-            let ks = Self::foot_index(support);
-            let kw = Self::foot_index(swing);
+            let ks = support.index();
+            let kw = swing.index();
             let support_pose = self
                 .world_from_foot
                 .get(ks)
@@ -551,7 +544,7 @@ impl WholeBodyController {
         let world_from_torso = self.scratch.world_from_frame(self.torso)?;
         let swing_reached = match swing_foot(self.stance) {
             Some(f) => {
-                let frame = self.feet.get(Self::foot_index(f)).copied();
+                let frame = self.feet.get(f.index()).copied();
                 frame
                     .map(|fr| self.scratch.world_from_frame(fr))
                     .transpose()?

@@ -187,9 +187,6 @@ pub struct ImitationTelemetry {
     pub swing_solved: Option<Iso3>,
     /// Set on the tick the planner lifts a robot foot (human lift time, delay).
     pub lift: Option<LiftEvent>,
-    /// The stance the whole-body controller ran (the planner's, except while a swing the
-    /// planner has already ended is still landing).
-    pub wholebody_stance: Stance,
 }
 
 /// Model joint index of each LoLA joint.
@@ -315,14 +312,6 @@ pub struct ImitationController {
     c_cmd: Option<Vec2>,
     command: RobotCommand,
     telemetry: ImitationTelemetry,
-}
-
-/// `[left, right]` index of a foot.
-fn foot_index(foot: Foot) -> usize {
-    match foot {
-        Foot::Left => 0,
-        Foot::Right => 1,
-    }
 }
 
 fn foot_centre(frame: &HumanFrame, side: Side) -> Option<Vec3> {
@@ -460,7 +449,6 @@ impl ImitationController {
                 world_from_torso_solved: Iso3::identity(),
                 swing_solved: None,
                 lift: None,
-                wholebody_stance: Stance::DS,
             },
             wb,
         })
@@ -525,7 +513,7 @@ impl ImitationController {
         foot: Foot,
         now_feet: &HumanFeet,
     ) -> Option<Iso3> {
-        let kw = foot_index(foot);
+        let kw = foot.index();
         let ks = 1 - kw;
         let support_pose = *feet.get(ks)?;
         let limits = &self.params.wholebody.step_limits;
@@ -731,7 +719,7 @@ impl ImitationController {
         }
         if human_stance != self.last_human_stance {
             if let Some(f) = swing_foot(human_stance) {
-                if let Some(slot) = self.human_at_lift.get_mut(foot_index(f)) {
+                if let Some(slot) = self.human_at_lift.get_mut(f.index()) {
                     *slot = Some(now_feet);
                 }
             }
@@ -745,13 +733,13 @@ impl ImitationController {
             });
             match (swinging, self.telemetry.next_lift) {
                 (Some(sw), _) => {
-                    if let Some(slot) = footholds.get_mut(foot_index(sw.foot())) {
+                    if let Some(slot) = footholds.get_mut(sw.foot().index()) {
                         *slot = Some(*sw.goal());
                     }
                 }
                 (None, Some((_, support))) => {
                     let foot = support.other();
-                    if let Some(slot) = footholds.get_mut(foot_index(foot)) {
+                    if let Some(slot) = footholds.get_mut(foot.index()) {
                         *slot = self.foothold_estimate(&map, &feet, foot, &now_feet);
                     }
                 }
@@ -792,7 +780,7 @@ impl ImitationController {
         if let Some(lift) = plan.lift {
             let foot = lift.support.other();
             let start = feet
-                .get(foot_index(foot))
+                .get(foot.index())
                 .copied()
                 .unwrap_or_else(Iso3::identity);
             let goal = self
@@ -811,7 +799,7 @@ impl ImitationController {
         match (active, self.swing.as_mut()) {
             (Some(_), Some(sw)) => {
                 let foot = sw.foot();
-                let kw = foot_index(foot);
+                let kw = foot.index();
                 wb_stance = single_support(foot.other());
                 let loaded = foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.lift_max_load_fraction * self.weight_n;
@@ -905,7 +893,6 @@ impl ImitationController {
             world_from_torso_solved: out.world_from_torso,
             swing_solved: out.swing_reached,
             lift: plan.lift,
-            wholebody_stance: wb_stance,
         };
         Ok(&self.command)
     }

@@ -29,7 +29,7 @@ use std::time::Instant;
 use super::imitation::{ImitationController, ImitationError, ImitationParams, ImitationTelemetry};
 use crate::balance::planner::{LiftEvent, StanceChange};
 use crate::balance::support::SupportPolygon;
-use crate::balance::{swing_foot, Foot, Stance};
+use crate::balance::{swing_foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
 use crate::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
 use crate::mocap::stance::estimate_clip;
@@ -438,7 +438,7 @@ pub fn simulate_observed(
             continue;
         }
         let Some(sw) = swing_foot(to) else { continue };
-        let k = usize::from(sw == Foot::Right);
+        let k = sw.index();
         let lift = planned_lifts
             .iter()
             .filter(|l| l.support == sw.other() && (l.human_t_s - tc).abs() <= HUMAN_MATCH_S)
