@@ -1,6 +1,6 @@
 //! Simulated NAO benchmarks: one control tick of physics (10 physics steps of 1 ms; the
-//! real-time factor is 10 ms divided by the median; also with 1 and 2 solver substeps instead
-//! of 4) and one whole-body controller tick (PSEM + CLIK with the measured-CoM estimate).
+//! real-time factor is 10 ms divided by the median; also with 1 and 4 solver substeps instead
+//! of 2, and with the whole robot as one multibody) and one whole-body controller tick (PSEM + CLIK with the measured-CoM estimate).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -28,9 +28,9 @@ fn bench_physics_tick(c: &mut Criterion) {
             sim.send_command(&command).unwrap();
         })
     });
-    // What the solver substeps cost (the default is 4): rapier rebuilds and factorises the
-    // multibody mass matrix in each, which dominates the step (issue 5's real-time factor).
-    for iterations in [1, 2] {
+    // What the solver substeps cost (the default is 2): rapier rebuilds and factorises the
+    // multibody mass matrices in each, which dominates the step (issue 5's real-time factor).
+    for iterations in [1, 4] {
         let mut sim = SimulatedNao::nao_v50(SimConfig {
             solver_iterations: iterations,
             ..SimConfig::default()
@@ -46,6 +46,19 @@ fn bench_physics_tick(c: &mut Criterion) {
             },
         );
     }
+    // The whole robot as one multibody (no impulse joints at the head and shoulders): its
+    // mass matrix has 32 DoFs instead of 18 + 11 + 11 + 7.
+    let mut sim = SimulatedNao::nao_v50(SimConfig {
+        impulse_joints: Vec::new(),
+        ..SimConfig::default()
+    })
+    .unwrap();
+    c.bench_function("sim_physics_control_tick_10ms_single_multibody", |b| {
+        b.iter(|| {
+            sim.wait_for_state().unwrap();
+            sim.send_command(&command).unwrap();
+        })
+    });
 }
 
 fn bench_wholebody_tick(c: &mut Criterion) {

@@ -5,11 +5,11 @@
 //! forces) is printed beside it: it touches a sole edge on most walks (a landing foot rocks),
 //! so no goal is asserted on it.
 //!
-//! `clips_that_balance_today` is the regression set: the clips that pass now (without
-//! prediction: 10 CMU walks and the three built clips; with the oracle prediction: 6 walks),
-//! about two minutes on one core. `every_subject07_clip_balances` is the whole set with
-//! prediction off and oracle, each clip's figures printed (ignored: 2 walks without prediction
-//! and 6 with the oracle still fall, see issue 5).
+//! `every_subject07_clip_balances_without_prediction` runs all 12 CMU walks and the three built
+//! clips with prediction off (switch 3); `clips_that_balance_today` is the regression set
+//! with the oracle prediction (the 6 walks that pass now). `every_subject07_clip_balances` is
+//! the whole set with prediction off and oracle, each clip's figures printed (ignored: 6 walks
+//! still fall with the oracle, see issue 5).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -132,11 +132,19 @@ fn built_clips() -> Vec<(String, HumanClip)> {
 fn trace(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
     let c = sim.center_of_mass_in_world();
     let f = sim.sole_force_n();
+    let soles = sim.world_from_sole();
+    let r = sim.world_from_torso().rotation.euler_angles();
+    let torso = (r.0, r.1);
     println!(
-        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] cd[{:+.3} {:+.3} {:.3}] ct[{:+.3} {:+.3} {:.3}] next {:?} marg {:?}",
+        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] cd[{:+.3} {:+.3} {:.3}] ct[{:+.3} {:+.3} {:.3}] next {:?} marg {:?} swz {:?} solez[{:.4} {:.4}] sole_roll[{:+.2} {:+.2}] torso_rp[{:+.2} {:+.2}]",
         t.t_s, t.human_stance, t.robot_stance, t.measured_stance, f[0], f[1],
         t.com_desired_in_world.x, t.com_desired_in_world.y, t.com_desired_in_world.z,
-        c.x, c.y, c.z, t.next_lift, t.zmp_margin_m
+        c.x, c.y, c.z, t.next_lift, t.zmp_margin_m,
+        t.swing_target.map(|s| (s.translation.z * 1e4).round() / 1e4),
+        soles[0].translation.z, soles[1].translation.z,
+        soles[0].rotation.euler_angles().0.to_degrees(),
+        soles[1].rotation.euler_angles().0.to_degrees(),
+        torso.0.to_degrees(), torso.1.to_degrees(),
     );
 }
 
@@ -151,6 +159,10 @@ fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
     // PARAMS=file.toml: controller parameters (exploration).
     if let Ok(path) = std::env::var("PARAMS") {
         options.control = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    }
+    // SIM=file.toml: simulator parameters (exploration).
+    if let Ok(path) = std::env::var("SIM") {
+        options.sim = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     }
     let r = simulate(clip, &options).unwrap();
     println!(
@@ -186,40 +198,53 @@ fn check(name: &str, r: &SimulateReport) -> Option<String> {
     }
 }
 
+fn walks(names: &[&str]) -> Vec<(String, HumanClip)> {
+    names.iter().map(|n| (n.to_string(), cmu(n))).collect()
+}
+
 #[test]
-fn clips_that_balance_today() {
-    let walks = |names: &[&str]| -> Vec<(String, HumanClip)> {
-        names.iter().map(|n| (n.to_string(), cmu(n))).collect()
-    };
-    let mut off = walks(&[
-        "07_01", "07_03", "07_04", "07_05", "07_06", "07_07", "07_08", "07_09", "07_11", "07_12",
-    ]);
-    off.extend(built_clips());
-    let oracle = walks(&["07_02", "07_06", "07_09", "07_10", "07_11", "07_12"]);
+fn every_subject07_clip_balances_without_prediction() {
+    let names: Vec<String> = (1..=12).map(|k| format!("07_{k:02}")).collect();
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let mut clips = walks(&refs);
+    clips.extend(built_clips());
     let mut failures = Vec::new();
-    for (set, prediction) in [(&off, Prediction::Off), (&oracle, Prediction::Oracle)] {
-        for (name, clip) in set {
-            let r = run(name, clip, prediction);
-            assert!(r.ticks > 100, "{name}: {r:?}");
-            if let Some(f) = check(&format!("{name} {prediction:?}"), &r) {
-                failures.push(f);
-            }
-            // Every human lift the robot followed without prediction came a preview
-            // length (1.2 s) later, plus the few ticks the foot needs to leave the ground.
-            if prediction == Prediction::Off && r.delay_s.max > 0.0 {
-                assert!(
-                    r.delay_s.mean > 1.15 && r.delay_s.mean < 1.6,
-                    "{name}: {:?}",
-                    r.delay_s
-                );
-            }
+    for (name, clip) in &clips {
+        let r = run(name, clip, Prediction::Off);
+        assert!(r.ticks > 100, "{name}: {r:?}");
+        if let Some(f) = check(&format!("{name} Off"), &r) {
+            failures.push(f);
+        }
+        // Every human lift the robot followed without prediction came a preview length
+        // (1.2 s) later, plus the few ticks the foot needs to leave the ground (and the
+        // shortest robot single support after a brisk first human step).
+        if r.delay_s.max > 0.0 {
+            assert!(
+                r.delay_s.mean > 1.15 && r.delay_s.mean < 1.6,
+                "{name}: {:?}",
+                r.delay_s
+            );
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
 #[test]
-#[ignore = "full set, several minutes; several CMU walks still fall (issue 5)"]
+fn clips_that_balance_today() {
+    let oracle = walks(&["07_02", "07_04", "07_06", "07_07", "07_11", "07_12"]);
+    let mut failures = Vec::new();
+    for (name, clip) in &oracle {
+        let r = run(name, clip, Prediction::Oracle);
+        assert!(r.ticks > 100, "{name}: {r:?}");
+        if let Some(f) = check(&format!("{name} Oracle"), &r) {
+            failures.push(f);
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+#[ignore = "full set with the oracle too; 6 CMU walks still fall with the oracle (issue 5)"]
 fn every_subject07_clip_balances() {
     let mut clips: Vec<(String, HumanClip)> = (1..=12)
         .map(|k| format!("07_{k:02}"))
@@ -243,4 +268,58 @@ fn every_subject07_clip_balances() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+thread_local! {
+    /// `(t_s, torso roll rad, right sole height m)` of every traced tick.
+    static TRACED: std::cell::RefCell<Vec<(f64, f64, f64)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+fn record(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
+    let roll = sim.world_from_torso().rotation.euler_angles().0;
+    let right_z = sim.world_from_sole()[1].translation.z;
+    TRACED.with(|v| v.borrow_mut().push((t.t_s, roll, right_z)));
+}
+
+/// The built single-leg clip with and without servo compliance compensation: while the
+/// robot stands on its left foot (3.0-4.3 s, the right foot held up), the compensated
+/// robot's torso leans less and its raised foot is nearer the swing's 20 mm clearance.
+#[test]
+fn compliance_compensation_levels_the_robot_on_one_leg() {
+    let clip = single_leg_clip();
+    let mut figures = Vec::new();
+    for enabled in [false, true] {
+        let mut options = SimulateOptions {
+            prediction: Prediction::Off,
+            trace: Some(record as fn(&_, &_)),
+            ..SimulateOptions::default()
+        };
+        options.control.compliance.enabled = enabled;
+        TRACED.with(|v| v.borrow_mut().clear());
+        let r = simulate(&clip, &options).unwrap();
+        assert!(!r.fell, "compensation {enabled}: {r:?}");
+        let hold: Vec<(f64, f64, f64)> = TRACED.with(|v| {
+            v.borrow()
+                .iter()
+                .copied()
+                .filter(|(t, _, _)| (3.0..=4.3).contains(t))
+                .collect()
+        });
+        assert!(hold.len() > 100);
+        let n = hold.len() as f64;
+        let roll = hold.iter().map(|(_, r, _)| r.abs()).sum::<f64>() / n;
+        let lift = hold.iter().map(|(_, _, z)| z).sum::<f64>() / n;
+        println!(
+            "compensation {enabled}: mean |torso roll| {:.2} deg, raised sole {:.1} mm",
+            roll.to_degrees(),
+            lift * 1000.0
+        );
+        figures.push((roll, lift));
+    }
+    let (plain, comp) = (figures[0], figures[1]);
+    assert!(comp.0 < 0.5 * plain.0, "roll {comp:?} vs {plain:?}");
+    assert!(
+        (comp.1 - 0.02).abs() < (plain.1 - 0.02).abs(),
+        "clearance {comp:?} vs {plain:?}"
+    );
 }

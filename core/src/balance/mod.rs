@@ -14,8 +14,10 @@
 //! Modules: [`lipm`] (model), [`dare`] (Riccati solver), [`preview`] (gains and the per-tick
 //! controller), [`support`] (soles, support polygon, FSR centre of pressure), [`planner`]
 //! (stance-phase ZMP/CoM planner), [`feedback`] (eq. 10), [`filter`] (low-pass filters),
-//! [`swing`] (timed swing-foot trajectories), [`wholebody`] (PSEM on CLIK).
+//! [`swing`] (timed swing-foot trajectories), [`wholebody`] (PSEM on CLIK), [`compliance`]
+//! (servo deflection compensation from static joint torques).
 
+pub mod compliance;
 pub mod dare;
 pub mod feedback;
 pub mod filter;

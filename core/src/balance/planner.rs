@@ -42,7 +42,9 @@
 //! * the robot lifts at the planned time only once the human has lifted that foot (or the lift
 //!   was predicted), no swing of the last step is still landing (`landing_pending`) and the
 //!   model ZMP is at least `lift_margin_m` inside the new support sole; without prediction the
-//!   human touchdown is replayed with the same delay, so single-support durations are kept;
+//!   human touchdown is replayed with the same delay, so single-support durations are kept
+//!   (but never shorter than `min_single_support_s`: the stance estimate of a brisk first
+//!   step can show a 0.1 s single support, less than a NAO foot needs to swing);
 //! * the CoM height of the cart-table model is reset at every robot stance change from the
 //!   current CoM target height above the support soles (gains are recomputed in place, without
 //!   allocation, when it moved by more than `com_height_tolerance_m`), so squats work.
@@ -76,8 +78,8 @@ pub struct PlannerParams {
     /// lift lasts at least `zmp_lead_s + min_phase_s`, so the ZMP reference never steps to a
     /// foot that has not landed.
     pub min_phase_s: f64,
-    /// Shortest robot single support (the swing foot's flight) (s). With prediction the
-    /// robot lands with the human, but never sooner than this after its own lift.
+    /// Shortest robot single support (the swing foot's flight) (s). The robot lands with the
+    /// (delayed or predicted) human, but never sooner than this after its own lift.
     pub min_single_support_s: f64,
     /// Switch 2: a human lift no prediction announced is followed this long after it (the
     /// ZMP step still goes through the preview window), instead of a preview length (s).
@@ -660,7 +662,10 @@ impl StancePlanner {
             let prev = self.queue.as_slice()[at - 1];
             prev.t_s + self.min_gap_s(prev.stance, Stance::DS)
         };
-        let t_plan = (t + d.max(0.0)).max(floor);
+        let mut t_plan = (t + d.max(0.0)).max(floor);
+        if at == 0 && self.robot_stance == stance {
+            t_plan = t_plan.max(self.last_lift_t_s + self.params.min_single_support_s);
+        }
         let entry = Planned {
             t_s: t_plan,
             stance: Stance::DS,
@@ -966,16 +971,18 @@ impl StancePlanner {
                     self.current_delay_s = delay.max(0.0);
                     self.last_lift_t_s = t;
                     // The replayed touchdown keeps the human's single-support duration
-                    // (switch 3); with prediction the robot lands with the human, after at
-                    // least `min_single_support_s`.
+                    // (switch 3); with prediction the robot lands with the human; either way
+                    // the swing lasts at least `min_single_support_s` (a human step of the
+                    // stance estimate can be shorter than a NAO foot can swing).
                     let delayed_plan = self.params.delayed_reference;
                     let min_ss = self.params.min_single_support_s;
                     if let Some(next) = self.queue.as_mut_slice().get_mut(1) {
                         if next.stance == Stance::DS {
                             next.t_s = match next.human_t_s {
                                 Some(h_td) if delayed_plan => next.t_s.max(h_td + delay),
-                                _ => next.t_s.max(t + min_ss),
-                            };
+                                _ => next.t_s,
+                            }
+                            .max(t + min_ss);
                         }
                     }
                     self.respace_from(2);

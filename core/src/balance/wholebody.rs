@@ -622,6 +622,18 @@ impl WholeBodyController {
     pub fn torso_frame(&self) -> FrameId {
         self.torso
     }
+
+    /// The foot (ankle) frame ids `[left, right]`.
+    pub fn foot_frames(&self) -> [FrameId; 2] {
+        self.feet
+    }
+
+    /// Forward kinematics of the joint positions the last [`WholeBodyController::step`]
+    /// returned, placed on the controller's base foot (valid until the next call that
+    /// computes kinematics).
+    pub fn last_kinematics(&self) -> &KinematicsScratch {
+        &self.scratch
+    }
 }
 
 #[cfg(test)]

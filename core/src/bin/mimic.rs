@@ -200,6 +200,10 @@ enum Command {
         /// Balance/whole-body parameter TOML (an `ImitationParams` table).
         #[arg(long)]
         params: Option<PathBuf>,
+        /// Simulator parameter TOML (a `SimConfig` table: physics step, solver substeps,
+        /// servo gains, friction, sensor noise, …).
+        #[arg(long)]
+        sim: Option<PathBuf>,
         #[arg(long)]
         json: bool,
         /// Write a rerun recording (.rrd) of every simulated tick.
@@ -378,6 +382,7 @@ fn main() -> Result<()> {
             model,
             prediction,
             params,
+            sim,
             json,
             rrd,
             rerun,
@@ -385,7 +390,7 @@ fn main() -> Result<()> {
             &file,
             &model,
             &prediction,
-            params.as_deref(),
+            (params.as_deref(), sim.as_deref()),
             json,
             (rrd.as_deref(), rerun.as_deref()),
         ),
@@ -961,7 +966,7 @@ fn simulate(
     file: &std::path::Path,
     models: &[PathBuf],
     prediction: &str,
-    params: Option<&std::path::Path>,
+    (params, sim): (Option<&std::path::Path>, Option<&std::path::Path>),
     as_json: bool,
     (rrd, viewer): (Option<&std::path::Path>, Option<&str>),
 ) -> Result<()> {
@@ -974,6 +979,12 @@ fn simulate(
         let text =
             std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
         options.control = toml::from_str::<ImitationParams>(&text)
+            .with_context(|| format!("parsing {}", p.display()))?;
+    }
+    if let Some(p) = sim {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        options.sim = toml::from_str::<mimic_core::sim::SimConfig>(&text)
             .with_context(|| format!("parsing {}", p.display()))?;
     }
     options.prediction = match prediction {

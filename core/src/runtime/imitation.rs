@@ -29,11 +29,12 @@
 //! foot poses are the controller's own (commanded) `world_from_foot` of the ankle frames; joint
 //! commands in the LoLA order. [`ImitationController::tick`] does not allocate.
 
+use crate::balance::compliance::{ComplianceCompensator, ComplianceParams};
 use crate::balance::feedback::{ComZmpFeedback, FeedbackError, FeedbackInput};
 use crate::balance::planner::{
     LiftEvent, PlannerError, PlannerInput, PlannerOutput, StanceChange, StancePlanner,
 };
-use crate::balance::support::SupportPolygon;
+use crate::balance::support::{SoleGeometry, SupportPolygon};
 use crate::balance::swing::{Swing, SwingParams};
 use crate::balance::wholebody::{
     limit_swing_target, WholeBodyController, WholeBodyError, WholeBodyInput, WholeBodyParams,
@@ -61,6 +62,9 @@ pub enum ImitationError {
     /// Kinematics.
     #[error(transparent)]
     Kinematics(#[from] KinematicsError),
+    /// Compliance compensation.
+    #[error(transparent)]
+    Compliance(#[from] crate::balance::compliance::ComplianceError),
     /// A parameter is out of range.
     #[error("imitation parameter {name} = {value} is out of range")]
     InvalidParameter {
@@ -124,6 +128,9 @@ pub struct ImitationParams {
     /// In its second half a swing foot carrying more than this fraction of the weight has
     /// touched down (early): the swing ends there.
     pub touchdown_load_fraction: f64,
+    /// Servo compliance compensation: every command is offset by the deflection its servo
+    /// will have under the joint's static load (weights and measured FSR forces).
+    pub compliance: ComplianceParams,
 }
 
 impl Default for ImitationParams {
@@ -142,6 +149,7 @@ impl Default for ImitationParams {
             lift_wait_max_s: 0.0,
             touchdown_load_fraction: 0.1,
             unload_lift_m: 0.0,
+            compliance: ComplianceParams::default(),
         }
     }
 }
@@ -283,6 +291,7 @@ pub struct ImitationController {
     params: ImitationParams,
     index: LolaIndex,
     wb: WholeBodyController,
+    compliance: ComplianceCompensator,
     planner: StancePlanner,
     feedback: ComZmpFeedback,
     estimator: StanceEstimator,
@@ -312,6 +321,28 @@ pub struct ImitationController {
     c_cmd: Option<Vec2>,
     command: RobotCommand,
     telemetry: ImitationTelemetry,
+}
+
+/// The share of the weight each foot (`[left, right]`) carries by the plan: the single
+/// support's foot, or in double support where the desired ZMP lies on the segment between
+/// the sole centres.
+fn planned_load_share(plan: &PlannerOutput, sole: &SoleGeometry, feet: &[Iso3; 2]) -> [f64; 2] {
+    match plan.robot_stance {
+        Stance::LS => [1.0, 0.0],
+        Stance::RS => [0.0, 1.0],
+        Stance::DS => {
+            let l = sole.centre_in_world(Foot::Left, &feet[0]);
+            let r = sole.centre_in_world(Foot::Right, &feet[1]);
+            let d = r - l;
+            let len2 = d.norm_squared();
+            let t = if len2 > 1e-12 {
+                ((plan.zmp_in_world - l).dot(&d) / len2).clamp(0.0, 1.0)
+            } else {
+                0.5
+            };
+            [1.0 - t, t]
+        }
+    }
 }
 
 fn foot_centre(frame: &HumanFrame, side: Side) -> Option<Vec3> {
@@ -398,9 +429,11 @@ impl ImitationController {
         )?;
         let mass_kg = model.total_mass_kg();
         let c2 = Vec2::new(robot_com0.x, robot_com0.y);
+        let compliance = ComplianceCompensator::new(model, params.compliance, wb.foot_frames())?;
         Ok(Self {
             params: *params,
             index,
+            compliance,
             planner,
             feedback,
             estimator: StanceEstimator::new(params.stance),
@@ -867,10 +900,20 @@ impl ImitationController {
             },
             dt,
         )?;
+        // Off by default (see `ComplianceParams::enabled`): then no torques are computed.
+        if self.compliance.params().enabled {
+            self.compliance.update(
+                model,
+                self.wb.last_kinematics(),
+                planned_load_share(&plan, &b.sole, &out.world_from_foot),
+                plan.com_acc_m_s2,
+                dt,
+            )?;
+        }
         let q = self.wb.q();
         for (k, &i) in self.index.iter().enumerate() {
             if let (Some(c), Some(v)) = (self.command.position_rad.get_mut(k), q.get(i)) {
-                *c = v;
+                *c = v + self.compliance.offset_of(i);
             }
         }
         self.telemetry = ImitationTelemetry {

@@ -76,7 +76,10 @@ pub struct SimConfig {
     /// Control period, time between two robot states (s); default 0.01 (100 Hz). Must be a
     /// whole multiple of `physics_dt_s`.
     pub control_dt_s: f64,
-    /// rapier solver iterations per physics step.
+    /// rapier solver iterations per physics step (TGS substeps: each rebuilds the multibody
+    /// mass matrices). Default 2 (5× faster than real time with the split articulation):
+    /// with 1 (10×) every CMU walk still balances, but the built single-leg clip's landing
+    /// foot rocks to 1.5 mm of the sole edge (11 mm with 2, the same with 4).
     pub solver_iterations: usize,
     /// Gravity (m/s²).
     pub gravity_m_s2: f64,
@@ -95,6 +98,9 @@ pub struct SimConfig {
     /// Mimic joints whose subtree is at least this heavy are simulated as coupled joints
     /// (NAO `RHipYawPitch`); lighter ones (fingers) are frozen into their parent (kg).
     pub min_coupled_subtree_mass_kg: f64,
+    /// Joints simulated as impulse joints, each starting a multibody of its own (see
+    /// [`world`]); an empty list gives one multibody for the whole robot.
+    pub impulse_joints: Vec<String>,
     /// Mass floor of a body (kg).
     pub min_body_mass_kg: f64,
     /// Principal-inertia floor of a body (kg m²).
@@ -130,7 +136,7 @@ impl Default for SimConfig {
         Self {
             physics_dt_s: 0.001,
             control_dt_s: 0.01,
-            solver_iterations: 4,
+            solver_iterations: 2,
             gravity_m_s2: crate::spatial::GRAVITY_M_S2,
             friction: 1.0,
             servo_error_at_max_effort_rad: 0.035,
@@ -139,6 +145,9 @@ impl Default for SimConfig {
             armature_kg_m2: 0.002,
             default_effort_nm: 1.0,
             min_coupled_subtree_mass_kg: 0.1,
+            impulse_joints: ["HeadYaw", "LShoulderPitch", "RShoulderPitch"]
+                .map(String::from)
+                .to_vec(),
             min_body_mass_kg: 1e-3,
             min_inertia_kg_m2: 1e-6,
             link_radius_m: 0.02,

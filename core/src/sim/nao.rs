@@ -13,7 +13,6 @@
 //! available for tests; [`SimulatedNao::push`] applies a force to the torso for a while.
 
 use nalgebra as na;
-use rapier3d::prelude::JointAxis;
 
 use super::sensors::{
     distribute_to_fsr, fsr_positions, specific_force_in_torso, torso_angles_rad, NoiseRng,
@@ -348,19 +347,8 @@ impl SimulatedNao {
             } else {
                 0.0
             };
-            let (kp, kd, max_torque) = (
-                j.kp_nm_per_rad,
-                j.kd_nm_s_per_rad,
-                j.effort_max_nm * stiffness,
-            );
-            if let Some((mb, link_id)) = self.world.physics.multibody_joints.get_mut(j.handle) {
-                if let Some(link) = mb.link_mut(link_id) {
-                    link.joint
-                        .data
-                        .set_motor(JointAxis::AngX, target, target_vel, kp, kd)
-                        .set_motor_max_force(JointAxis::AngX, max_torque);
-                }
-            }
+            let max_torque = j.effort_max_nm * stiffness;
+            self.world.set_servo(slot, target, target_vel, max_torque);
             if let Some(p) = self.previous_target.get_mut(i) {
                 *p = target;
             }

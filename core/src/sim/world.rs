@@ -10,7 +10,7 @@
 //! * a body's origin is the URDF frame of the link that starts it (`world_from_body` =
 //!   `world_from_frame` of that link), so the simulated poses compare directly with
 //!   [`RobotModel::forward_kinematics`];
-//! * each independent revolute joint becomes a rapier multibody revolute joint whose local
+//! * each independent revolute joint becomes a rapier revolute joint whose local
 //!   frames carry the URDF origin and a rotation taking rapier's joint X axis onto the URDF
 //!   axis, so the rapier joint coordinate equals the URDF angle; a heavy mimic joint (NAO
 //!   `RHipYawPitch`) is a second revolute joint tied to its master by a rapier DoF coupling
@@ -27,9 +27,9 @@
 
 use nalgebra as na;
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, Group, InteractionGroups, InteractionTestMode, JointAxesMask,
-    JointAxis, MassProperties, MotorModel, MultibodyDofCoupling, MultibodyJointHandle,
-    PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
+    ColliderBuilder, ColliderHandle, Group, ImpulseJointHandle, InteractionGroups,
+    InteractionTestMode, JointAxesMask, JointAxis, MassProperties, MotorModel,
+    MultibodyDofCoupling, MultibodyJointHandle, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
 
 use super::{SimConfig, SimError};
@@ -79,6 +79,24 @@ pub struct SimBody {
     pub mass_kg: f64,
 }
 
+/// How a simulated joint is held in rapier.
+#[derive(Debug, Clone, Copy)]
+pub enum SimJointHandle {
+    /// A joint of a reduced-coordinate multibody.
+    Multibody(MultibodyJointHandle),
+    /// An impulse joint between two bodies (the child roots a multibody of its own).
+    Impulse {
+        /// rapier impulse joint handle.
+        handle: ImpulseJointHandle,
+        /// Parent body.
+        parent: RigidBodyHandle,
+        /// `parent_body_from_joint`: the joint frame (X = axis) on the parent.
+        parent_from_joint: Iso3,
+        /// `child_body_from_joint`: the joint frame on the child.
+        child_from_joint: Iso3,
+    },
+}
+
 /// One simulated revolute joint.
 #[derive(Debug, Clone)]
 pub struct SimJoint {
@@ -88,8 +106,8 @@ pub struct SimJoint {
     pub model_index: usize,
     /// Child body handle.
     pub body: RigidBodyHandle,
-    /// rapier multibody joint handle.
-    pub handle: MultibodyJointHandle,
+    /// rapier joint handle.
+    pub handle: SimJointHandle,
     /// `true` for a coupled mimic joint without a motor.
     pub coupled: bool,
     /// Lower position limit (rad).
@@ -483,6 +501,7 @@ impl RobotWorld {
         let mut joint_of_model_index = vec![None; model.dof()];
         let mut pending_couplings: Vec<(usize, usize, f64, f64)> = Vec::new();
         let mut coords: Vec<(RigidBodyHandle, f64)> = Vec::new();
+        let mut impulse_names_found = 0usize;
         for (b, joint) in body_joint.iter().enumerate() {
             let Some((j, coupled)) = *joint else { continue };
             let jd = model.joints().get(j).ok_or(SimError::Build {
@@ -532,19 +551,41 @@ impl RobotWorld {
                     .motor_position(JointAxis::AngX, q_init, kp, kd)
                     .motor_max_force(JointAxis::AngX, effort);
             }
-            let handle: Option<MultibodyJointHandle> = physics.multibody_joints.insert(
-                parent_body.handle,
-                child_body.handle,
-                data.build(),
-                true,
-            );
-            let Some(handle) = handle else {
-                return Err(SimError::Build {
-                    joint: jd.name.clone(),
-                    reason: "rapier refused the multibody joint",
-                });
+            let handle = if config.impulse_joints.contains(&jd.name) {
+                if coupled {
+                    return Err(SimError::Build {
+                        joint: jd.name.clone(),
+                        reason: "a coupled mimic joint cannot be an impulse joint",
+                    });
+                }
+                impulse_names_found += 1;
+                SimJointHandle::Impulse {
+                    handle: physics.impulse_joints.insert(
+                        parent_body.handle,
+                        child_body.handle,
+                        data.build(),
+                        true,
+                    ),
+                    parent: parent_body.handle,
+                    parent_from_joint: frame1,
+                    child_from_joint: frame2,
+                }
+            } else {
+                let handle: Option<MultibodyJointHandle> = physics.multibody_joints.insert(
+                    parent_body.handle,
+                    child_body.handle,
+                    data.build(),
+                    true,
+                );
+                let Some(handle) = handle else {
+                    return Err(SimError::Build {
+                        joint: jd.name.clone(),
+                        reason: "rapier refused the multibody joint",
+                    });
+                };
+                coords.push((child_body.handle, q_init));
+                SimJointHandle::Multibody(handle)
             };
-            coords.push((child_body.handle, q_init));
             let slot = joints.len();
             if coupled {
                 // Master's body is found after all joints exist.
@@ -565,6 +606,17 @@ impl RobotWorld {
                 kd_nm_s_per_rad: kd,
             });
         }
+
+        if let Some(missing) = config
+            .impulse_joints
+            .iter()
+            .find(|n| !joints.iter().any(|j: &SimJoint| j.name == **n))
+        {
+            return Err(SimError::MissingJoint {
+                joint: missing.clone(),
+            });
+        }
+        debug_assert_eq!(impulse_names_found, config.impulse_joints.len());
 
         // --- initial joint coordinates, couplings, armature ---
         let root_handle = bodies
@@ -588,14 +640,16 @@ impl RobotWorld {
                 }
             }
         }
-        let root_link = physics
+        if physics
             .multibody_joints
             .rigid_body_link(root_handle)
-            .copied()
-            .ok_or(SimError::Build {
+            .is_none()
+        {
+            return Err(SimError::Build {
                 joint: "root".to_string(),
                 reason: "root is not in a multibody",
-            })?;
+            });
+        }
         let mut coupling_links = Vec::new();
         for (master_index, slot, multiplier, offset) in &pending_couplings {
             let master_slot = joint_of_model_index
@@ -620,15 +674,20 @@ impl RobotWorld {
                 .multibody_joints
                 .rigid_body_link(mimic.body)
                 .copied();
-            if let (Some(l1), Some(l2)) = (l1, l2) {
-                coupling_links.push((l1.id, l2.id, *multiplier, *offset));
+            match (l1, l2) {
+                (Some(l1), Some(l2)) if l1.multibody == l2.multibody => {
+                    coupling_links.push((l1.multibody, l1.id, l2.id, *multiplier, *offset));
+                }
+                _ => {
+                    return Err(SimError::Build {
+                        joint: mimic.name.clone(),
+                        reason: "a coupled joint and its master must share a multibody",
+                    })
+                }
             }
         }
-        if let Some(mb) = physics
-            .multibody_joints
-            .get_multibody_mut(root_link.multibody)
-        {
-            for (link1, link2, coeff, offset) in coupling_links {
+        for (multibody, link1, link2, coeff, offset) in coupling_links {
+            if let Some(mb) = physics.multibody_joints.get_multibody_mut(multibody) {
                 mb.add_dof_coupling(MultibodyDofCoupling {
                     link1,
                     dof1: 0,
@@ -640,15 +699,31 @@ impl RobotWorld {
                     offset,
                 });
             }
-            // Reflected rotor inertia on every joint DoF (the 6 root DoFs come first).
-            let n = mb.ndofs();
-            for k in 6..n {
-                if let Some(a) = mb.armature_mut().get_mut(k) {
-                    *a = config.armature_kg_m2;
+        }
+        // Every multibody root is a body; each is floating (its 6 root DoFs come first).
+        let mut roots: Vec<RigidBodyHandle> = Vec::new();
+        for b in &bodies {
+            if let Some(link) = physics.multibody_joints.rigid_body_link(b.handle) {
+                if link.id == 0 {
+                    roots.push(b.handle);
                 }
             }
-            mb.forward_kinematics(&physics.bodies, true);
-            mb.update_rigid_bodies(&mut physics.bodies, true);
+        }
+        for root in roots {
+            let Some(link) = physics.multibody_joints.rigid_body_link(root).copied() else {
+                continue;
+            };
+            if let Some(mb) = physics.multibody_joints.get_multibody_mut(link.multibody) {
+                // Reflected rotor inertia on every joint DoF.
+                let n = mb.ndofs();
+                for k in 6..n {
+                    if let Some(a) = mb.armature_mut().get_mut(k) {
+                        *a = config.armature_kg_m2;
+                    }
+                }
+                mb.forward_kinematics(&physics.bodies, true);
+                mb.update_rigid_bodies(&mut physics.bodies, true);
+            }
         }
 
         Ok(Self {
@@ -697,12 +772,88 @@ impl RobotWorld {
     }
 
     /// Joint angle (rad) and velocity (rad/s) of simulated joint `slot`.
+    ///
+    /// For an impulse joint the angle is the rotation about the joint axis of the child's joint
+    /// frame relative to the parent's (`2 atan2(q_x, q_w)` of the relative quaternion), the
+    /// velocity the relative angular velocity along the axis.
     pub fn joint_position_velocity(&self, slot: usize) -> Option<(f64, f64)> {
         let j = self.joints.get(slot)?;
-        let (mb, link_id) = self.physics.multibody_joints.get(j.handle)?;
-        let link = mb.link(link_id)?;
-        let q = link.joint().coords()[3];
-        let v = mb.joint_velocity(link).get(0).copied().unwrap_or(0.0);
-        Some((q, v))
+        match j.handle {
+            SimJointHandle::Multibody(handle) => {
+                let (mb, link_id) = self.physics.multibody_joints.get(handle)?;
+                let link = mb.link(link_id)?;
+                let q = link.joint().coords()[3];
+                let v = mb.joint_velocity(link).get(0).copied().unwrap_or(0.0);
+                Some((q, v))
+            }
+            SimJointHandle::Impulse {
+                parent,
+                parent_from_joint,
+                child_from_joint,
+                ..
+            } => {
+                let p = self.physics.bodies.get(parent)?;
+                let c = self.physics.bodies.get(j.body)?;
+                let world_from_parent_joint = from_rpose(p.position()) * parent_from_joint;
+                let world_from_child_joint = from_rpose(c.position()) * child_from_joint;
+                let rel = (world_from_parent_joint.inverse() * world_from_child_joint).rotation;
+                let q = 2.0 * rel.i.atan2(rel.w);
+                let q = (q + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                let axis = world_from_parent_joint.rotation * Vec3::x();
+                let v = (from_rvec(c.angvel()) - from_rvec(p.angvel())).dot(&axis);
+                Some((q, v))
+            }
+        }
+    }
+
+    /// Sets the servo of simulated joint `slot`: position target (rad), velocity target (rad/s),
+    /// gains and torque limit (N m). Coupled joints have no servo (nothing happens).
+    pub fn set_servo(
+        &mut self,
+        slot: usize,
+        target_rad: f64,
+        target_rad_s: f64,
+        torque_max_nm: f64,
+    ) {
+        let Some(j) = self.joints.get(slot) else {
+            return;
+        };
+        if j.coupled {
+            return;
+        }
+        let (kp, kd) = (j.kp_nm_per_rad, j.kd_nm_s_per_rad);
+        match j.handle {
+            SimJointHandle::Multibody(handle) => {
+                if let Some((mb, link_id)) = self.physics.multibody_joints.get_mut(handle) {
+                    if let Some(link) = mb.link_mut(link_id) {
+                        link.joint
+                            .data
+                            .set_motor(JointAxis::AngX, target_rad, target_rad_s, kp, kd)
+                            .set_motor_max_force(JointAxis::AngX, torque_max_nm);
+                    }
+                }
+            }
+            SimJointHandle::Impulse { handle, .. } => {
+                if let Some(joint) = self.physics.impulse_joints.get_mut(handle, false) {
+                    joint
+                        .data
+                        .set_motor(JointAxis::AngX, target_rad, target_rad_s, kp, kd)
+                        .set_motor_max_force(JointAxis::AngX, torque_max_nm);
+                }
+            }
+        }
+    }
+
+    /// Number of DoFs of each multibody (the root's 6 included), largest first.
+    pub fn multibody_dofs(&self) -> Vec<usize> {
+        let mut d: Vec<usize> = self
+            .physics
+            .multibody_joints
+            .multibodies()
+            .map(|mb| mb.ndofs())
+            .collect();
+        d.sort_unstable_by(|a, b| b.cmp(a));
+        d
     }
 }
