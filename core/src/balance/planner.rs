@@ -1446,6 +1446,43 @@ mod tests {
         }
     }
 
+    /// Regression (CMU 07_02 and 07_07 fell): a brisk first human step whose single support
+    /// the stance estimate shows 0.1 s long was replayed as a 0.1 s robot single support;
+    /// the swing foot landed 15-19 mm high and pitched, and the robot fell. Every robot
+    /// single support now lasts at least `min_single_support_s`.
+    #[test]
+    fn a_short_human_single_support_gives_the_robot_its_shortest_swing() {
+        let mut p = planner();
+        let timeline = vec![
+            (0.0, Stance::DS),
+            (1.0, Stance::LS),
+            (1.1, Stance::DS),
+            (1.5, Stance::RS),
+            (1.9, Stance::DS),
+        ];
+        let r = run(&mut p, &timeline, 5.0, false, &pelvis_mid);
+        let mut ss_start = None;
+        let mut durations = vec![];
+        for o in &r.out {
+            match (o.robot_stance, ss_start) {
+                (Stance::DS, Some(t0)) => {
+                    durations.push(o.t_s - t0);
+                    ss_start = None;
+                }
+                (Stance::LS | Stance::RS, None) => ss_start = Some(o.t_s),
+                _ => {}
+            }
+        }
+        assert_eq!(durations.len(), 2, "{durations:?}");
+        let min_ss = PlannerParams::default().min_single_support_s;
+        assert!(durations[0] >= min_ss - 1e-9, "{durations:?}");
+        // The normal 0.4 s step keeps its duration.
+        assert!((durations[1] - 0.4).abs() < 0.011, "{durations:?}");
+        for o in &r.out {
+            assert!(o.zmp_margin_m >= 0.0, "t = {}: {}", o.t_s, o.zmp_margin_m);
+        }
+    }
+
     #[test]
     fn gain_change_mid_walk_is_bumpless() {
         // The CoM target is 4 cm above the initial model height: the first lift recomputes the
