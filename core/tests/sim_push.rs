@@ -1,6 +1,7 @@
 //! Disturbance rejection on the simulated NAO: a lateral push on the torso that the CoM-ZMP
 //! feedback (eq. 10, closed through the simulated FSRs and IMU) rejects and the open-loop
-//! controller (same whole-body controller, feedback off) does not.
+//! controller (same whole-body controller, feedback off) does not; `push_scan` (ignored)
+//! prints both for any forces, duration and gains (`FORCES=`, `DUR=`, `KP=`, `KC=`, `CLAMP=`).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -25,7 +26,7 @@ struct PushRun {
     max_com_shift_m: f64,
 }
 
-fn run(push_n: f64, feedback_on: bool, feedback: FeedbackParams) -> PushRun {
+fn run(push_n: f64, duration_s: f64, feedback_on: bool, feedback: FeedbackParams) -> PushRun {
     let model = RobotModel::nao_v50().unwrap();
     let stand = nao_stand_pose();
     let mut sim = SimulatedNao::new(&model, SimConfig::default(), &stand).unwrap();
@@ -74,7 +75,7 @@ fn run(push_n: f64, feedback_on: bool, feedback: FeedbackParams) -> PushRun {
     };
     for tick in 0..500 {
         if tick == 200 {
-            sim.push(Vec3::new(0.0, push_n, 0.0), 0.1);
+            sim.push(Vec3::new(0.0, push_n, 0.0), duration_s);
         }
         let state = sim.wait_for_state().unwrap().clone();
         for (k, &i) in index.iter().enumerate() {
@@ -105,11 +106,7 @@ fn run(push_n: f64, feedback_on: bool, feedback: FeedbackParams) -> PushRun {
             com_measured_in_world: Vec2::new(c_meas.x, c_meas.y),
             zmp_measured_in_world: zmp,
         });
-        c_cmd = if feedback_on {
-            c_cmd + u.com_vel_command_m_s * dt
-        } else {
-            Vec2::new(c_d.x, c_d.y)
-        };
+        c_cmd = fb.integrate_command(Some(c_cmd), &u, Vec2::new(c_d.x, c_d.y));
         out.max_com_shift_m = out
             .max_com_shift_m
             .max((c_cmd - Vec2::new(c_d.x, c_d.y)).norm());
@@ -165,29 +162,60 @@ fn push_scan() {
     let fb = FeedbackParams {
         enabled: true,
         k_p_per_s: env("KP", 1.0),
-        k_c_per_s: env("KC", 5.0),
+        k_c_per_s: env("KC", 2.5),
+        max_com_offset_m: env("CLAMP", 0.04),
     };
     let forces: Vec<f64> = std::env::var("FORCES")
         .unwrap_or_else(|_| "30,40,50".to_string())
         .split(',')
         .filter_map(|v| v.parse().ok())
         .collect();
+    let duration = env("DUR", 0.1);
     for f in forces {
-        let open = run(f, false, fb);
-        let closed = run(f, true, fb);
-        println!("push {f} N x 0.1 s: open {open:?} closed {closed:?}");
+        let open = run(f, duration, false, fb);
+        let closed = run(f, duration, true, fb);
+        println!("push {f} N x {duration} s: open {open:?} closed {closed:?}");
     }
 }
 
 /// The disturbance scale of the simulated robot: with the open-loop controller a 20 N x 0.1 s
 /// lateral push on the torso is survived and a 40 N x 0.1 s push throws the robot over.
-/// (The closed-loop figures are in `push_scan`; the feedback does not yet reject the 40 N push.)
 #[test]
 fn open_loop_push_threshold() {
     let fb = FeedbackParams::default();
-    let small = run(20.0, false, fb);
+    let small = run(20.0, 0.1, false, fb);
     assert!(!small.fell, "{small:?}");
     assert!(small.max_tilt_rad > 0.01, "{small:?}");
-    let large = run(40.0, false, fb);
+    let large = run(40.0, 0.1, false, fb);
     assert!(large.fell, "{large:?}");
+}
+
+/// Issue 5 "Must show": a sustained lateral push (12.2 N on the torso for 2 s) that tips the
+/// open-loop robot over its sole edge, while the CoM-ZMP feedback leans the robot into it and
+/// stands (tilt under 0.1 rad). The gains are a standing pair, `K_p = 0`, `K_c = 5` 1/s
+/// (stable by the condition `K_c > K_p >= 0`): under an external force the ZMP term moves
+/// the CoM *with* the push (steady state `c_r - c_d = (K_p / K_c)(p_r - p_d)`), and with the
+/// walking defaults (`K_p = 1`, `K_c = 2.5`) the robot falls under the push too (printed).
+/// Walking needs the ZMP term: with `K_p = 0` 11 of 12 CMU walks fall.
+#[test]
+fn feedback_rejects_a_sustained_push_that_tips_the_open_loop_robot() {
+    let standing = FeedbackParams {
+        enabled: true,
+        k_p_per_s: 0.0,
+        k_c_per_s: 5.0,
+        ..FeedbackParams::default()
+    };
+    let open = run(12.2, 2.0, false, standing);
+    let closed = run(12.2, 2.0, true, standing);
+    let walking = run(12.2, 2.0, true, FeedbackParams::default());
+    println!(
+        "push 12.2 N x 2 s: open loop {open:?}; feedback K_p 0, K_c 5: {closed:?}; \
+         walking gains K_p 1, K_c 2.5: {walking:?}"
+    );
+    assert!(open.fell, "{open:?}");
+    assert!(!closed.fell, "{closed:?}");
+    assert!(closed.max_tilt_rad < 0.1, "{closed:?}");
+    // The feedback leaned the CoM command into the push (towards -y), within the limit.
+    assert!(closed.max_com_shift_m > 0.005, "{closed:?}");
+    assert!(closed.max_com_shift_m <= standing.max_com_offset_m + 1e-9);
 }

@@ -40,6 +40,11 @@ pub struct FeedbackParams {
     pub k_p_per_s: f64,
     /// CoM gain `K_c` (1/s).
     pub k_c_per_s: f64,
+    /// Anti-windup: the integrated CoM command stays within this distance of the desired CoM
+    /// (m). While a pushed robot tips about a sole edge its joints cannot bring the CoM
+    /// back, `c_d - c_r` persists and the integrated command ran 7 cm away; when the robot
+    /// came down it threw itself over the other edge (measured, `sim_push`).
+    pub max_com_offset_m: f64,
 }
 
 impl Default for FeedbackParams {
@@ -48,6 +53,7 @@ impl Default for FeedbackParams {
             enabled: true,
             k_p_per_s: 1.0,
             k_c_per_s: 2.5,
+            max_com_offset_m: 0.04,
         }
     }
 }
@@ -174,6 +180,12 @@ pub fn check_feedback_stability(
             return Err(FeedbackError::InvalidParameter { name, value });
         }
     }
+    if !(params.max_com_offset_m > 0.0) {
+        return Err(FeedbackError::InvalidParameter {
+            name: "max_com_offset_m",
+            value: params.max_com_offset_m,
+        });
+    }
     let (k_p, k_c) = (params.k_p_per_s, params.k_c_per_s);
     if !(k_p.is_finite() && k_c.is_finite() && k_p >= 0.0 && k_c > k_p) {
         return Err(FeedbackError::Unstable {
@@ -299,6 +311,33 @@ impl ComZmpFeedback {
         self.filter.clear();
     }
 
+    /// The CoM command of this tick: the previous command advanced by `u dt_s` and kept
+    /// within [`FeedbackParams::max_com_offset_m`] of `com_desired_in_world`; the desired CoM
+    /// itself when the feedback is off or there is no previous command.
+    pub fn integrate_command(
+        &self,
+        previous: Option<Vec2>,
+        output: &FeedbackOutput,
+        com_desired_in_world: Vec2,
+    ) -> Vec2 {
+        match previous {
+            Some(c) if self.params.enabled => {
+                let next = c + output.com_vel_command_m_s * self.dt_s;
+                let offset = next - com_desired_in_world;
+                let limit = self.params.max_com_offset_m;
+                let n = offset.norm();
+                if n > limit && n.is_finite() {
+                    com_desired_in_world + offset * (limit / n)
+                } else if n.is_finite() {
+                    next
+                } else {
+                    com_desired_in_world
+                }
+            }
+            _ => com_desired_in_world,
+        }
+    }
+
     /// One control tick (allocation-free).
     pub fn update(&mut self, input: &FeedbackInput) -> FeedbackOutput {
         let com_error_m = input.com_desired_in_world - input.com_measured_in_world;
@@ -340,7 +379,64 @@ mod tests {
             enabled: true,
             k_p_per_s: k_p,
             k_c_per_s: k_c,
+            ..FeedbackParams::default()
         }
+    }
+
+    /// Anti-windup: the integrated command never leaves the disc of `max_com_offset_m`
+    /// around the desired CoM, however long the CoM error persists; off, it is the desired
+    /// CoM.
+    #[test]
+    fn integrated_command_is_limited() {
+        let p = gains(0.0, 5.0);
+        let mut fb = ComZmpFeedback::new(&p, &FilterParams::default(), DT, ZC, G).unwrap();
+        let c_d = Vec2::new(0.01, 0.0);
+        let mut c = Some(c_d);
+        for _ in 0..500 {
+            // The robot is tipped 6 cm to +y and stays there.
+            let out = fb.update(&FeedbackInput {
+                com_vel_desired_m_s: Vec2::zeros(),
+                com_desired_in_world: c_d,
+                zmp_desired_in_world: c_d,
+                com_measured_in_world: c_d + Vec2::new(0.0, 0.06),
+                zmp_measured_in_world: None,
+            });
+            let next = fb.integrate_command(c, &out, c_d);
+            assert!((next - c_d).norm() <= p.max_com_offset_m + 1e-12);
+            c = Some(next);
+        }
+        let c = c.unwrap();
+        assert!((c.y - (c_d.y - p.max_com_offset_m)).abs() < 1e-9, "{c:?}");
+        let off = ComZmpFeedback::new(
+            &FeedbackParams {
+                enabled: false,
+                ..p
+            },
+            &FilterParams::default(),
+            DT,
+            ZC,
+            G,
+        )
+        .unwrap();
+        let out = FeedbackOutput {
+            com_vel_command_m_s: Vec2::new(1.0, 1.0),
+            zmp_filtered_in_world: None,
+            zmp_error_m: Vec2::zeros(),
+            com_error_m: Vec2::zeros(),
+        };
+        assert_eq!(off.integrate_command(Some(c), &out, c_d), c_d);
+        // A zero or negative limit is refused.
+        assert!(ComZmpFeedback::new(
+            &FeedbackParams {
+                max_com_offset_m: 0.0,
+                ..p
+            },
+            &FilterParams::default(),
+            DT,
+            ZC,
+            G
+        )
+        .is_err());
     }
 
     #[test]

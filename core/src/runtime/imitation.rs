@@ -803,10 +803,7 @@ impl ImitationController {
             com_measured_in_world: Vec2::new(c_meas.x, c_meas.y),
             zmp_measured_in_world: zmp,
         });
-        let cmd = match self.c_cmd {
-            Some(c) if b.feedback.enabled => c + fb.com_vel_command_m_s * dt,
-            _ => c_d,
-        };
+        let cmd = self.feedback.integrate_command(self.c_cmd, &fb, c_d);
         self.c_cmd = Some(cmd);
         // --- the timed swing ---
         let sp = self.params.swing;
