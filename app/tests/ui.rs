@@ -23,7 +23,7 @@ use mimic_core::mocap::skeleton::Segment;
 use mimic_core::runtime::RuntimeParams;
 use mimic_workbench::control::Backend;
 use mimic_workbench::panels::hmm::{HEATMAP_LABEL, STATES_LABEL};
-use mimic_workbench::panels::params::{K_P_LABEL, SAVE_LABEL};
+use mimic_workbench::panels::params::{K_P_LABEL, K_P_STANDING_LABEL, SAVE_LABEL};
 use mimic_workbench::panels::timeline::SCRUB_LABEL;
 use mimic_workbench::robot_view::PoseSource;
 use mimic_workbench::state::robot_params;
@@ -128,6 +128,23 @@ fn an_unstable_gain_is_refused_and_said_so() {
     );
     assert!(s.params_error.is_some());
     assert!(h.query_by_label_contains("not applied").is_some());
+}
+
+#[test]
+fn an_unstable_standing_gain_is_refused_too() {
+    let mut h = harness(test_state(), egui::vec2(1280.0, 900.0));
+    h.run();
+    // The standing pair (K_p 0, K_c 5 1/s) is checked like the walking one.
+    h.get_by_role_and_label(Role::Slider, K_P_STANDING_LABEL)
+        .set_value_accesskit(7.0);
+    h.run();
+    let s = &h.state().state;
+    assert_eq!(s.params.edit.balance.feedback.standing_k_p_per_s, 7.0);
+    assert_eq!(
+        s.params.applied.balance.feedback.standing_k_p_per_s,
+        RuntimeParams::default().balance.feedback.standing_k_p_per_s
+    );
+    assert!(s.params_error.is_some());
 }
 
 #[test]

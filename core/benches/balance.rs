@@ -139,6 +139,7 @@ fn feedback_tick(c: &mut Criterion) {
         zmp_desired_in_world: Vec2::new(0.02, 0.001),
         com_measured_in_world: Vec2::new(0.021, 0.0),
         zmp_measured_in_world: Some(Vec2::new(0.019, 0.002)),
+        standing: false,
     };
     c.bench_function("feedback_tick", |b| {
         b.iter(|| black_box(fb.update(black_box(&input))))

@@ -26,7 +26,14 @@ struct PushRun {
     max_com_shift_m: f64,
 }
 
-fn run(push_n: f64, duration_s: f64, feedback_on: bool, feedback: FeedbackParams) -> PushRun {
+/// One pushed run of 5 s, the push at 2 s; `standing` selects the feedback's standing gains.
+fn run(
+    push_n: f64,
+    duration_s: f64,
+    feedback_on: bool,
+    standing: bool,
+    feedback: FeedbackParams,
+) -> PushRun {
     let model = RobotModel::nao_v50().unwrap();
     let stand = nao_stand_pose();
     let mut sim = SimulatedNao::new(&model, SimConfig::default(), &stand).unwrap();
@@ -105,6 +112,7 @@ fn run(push_n: f64, duration_s: f64, feedback_on: bool, feedback: FeedbackParams
             zmp_desired_in_world: Vec2::new(c_d.x, c_d.y),
             com_measured_in_world: Vec2::new(c_meas.x, c_meas.y),
             zmp_measured_in_world: zmp,
+            standing,
         });
         c_cmd = fb.integrate_command(Some(c_cmd), &u, Vec2::new(c_d.x, c_d.y));
         out.max_com_shift_m = out
@@ -164,6 +172,7 @@ fn push_scan() {
         k_p_per_s: env("KP", 1.0),
         k_c_per_s: env("KC", 2.5),
         max_com_offset_m: env("CLAMP", 0.04),
+        ..FeedbackParams::default()
     };
     let forces: Vec<f64> = std::env::var("FORCES")
         .unwrap_or_else(|_| "30,40,50".to_string())
@@ -172,8 +181,8 @@ fn push_scan() {
         .collect();
     let duration = env("DUR", 0.1);
     for f in forces {
-        let open = run(f, duration, false, fb);
-        let closed = run(f, duration, true, fb);
+        let open = run(f, duration, false, false, fb);
+        let closed = run(f, duration, true, false, fb);
         println!("push {f} N x {duration} s: open {open:?} closed {closed:?}");
     }
 }
@@ -183,39 +192,33 @@ fn push_scan() {
 #[test]
 fn open_loop_push_threshold() {
     let fb = FeedbackParams::default();
-    let small = run(20.0, 0.1, false, fb);
+    let small = run(20.0, 0.1, false, true, fb);
     assert!(!small.fell, "{small:?}");
     assert!(small.max_tilt_rad > 0.01, "{small:?}");
-    let large = run(40.0, 0.1, false, fb);
+    let large = run(40.0, 0.1, false, true, fb);
     assert!(large.fell, "{large:?}");
 }
 
 /// Issue 5 "Must show": a sustained lateral push (12.2 N on the torso for 2 s) that tips the
-/// open-loop robot over its sole edge, while the CoM-ZMP feedback leans the robot into it and
-/// stands (tilt under 0.1 rad). The gains are a standing pair, `K_p = 0`, `K_c = 5` 1/s
-/// (stable by the condition `K_c > K_p >= 0`): under an external force the ZMP term moves
-/// the CoM *with* the push (steady state `c_r - c_d = (K_p / K_c)(p_r - p_d)`), and with the
-/// walking defaults (`K_p = 1`, `K_c = 2.5`) the robot falls under the push too (printed).
-/// Walking needs the ZMP term: with `K_p = 0` 11 of 12 CMU walks fall.
+/// open-loop robot over its sole edge, while the CoM-ZMP feedback with the default standing
+/// gains (`K_p = 0`, `K_c = 5` 1/s, stable by `K_c > K_p >= 0`) leans the robot into it and
+/// it stands (tilt under 0.1 rad). With the walking gains (`K_p = 1`, `K_c = 2.5`) the robot
+/// falls under the push too (printed): under an external force the ZMP term moves the CoM
+/// *with* the push, hence the standing pair (see `FeedbackParams::standing_k_p_per_s`).
 #[test]
 fn feedback_rejects_a_sustained_push_that_tips_the_open_loop_robot() {
-    let standing = FeedbackParams {
-        enabled: true,
-        k_p_per_s: 0.0,
-        k_c_per_s: 5.0,
-        ..FeedbackParams::default()
-    };
-    let open = run(12.2, 2.0, false, standing);
-    let closed = run(12.2, 2.0, true, standing);
-    let walking = run(12.2, 2.0, true, FeedbackParams::default());
+    let fb = FeedbackParams::default();
+    let open = run(12.2, 2.0, false, true, fb);
+    let closed = run(12.2, 2.0, true, true, fb);
+    let walking = run(12.2, 2.0, true, false, fb);
     println!(
-        "push 12.2 N x 2 s: open loop {open:?}; feedback K_p 0, K_c 5: {closed:?}; \
-         walking gains K_p 1, K_c 2.5: {walking:?}"
+        "push 12.2 N x 2 s: open loop {open:?}; feedback, standing gains: {closed:?}; \
+         walking gains: {walking:?}"
     );
     assert!(open.fell, "{open:?}");
     assert!(!closed.fell, "{closed:?}");
     assert!(closed.max_tilt_rad < 0.1, "{closed:?}");
-    // The feedback leaned the CoM command into the push (towards -y), within the limit.
+    // The feedback leaned the CoM command into the push, within the anti-windup limit.
     assert!(closed.max_com_shift_m > 0.005, "{closed:?}");
-    assert!(closed.max_com_shift_m <= standing.max_com_offset_m + 1e-9);
+    assert!(closed.max_com_shift_m <= fb.max_com_offset_m + 1e-9);
 }

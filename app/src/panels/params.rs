@@ -24,6 +24,10 @@ pub struct ParamsPanel;
 /// Accessibility labels of the sliders tests drive.
 pub const K_P_LABEL: &str = "K_p (ZMP gain)";
 pub const K_C_LABEL: &str = "K_c (CoM gain)";
+/// Label of the standing ZMP-gain slider.
+pub const K_P_STANDING_LABEL: &str = "K_p standing";
+/// Label of the standing CoM-gain slider.
+pub const K_C_STANDING_LABEL: &str = "K_c standing";
 pub const IMITATION_GAIN_LABEL: &str = "imitation gain";
 pub const SAVE_LABEL: &str = "Save to session";
 pub const BALANCE_IN_LOOP_LABEL: &str = "balance stage in the loop";
@@ -199,6 +203,20 @@ impl ParamsPanel {
                 );
                 changed |= param_ui(ui, K_P_LABEL, &mut b.feedback.k_p_per_s, 0.0..=10.0, "1/s");
                 changed |= param_ui(ui, K_C_LABEL, &mut b.feedback.k_c_per_s, 0.0..=20.0, "1/s");
+                changed |= param_ui(
+                    ui,
+                    K_P_STANDING_LABEL,
+                    &mut b.feedback.standing_k_p_per_s,
+                    0.0..=10.0,
+                    "1/s",
+                );
+                changed |= param_ui(
+                    ui,
+                    K_C_STANDING_LABEL,
+                    &mut b.feedback.standing_k_c_per_s,
+                    0.0..=20.0,
+                    "1/s",
+                );
                 changed |= param_ui(
                     ui,
                     "ZMP filter cut-off",

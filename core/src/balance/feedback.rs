@@ -40,6 +40,16 @@ pub struct FeedbackParams {
     pub k_p_per_s: f64,
     /// CoM gain `K_c` (1/s).
     pub k_c_per_s: f64,
+    /// ZMP gain while the robot stands (double support, no step planned) (1/s). Under an
+    /// external force the ZMP term moves the CoM *with* the force (steady state
+    /// `c_r - c_d = (K_p / K_c)(p_r - p_d)`): a standing robot with the walking gains fell
+    /// under a 12.2 N sustained push the open-loop robot also fell under, with `K_p = 0`,
+    /// `K_c = 5` it leans into the push and stands. Walking needs the ZMP term (with
+    /// `K_p = 0` 11 of 12 CMU walks fell), so the pair switches when a step is planned (the
+    /// CoM command is integrated, so the switch is bumpless).
+    pub standing_k_p_per_s: f64,
+    /// CoM gain while the robot stands (1/s).
+    pub standing_k_c_per_s: f64,
     /// Anti-windup: the integrated CoM command stays within this distance of the desired CoM
     /// (m). While a pushed robot tips about a sole edge its joints cannot bring the CoM
     /// back, `c_d - c_r` persists and the integrated command ran 7 cm away; when the robot
@@ -53,6 +63,8 @@ impl Default for FeedbackParams {
             enabled: true,
             k_p_per_s: 1.0,
             k_c_per_s: 2.5,
+            standing_k_p_per_s: 0.0,
+            standing_k_c_per_s: 5.0,
             max_com_offset_m: 0.04,
         }
     }
@@ -186,21 +198,25 @@ pub fn check_feedback_stability(
             value: params.max_com_offset_m,
         });
     }
-    let (k_p, k_c) = (params.k_p_per_s, params.k_c_per_s);
-    if !(k_p.is_finite() && k_c.is_finite() && k_p >= 0.0 && k_c > k_p) {
-        return Err(FeedbackError::Unstable {
-            k_p_per_s: k_p,
-            k_c_per_s: k_c,
-        });
-    }
     let omega2 = gravity_m_s2 / com_height_m;
-    let poly = characteristic(k_p, k_c, omega2, filter);
-    if !schur_stable(euler_map(poly, dt_s)) {
-        return Err(FeedbackError::UnstableSampled {
-            k_p_per_s: k_p,
-            k_c_per_s: k_c,
-            dt_s,
-        });
+    for (k_p, k_c) in [
+        (params.k_p_per_s, params.k_c_per_s),
+        (params.standing_k_p_per_s, params.standing_k_c_per_s),
+    ] {
+        if !(k_p.is_finite() && k_c.is_finite() && k_p >= 0.0 && k_c > k_p) {
+            return Err(FeedbackError::Unstable {
+                k_p_per_s: k_p,
+                k_c_per_s: k_c,
+            });
+        }
+        let poly = characteristic(k_p, k_c, omega2, filter);
+        if !schur_stable(euler_map(poly, dt_s)) {
+            return Err(FeedbackError::UnstableSampled {
+                k_p_per_s: k_p,
+                k_c_per_s: k_c,
+                dt_s,
+            });
+        }
     }
     Ok(())
 }
@@ -233,6 +249,8 @@ pub struct FeedbackInput {
     /// Measured (raw) centre of pressure; `None` without foot contact (the ZMP term is then
     /// dropped and the filter restarts at the next measurement).
     pub zmp_measured_in_world: Option<Vec2>,
+    /// The robot stands (double support, no step planned): the standing gains apply.
+    pub standing: bool,
 }
 
 /// One tick of output.
@@ -351,9 +369,16 @@ impl ComZmpFeedback {
         let zmp_error_m = filtered
             .map(|p| input.zmp_desired_in_world - p)
             .unwrap_or_else(Vec2::zeros);
+        let (k_p, k_c) = if input.standing {
+            (
+                self.params.standing_k_p_per_s,
+                self.params.standing_k_c_per_s,
+            )
+        } else {
+            (self.params.k_p_per_s, self.params.k_c_per_s)
+        };
         let com_vel_command_m_s = if self.params.enabled {
-            input.com_vel_desired_m_s - zmp_error_m * self.params.k_p_per_s
-                + com_error_m * self.params.k_c_per_s
+            input.com_vel_desired_m_s - zmp_error_m * k_p + com_error_m * k_c
         } else {
             input.com_vel_desired_m_s
         };
@@ -383,6 +408,41 @@ mod tests {
         }
     }
 
+    /// The standing pair applies when the input says the robot stands; an unstable standing
+    /// pair is refused like a walking one.
+    #[test]
+    fn standing_gains_apply_while_standing() {
+        let p = FeedbackParams {
+            k_p_per_s: 1.0,
+            k_c_per_s: 2.5,
+            standing_k_p_per_s: 0.0,
+            standing_k_c_per_s: 5.0,
+            ..FeedbackParams::default()
+        };
+        let mut fb = ComZmpFeedback::new(&p, &FilterParams::default(), DT, ZC, G).unwrap();
+        let input = |standing| FeedbackInput {
+            com_vel_desired_m_s: Vec2::zeros(),
+            com_desired_in_world: Vec2::zeros(),
+            zmp_desired_in_world: Vec2::zeros(),
+            com_measured_in_world: Vec2::new(0.0, 0.01),
+            zmp_measured_in_world: None,
+            standing,
+        };
+        let walking = fb.update(&input(false)).com_vel_command_m_s;
+        let standing = fb.update(&input(true)).com_vel_command_m_s;
+        assert!((walking.y + 2.5 * 0.01).abs() < 1e-12, "{walking:?}");
+        assert!((standing.y + 5.0 * 0.01).abs() < 1e-12, "{standing:?}");
+        let bad = FeedbackParams {
+            standing_k_p_per_s: 3.0,
+            standing_k_c_per_s: 2.0,
+            ..p
+        };
+        assert!(matches!(
+            check_feedback_stability(&bad, &FilterParams::default(), DT, ZC, G),
+            Err(FeedbackError::Unstable { k_p_per_s, .. }) if k_p_per_s == 3.0
+        ));
+    }
+
     /// Anti-windup: the integrated command never leaves the disc of `max_com_offset_m`
     /// around the desired CoM, however long the CoM error persists; off, it is the desired
     /// CoM.
@@ -400,6 +460,7 @@ mod tests {
                 zmp_desired_in_world: c_d,
                 com_measured_in_world: c_d + Vec2::new(0.0, 0.06),
                 zmp_measured_in_world: None,
+                standing: false,
             });
             let next = fb.integrate_command(c, &out, c_d);
             assert!((next - c_d).norm() <= p.max_com_offset_m + 1e-12);
@@ -546,6 +607,7 @@ mod tests {
                     zmp_desired_in_world: Vec2::zeros(),
                     com_measured_in_world: Vec2::new(c, 0.0),
                     zmp_measured_in_world: Some(Vec2::new(p, 0.0)),
+                    standing: false,
                 });
                 out.com_vel_command_m_s.x
             })

@@ -323,6 +323,12 @@ pub struct ImitationController {
     telemetry: ImitationTelemetry,
 }
 
+/// The feedback's standing gains apply in double support with no step planned and the
+/// desired CoM slower than this (m/s): a walk that ends keeps the walking gains until the
+/// CoM has settled (switching at the last step's touchdown made CMU 07_04 fall there with
+/// the HMM predictor).
+const STANDING_MAX_COM_SPEED_M_S: f64 = 0.01;
+
 /// The share of the weight each foot (`[left, right]`) carries by the plan: the single
 /// support's foot, or in double support where the desired ZMP lies on the segment between
 /// the sole centres.
@@ -802,6 +808,9 @@ impl ImitationController {
             zmp_desired_in_world: plan.zmp_in_world,
             com_measured_in_world: Vec2::new(c_meas.x, c_meas.y),
             zmp_measured_in_world: zmp,
+            standing: plan.robot_stance == Stance::DS
+                && plan.next_lift.is_none()
+                && plan.com_vel_m_s.xy().norm() < STANDING_MAX_COM_SPEED_M_S,
         });
         let cmd = self.feedback.integrate_command(self.c_cmd, &fb, c_d);
         self.c_cmd = Some(cmd);
