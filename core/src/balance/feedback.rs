@@ -192,7 +192,7 @@ pub fn check_feedback_stability(
             return Err(FeedbackError::InvalidParameter { name, value });
         }
     }
-    if !(params.max_com_offset_m > 0.0) {
+    if params.max_com_offset_m.is_nan() || params.max_com_offset_m <= 0.0 {
         return Err(FeedbackError::InvalidParameter {
             name: "max_com_offset_m",
             value: params.max_com_offset_m,
