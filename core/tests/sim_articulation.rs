@@ -118,6 +118,13 @@ fn bad_impulse_joint_lists_are_typed_errors() {
         Err(SimError::MissingJoint { joint }) => assert_eq!(joint, "NoSuchJoint"),
         other => panic!("expected MissingJoint, got {other:?}"),
     }
+    // A name given twice is the same joint (no panic, one impulse joint).
+    let twice = SimConfig {
+        impulse_joints: vec!["HeadYaw".into(), "HeadYaw".into()],
+        ..SimConfig::default()
+    };
+    let sim = SimulatedNao::nao_v50(twice).unwrap();
+    assert_eq!(sim.world().multibody_dofs().len(), 2);
     // The coupled hip joint has no motor of its own: it must stay in its master's multibody.
     let coupled = SimConfig {
         impulse_joints: vec!["RHipYawPitch".into()],

@@ -501,7 +501,6 @@ impl RobotWorld {
         let mut joint_of_model_index = vec![None; model.dof()];
         let mut pending_couplings: Vec<(usize, usize, f64, f64)> = Vec::new();
         let mut coords: Vec<(RigidBodyHandle, f64)> = Vec::new();
-        let mut impulse_names_found = 0usize;
         for (b, joint) in body_joint.iter().enumerate() {
             let Some((j, coupled)) = *joint else { continue };
             let jd = model.joints().get(j).ok_or(SimError::Build {
@@ -558,7 +557,6 @@ impl RobotWorld {
                         reason: "a coupled mimic joint cannot be an impulse joint",
                     });
                 }
-                impulse_names_found += 1;
                 SimJointHandle::Impulse {
                     handle: physics.impulse_joints.insert(
                         parent_body.handle,
@@ -616,7 +614,6 @@ impl RobotWorld {
                 joint: missing.clone(),
             });
         }
-        debug_assert_eq!(impulse_names_found, config.impulse_joints.len());
 
         // --- initial joint coordinates, couplings, armature ---
         let root_handle = bodies
