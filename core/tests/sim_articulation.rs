@@ -135,3 +135,98 @@ fn bad_impulse_joint_lists_are_typed_errors() {
         other => panic!("expected Build error, got {other:?}"),
     }
 }
+
+mod config_props {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn any_value() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            -1.0..1.0f64,
+            Just(0.0),
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(1e-9),
+            Just(1e6),
+        ]
+    }
+
+    /// Physics steps of 0.1-2 ms with a control period a whole number of them build (the
+    /// whole-multiple check must accept `dt * k` despite rounding).
+    #[test]
+    fn whole_multiples_of_the_physics_step_build() {
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig {
+            cases: 32,
+            ..ProptestConfig::default()
+        });
+        runner
+            .run(&(1e-4..2e-3f64, 1usize..12), |(dt, k)| {
+                let config = SimConfig {
+                    physics_dt_s: dt,
+                    control_dt_s: dt * k as f64,
+                    ..SimConfig::default()
+                };
+                prop_assert!(SimulatedNao::nao_v50(config).is_ok());
+                Ok(())
+            })
+            .unwrap();
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+        /// A simulator configuration from a TOML file (`mimic simulate --sim`) with any
+        /// values builds a robot or returns a typed error, and a built one steps: no panic.
+        #[test]
+        fn any_sim_config_builds_or_is_refused(
+            physics_dt in any_value(),
+            control_dt in any_value(),
+            steps in proptest::option::of(1usize..12),
+            iterations in 0usize..4,
+            friction in any_value(),
+            servo in any_value(),
+            radius in any_value(),
+            thickness in any_value(),
+            clearance in any_value(),
+            joints in proptest::collection::vec(
+                prop_oneof![
+                    Just("HeadYaw".to_string()),
+                    Just("LShoulderPitch".to_string()),
+                    Just("RHipYawPitch".to_string()),
+                    Just("LKneePitch".to_string()),
+                    "[A-Za-z]{1,8}",
+                ],
+                0..4,
+            ),
+        ) {
+            let physics_dt_s = physics_dt.abs() * 0.002;
+            let config = SimConfig {
+                physics_dt_s,
+                // Mostly a whole multiple of the physics step, so many configurations build.
+                control_dt_s: steps.map_or(control_dt.abs() * 0.05, |k| physics_dt_s * k as f64),
+                solver_iterations: iterations,
+                friction,
+                servo_error_at_max_effort_rad: servo,
+                link_radius_m: radius.abs() * 0.05,
+                sole_thickness_m: thickness * 0.02,
+                initial_clearance_m: clearance * 0.01,
+                impulse_joints: joints,
+                ..SimConfig::default()
+            };
+            // Through TOML as the CLI reads it (NaN and infinities survive the round trip).
+            let text = toml::to_string(&config).unwrap();
+            let parsed: SimConfig = toml::from_str(&text).unwrap();
+            if let Ok(mut sim) = SimulatedNao::nao_v50(parsed) {
+                let command = RobotCommand {
+                    position_rad: nao_stand_pose(),
+                    stiffness: [1.0; 25],
+                    ..RobotCommand::default()
+                };
+                for _ in 0..3 {
+                    sim.wait_for_state().unwrap();
+                    sim.send_command(&command).unwrap();
+                }
+            }
+        }
+    }
+}
