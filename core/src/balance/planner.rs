@@ -35,7 +35,7 @@
 //!   before a lift lasts at least `zmp_lead_s + min_phase_s`, so the ZMP reference never steps
 //!   onto a foot in the air (human double supports in CMU walks last 40-120 ms);
 //! * an observed human lift no prediction announced is followed `unpredicted_lift_delay_s`
-//!   later (default the preview length: switch 3 for that step);
+//!   later (default 0.9 s, inside the preview window, so the ZMP step is still previewed);
 //! * observed human single supports shorter than `min_human_phase_s` are flickers of the
 //!   stance estimate and ignored (an observed lift counts from when it began), also in the
 //!   predicted changes;
@@ -82,7 +82,11 @@ pub struct PlannerParams {
     /// (delayed or predicted) human, but never sooner than this after its own lift.
     pub min_single_support_s: f64,
     /// Switch 2: a human lift no prediction announced is followed this long after it (the
-    /// ZMP step still goes through the preview window), instead of a preview length (s).
+    /// ZMP step still goes through the preview window), at most a preview length (s).
+    /// Default 0.9 s: a robot that fell behind (a brisk first human step it could not follow
+    /// in time) stays behind by this much on the following steps; with the preview length
+    /// (1.2 s) 6 of 12 CMU walks balanced with the oracle prediction and 4 with the HMM, with
+    /// 0.6-1.0 s 6-8 and 4-6 (0.9 s: 7 and 6), with 0.3 s 2 and 3.
     pub unpredicted_lift_delay_s: f64,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of
@@ -129,7 +133,7 @@ impl Default for PlannerParams {
             ready_timeout_s: 0.6,
             min_phase_s: 0.05,
             min_single_support_s: 0.2,
-            unpredicted_lift_delay_s: 1.2,
+            unpredicted_lift_delay_s: 0.9,
             min_human_phase_s: 0.08,
             predicted_touchdown_lead_s: 0.05,
             predicted_lift_anticipation_s: 0.05,
@@ -1481,6 +1485,44 @@ mod tests {
         for o in &r.out {
             assert!(o.zmp_margin_m >= 0.0, "t = {}: {}", o.t_s, o.zmp_margin_m);
         }
+    }
+
+    /// With prediction on (switch 2) a human lift nothing predicted is followed
+    /// `unpredicted_lift_delay_s` later (0.9 s), not a preview length.
+    #[test]
+    fn an_unannounced_lift_is_followed_the_unpredicted_delay_later() {
+        let params = PlannerParams {
+            delayed_reference: false,
+            ..PlannerParams::default()
+        };
+        let mut p =
+            StancePlanner::new(&PreviewParams::default(), &params, &SoleGeometry::default())
+                .unwrap();
+        let timeline = vec![(0.0, Stance::DS), (1.0, Stance::LS), (1.4, Stance::DS)];
+        // Prediction on, but it announces nothing.
+        let (l, r) = feet();
+        let mut lifts = vec![];
+        for k in 0..400 {
+            let t = k as f64 * DT;
+            let out = p
+                .update(&PlannerInput {
+                    t_s: t,
+                    human_stance: stance_at(&timeline, t),
+                    com_target_in_world: pelvis_mid(t),
+                    world_from_left_foot: l,
+                    world_from_right_foot: r,
+                    predicted_changes: &[],
+                    footholds: [None; 2],
+                    landing_pending: false,
+                })
+                .unwrap();
+            lifts.extend(out.lift);
+        }
+        assert_eq!(lifts.len(), 1, "{lifts:?}");
+        let d = params.unpredicted_lift_delay_s;
+        assert!((d - 0.9).abs() < 1e-12);
+        assert!((lifts[0].delay_s - d).abs() < 0.011, "{lifts:?}");
+        assert!(!lifts[0].predicted);
     }
 
     #[test]
