@@ -10,6 +10,14 @@
 //! the centre of pressure of the 8 FSRs ([`super::support::FsrLayout`]) passed through a
 //! low-pass filter ([`super::filter`]). Gains are in 1/s.
 //!
+//! Two gain pairs: the walking pair, and a standing pair used while the robot stands (double
+//! support, no step planned, the desired CoM at rest; the caller says so in
+//! [`FeedbackInput::standing`]): under an external force the ZMP term moves the CoM with the
+//! force, so a standing robot resists pushes better without it (see
+//! [`FeedbackParams::standing_k_p_per_s`]). The integrated CoM command
+//! ([`ComZmpFeedback::integrate_command`]) stays within [`FeedbackParams::max_com_offset_m`] of
+//! the desired CoM (anti-windup).
+//!
 //! ## Stability condition (derived here, checked at construction)
 //! Model: the CoM follows the commanded velocity, `c' = u`; the measured ZMP obeys the
 //! cart-table relation `p_r = c - c''/ω²`, `ω² = g/z_c`; the desired motion is itself
@@ -21,6 +29,7 @@
 //!   + ω_f² (K_c - K_p) = 0` (the Routh product condition holds for every `K_p >= 0`).
 //!
 //! In all three cases the loop is asymptotically stable **iff `K_p >= 0` and `K_c > K_p`**
+//! (checked for both pairs)
 //! (the ZMP term moves the CoM towards the measured ZMP, which a larger CoM gain must dominate).
 //! Because the controller runs at `dt_s`, the loop with the velocity command integrated by
 //! forward Euler (`s -> (z - 1)/dt`) must also be Schur stable; this rejects e.g. a small `K_p`

@@ -1,8 +1,10 @@
 //! Physics-simulated NAO (rapier3d): the robot the balance controller is closed on when no real
 //! robot is at hand (issue 5 item 5).
 //!
-//! * [`world`]: builds the rapier world from a [`RobotModel`] (URDF inertials, multibody with
-//!   revolute joints and implicit PD servos, generated collision shapes, box soles, ground);
+//! * [`world`]: builds the rapier world from a
+//!   [`RobotModel`](crate::kinematics::RobotModel) (URDF inertials; torso and legs one
+//!   multibody with revolute joints and implicit PD servos, the head and arms on impulse
+//!   joints, each a multibody of its own; generated collision shapes, box soles, ground);
 //! * [`nao`]: [`SimulatedNao`], the simulated robot behind the same
 //!   [`RobotInterface`](crate::robot::RobotInterface) as the LoLA backend, stepping physics at
 //!   [`SimConfig::physics_dt_s`] (1 kHz) inside each control tick of [`SimConfig::control_dt_s`]
