@@ -35,7 +35,10 @@
 //!   before a lift lasts at least `zmp_lead_s + min_phase_s`, so the ZMP reference never steps
 //!   onto a foot in the air (human double supports in CMU walks last 40-120 ms);
 //! * an observed human lift no prediction announced is followed `unpredicted_lift_delay_s`
-//!   later (default 0.9 s, inside the preview window, so the ZMP step is still previewed);
+//!   later (default 0.9 s, inside the preview window, so the ZMP step is still previewed); a
+//!   robot that so fell behind gets back in step when the prediction has a lift with the same
+//!   support foot at most `resync_max_wait_s` after its delayed one: it makes that lift
+//!   instead and skips the steps in between (one gait cycle);
 //! * observed human single supports shorter than `min_human_phase_s` are flickers of the
 //!   stance estimate and ignored (an observed lift counts from when it began), also in the
 //!   predicted changes;
@@ -88,6 +91,14 @@ pub struct PlannerParams {
     /// (1.2 s) 6 of 12 CMU walks balanced with the oracle prediction and 4 with the HMM, with
     /// 0.6-1.0 s 6-8 and 4-6 (0.9 s: 7 and 6), with 0.3 s 2 and 3.
     pub unpredicted_lift_delay_s: f64,
+    /// Switch 2: a robot that fell behind the human (following an unpredicted lift late)
+    /// replaces its delayed lift by a predicted lift with the same support foot that comes at
+    /// most this much later, skipping the steps in between, and is in step again (s; 0 = never).
+    /// Default 0.4 s: CMU 07_02 and 07_08 with the oracle prediction then follow the human
+    /// 0.08 / 0.06 s late instead of 0.8-0.9 s, 07_04 with the HMM predictor 0.008 s (2 lifts
+    /// without delay) instead of 0.98 s; 6 / 5 of 12 walks balance with the oracle / HMM
+    /// against 7 / 6 without resynchronising (0.5 s the same, 0.3 s: 6 / 4, 0.6 s: 5 / 5).
+    pub resync_max_wait_s: f64,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of
     /// fast walks can be shorter and always count); an observed lift counts from when it
@@ -134,6 +145,7 @@ impl Default for PlannerParams {
             min_phase_s: 0.05,
             min_single_support_s: 0.2,
             unpredicted_lift_delay_s: 0.9,
+            resync_max_wait_s: 0.4,
             min_human_phase_s: 0.08,
             predicted_touchdown_lead_s: 0.05,
             predicted_lift_anticipation_s: 0.05,
@@ -355,6 +367,9 @@ pub struct StancePlanner {
     /// The robot's current single support began on a prediction the human has not yet
     /// confirmed by lifting.
     step_unconfirmed: bool,
+    /// After a resynchronisation (see [`PlannerParams::resync_max_wait_s`]): human lifts that
+    /// began before this time belong to the skipped gait cycle and are ignored (s).
+    resync_skip_until_s: f64,
     /// When the robot last came down into double support (s).
     last_touchdown_t_s: f64,
     /// Support foot of the last robot single support, until the CoM returns to direct control.
@@ -402,6 +417,11 @@ impl StancePlanner {
                 "unpredicted_lift_delay_s",
                 params.unpredicted_lift_delay_s,
                 params.unpredicted_lift_delay_s >= 0.0,
+            ),
+            (
+                "resync_max_wait_s",
+                params.resync_max_wait_s,
+                params.resync_max_wait_s >= 0.0,
             ),
             (
                 "min_human_phase_s",
@@ -472,6 +492,7 @@ impl StancePlanner {
             current_delay_s: 0.0,
             last_lift_t_s: 0.0,
             step_unconfirmed: false,
+            resync_skip_until_s: f64::NEG_INFINITY,
             last_touchdown_t_s: f64::NEG_INFINITY,
             last_support: None,
             started: false,
@@ -578,6 +599,10 @@ impl StancePlanner {
 
     fn on_human_lift(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
         let stance = single_support(foot);
+        // A step of the gait cycle a resynchronisation skipped.
+        if t + EPS_S < self.resync_skip_until_s {
+            return Ok(());
+        }
         // The robot already made this step on the prediction: the human confirms it.
         if self.step_unconfirmed && self.robot_stance == stance {
             self.step_unconfirmed = false;
@@ -757,7 +782,39 @@ impl StancePlanner {
             });
         if let Some(i) = self.pending_lift() {
             let p = self.queue.as_slice()[i];
-            if !p.predicted || p.human_t_s.is_some() {
+            if !p.predicted {
+                // A robot that fell behind (it follows a human lift it could not anticipate,
+                // `unpredicted_lift_delay_s` late) catches up: when the prediction has a lift
+                // with the same support foot soon after the delayed one, the robot makes that
+                // one instead and skips the steps in between (a gait cycle), back in step.
+                let resync = self.params.resync_max_wait_s;
+                let committed = t + EPS_S >= self.switch_time(&p);
+                if let Some(c) = next {
+                    let t_c = c.t_s - self.params.predicted_lift_anticipation_s;
+                    if resync > 0.0
+                        && !committed
+                        && c.stance == p.stance
+                        && c.t_s <= horizon + EPS_S
+                        && t_c + EPS_S >= p.t_s
+                        && t_c - p.t_s <= resync + EPS_S
+                    {
+                        self.queue.truncate(i);
+                        self.resync_skip_until_s = c.t_s - self.params.min_human_phase_s;
+                        let floor = self.earliest_next(t, c.stance);
+                        self.push(
+                            Planned {
+                                t_s: t_c.max(floor),
+                                stance: c.stance,
+                                predicted: true,
+                                human_t_s: None,
+                            },
+                            t,
+                        )?;
+                    }
+                }
+                return Ok(());
+            }
+            if p.human_t_s.is_some() {
                 return Ok(());
             }
             let committed = t + EPS_S >= self.switch_time(&p);
@@ -1523,6 +1580,89 @@ mod tests {
         assert!((d - 0.9).abs() < 1e-12);
         assert!((lifts[0].delay_s - d).abs() < 0.011, "{lifts:?}");
         assert!(!lifts[0].predicted);
+    }
+
+    /// A first human step the prediction missed puts the robot `unpredicted_lift_delay_s`
+    /// behind; the next predicted lift with the same support foot comes 0.15 s after that
+    /// delayed lift, so the robot makes it instead and follows every later step on time.
+    #[test]
+    fn a_robot_behind_the_human_gets_back_in_step() {
+        let params = PlannerParams {
+            delayed_reference: false,
+            ..PlannerParams::default()
+        };
+        let mut p =
+            StancePlanner::new(&PreviewParams::default(), &params, &SoleGeometry::default())
+                .unwrap();
+        let mut timeline = vec![(0.0, Stance::DS)];
+        let mut t = 1.0;
+        for i in 0..8 {
+            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
+            timeline.push((t + 0.4, Stance::DS));
+            t += 0.55;
+        }
+        // The prediction knows every change but the first lift.
+        let predicted: Vec<StanceChange> = timeline
+            .iter()
+            .skip(2)
+            .map(|&(t_s, stance)| StanceChange { t_s, stance })
+            .collect();
+        let (l, r) = feet();
+        let mut lifts = vec![];
+        for k in 0..600 {
+            let t = k as f64 * DT;
+            let out = p
+                .update(&PlannerInput {
+                    t_s: t,
+                    human_stance: stance_at(&timeline, t),
+                    com_target_in_world: pelvis_mid(t),
+                    world_from_left_foot: l,
+                    world_from_right_foot: r,
+                    predicted_changes: &predicted,
+                    footholds: [None; 2],
+                    landing_pending: false,
+                })
+                .unwrap();
+            lifts.extend(out.lift);
+        }
+        assert!(lifts.len() >= 5, "{lifts:?}");
+        // No lift is the delayed one: the robot's first lift is the human's third, on time.
+        assert!((lifts[0].human_t_s - 2.1).abs() < 1e-9, "{lifts:?}");
+        for lift in &lifts {
+            assert!(lift.predicted, "{lift:?}");
+            assert!(lift.delay_s < 0.02, "{lift:?}");
+        }
+        // Without resynchronising the robot stays behind.
+        let mut q = StancePlanner::new(
+            &PreviewParams::default(),
+            &PlannerParams {
+                resync_max_wait_s: 0.0,
+                ..params
+            },
+            &SoleGeometry::default(),
+        )
+        .unwrap();
+        let mut late = vec![];
+        for k in 0..600 {
+            let t = k as f64 * DT;
+            let out = q
+                .update(&PlannerInput {
+                    t_s: t,
+                    human_stance: stance_at(&timeline, t),
+                    com_target_in_world: pelvis_mid(t),
+                    world_from_left_foot: l,
+                    world_from_right_foot: r,
+                    predicted_changes: &predicted,
+                    footholds: [None; 2],
+                    landing_pending: false,
+                })
+                .unwrap();
+            late.extend(out.lift);
+        }
+        assert!(
+            late.iter().filter(|l| l.delay_s > 0.5).count() >= 2,
+            "{late:?}"
+        );
     }
 
     #[test]
