@@ -106,7 +106,9 @@ pub struct PlannerParams {
     pub min_human_phase_s: f64,
     /// Switch 2: the robot lands this long before the predicted human touchdown, so the
     /// ZMP can move to the next support foot although the human's double support is short
-    /// (CMU walks: 40-120 ms) (s).
+    /// (CMU walks: 40-120 ms) (s). Default 0.08 s: over the 12 CMU walks with the oracle and
+    /// the HMM predictor, 13 of 24 runs balance with 0.08 or 0.1 s, 11 with 0.05 s, 10 with
+    /// 0.12 s.
     pub predicted_touchdown_lead_s: f64,
     /// Switch 2: the robot lifts this long before the predicted human lift, without waiting
     /// for the human (the foot needs a few ticks to leave the ground) (s).
@@ -147,7 +149,7 @@ impl Default for PlannerParams {
             unpredicted_lift_delay_s: 0.9,
             resync_max_wait_s: 0.4,
             min_human_phase_s: 0.08,
-            predicted_touchdown_lead_s: 0.05,
+            predicted_touchdown_lead_s: 0.08,
             predicted_lift_anticipation_s: 0.05,
             com_height_tolerance_m: 0.002,
             com_height_range_m: [0.1, 0.4],
