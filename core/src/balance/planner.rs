@@ -1546,6 +1546,37 @@ mod tests {
         }
     }
 
+    /// The robot lifts of `ticks` planner ticks with `params`, the human on `timeline` and
+    /// the fixed prediction `predicted`.
+    fn lifts_of(
+        params: &PlannerParams,
+        timeline: &[(f64, Stance)],
+        predicted: &[StanceChange],
+        ticks: usize,
+    ) -> Vec<LiftEvent> {
+        let mut p = StancePlanner::new(&PreviewParams::default(), params, &SoleGeometry::default())
+            .unwrap();
+        let (l, r) = feet();
+        let mut lifts = vec![];
+        for k in 0..ticks {
+            let t = k as f64 * DT;
+            let out = p
+                .update(&PlannerInput {
+                    t_s: t,
+                    human_stance: stance_at(timeline, t),
+                    com_target_in_world: pelvis_mid(t),
+                    world_from_left_foot: l,
+                    world_from_right_foot: r,
+                    predicted_changes: predicted,
+                    footholds: [None; 2],
+                    landing_pending: false,
+                })
+                .unwrap();
+            lifts.extend(out.lift);
+        }
+        lifts
+    }
+
     /// With prediction on (switch 2) a human lift nothing predicted is followed
     /// `unpredicted_lift_delay_s` later (0.9 s), not a preview length.
     #[test]
@@ -1554,29 +1585,9 @@ mod tests {
             delayed_reference: false,
             ..PlannerParams::default()
         };
-        let mut p =
-            StancePlanner::new(&PreviewParams::default(), &params, &SoleGeometry::default())
-                .unwrap();
         let timeline = vec![(0.0, Stance::DS), (1.0, Stance::LS), (1.4, Stance::DS)];
         // Prediction on, but it announces nothing.
-        let (l, r) = feet();
-        let mut lifts = vec![];
-        for k in 0..400 {
-            let t = k as f64 * DT;
-            let out = p
-                .update(&PlannerInput {
-                    t_s: t,
-                    human_stance: stance_at(&timeline, t),
-                    com_target_in_world: pelvis_mid(t),
-                    world_from_left_foot: l,
-                    world_from_right_foot: r,
-                    predicted_changes: &[],
-                    footholds: [None; 2],
-                    landing_pending: false,
-                })
-                .unwrap();
-            lifts.extend(out.lift);
-        }
+        let lifts = lifts_of(&params, &timeline, &[], 400);
         assert_eq!(lifts.len(), 1, "{lifts:?}");
         let d = params.unpredicted_lift_delay_s;
         assert!((d - 0.9).abs() < 1e-12);
@@ -1593,9 +1604,6 @@ mod tests {
             delayed_reference: false,
             ..PlannerParams::default()
         };
-        let mut p =
-            StancePlanner::new(&PreviewParams::default(), &params, &SoleGeometry::default())
-                .unwrap();
         let mut timeline = vec![(0.0, Stance::DS)];
         let mut t = 1.0;
         for i in 0..8 {
@@ -1609,24 +1617,7 @@ mod tests {
             .skip(2)
             .map(|&(t_s, stance)| StanceChange { t_s, stance })
             .collect();
-        let (l, r) = feet();
-        let mut lifts = vec![];
-        for k in 0..600 {
-            let t = k as f64 * DT;
-            let out = p
-                .update(&PlannerInput {
-                    t_s: t,
-                    human_stance: stance_at(&timeline, t),
-                    com_target_in_world: pelvis_mid(t),
-                    world_from_left_foot: l,
-                    world_from_right_foot: r,
-                    predicted_changes: &predicted,
-                    footholds: [None; 2],
-                    landing_pending: false,
-                })
-                .unwrap();
-            lifts.extend(out.lift);
-        }
+        let lifts = lifts_of(&params, &timeline, &predicted, 600);
         assert!(lifts.len() >= 5, "{lifts:?}");
         // No lift is the delayed one: the robot's first lift is the human's third, on time.
         assert!((lifts[0].human_t_s - 2.1).abs() < 1e-9, "{lifts:?}");
@@ -1635,32 +1626,11 @@ mod tests {
             assert!(lift.delay_s < 0.02, "{lift:?}");
         }
         // Without resynchronising the robot stays behind.
-        let mut q = StancePlanner::new(
-            &PreviewParams::default(),
-            &PlannerParams {
-                resync_max_wait_s: 0.0,
-                ..params
-            },
-            &SoleGeometry::default(),
-        )
-        .unwrap();
-        let mut late = vec![];
-        for k in 0..600 {
-            let t = k as f64 * DT;
-            let out = q
-                .update(&PlannerInput {
-                    t_s: t,
-                    human_stance: stance_at(&timeline, t),
-                    com_target_in_world: pelvis_mid(t),
-                    world_from_left_foot: l,
-                    world_from_right_foot: r,
-                    predicted_changes: &predicted,
-                    footholds: [None; 2],
-                    landing_pending: false,
-                })
-                .unwrap();
-            late.extend(out.lift);
-        }
+        let stays = PlannerParams {
+            resync_max_wait_s: 0.0,
+            ..params
+        };
+        let late = lifts_of(&stays, &timeline, &predicted, 600);
         assert!(
             late.iter().filter(|l| l.delay_s > 0.5).count() >= 2,
             "{late:?}"
