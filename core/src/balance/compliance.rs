@@ -54,7 +54,8 @@ pub struct ComplianceParams {
     /// torso of the built single-leg clip (mean roll 0.88 degrees to 0.14 while on one leg)
     /// and lets the raised foot reach its 20 mm clearance (15-16 mm uncompensated), but over
     /// the CMU walks it made more falls (without prediction 10 of 12 balanced instead of 12,
-    /// with the oracle 5 instead of 6): the walking gains were tuned on sagging servos.
+    /// with the oracle 6 instead of 7, with the HMM predictor 4 instead of 6): the walking
+    /// gains were tuned on sagging servos.
     pub enabled: bool,
     /// Servo position error at which its torque reaches the joint's effort limit (rad):
     /// `kp = effort_max / this` (the simulator's servo model; tune it on a real robot).
