@@ -79,9 +79,9 @@ pub struct SimConfig {
     /// whole multiple of `physics_dt_s`.
     pub control_dt_s: f64,
     /// rapier solver iterations per physics step (TGS substeps: each rebuilds the multibody
-    /// mass matrices). Default 2 (5× faster than real time with the split articulation):
-    /// with 1 (10×) every CMU walk still balances, but the built single-leg clip's landing
-    /// foot rocks to 1.5 mm of the sole edge (11 mm with 2, the same with 4).
+    /// mass matrices). Default 2 (5.7× faster than real time with the split articulation);
+    /// 1 is 10× but the built single-leg clip's landing foot then rocks to 1.6 mm of the sole
+    /// edge (7.5 mm with 2) and CMU 07_04 falls without prediction.
     pub solver_iterations: usize,
     /// Gravity (m/s²).
     pub gravity_m_s2: f64,
