@@ -19,8 +19,10 @@ use std::time::Duration;
 use common::{harness, run_until, test_state};
 use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
+use egui_kittest::Harness;
 use mimic_core::mocap::skeleton::Segment;
 use mimic_core::runtime::RuntimeParams;
+use mimic_workbench::app::WorkbenchApp;
 use mimic_workbench::control::Backend;
 use mimic_workbench::panels::hmm::{HEATMAP_LABEL, STATES_LABEL};
 use mimic_workbench::panels::params::{K_P_LABEL, K_P_STANDING_LABEL, SAVE_LABEL};
@@ -111,40 +113,40 @@ fn parameter_panel_snapshot_and_reset() {
     );
 }
 
-#[test]
-fn an_unstable_gain_is_refused_and_said_so() {
+/// Moves the slider `label` to the unstable `value`: the edited parameters take it, the
+/// applied snapshot keeps the default (`gain` reads the field) and the panel reports an error.
+fn unstable_gain_is_refused(
+    label: &str,
+    value: f64,
+    gain: fn(&mimic_core::balance::feedback::FeedbackParams) -> f64,
+) -> Harness<'static, WorkbenchApp> {
     let mut h = harness(test_state(), egui::vec2(1280.0, 900.0));
     h.run();
-    // K_p above K_c (5 1/s) makes the CoM-ZMP feedback unstable.
-    h.get_by_role_and_label(Role::Slider, K_P_LABEL)
-        .set_value_accesskit(8.0);
+    h.get_by_role_and_label(Role::Slider, label)
+        .set_value_accesskit(value);
     h.run();
     let s = &h.state().state;
-    assert_eq!(s.params.edit.balance.feedback.k_p_per_s, 8.0);
+    assert_eq!(gain(&s.params.edit.balance.feedback), value);
     assert_eq!(
-        s.params.applied.balance.feedback.k_p_per_s,
-        RuntimeParams::default().balance.feedback.k_p_per_s,
+        gain(&s.params.applied.balance.feedback),
+        gain(&RuntimeParams::default().balance.feedback),
         "the applied snapshot keeps the stable gain"
     );
     assert!(s.params_error.is_some());
+    h
+}
+
+#[test]
+fn an_unstable_gain_is_refused_and_said_so() {
+    // K_p above K_c (5 1/s) makes the CoM-ZMP feedback unstable.
+    let h = unstable_gain_is_refused(K_P_LABEL, 8.0, |f| f.k_p_per_s);
     assert!(h.query_by_label_contains("not applied").is_some());
 }
 
 #[test]
 fn an_unstable_standing_gain_is_refused_too() {
-    let mut h = harness(test_state(), egui::vec2(1280.0, 900.0));
-    h.run();
     // The standing pair (K_p 0, K_c 5 1/s) is checked like the walking one.
-    h.get_by_role_and_label(Role::Slider, K_P_STANDING_LABEL)
-        .set_value_accesskit(7.0);
-    h.run();
-    let s = &h.state().state;
-    assert_eq!(s.params.edit.balance.feedback.standing_k_p_per_s, 7.0);
-    assert_eq!(
-        s.params.applied.balance.feedback.standing_k_p_per_s,
-        RuntimeParams::default().balance.feedback.standing_k_p_per_s
-    );
-    assert!(s.params_error.is_some());
+    unstable_gain_is_refused(K_P_STANDING_LABEL, 7.0, |f| f.standing_k_p_per_s);
 }
 
 #[test]

@@ -16,49 +16,49 @@ use mimic_core::sim::{nao_stand_pose, SimConfig, SimulatedNao};
 use mimic_core::spatial::{Vec2, Vec3};
 
 fn bench_physics_tick(c: &mut Criterion) {
-    let mut sim = SimulatedNao::nao_v50(SimConfig::default()).unwrap();
     let command = RobotCommand {
         position_rad: nao_stand_pose(),
         stiffness: [1.0; 25],
         ..RobotCommand::default()
     };
-    c.bench_function("sim_physics_control_tick_10ms", |b| {
-        b.iter(|| {
-            sim.wait_for_state().unwrap();
-            sim.send_command(&command).unwrap();
-        })
-    });
-    // What the solver substeps cost (the default is 2): rapier rebuilds and factorises the
-    // multibody mass matrices in each, which dominates the step (issue 5's real-time factor).
-    for iterations in [1, 4] {
-        let mut sim = SimulatedNao::nao_v50(SimConfig {
-            solver_iterations: iterations,
-            ..SimConfig::default()
-        })
-        .unwrap();
-        c.bench_function(
-            &format!("sim_physics_control_tick_10ms_solver_iterations_{iterations}"),
-            |b| {
-                b.iter(|| {
-                    sim.wait_for_state().unwrap();
-                    sim.send_command(&command).unwrap();
-                })
+    let cases = [
+        ("", SimConfig::default()),
+        // What the solver substeps cost (the default is 2): rapier rebuilds and factorises
+        // the multibody mass matrices in each, which dominates the step (issue 5's
+        // real-time factor).
+        (
+            "_solver_iterations_1",
+            SimConfig {
+                solver_iterations: 1,
+                ..SimConfig::default()
             },
-        );
+        ),
+        (
+            "_solver_iterations_4",
+            SimConfig {
+                solver_iterations: 4,
+                ..SimConfig::default()
+            },
+        ),
+        // The whole robot as one multibody (no impulse joints at the head and shoulders):
+        // its mass matrix has 32 DoFs instead of 18 + 11 + 11 + 7.
+        (
+            "_single_multibody",
+            SimConfig {
+                impulse_joints: Vec::new(),
+                ..SimConfig::default()
+            },
+        ),
+    ];
+    for (suffix, config) in cases {
+        let mut sim = SimulatedNao::nao_v50(config).unwrap();
+        c.bench_function(&format!("sim_physics_control_tick_10ms{suffix}"), |b| {
+            b.iter(|| {
+                sim.wait_for_state().unwrap();
+                sim.send_command(&command).unwrap();
+            })
+        });
     }
-    // The whole robot as one multibody (no impulse joints at the head and shoulders): its
-    // mass matrix has 32 DoFs instead of 18 + 11 + 11 + 7.
-    let mut sim = SimulatedNao::nao_v50(SimConfig {
-        impulse_joints: Vec::new(),
-        ..SimConfig::default()
-    })
-    .unwrap();
-    c.bench_function("sim_physics_control_tick_10ms_single_multibody", |b| {
-        b.iter(|| {
-            sim.wait_for_state().unwrap();
-            sim.send_command(&command).unwrap();
-        })
-    });
 }
 
 fn bench_wholebody_tick(c: &mut Criterion) {

@@ -202,19 +202,35 @@ fn walks(names: &[&str]) -> Vec<(String, HumanClip)> {
     names.iter().map(|n| (n.to_string(), cmu(n))).collect()
 }
 
-#[test]
-fn every_subject07_clip_balances_without_prediction() {
+/// All 12 CMU subject-07 walks and the built clips.
+fn all_clips() -> Vec<(String, HumanClip)> {
     let names: Vec<String> = (1..=12).map(|k| format!("07_{k:02}")).collect();
     let refs: Vec<&str> = names.iter().map(String::as_str).collect();
     let mut clips = walks(&refs);
     clips.extend(built_clips());
+    clips
+}
+
+/// Runs one clip; a fall or a too small margin is added to `failures`.
+fn run_checked(
+    name: &str,
+    clip: &HumanClip,
+    prediction: Prediction,
+    failures: &mut Vec<String>,
+) -> SimulateReport {
+    let r = run(name, clip, prediction);
+    if let Some(f) = check(&format!("{name} {prediction:?}"), &r) {
+        failures.push(f);
+    }
+    r
+}
+
+#[test]
+fn every_subject07_clip_balances_without_prediction() {
     let mut failures = Vec::new();
-    for (name, clip) in &clips {
-        let r = run(name, clip, Prediction::Off);
+    for (name, clip) in &all_clips() {
+        let r = run_checked(name, clip, Prediction::Off, &mut failures);
         assert!(r.ticks > 100, "{name}: {r:?}");
-        if let Some(f) = check(&format!("{name} Off"), &r) {
-            failures.push(f);
-        }
         // Every human lift the robot followed without prediction came a preview length
         // (1.2 s) later, plus the few ticks the foot needs to leave the ground (and the
         // shortest robot single support after a brisk first human step).
@@ -236,11 +252,8 @@ fn clips_that_balance_today() {
     ]);
     let mut failures = Vec::new();
     for (name, clip) in &oracle {
-        let r = run(name, clip, Prediction::Oracle);
+        let r = run_checked(name, clip, Prediction::Oracle, &mut failures);
         assert!(r.ticks > 100, "{name}: {r:?}");
-        if let Some(f) = check(&format!("{name} Oracle"), &r) {
-            failures.push(f);
-        }
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
@@ -248,14 +261,7 @@ fn clips_that_balance_today() {
 #[test]
 #[ignore = "full set with the oracle too; 5 CMU walks still fall with the oracle (issue 5)"]
 fn every_subject07_clip_balances() {
-    let mut clips: Vec<(String, HumanClip)> = (1..=12)
-        .map(|k| format!("07_{k:02}"))
-        .map(|n| {
-            let c = cmu(&n);
-            (n, c)
-        })
-        .collect();
-    clips.extend(built_clips());
+    let mut clips = all_clips();
     // CLIPS=07_01,single-leg narrows the set (exploration).
     if let Ok(only) = std::env::var("CLIPS") {
         clips.retain(|(name, _)| only.split(',').any(|o| o == name));
@@ -263,10 +269,7 @@ fn every_subject07_clip_balances() {
     let mut failures = Vec::new();
     for prediction in [Prediction::Off, Prediction::Oracle] {
         for (name, clip) in &clips {
-            let r = run(name, clip, prediction);
-            if let Some(f) = check(&format!("{name} {prediction:?}"), &r) {
-                failures.push(f);
-            }
+            run_checked(name, clip, prediction, &mut failures);
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");

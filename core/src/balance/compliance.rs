@@ -128,6 +128,11 @@ pub struct ComplianceCompensator {
     torque_nm: Vec<f64>,
     /// Filtered offsets per motor (rad).
     offset_rad: Vec<f64>,
+    /// The frames with mass.
+    massive: Vec<FrameId>,
+    /// Centre of mass of every frame in the world this tick (m, [`RobotModel::frames`]
+    /// order; frames without mass unused).
+    com_in_world: Vec<Vec3>,
     started: bool,
 }
 
@@ -258,6 +263,8 @@ impl ComplianceCompensator {
             kp_nm_per_rad: kp,
             torque_nm: vec![0.0; dof],
             offset_rad: vec![0.0; dof],
+            massive: massive.iter().copied().map(FrameId).collect(),
+            com_in_world: vec![Vec3::zeros(); frames.len()],
             started: false,
         })
     }
@@ -316,25 +323,36 @@ impl ComplianceCompensator {
         } else {
             [0.0, 0.0]
         };
-        let moment =
-            |set: &std::ops::Range<usize>, origin: &Vec3| -> Result<Vec3, KinematicsError> {
-                let mut m = Vec3::zeros();
-                for id in self.links.get(set.clone()).unwrap_or(&[]) {
-                    let Some(frame) = frames.get(id.index()) else {
-                        continue;
-                    };
-                    let c = fk.world_from_frame(*id)?
-                        * nalgebra::Point3::from(frame.inertial.com_in_link);
-                    m += (c.coords - origin).cross(&(g * frame.inertial.mass_kg));
+        // Each massive frame's centre of mass once; the joints' link sets share them.
+        for id in &self.massive {
+            if let (Some(frame), Some(c)) = (
+                frames.get(id.index()),
+                self.com_in_world.get_mut(id.index()),
+            ) {
+                *c = (fk.world_from_frame(*id)?
+                    * nalgebra::Point3::from(frame.inertial.com_in_link))
+                .coords;
+            }
+        }
+        let com_in_world = &self.com_in_world;
+        let links = &self.links;
+        let moment = |set: &std::ops::Range<usize>, origin: &Vec3| -> Vec3 {
+            let mut m = Vec3::zeros();
+            for id in links.get(set.clone()).unwrap_or(&[]) {
+                if let (Some(frame), Some(c)) =
+                    (frames.get(id.index()), com_in_world.get(id.index()))
+                {
+                    m += (c - origin).cross(&(g * frame.inertial.mass_kg));
                 }
-                Ok(m)
-            };
+            }
+            m
+        };
         self.torque_nm.iter_mut().for_each(|t| *t = 0.0);
         for j in &self.joints {
             let w = fk.world_from_frame(j.child)?;
             let origin = w.translation.vector;
             let axis = w.rotation * j.axis_in_child;
-            let hang = -axis.dot(&moment(&j.child_side, &origin)?);
+            let hang = -axis.dot(&moment(&j.child_side, &origin));
             let tau = match j.foot {
                 None => hang,
                 Some(k) => {
@@ -346,8 +364,8 @@ impl ComplianceCompensator {
                     } else {
                         wk
                     };
-                    upper * axis.dot(&moment(&j.upper_body, &origin)?)
-                        + single * axis.dot(&moment(&j.other_leg, &origin)?)
+                    upper * axis.dot(&moment(&j.upper_body, &origin))
+                        + single * axis.dot(&moment(&j.other_leg, &origin))
                         + (1.0 - wk) * hang
                 }
             };
@@ -409,18 +427,24 @@ mod tests {
     use super::*;
     use crate::kinematics::Base;
 
-    fn nao() -> (RobotModel, JointVec, [FrameId; 2]) {
+    /// NAO in its stand pose, the kinematics of that pose (root at the origin, upright) and
+    /// the ankle frames.
+    fn nao() -> (RobotModel, JointVec, KinematicsScratch, [FrameId; 2]) {
         let model = RobotModel::nao_v50().unwrap();
         let pose = crate::sim::nao_stand_pose();
         let mut q = JointVec::zeros(&model);
         for (name, v) in crate::robot::LOLA_JOINT_NAMES.iter().zip(pose) {
             q.set_by_name(&model, name, v).unwrap();
         }
+        let mut fk = KinematicsScratch::new(&model);
+        model
+            .forward_kinematics(&q, &Base::fixed_root(), &mut fk)
+            .unwrap();
         let feet = [
             model.frame_id("l_ankle").unwrap(),
             model.frame_id("r_ankle").unwrap(),
         ];
-        (model, q, feet)
+        (model, q, fk, feet)
     }
 
     fn joint(model: &RobotModel, name: &str) -> (usize, crate::kinematics::Joint) {
@@ -439,11 +463,7 @@ mod tests {
     /// whole weight, under the whole-body CoM): static equilibrium both ways.
     #[test]
     fn support_leg_torques_balance_the_ground_reaction() {
-        let (model, q, feet) = nao();
-        let mut fk = KinematicsScratch::new(&model);
-        model
-            .forward_kinematics(&q, &Base::fixed_root(), &mut fk)
-            .unwrap();
+        let (model, _, mut fk, feet) = nao();
         let com = model.center_of_mass(&mut fk).unwrap();
         let mass: f64 = model.frames().iter().map(|f| f.inertial.mass_kg).sum();
         let weight = mass * GRAVITY_M_S2;
@@ -495,8 +515,7 @@ mod tests {
         let (l, _) = joint(&model, "LHipRoll");
         assert!(c.torque_nm()[r].abs() < c.torque_nm()[l].abs() + 0.5);
         // Offsets are tau / kp (within the clamp).
-        let (_, lj) = joint(&model, "LKneePitch");
-        let (k, _) = joint(&model, "LKneePitch");
+        let (k, lj) = joint(&model, "LKneePitch");
         let kp = lj.limits.effort_max / 0.035;
         assert!((c.offset_rad()[k] - (c.torque_nm()[k] / kp).clamp(-0.1, 0.1)).abs() < 1e-12);
         assert!(c.torque_nm()[k].abs() > 0.1, "the knee carries the body");
@@ -505,11 +524,7 @@ mod tests {
     /// Disabled: `apply` leaves `q` alone and `offset_of` is 0; bad parameters are named.
     #[test]
     fn disabled_is_identity_and_bad_parameters_are_refused() {
-        let (model, q, feet) = nao();
-        let mut fk = KinematicsScratch::new(&model);
-        model
-            .forward_kinematics(&q, &Base::fixed_root(), &mut fk)
-            .unwrap();
+        let (model, q, fk, feet) = nao();
         let mut c = ComplianceCompensator::new(
             &model,
             ComplianceParams {
@@ -544,11 +559,7 @@ mod tests {
     /// NAO is left/right symmetric: the support hip rolls' torques mirror.
     #[test]
     fn torques_mirror_with_the_support_side() {
-        let (model, q, feet) = nao();
-        let mut fk = KinematicsScratch::new(&model);
-        model
-            .forward_kinematics(&q, &Base::fixed_root(), &mut fk)
-            .unwrap();
+        let (model, _, fk, feet) = nao();
         let mut left =
             ComplianceCompensator::new(&model, ComplianceParams::default(), feet).unwrap();
         let mut right = left.clone();

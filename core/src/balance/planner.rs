@@ -1337,6 +1337,8 @@ mod tests {
         out: Vec<PlannerOutput>,
     }
 
+    /// Runs `p` for `duration_s` with the human on `timeline`; with `predict` the prediction
+    /// is the timeline itself (an oracle).
     fn run(
         p: &mut StancePlanner,
         timeline: &[(f64, Stance)],
@@ -1344,11 +1346,23 @@ mod tests {
         predict: bool,
         com_target: &dyn Fn(f64) -> Vec3,
     ) -> Run {
-        let (l, r) = feet();
         let changes: Vec<StanceChange> = timeline
             .iter()
             .map(|&(t_s, stance)| StanceChange { t_s, stance })
             .collect();
+        let predicted: &[StanceChange] = if predict { &changes } else { &[] };
+        run_predicted(p, timeline, duration_s, predicted, com_target)
+    }
+
+    /// As [`run`] with a given fixed prediction.
+    fn run_predicted(
+        p: &mut StancePlanner,
+        timeline: &[(f64, Stance)],
+        duration_s: f64,
+        predicted: &[StanceChange],
+        com_target: &dyn Fn(f64) -> Vec3,
+    ) -> Run {
+        let (l, r) = feet();
         let mut out = vec![];
         let n = (duration_s / DT).round() as usize;
         for k in 0..n {
@@ -1359,13 +1373,26 @@ mod tests {
                 com_target_in_world: com_target(t),
                 world_from_left_foot: l,
                 world_from_right_foot: r,
-                predicted_changes: if predict { &changes } else { &[] },
+                predicted_changes: predicted,
                 footholds: [None; 2],
                 landing_pending: false,
             };
             out.push(p.update(&input).unwrap());
         }
         Run { out }
+    }
+
+    /// A human walk from standing: `steps` single supports (left first) starting at 1 s,
+    /// each `single_s` long, one every `period_s`, double support in between.
+    fn walk(steps: usize, single_s: f64, period_s: f64) -> Vec<(f64, Stance)> {
+        let mut timeline = vec![(0.0, Stance::DS)];
+        let mut t = 1.0;
+        for i in 0..steps {
+            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
+            timeline.push((t + single_s, Stance::DS));
+            t += period_s;
+        }
+        timeline
     }
 
     fn pelvis_mid(_t: f64) -> Vec3 {
@@ -1486,13 +1513,7 @@ mod tests {
     #[test]
     fn walking_without_prediction_replays_every_step_with_the_preview_delay() {
         let mut p = planner();
-        let mut timeline = vec![(0.0, Stance::DS)];
-        let mut t = 1.0;
-        for i in 0..6 {
-            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
-            timeline.push((t + 0.4, Stance::DS));
-            t += 0.6;
-        }
+        let timeline = walk(6, 0.4, 0.6);
         let r = run(&mut p, &timeline, 8.0, false, &pelvis_mid);
         let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
         assert_eq!(lifts.len(), 6, "{lifts:?}");
@@ -1546,35 +1567,21 @@ mod tests {
         }
     }
 
-    /// The robot lifts of `ticks` planner ticks with `params`, the human on `timeline` and
-    /// the fixed prediction `predicted`.
+    /// The robot lifts of a planner with `params` over `duration_s`, the human on `timeline`
+    /// and the fixed prediction `predicted`.
     fn lifts_of(
         params: &PlannerParams,
         timeline: &[(f64, Stance)],
         predicted: &[StanceChange],
-        ticks: usize,
+        duration_s: f64,
     ) -> Vec<LiftEvent> {
         let mut p = StancePlanner::new(&PreviewParams::default(), params, &SoleGeometry::default())
             .unwrap();
-        let (l, r) = feet();
-        let mut lifts = vec![];
-        for k in 0..ticks {
-            let t = k as f64 * DT;
-            let out = p
-                .update(&PlannerInput {
-                    t_s: t,
-                    human_stance: stance_at(timeline, t),
-                    com_target_in_world: pelvis_mid(t),
-                    world_from_left_foot: l,
-                    world_from_right_foot: r,
-                    predicted_changes: predicted,
-                    footholds: [None; 2],
-                    landing_pending: false,
-                })
-                .unwrap();
-            lifts.extend(out.lift);
-        }
-        lifts
+        run_predicted(&mut p, timeline, duration_s, predicted, &pelvis_mid)
+            .out
+            .iter()
+            .filter_map(|o| o.lift)
+            .collect()
     }
 
     /// With prediction on (switch 2) a human lift nothing predicted is followed
@@ -1587,7 +1594,7 @@ mod tests {
         };
         let timeline = vec![(0.0, Stance::DS), (1.0, Stance::LS), (1.4, Stance::DS)];
         // Prediction on, but it announces nothing.
-        let lifts = lifts_of(&params, &timeline, &[], 400);
+        let lifts = lifts_of(&params, &timeline, &[], 4.0);
         assert_eq!(lifts.len(), 1, "{lifts:?}");
         let d = params.unpredicted_lift_delay_s;
         assert!((d - 0.9).abs() < 1e-12);
@@ -1604,20 +1611,14 @@ mod tests {
             delayed_reference: false,
             ..PlannerParams::default()
         };
-        let mut timeline = vec![(0.0, Stance::DS)];
-        let mut t = 1.0;
-        for i in 0..8 {
-            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
-            timeline.push((t + 0.4, Stance::DS));
-            t += 0.55;
-        }
+        let timeline = walk(8, 0.4, 0.55);
         // The prediction knows every change but the first lift.
         let predicted: Vec<StanceChange> = timeline
             .iter()
             .skip(2)
             .map(|&(t_s, stance)| StanceChange { t_s, stance })
             .collect();
-        let lifts = lifts_of(&params, &timeline, &predicted, 600);
+        let lifts = lifts_of(&params, &timeline, &predicted, 6.0);
         assert!(lifts.len() >= 5, "{lifts:?}");
         // No lift is the delayed one: the robot's first lift is the human's third, on time.
         assert!((lifts[0].human_t_s - 2.1).abs() < 1e-9, "{lifts:?}");
@@ -1630,7 +1631,7 @@ mod tests {
             resync_max_wait_s: 0.0,
             ..params
         };
-        let late = lifts_of(&stays, &timeline, &predicted, 600);
+        let late = lifts_of(&stays, &timeline, &predicted, 6.0);
         assert!(
             late.iter().filter(|l| l.delay_s > 0.5).count() >= 2,
             "{late:?}"
@@ -1641,13 +1642,7 @@ mod tests {
     fn gain_change_mid_walk_is_bumpless() {
         // The CoM target is 4 cm above the initial model height: the first lift recomputes the
         // gains while the CoM is moving; the ZMP must stay inside the support polygon.
-        let mut timeline = vec![(0.0, Stance::DS)];
-        let mut t = 1.0;
-        for i in 0..6 {
-            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
-            timeline.push((t + 0.4, Stance::DS));
-            t += 0.6;
-        }
+        let timeline = walk(6, 0.4, 0.6);
         for predict in [false, true] {
             let mut p = planner();
             let r = run(&mut p, &timeline, 8.0, predict, &|_| {
@@ -1797,13 +1792,7 @@ mod tests {
         // A walk with short double supports (60 ms, like CMU 07): the robot lands before the
         // predicted human touchdown, and while it stands on one foot the ZMP reference of the
         // tick never lies on the other (still swinging) foot.
-        let mut timeline = vec![(0.0, Stance::DS)];
-        let mut t = 1.0;
-        for i in 0..6 {
-            timeline.push((t, if i % 2 == 0 { Stance::LS } else { Stance::RS }));
-            timeline.push((t + 0.45, Stance::DS));
-            t += 0.51;
-        }
+        let timeline = walk(6, 0.45, 0.51);
         let mut p = planner();
         let r = run(&mut p, &timeline, 6.0, true, &pelvis_mid);
         let (l, rt) = feet();

@@ -820,25 +820,22 @@ impl RobotWorld {
             return;
         }
         let (kp, kd) = (j.kp_nm_per_rad, j.kd_nm_s_per_rad);
-        match j.handle {
-            SimJointHandle::Multibody(handle) => {
-                if let Some((mb, link_id)) = self.physics.multibody_joints.get_mut(handle) {
-                    if let Some(link) = mb.link_mut(link_id) {
-                        link.joint
-                            .data
-                            .set_motor(JointAxis::AngX, target_rad, target_rad_s, kp, kd)
-                            .set_motor_max_force(JointAxis::AngX, torque_max_nm);
-                    }
-                }
-            }
-            SimJointHandle::Impulse { handle, .. } => {
-                if let Some(joint) = self.physics.impulse_joints.get_mut(handle, false) {
-                    joint
-                        .data
-                        .set_motor(JointAxis::AngX, target_rad, target_rad_s, kp, kd)
-                        .set_motor_max_force(JointAxis::AngX, torque_max_nm);
-                }
-            }
+        let data = match j.handle {
+            SimJointHandle::Multibody(handle) => self
+                .physics
+                .multibody_joints
+                .get_mut(handle)
+                .and_then(|(mb, link_id)| mb.link_mut(link_id))
+                .map(|link| &mut link.joint.data),
+            SimJointHandle::Impulse { handle, .. } => self
+                .physics
+                .impulse_joints
+                .get_mut(handle, false)
+                .map(|joint| &mut joint.data),
+        };
+        if let Some(data) = data {
+            data.set_motor(JointAxis::AngX, target_rad, target_rad_s, kp, kd)
+                .set_motor_max_force(JointAxis::AngX, torque_max_nm);
         }
     }
 
