@@ -6,10 +6,12 @@
 //! so no goal is asserted on it.
 //!
 //! `every_subject07_clip_balances_without_prediction` runs all 12 CMU walks and the three built
-//! clips with prediction off (switch 3); `clips_that_balance_today` is the regression set
-//! with the oracle prediction (the 7 walks that pass now). `every_subject07_clip_balances` is
-//! the whole set with prediction off and oracle, each clip's figures printed (ignored: 5 walks
-//! still fall with the oracle, see issue 5).
+//! clips with prediction off (switch 3); `clips_balance_with_the_oracle` runs them with the
+//! oracle prediction (all but CMU 07_10, which still falls),
+//! `every_subject07_walk_balances_with_the_hmm_predictor` the 12 walks with the HMM
+//! predictor. `every_subject07_clip_balances` is the whole set with prediction off and
+//! oracle, each clip's figures printed (ignored: 07_10 still falls with the oracle, see
+//! issue 5).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -18,10 +20,15 @@
 
 use std::path::{Path, PathBuf};
 
+use mimic_core::kinematics::RobotModel;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
-use mimic_core::primitives::{squat_clip, standing_clip};
-use mimic_core::runtime::simulate::{simulate, Prediction, SimulateOptions, SimulateReport};
+use mimic_core::primitives::{
+    squat_clip, standing_clip, Predictor, PredictorOptions, PrimitiveDatabase,
+};
+use mimic_core::runtime::simulate::{
+    simulate, simulate_with_predictor, Prediction, SimulateOptions, SimulateReport,
+};
 use mimic_core::sim::SimulatedNao;
 use mimic_core::spatial::Vec3;
 
@@ -164,7 +171,21 @@ fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
     if let Ok(path) = std::env::var("SIM") {
         options.sim = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     }
-    let r = simulate(clip, &options).unwrap();
+    // The HMM predictor learned from the bundled primitives (`mimic simulate --prediction on`).
+    let mut predictor = (prediction == Prediction::Model).then(|| {
+        let files: Vec<PathBuf> = ["walking.json", "standing.json", "squatting.json"]
+            .iter()
+            .map(|n| asset(&format!("assets/models/{n}")))
+            .collect();
+        let db = PrimitiveDatabase::load(&files).unwrap();
+        let opts = PredictorOptions {
+            horizon_s: options.control.balance.preview.preview_s,
+            ..PredictorOptions::default()
+        };
+        Predictor::new(db, 1.0 / options.sim.control_dt_s, opts).unwrap()
+    });
+    let robot = RobotModel::nao_v50().unwrap();
+    let r = simulate_with_predictor(&robot, clip, &options, predictor.as_mut()).unwrap();
     println!(
         "{name:>10} {prediction:?}: fell {} ticks {} margin min {:.4} median {:.4} m (true CoP \
          min {:.4} median {:.4} m), changes {}, delay mean {:.3} s sd {:.3} max {:.3} zero {} \
@@ -246,10 +267,13 @@ fn every_subject07_clip_balances_without_prediction() {
 }
 
 #[test]
-fn clips_that_balance_today() {
-    let oracle = walks(&[
-        "07_02", "07_05", "07_07", "07_08", "07_09", "07_11", "07_12",
+fn clips_balance_with_the_oracle() {
+    // All but CMU 07_10 (it still falls, see the ignored test below).
+    let mut oracle = walks(&[
+        "07_01", "07_02", "07_03", "07_04", "07_05", "07_06", "07_07", "07_08", "07_09", "07_11",
+        "07_12",
     ]);
+    oracle.extend(built_clips());
     let mut failures = Vec::new();
     for (name, clip) in &oracle {
         let r = run_checked(name, clip, Prediction::Oracle, &mut failures);
@@ -259,7 +283,25 @@ fn clips_that_balance_today() {
 }
 
 #[test]
-#[ignore = "full set with the oracle too; 5 CMU walks still fall with the oracle (issue 5)"]
+fn every_subject07_walk_balances_with_the_hmm_predictor() {
+    let mut failures = Vec::new();
+    let names: Vec<String> = (1..=12).map(|k| format!("07_{k:02}")).collect();
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let mut zero = 0;
+    let mut lifts = 0;
+    for (name, clip) in &walks(&refs) {
+        let r = run_checked(name, clip, Prediction::Model, &mut failures);
+        assert!(r.ticks > 100, "{name}: {r:?}");
+        zero += r.delay_s.zero_count;
+        lifts += r.stance_changes;
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    // With prediction the robot starts some steps with the human (the preview delay is 1.2 s).
+    assert!(zero >= 5, "{zero} zero-delay lifts of {lifts}");
+}
+
+#[test]
+#[ignore = "full set with the oracle too; CMU 07_10 still falls with the oracle (issue 5)"]
 fn every_subject07_clip_balances() {
     let mut clips = all_clips();
     // CLIPS=07_01,single-leg narrows the set (exploration).

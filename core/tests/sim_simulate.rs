@@ -158,6 +158,10 @@ fn trace_clip() {
     if let Ok(path) = std::env::var("PARAMS") {
         options.control = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     }
+    // SIMCFG=file.toml: simulator parameters (exploration).
+    if let Ok(path) = std::env::var("SIMCFG") {
+        options.sim = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    }
     if let Some(v) = std::env::var("SERVO").ok().and_then(|v| v.parse().ok()) {
         options.sim.servo_error_at_max_effort_rad = v;
     }

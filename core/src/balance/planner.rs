@@ -881,10 +881,6 @@ impl StancePlanner {
         ((z - current).abs() > self.params.com_height_tolerance_m).then_some(z)
     }
 
-    /// One control tick.
-    ///
-    /// # Errors
-    /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
     /// Starts the plan at rest at the robot's current CoM (instead of at the first target), so
     /// the first ticks move the robot smoothly from where it stands.
     pub fn start_at(&mut self, com_in_world: Vec3) {
@@ -899,6 +895,10 @@ impl StancePlanner {
         self.history.iter_mut().for_each(|h| *h = xy);
     }
 
+    /// One control tick.
+    ///
+    /// # Errors
+    /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
     pub fn update(&mut self, input: &PlannerInput<'_>) -> Result<PlannerOutput, PlannerError> {
         let t = input.t_s;
         let target = input.com_target_in_world;

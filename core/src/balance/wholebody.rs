@@ -71,12 +71,18 @@ pub struct StepLimits {
 }
 
 impl Default for StepLimits {
-    /// NAO: 0.08 m forward (the figure), 0.05 m back, ankle distance 0.09-0.16 m,
-    /// turn 0.1 rad in / 0.5 rad out, 0.04 m high.
+    /// NAO: 0.04 m forward and back, ankle distance 0.09-0.16 m, turn 0.1 rad in / 0.5 rad
+    /// out, 0.04 m high. NAO can step 0.08 m (the figure) but not at a human's
+    /// cadence: its default walk takes at most 0.04 m (NAOqi's `MaxStepX`) in 0.4-0.5 s steps,
+    /// while the imitated swing lasts as long as the human's, 0.2-0.35 s. Measured in the
+    /// simulator over CMU 07_01-12 without prediction, with the oracle and with the HMM
+    /// predictor (36 runs): 0.08 / 0.05 m forward / back had 11 falls (the swing leg's reaction
+    /// pitched the torso at landing, the new support foot bounced, the robot tipped), 0.05 m
+    /// 3, 0.04 / 0.04 m 1 (also 1 with 1 solver substep instead of 2), 0.03 m 1.
     fn default() -> Self {
         Self {
-            max_forward_m: 0.08,
-            max_backward_m: 0.05,
+            max_forward_m: 0.04,
+            max_backward_m: 0.04,
             min_width_m: 0.09,
             max_width_m: 0.16,
             max_turn_in_rad: 0.1,
@@ -661,7 +667,7 @@ mod tests {
         );
         let t = limit_swing_target(Foot::Right, &support, &target, &l, -0.045);
         let p = t.translation.vector;
-        assert!((p.x - 0.08).abs() < 1e-12, "{p}");
+        assert!((p.x - l.max_forward_m).abs() < 1e-12, "{p}");
         assert!((p.y - (-0.05 + 0.16)).abs() < 1e-12, "{p}");
         assert!((p.z - (0.045 + 0.04)).abs() < 1e-12, "{p}");
         let (r, pi, y) = t.rotation.euler_angles();
@@ -671,7 +677,9 @@ mod tests {
         let t = limit_swing_target(Foot::Right, &support, &cross, &l, -0.045);
         let p = t.translation.vector;
         assert!(
-            (p.x + 0.05).abs() < 1e-12 && (p.y - 0.04).abs() < 1e-12 && (p.z - 0.045).abs() < 1e-12
+            (p.x + l.max_backward_m).abs() < 1e-12
+                && (p.y - 0.04).abs() < 1e-12
+                && (p.z - 0.045).abs() < 1e-12
         );
         // Right foot swinging: turned inward (positive yaw for the right foot) is limited.
         let support = Iso3::translation(0.0, 0.05, 0.045);
@@ -743,7 +751,8 @@ mod tests {
         let tilted = Quat::from_euler_angles(0.2, 0.1, 0.05);
         let behind = Iso3::from_parts(na::Translation3::new(-0.09, -0.05, 0.03), tilted);
         let heading = crate::spatial::heading_rad(&tilted);
-        for (planned, expect_x) in [(true, -0.09), (false, -0.05)] {
+        let back = StepLimits::default().max_backward_m;
+        for (planned, expect_x) in [(true, -0.09), (false, -back)] {
             let mut wb =
                 WholeBodyController::nao(&model, WholeBodyParams::default(), &q0, &left).unwrap();
             let out = wb
@@ -813,7 +822,8 @@ mod tests {
             .translation
             .vector;
         let dx = r.x - feet0[0].translation.x;
-        assert!(dx <= 0.08 + 1e-3 && dx > 0.05, "step {dx}");
+        let limit = StepLimits::default().max_forward_m;
+        assert!(dx <= limit + 1e-3 && dx > limit - 0.02, "step {dx}");
         assert!(r.z > 0.04511 + 0.01, "lift {}", r.z);
     }
 }

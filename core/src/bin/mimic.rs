@@ -1033,7 +1033,7 @@ fn simulate(
             report.stance_changes,
             report.delay_s.mean,
             report.delay_s.zero_count,
-            report.stance_changes,
+            report.delay_s.count,
             report.delay_s.missed,
             report.tick_time_us.median,
             report.tick_time_us.p99

@@ -172,6 +172,8 @@ pub struct DelayStats {
     pub max: f64,
     /// Lifts without delay.
     pub zero_count: usize,
+    /// Human lifts the robot followed (the statistics' sample).
+    pub count: usize,
     /// Human lifts the robot did not follow (not in the statistics).
     pub missed: usize,
 }
@@ -473,6 +475,7 @@ pub fn simulate_observed(
         sd,
         max: delays.iter().copied().fold(0.0, f64::max),
         zero_count: delays.iter().filter(|d| **d <= 1e-9).count(),
+        count: delays.len(),
         missed,
     };
     let stats = |v: &mut Vec<f64>| {
