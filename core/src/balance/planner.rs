@@ -99,6 +99,14 @@ pub struct PlannerParams {
     /// without delay) instead of 0.98 s; 6 / 5 of 12 walks balance with the oracle / HMM
     /// against 7 / 6 without resynchronising (0.5 s the same, 0.3 s: 6 / 4, 0.6 s: 5 / 5).
     pub resync_max_wait_s: f64,
+    /// Resynchronise also onto the next predicted lift of the *other* support foot when it
+    /// comes before the delayed lift or at most `resync_max_wait_s` after it: the robot skips
+    /// one human step (and swings the same foot twice) instead of a gait cycle. Off by
+    /// default. Measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s with the oracle
+    /// and 0.023 s with the HMM predictor (off: 0.129 / 0.159 s), 50 % / 33 % of the lifts
+    /// without delay (42 % / 21 %), but 3 falls instead of 1: 07_05 swings its rear foot a
+    /// second time and drags it, 07_09 loses its swing foot at the end of the clip.
+    pub resync_other_support: bool,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of
     /// fast walks can be shorter and always count); an observed lift counts from when it
@@ -148,6 +156,7 @@ impl Default for PlannerParams {
             min_single_support_s: 0.2,
             unpredicted_lift_delay_s: 0.9,
             resync_max_wait_s: 0.4,
+            resync_other_support: false,
             min_human_phase_s: 0.08,
             predicted_touchdown_lead_s: 0.08,
             predicted_lift_anticipation_s: 0.05,
@@ -795,9 +804,12 @@ impl StancePlanner {
                     let t_c = c.t_s - self.params.predicted_lift_anticipation_s;
                     if resync > 0.0
                         && !committed
-                        && c.stance == p.stance
                         && c.t_s <= horizon + EPS_S
-                        && t_c + EPS_S >= p.t_s
+                        && if c.stance == p.stance {
+                            t_c + EPS_S >= p.t_s
+                        } else {
+                            self.params.resync_other_support
+                        }
                         && t_c - p.t_s <= resync + EPS_S
                     {
                         self.queue.truncate(i);
@@ -1636,6 +1648,30 @@ mod tests {
             late.iter().filter(|l| l.delay_s > 0.5).count() >= 2,
             "{late:?}"
         );
+    }
+
+    #[test]
+    fn a_robot_behind_can_get_back_in_step_on_the_other_foot() {
+        let params = PlannerParams {
+            delayed_reference: false,
+            resync_other_support: true,
+            ..PlannerParams::default()
+        };
+        let timeline = walk(8, 0.4, 0.55);
+        let predicted: Vec<StanceChange> = timeline
+            .iter()
+            .skip(2)
+            .map(|&(t_s, stance)| StanceChange { t_s, stance })
+            .collect();
+        let lifts = lifts_of(&params, &timeline, &predicted, 6.0);
+        assert!(lifts.len() >= 6, "{lifts:?}");
+        // The robot skips only the unannounced first lift: its first is the human's second,
+        // with the other support foot, on time.
+        assert!((lifts[0].human_t_s - 1.55).abs() < 1e-9, "{lifts:?}");
+        assert_eq!(lifts[0].support, Foot::Right, "{lifts:?}");
+        for lift in &lifts {
+            assert!(lift.predicted && lift.delay_s < 0.02, "{lift:?}");
+        }
     }
 
     #[test]
