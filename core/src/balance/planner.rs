@@ -1614,23 +1614,28 @@ mod tests {
         assert!(!lifts[0].predicted);
     }
 
-    /// A first human step the prediction missed puts the robot `unpredicted_lift_delay_s`
-    /// behind; the next predicted lift with the same support foot comes 0.15 s after that
-    /// delayed lift, so the robot makes it instead and follows every later step on time.
-    #[test]
-    fn a_robot_behind_the_human_gets_back_in_step() {
+    /// The lifts of an 8-step walk (0.4 s single support, a step every 0.55 s) whose
+    /// prediction knows every change but the first lift, with prediction on and `params`.
+    fn lifts_behind(params: PlannerParams) -> Vec<LiftEvent> {
         let params = PlannerParams {
             delayed_reference: false,
-            ..PlannerParams::default()
+            ..params
         };
         let timeline = walk(8, 0.4, 0.55);
-        // The prediction knows every change but the first lift.
         let predicted: Vec<StanceChange> = timeline
             .iter()
             .skip(2)
             .map(|&(t_s, stance)| StanceChange { t_s, stance })
             .collect();
-        let lifts = lifts_of(&params, &timeline, &predicted, 6.0);
+        lifts_of(&params, &timeline, &predicted, 6.0)
+    }
+
+    /// A first human step the prediction missed puts the robot `unpredicted_lift_delay_s`
+    /// behind; the next predicted lift with the same support foot comes 0.15 s after that
+    /// delayed lift, so the robot makes it instead and follows every later step on time.
+    #[test]
+    fn a_robot_behind_the_human_gets_back_in_step() {
+        let lifts = lifts_behind(PlannerParams::default());
         assert!(lifts.len() >= 5, "{lifts:?}");
         // No lift is the delayed one: the robot's first lift is the human's third, on time.
         assert!((lifts[0].human_t_s - 2.1).abs() < 1e-9, "{lifts:?}");
@@ -1639,11 +1644,10 @@ mod tests {
             assert!(lift.delay_s < 0.02, "{lift:?}");
         }
         // Without resynchronising the robot stays behind.
-        let stays = PlannerParams {
+        let late = lifts_behind(PlannerParams {
             resync_max_wait_s: 0.0,
-            ..params
-        };
-        let late = lifts_of(&stays, &timeline, &predicted, 6.0);
+            ..PlannerParams::default()
+        });
         assert!(
             late.iter().filter(|l| l.delay_s > 0.5).count() >= 2,
             "{late:?}"
@@ -1652,18 +1656,10 @@ mod tests {
 
     #[test]
     fn a_robot_behind_can_get_back_in_step_on_the_other_foot() {
-        let params = PlannerParams {
-            delayed_reference: false,
+        let lifts = lifts_behind(PlannerParams {
             resync_other_support: true,
             ..PlannerParams::default()
-        };
-        let timeline = walk(8, 0.4, 0.55);
-        let predicted: Vec<StanceChange> = timeline
-            .iter()
-            .skip(2)
-            .map(|&(t_s, stance)| StanceChange { t_s, stance })
-            .collect();
-        let lifts = lifts_of(&params, &timeline, &predicted, 6.0);
+        });
         assert!(lifts.len() >= 6, "{lifts:?}");
         // The robot skips only the unannounced first lift: its first is the human's second,
         // with the other support foot, on time.
