@@ -9,7 +9,8 @@
 //! clips with prediction off (switch 3); `clips_balance_with_the_oracle` runs them with the
 //! oracle prediction (all but CMU 07_10, which still falls),
 //! `every_subject07_walk_balances_with_the_hmm_predictor` the 12 walks with the HMM
-//! predictor. `every_subject07_clip_balances` is the whole set with prediction off and
+//! predictor, `walks_balance_with_nao_like_sensor_noise` three of them with sensor noise.
+//! `every_subject07_clip_balances` is the whole set with prediction off and
 //! oracle, each clip's figures printed (ignored: 07_10 still falls with the oracle, see
 //! issue 5).
 #![allow(
@@ -29,7 +30,7 @@ use mimic_core::primitives::{
 use mimic_core::runtime::simulate::{
     simulate, simulate_with_predictor, Prediction, SimulateOptions, SimulateReport,
 };
-use mimic_core::sim::SimulatedNao;
+use mimic_core::sim::{SensorNoise, SimulatedNao};
 use mimic_core::spatial::Vec3;
 
 /// Goal of the issue for the smallest ZMP margin (m).
@@ -156,6 +157,15 @@ fn trace(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simulated
 }
 
 fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
+    run_with_noise(name, clip, prediction, SensorNoise::default())
+}
+
+fn run_with_noise(
+    name: &str,
+    clip: &HumanClip,
+    prediction: Prediction,
+    noise: SensorNoise,
+) -> SimulateReport {
     let mut options = SimulateOptions {
         prediction,
         trace: std::env::var("TRACE")
@@ -163,6 +173,7 @@ fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
             .then_some(trace as fn(&_, &_)),
         ..SimulateOptions::default()
     };
+    options.sim.noise = noise;
     // PARAMS=file.toml: controller parameters (exploration).
     if let Ok(path) = std::env::var("PARAMS") {
         options.control = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
@@ -298,6 +309,37 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     assert!(failures.is_empty(), "{failures:#?}");
     // With prediction the robot starts some steps with the human (the preview delay is 1.2 s).
     assert!(zero >= 5, "{zero} zero-delay lifts of {lifts}");
+}
+
+/// NAO-like sensor noise (FSR 20 g, accelerometer 0.05 m/s², gyroscope 0.01 rad/s, torso
+/// angles 5 mrad, joint encoders 1.7 mrad, about a 12-bit encoder's step): three walks still
+/// balance without prediction and with the HMM predictor, and the noise does change the runs.
+#[test]
+fn walks_balance_with_nao_like_sensor_noise() {
+    let noise = SensorNoise {
+        seed: 7,
+        fsr_sd_kg: 0.02,
+        accelerometer_sd_mps2: 0.05,
+        gyroscope_sd_radps: 0.01,
+        torso_angle_sd_rad: 0.005,
+        joint_sd_rad: 0.0017,
+    };
+    let mut failures = Vec::new();
+    let mut changed = 0;
+    for (name, clip) in &walks(&["07_01", "07_08", "07_11"]) {
+        for prediction in [Prediction::Off, Prediction::Model] {
+            let noisy = run_with_noise(name, clip, prediction, noise);
+            if let Some(f) = check(&format!("{name} {prediction:?} noisy"), &noisy) {
+                failures.push(f);
+            }
+            if prediction == Prediction::Off {
+                let clean = run(name, clip, prediction);
+                changed += usize::from(noisy.zmp_margin_m != clean.zmp_margin_m);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    assert!(changed >= 2, "the noise changed only {changed} of 3 runs");
 }
 
 #[test]
