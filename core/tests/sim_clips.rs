@@ -6,13 +6,10 @@
 //! so no goal is asserted on it.
 //!
 //! `every_subject07_clip_balances_without_prediction` runs all 12 CMU walks and the three built
-//! clips with prediction off (switch 3); `clips_balance_with_the_oracle` runs them with the
-//! oracle prediction (all but CMU 07_10, which still falls),
-//! `every_subject07_walk_balances_with_the_hmm_predictor` the 12 walks with the HMM
-//! predictor, `walks_balance_with_nao_like_sensor_noise` three of them with sensor noise.
-//! `every_subject07_clip_balances` is the whole set with prediction off and
-//! oracle, each clip's figures printed (ignored: 07_10 still falls with the oracle, see
-//! issue 5).
+//! clips with prediction off (switch 3), `every_subject07_clip_balances_with_the_oracle` with
+//! the oracle prediction, `every_subject07_walk_balances_with_the_hmm_predictor` the 12 walks
+//! with the HMM predictor, `walks_balance_with_nao_like_sensor_noise` three of them with sensor
+//! noise; each run's figures are printed (`--nocapture`).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -277,16 +274,13 @@ fn every_subject07_clip_balances_without_prediction() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// With the oracle prediction. Regression: CMU 07_10 fell when the online human estimate
+/// skipped a 40 ms double support (right to left support directly) and the planner dropped the
+/// predicted lift onto the left foot.
 #[test]
-fn clips_balance_with_the_oracle() {
-    // All but CMU 07_10 (it still falls, see the ignored test below).
-    let mut oracle = walks(&[
-        "07_01", "07_02", "07_03", "07_04", "07_05", "07_06", "07_07", "07_08", "07_09", "07_11",
-        "07_12",
-    ]);
-    oracle.extend(built_clips());
+fn every_subject07_clip_balances_with_the_oracle() {
     let mut failures = Vec::new();
-    for (name, clip) in &oracle {
+    for (name, clip) in &all_clips() {
         let r = run_checked(name, clip, Prediction::Oracle, &mut failures);
         assert!(r.ticks > 100, "{name}: {r:?}");
     }
@@ -340,23 +334,6 @@ fn walks_balance_with_nao_like_sensor_noise() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
     assert!(changed >= 2, "the noise changed only {changed} of 3 runs");
-}
-
-#[test]
-#[ignore = "full set with the oracle too; CMU 07_10 still falls with the oracle (issue 5)"]
-fn every_subject07_clip_balances() {
-    let mut clips = all_clips();
-    // CLIPS=07_01,single-leg narrows the set (exploration).
-    if let Ok(only) = std::env::var("CLIPS") {
-        clips.retain(|(name, _)| only.split(',').any(|o| o == name));
-    }
-    let mut failures = Vec::new();
-    for prediction in [Prediction::Off, Prediction::Oracle] {
-        for (name, clip) in &clips {
-            run_checked(name, clip, prediction, &mut failures);
-        }
-    }
-    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 thread_local! {

@@ -33,7 +33,9 @@
 //!   at least `min_single_support_s` after its lift, and fixed when the human lands; while the
 //!   robot stands on one foot a lift is planned only after its touchdown, and a double support
 //!   before a lift lasts at least `zmp_lead_s + min_phase_s`, so the ZMP reference never steps
-//!   onto a foot in the air (human double supports in CMU walks last 40-120 ms);
+//!   onto a foot in the air (human double supports in CMU walks last 40-120 ms); a predicted
+//!   single support on the other foot right after the human's current one is a lift too (the
+//!   human estimate can miss a 40 ms double support);
 //! * an observed human lift no prediction announced is followed `unpredicted_lift_delay_s`
 //!   later (default 0.9 s, inside the preview window, so the ZMP step is still previewed); a
 //!   robot that so fell behind gets back in step when the prediction has a lift with the same
@@ -103,8 +105,8 @@ pub struct PlannerParams {
     /// comes before the delayed lift or at most `resync_max_wait_s` after it: the robot skips
     /// one human step (and swings the same foot twice) instead of a gait cycle. Off by
     /// default. Measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s with the oracle
-    /// and 0.023 s with the HMM predictor (off: 0.129 / 0.159 s), 50 % / 33 % of the lifts
-    /// without delay (42 % / 21 %), but 3 falls instead of 1: 07_05 swings its rear foot a
+    /// and 0.023 s with the HMM predictor (off: 0.134 / 0.150 s), 50 % / 39 % of the lifts
+    /// without delay (50 % / 26 %), but 3 falls instead of none: 07_05 swings its rear foot a
     /// second time and drags it, 07_09 loses its swing foot at the end of the clip.
     pub resync_other_support: bool,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
@@ -780,7 +782,11 @@ impl StancePlanner {
         let horizon = t + self.preview_s();
         // The next predicted lift; while the human is in single support, the one after the
         // predicted touchdown.
+        // A predicted single support on the other foot right after the human's current one is
+        // a step whose short double support the human estimate missed (or has not seen yet):
+        // it is the next lift too.
         let mut seen_ds = self.last_human == Stance::DS;
+        let human_now = self.last_human;
         let next = steady_changes(predicted, self.params.min_human_phase_s)
             .filter(|c| c.t_s > t + EPS_S && c.t_s.is_finite())
             .find(|c| {
@@ -788,7 +794,7 @@ impl StancePlanner {
                     seen_ds = true;
                     false
                 } else {
-                    seen_ds
+                    seen_ds || c.stance != human_now
                 }
             });
         if let Some(i) = self.pending_lift() {
