@@ -100,6 +100,10 @@ pub struct PlannerParams {
     /// 0.08 / 0.06 s late instead of 0.8-0.9 s, 07_04 with the HMM predictor 0.008 s (2 lifts
     /// without delay) instead of 0.98 s; 6 / 5 of 12 walks balance with the oracle / HMM
     /// against 7 / 6 without resynchronising (0.5 s the same, 0.3 s: 6 / 4, 0.6 s: 5 / 5).
+    /// Session 7 (0.04 m steps, 36 runs): 0.7 s cuts the pooled oracle delay from 0.134 to
+    /// 0.042 s (58 % of the lifts without delay, 07_05 gets back in step) and balances all
+    /// runs, but with NAO-like sensor noise 07_05 with the oracle falls (two seeds); 0.3 s:
+    /// one HMM run falls.
     pub resync_max_wait_s: f64,
     /// Resynchronise also onto the next predicted lift of the *other* support foot when it
     /// comes before the delayed lift or at most `resync_max_wait_s` after it: the robot skips
