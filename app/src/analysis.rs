@@ -33,12 +33,7 @@ use crate::state::{frame_index, repo_root};
 /// Lead of the predicted stance track, seconds.
 pub const PREDICTION_LEAD_S: f64 = 0.5;
 
-/// The bundled primitive models, in database order.
-pub const BUNDLED_MODELS: [&str; 3] = [
-    "assets/models/walking.json",
-    "assets/models/standing.json",
-    "assets/models/squatting.json",
-];
+pub use mimic_core::primitives::BUNDLED_MODELS;
 
 /// Loads the bundled primitive database (all compatible bundled models; at least walking).
 pub fn load_bundled_database() -> Result<PrimitiveDatabase, String> {

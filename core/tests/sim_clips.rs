@@ -17,12 +17,13 @@
 )]
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use mimic_core::kinematics::RobotModel;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
 use mimic_core::primitives::{
-    squat_clip, standing_clip, Predictor, PredictorOptions, PrimitiveDatabase,
+    squat_clip, standing_clip, Predictor, PredictorOptions, PrimitiveDatabase, BUNDLED_MODELS,
 };
 use mimic_core::runtime::simulate::{
     simulate, simulate_with_predictor, Prediction, SimulateOptions, SimulateReport,
@@ -153,6 +154,16 @@ fn trace(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simulated
     );
 }
 
+/// The bundled primitive database, read once.
+fn bundled_database() -> PrimitiveDatabase {
+    static DB: OnceLock<PrimitiveDatabase> = OnceLock::new();
+    DB.get_or_init(|| {
+        let files: Vec<PathBuf> = BUNDLED_MODELS.iter().map(|p| asset(p)).collect();
+        PrimitiveDatabase::load(&files).unwrap()
+    })
+    .clone()
+}
+
 fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
     run_with_noise(name, clip, prediction, SensorNoise::default())
 }
@@ -181,16 +192,11 @@ fn run_with_noise(
     }
     // The HMM predictor learned from the bundled primitives (`mimic simulate --prediction on`).
     let mut predictor = (prediction == Prediction::Model).then(|| {
-        let files: Vec<PathBuf> = ["walking.json", "standing.json", "squatting.json"]
-            .iter()
-            .map(|n| asset(&format!("assets/models/{n}")))
-            .collect();
-        let db = PrimitiveDatabase::load(&files).unwrap();
         let opts = PredictorOptions {
             horizon_s: options.control.balance.preview.preview_s,
             ..PredictorOptions::default()
         };
-        Predictor::new(db, 1.0 / options.sim.control_dt_s, opts).unwrap()
+        Predictor::new(bundled_database(), 1.0 / options.sim.control_dt_s, opts).unwrap()
     });
     let robot = RobotModel::nao_v50().unwrap();
     let r = simulate_with_predictor(&robot, clip, &options, predictor.as_mut()).unwrap();
@@ -231,11 +237,16 @@ fn walks(names: &[&str]) -> Vec<(String, HumanClip)> {
     names.iter().map(|n| (n.to_string(), cmu(n))).collect()
 }
 
-/// All 12 CMU subject-07 walks and the built clips.
-fn all_clips() -> Vec<(String, HumanClip)> {
+/// The 12 CMU subject-07 walks.
+fn subject07_walks() -> Vec<(String, HumanClip)> {
     let names: Vec<String> = (1..=12).map(|k| format!("07_{k:02}")).collect();
     let refs: Vec<&str> = names.iter().map(String::as_str).collect();
-    let mut clips = walks(&refs);
+    walks(&refs)
+}
+
+/// All 12 CMU subject-07 walks and the built clips.
+fn all_clips() -> Vec<(String, HumanClip)> {
+    let mut clips = subject07_walks();
     clips.extend(built_clips());
     clips
 }
@@ -290,15 +301,13 @@ fn every_subject07_clip_balances_with_the_oracle() {
 #[test]
 fn every_subject07_walk_balances_with_the_hmm_predictor() {
     let mut failures = Vec::new();
-    let names: Vec<String> = (1..=12).map(|k| format!("07_{k:02}")).collect();
-    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
     let mut zero = 0;
     let mut lifts = 0;
-    for (name, clip) in &walks(&refs) {
+    for (name, clip) in &subject07_walks() {
         let r = run_checked(name, clip, Prediction::Model, &mut failures);
         assert!(r.ticks > 100, "{name}: {r:?}");
         zero += r.delay_s.zero_count;
-        lifts += r.stance_changes;
+        lifts += r.delay_s.count;
     }
     assert!(failures.is_empty(), "{failures:#?}");
     // With prediction the robot starts some steps with the human (the preview delay is 1.2 s).

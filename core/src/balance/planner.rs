@@ -785,12 +785,9 @@ impl StancePlanner {
         }
         let horizon = t + self.preview_s();
         // The next predicted lift; while the human is in single support, the one after the
-        // predicted touchdown.
-        // A predicted single support on the other foot right after the human's current one is
-        // a step whose short double support the human estimate missed (or has not seen yet):
-        // it is the next lift too.
+        // predicted touchdown, or a predicted single support on the other foot right after the
+        // human's current one (a step whose short double support the human estimate missed).
         let mut seen_ds = self.last_human == Stance::DS;
-        let human_now = self.last_human;
         let next = steady_changes(predicted, self.params.min_human_phase_s)
             .filter(|c| c.t_s > t + EPS_S && c.t_s.is_finite())
             .find(|c| {
@@ -798,7 +795,7 @@ impl StancePlanner {
                     seen_ds = true;
                     false
                 } else {
-                    seen_ds || c.stance != human_now
+                    seen_ds || c.stance != self.last_human
                 }
             });
         if let Some(i) = self.pending_lift() {

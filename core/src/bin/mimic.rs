@@ -995,10 +995,10 @@ fn simulate(
     };
     let mut predictor = if options.prediction == Prediction::Model {
         let files: Vec<PathBuf> = if models.is_empty() {
-            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models");
-            ["walking.json", "standing.json", "squatting.json"]
+            let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+            mimic_core::primitives::BUNDLED_MODELS
                 .iter()
-                .map(|n| dir.join(n))
+                .map(|p| root.join(p))
                 .collect()
         } else {
             models.to_vec()

@@ -40,6 +40,13 @@ pub mod reproduce;
 use std::path::PathBuf;
 
 pub use database::{PhaseEvent, PrimitiveDatabase, PrimitiveMeta, PrimitiveModel, TrainingInfo};
+
+/// The bundled primitive models (relative to the repository root), in database order.
+pub const BUNDLED_MODELS: [&str; 3] = [
+    "assets/models/walking.json",
+    "assets/models/standing.json",
+    "assets/models/squatting.json",
+];
 pub use eval::{evaluate_prediction, EvalOptions, LeadStats, PredictionEval, TimingStats};
 pub use learn::{
     learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions, LearnReport,
