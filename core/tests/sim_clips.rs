@@ -174,8 +174,19 @@ fn run_with_noise(
     prediction: Prediction,
     noise: SensorNoise,
 ) -> SimulateReport {
+    run_with(name, clip, prediction, noise, 0.0)
+}
+
+fn run_with(
+    name: &str,
+    clip: &HumanClip,
+    prediction: Prediction,
+    noise: SensorNoise,
+    lead_in_s: f64,
+) -> SimulateReport {
     let mut options = SimulateOptions {
         prediction,
+        lead_in_s,
         trace: std::env::var("TRACE")
             .is_ok_and(|v| v == name)
             .then_some(trace as fn(&_, &_)),
@@ -312,6 +323,48 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     assert!(failures.is_empty(), "{failures:#?}");
     // With prediction the robot starts some steps with the human (the preview delay is 1.2 s).
     assert!(zero >= 5, "{zero} zero-delay lifts of {lifts}");
+}
+
+/// Followed lifts, lifts without delay and the summed delay of the 12 walks started from
+/// standing (their first frame held 0.5 s, as a live session starts); every run must balance
+/// with a measured-ZMP margin of at least 5 mm.
+fn walks_from_standing(prediction: Prediction) -> (usize, usize, f64) {
+    let mut failures = Vec::new();
+    let (mut lifts, mut zero, mut sum_s) = (0, 0, 0.0);
+    for (name, clip) in &subject07_walks() {
+        let r = run_with(name, clip, prediction, SensorNoise::default(), 0.5);
+        if let Some(f) = check(&format!("{name} {prediction:?} lead-in"), &r) {
+            failures.push(f);
+        }
+        lifts += r.delay_s.count;
+        zero += r.delay_s.zero_count;
+        sum_s += r.delay_s.mean * r.delay_s.count as f64;
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    (lifts, zero, sum_s)
+}
+
+/// Walks started from standing, with the oracle: the robot lifts its foot with the human.
+/// (Without the lead-in the first lift of every CMU walk, 70-100 ms into the recording, is
+/// 0.12-0.15 s late and 07_05 falls a gait cycle behind: pooled 48 % without delay, 0.13 s.)
+#[test]
+fn walks_from_standing_follow_the_oracle_in_step() {
+    let (lifts, zero, sum_s) = walks_from_standing(Prediction::Oracle);
+    let mean_s = sum_s / lifts.max(1) as f64;
+    assert!(lifts >= 50, "only {lifts} lifts followed");
+    assert!(
+        10 * zero >= 7 * lifts,
+        "{zero} of {lifts} lifts without delay"
+    );
+    assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
+}
+
+/// Walks started from standing, with the HMM predictor: all balance, and the robot lifts
+/// with the human on predicted steps (the first step from standing cannot be predicted).
+#[test]
+fn walks_from_standing_balance_with_the_hmm_predictor() {
+    let (lifts, zero, _) = walks_from_standing(Prediction::Model);
+    assert!(zero >= 10, "{zero} of {lifts} lifts without delay");
 }
 
 /// NAO-like sensor noise (FSR 20 g, accelerometer 0.05 m/s², gyroscope 0.01 rad/s, torso

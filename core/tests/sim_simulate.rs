@@ -86,6 +86,12 @@ fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simu
     if let Some(l) = t.lift {
         println!("LIFT {l:?}");
     }
+    if std::env::var("NEXT").is_ok() {
+        println!(
+            "   next {:?} zref {:+.3} {:+.3}",
+            t.next_lift, t.zmp_reference_in_world.x, t.zmp_reference_in_world.y
+        );
+    }
     if std::env::var("JOINTS").is_ok() {
         let q = sim.state().joints.position_rad;
         let c = sim.command().position_rad;
@@ -184,6 +190,9 @@ fn trace_clip() {
     if let Some(v) = env_f64("LIFTLOAD") {
         options.control.lift_max_load_fraction = v;
     }
+    if let Some(v) = env_f64("LEADIN") {
+        options.lead_in_s = v;
+    }
     if let Some(v) = env_f64("SETTLE") {
         options.settle_s = v;
     }
@@ -220,6 +229,97 @@ fn trace_clip() {
     if std::env::var("OPEN").is_ok() {
         options.control.balance.feedback.enabled = false;
     }
-    let report = simulate(&clip, &options).unwrap();
+    // MODEL=1: the HMM predictor of the bundled primitives (`--prediction on`).
+    let mut predictor = std::env::var("MODEL").is_ok().then(|| {
+        options.prediction = Prediction::Model;
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let files: Vec<_> = mimic_core::primitives::BUNDLED_MODELS
+            .iter()
+            .map(|p| root.join(p))
+            .collect();
+        let db = mimic_core::primitives::PrimitiveDatabase::load(&files).unwrap();
+        let opts = mimic_core::primitives::PredictorOptions {
+            horizon_s: options.control.balance.preview.preview_s,
+            ..Default::default()
+        };
+        mimic_core::primitives::Predictor::new(db, 1.0 / options.sim.control_dt_s, opts).unwrap()
+    });
+    let robot = mimic_core::kinematics::RobotModel::nao_v50().unwrap();
+    let report = mimic_core::runtime::simulate::simulate_with_predictor(
+        &robot,
+        &clip,
+        &options,
+        predictor.as_mut(),
+    )
+    .unwrap();
     println!("{}", serde_json::to_string(&report).unwrap());
+}
+
+/// Exploration: the HMM predictor over a clip (with the simulator's lead-in) at the control
+/// rate; per true human lift, the predicted time of that lift as it was seen 1.0, 0.6, 0.3 and
+/// 0.1 s before it (`-` when not predicted then).
+#[test]
+#[ignore = "exploration: run with --ignored --nocapture (CLIP=07_01, LEADIN=0.5)"]
+fn trace_prediction() {
+    use mimic_core::mocap::stance::{estimate_clip, Stance};
+    let name = std::env::var("CLIP").unwrap_or_else(|_| "07_01".to_string());
+    let lead: f64 = std::env::var("LEADIN")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.5);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../assets/mocap/cmu/subject07/{name}.bvh"));
+    let clip = load_clip(&path).unwrap().with_held_start(lead);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let files: Vec<_> = mimic_core::primitives::BUNDLED_MODELS
+        .iter()
+        .map(|p| root.join(p))
+        .collect();
+    let db = mimic_core::primitives::PrimitiveDatabase::load(&files).unwrap();
+    let opts = mimic_core::primitives::PredictorOptions {
+        horizon_s: 1.2,
+        ..Default::default()
+    };
+    let mut p = mimic_core::primitives::Predictor::new(db, 100.0, opts).unwrap();
+    let track = estimate_clip(&clip, &mimic_core::mocap::stance::StanceParams::default());
+    // Per tick: time, predicted lifts (time, new stance), stance, primitive, phase.
+    type Seen = (f64, Vec<(f64, Stance)>, Stance, usize, f64);
+    let mut seen: Vec<Seen> = Vec::new();
+    let n = (clip.duration_s() / 0.01) as usize;
+    for k in 0..n {
+        let t = k as f64 * 0.01;
+        let f = clip.sample(t).unwrap();
+        let pred = p.step(&f).unwrap();
+        let ch = pred
+            .changes
+            .iter()
+            .filter(|c| c.from == Stance::DS && c.to != Stance::DS)
+            .map(|c| (c.t_s, c.to))
+            .collect();
+        seen.push((t, ch, pred.stance, pred.primitive, pred.phase_s));
+    }
+    for c in &track.changes {
+        if c.from != Stance::DS {
+            continue;
+        }
+        let mut line = format!("true {:?} at {:.2}:", c.to, c.t_s);
+        for before in [1.0, 0.6, 0.3, 0.1, 0.0] {
+            let tq = c.t_s - before;
+            let s = seen.iter().rev().find(|s| s.0 <= tq + 1e-9);
+            let got = s.and_then(|s| {
+                s.1.iter()
+                    .filter(|(_, to)| *to == c.to)
+                    .map(|(t, _)| *t)
+                    .min_by(|a, b| (a - c.t_s).abs().total_cmp(&(b - c.t_s).abs()))
+            });
+            line += &match (s, got) {
+                (Some(s), Some(g)) => {
+                    format!("  -{before:.1}s: {:+.2} (p{} ph{:.2})", g - c.t_s, s.3, s.4)
+                }
+                (Some(s), None) => format!("  -{before:.1}s:   -   (p{} {:?})", s.3, s.2),
+                _ => format!("  -{before:.1}s: n/a"),
+            };
+        }
+        println!("{line}");
+    }
 }

@@ -85,6 +85,12 @@ pub struct PlannerParams {
     pub min_phase_s: f64,
     /// Shortest robot single support (the swing foot's flight) (s). The robot lands with the
     /// (delayed or predicted) human, but never sooner than this after its own lift.
+    /// Default 0.25 s (session 8; was 0.2 s): with the walks started from standing (a 0.5 s
+    /// lead-in) the robot follows brisk first steps in time, and a 0.2 s swing of a 0.15 s
+    /// human single support landed hard. Measured with `double_support_inset_m` 0.025 m over
+    /// the 36 CMU 07 runs (off / oracle / HMM), with and without the lead-in, without noise
+    /// and with two noise seeds (216 runs): no fall; 0.3 s also none, but 11 of 63 oracle
+    /// lifts skipped instead of 7; 0.28 s: 07_11 with the oracle falls.
     pub min_single_support_s: f64,
     /// Switch 2: a human lift no prediction announced is followed this long after it (the
     /// ZMP step still goes through the preview window), at most a preview length (s).
@@ -147,6 +153,16 @@ pub struct PlannerParams {
     pub single_support_zmp_inward_m: f64,
     /// The single-support ZMP reference lies this far ahead of the sole centre (m).
     pub single_support_zmp_forward_m: f64,
+    /// The double-support CoM/ZMP target stays at least this far inside each sole centre
+    /// along the segment between them (m; 0 = the seed's clamp to the nearer centre; the
+    /// midpoint when the feet are closer than twice this). Default 0.025 m (session 8):
+    /// with the seed's clamp a human standing over one foot put the robot's whole weight on
+    /// one sole in double support, the other foot unloaded and the robot rocked from one
+    /// outer sole edge to the other (CMU 07_02 with the HMM predictor fell so). With a 0.5 s
+    /// lead-in and `min_single_support_s` 0.25 s: 0 falls in 108 runs (36 walks runs, no
+    /// noise and two noise seeds) with 0.025 m; 0.02 m: 07_02 with the HMM falls under
+    /// noise; 0.03 m: 07_09 with the HMM falls; 0.01 m: 07_10 with the HMM falls.
+    pub double_support_inset_m: f64,
 }
 
 impl Default for PlannerParams {
@@ -159,7 +175,7 @@ impl Default for PlannerParams {
             delayed_reference: true,
             ready_timeout_s: 0.6,
             min_phase_s: 0.05,
-            min_single_support_s: 0.2,
+            min_single_support_s: 0.25,
             unpredicted_lift_delay_s: 0.9,
             resync_max_wait_s: 0.4,
             resync_other_support: false,
@@ -171,6 +187,7 @@ impl Default for PlannerParams {
             replan_threshold_m: 0.005,
             single_support_zmp_inward_m: 0.0,
             single_support_zmp_forward_m: 0.0,
+            double_support_inset_m: 0.025,
         }
     }
 }
@@ -474,6 +491,11 @@ impl StancePlanner {
                 "single_support_zmp_forward_m",
                 params.single_support_zmp_forward_m,
                 params.single_support_zmp_forward_m.abs() < 0.5 * sole.length_m,
+            ),
+            (
+                "double_support_inset_m",
+                params.double_support_inset_m,
+                (0.0..0.5 * sole.width_m).contains(&params.double_support_inset_m),
             ),
             (
                 "com_height_range_m",
@@ -946,7 +968,12 @@ impl StancePlanner {
                 t_s: t,
             });
         }
-        let ds_live = project_on_segment(Vec2::new(target.x, target.y), centre_l, centre_r);
+        let ds_live = project_on_segment_inset(
+            Vec2::new(target.x, target.y),
+            centre_l,
+            centre_r,
+            self.params.double_support_inset_m,
+        );
         let hist_len = self.history.len().max(1);
         if !self.started {
             self.history.iter_mut().for_each(|h| *h = ds_live);
@@ -1312,12 +1339,20 @@ fn steady_changes(
 
 /// `p` projected onto the segment `a`-`b`, clamped to its ends.
 pub fn project_on_segment(p: Vec2, a: Vec2, b: Vec2) -> Vec2 {
+    project_on_segment_inset(p, a, b, 0.0)
+}
+
+/// `p` projected onto the segment `a`-`b`, clamped to stay `inset_m` inside both ends (the
+/// midpoint when the segment is shorter than `2 inset_m`).
+pub fn project_on_segment_inset(p: Vec2, a: Vec2, b: Vec2, inset_m: f64) -> Vec2 {
     let d = b - a;
     let len2 = d.norm_squared();
     if len2 <= 0.0 {
         return a;
     }
-    let s = ((p - a).dot(&d) / len2).clamp(0.0, 1.0);
+    let len = len2.sqrt();
+    let lo = (inset_m.max(0.0) / len).min(0.5);
+    let s = ((p - a).dot(&d) / len2).clamp(lo, 1.0 - lo);
     a + d * s
 }
 
@@ -1427,6 +1462,58 @@ mod tests {
         );
         assert!((project_on_segment(Vec2::new(0.0, 0.2), a, b) - a).norm() < 1e-12);
         assert!((project_on_segment(Vec2::new(0.0, -0.2), a, b) - b).norm() < 1e-12);
+        // Inset: 2.5 cm inside each end; inside the range the projection is unchanged; a
+        // segment shorter than twice the inset gives its midpoint.
+        let inset = |p: Vec2| project_on_segment_inset(p, a, b, 0.025);
+        assert!((inset(Vec2::new(0.0, 0.2)) - Vec2::new(0.02, 0.025)).norm() < 1e-12);
+        assert!((inset(Vec2::new(0.0, -0.2)) - Vec2::new(0.02, -0.025)).norm() < 1e-12);
+        assert!((inset(Vec2::new(0.3, 0.01)) - Vec2::new(0.02, 0.01)).norm() < 1e-12);
+        let short = project_on_segment_inset(Vec2::new(0.0, 0.2), a, b, 0.06);
+        assert!((short - Vec2::new(0.02, 0.0)).norm() < 1e-12);
+    }
+
+    /// The double-support target of a human standing over one foot stays
+    /// `double_support_inset_m` inside that sole centre (regression: with the seed's clamp the
+    /// whole weight went onto one sole in double support and CMU 07_02 with the HMM rocked
+    /// from one sole edge to the other and fell).
+    #[test]
+    fn double_support_target_keeps_both_feet_loaded() {
+        let (l, r) = feet();
+        let sole = SoleGeometry::default();
+        let centre_l = sole.centre_in_world(Foot::Left, &l);
+        for (inset, expect_y) in [(0.0, centre_l.y), (0.025, centre_l.y - 0.025)] {
+            let params = PlannerParams {
+                double_support_inset_m: inset,
+                ..PlannerParams::default()
+            };
+            let mut planner =
+                StancePlanner::new(&PreviewParams::default(), &params, &sole).unwrap();
+            // The human's pelvis far over the left foot, standing.
+            let target = Vec3::new(centre_l.x, centre_l.y + 0.05, 0.26);
+            let mut out = None;
+            for k in 0..300 {
+                out = Some(
+                    planner
+                        .update(&PlannerInput {
+                            t_s: k as f64 * DT,
+                            human_stance: Stance::DS,
+                            com_target_in_world: target,
+                            world_from_left_foot: l,
+                            world_from_right_foot: r,
+                            predicted_changes: &[],
+                            footholds: [None, None],
+                            landing_pending: false,
+                        })
+                        .unwrap(),
+                );
+            }
+            let out = out.unwrap();
+            assert!(
+                (out.com_in_world.y - expect_y).abs() < 2e-3,
+                "inset {inset}: CoM y {} (want {expect_y})",
+                out.com_in_world.y
+            );
+        }
     }
 
     #[test]

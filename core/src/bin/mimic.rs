@@ -204,6 +204,12 @@ enum Command {
         /// servo gains, friction, sensor noise, …).
         #[arg(long)]
         sim: Option<PathBuf>,
+        /// Seconds the clip's first frame is held before it plays (the human stands in the
+        /// first pose, as a live session starts; 0: the recording as it is). CMU walks lift
+        /// the first foot 70-100 ms in, too soon for any prediction: 0.5 measures the delays
+        /// of a walk that starts from standing.
+        #[arg(long, default_value_t = 0.0)]
+        lead_in: f64,
         #[arg(long)]
         json: bool,
         /// Write a rerun recording (.rrd) of every simulated tick.
@@ -383,13 +389,14 @@ fn main() -> Result<()> {
             prediction,
             params,
             sim,
+            lead_in,
             json,
             rrd,
             rerun,
         } => simulate(
             &file,
             &model,
-            &prediction,
+            (&prediction, lead_in),
             (params.as_deref(), sim.as_deref()),
             json,
             (rrd.as_deref(), rerun.as_deref()),
@@ -965,7 +972,7 @@ fn eval_prediction(
 fn simulate(
     file: &std::path::Path,
     models: &[PathBuf],
-    prediction: &str,
+    (prediction, lead_in_s): (&str, f64),
     (params, sim): (Option<&std::path::Path>, Option<&std::path::Path>),
     as_json: bool,
     (rrd, viewer): (Option<&std::path::Path>, Option<&str>),
@@ -974,7 +981,13 @@ fn simulate(
     use mimic_core::runtime::imitation::ImitationParams;
     use mimic_core::runtime::simulate::{simulate_with_predictor, Prediction, SimulateOptions};
     let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
-    let mut options = SimulateOptions::default();
+    if !(lead_in_s.is_finite() && lead_in_s >= 0.0) {
+        anyhow::bail!("--lead-in {lead_in_s}: expected a non-negative number of seconds");
+    }
+    let mut options = SimulateOptions {
+        lead_in_s,
+        ..SimulateOptions::default()
+    };
     if let Some(p) = params {
         let text =
             std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;

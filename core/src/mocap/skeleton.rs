@@ -587,6 +587,48 @@ impl HumanClip {
         Some(self.frames[i].interpolate(&self.frames[i + 1], a, t_s))
     }
 
+    /// The clip with its first frame held for `lead_in_s` before it (rounded to whole frame
+    /// periods; the held frames and their contacts are copies of the first), and every later
+    /// frame that much later: the performer stood still in the first pose before the
+    /// recording began. Recordings cut a few frames before a movement (CMU walks lift the
+    /// first foot 70-100 ms in) can so be replayed as a live session starts, with the human
+    /// standing before they move. Non-finite or non-positive lead-ins return the clip as is.
+    pub fn with_held_start(&self, lead_in_s: f64) -> HumanClip {
+        let Some(first) = self.frames.first() else {
+            return self.clone();
+        };
+        if !(lead_in_s.is_finite() && lead_in_s > 0.0 && self.rate_hz > 0.0) {
+            return self.clone();
+        }
+        let held = (lead_in_s * self.rate_hz).round() as usize;
+        let shift_s = held as f64 / self.rate_hz;
+        let mut frames = Vec::with_capacity(held + self.frames.len());
+        for k in 0..held {
+            let mut f = first.clone();
+            f.t_s = first.t_s + k as f64 / self.rate_hz;
+            frames.push(f);
+        }
+        frames.extend(self.frames.iter().map(|f| {
+            let mut f = f.clone();
+            f.t_s += shift_s;
+            f
+        }));
+        let contacts = self.contacts.as_ref().map(|c| {
+            let mut out = Vec::with_capacity(held + c.len());
+            if let Some(c0) = c.first() {
+                out.extend(std::iter::repeat_n(*c0, held));
+            }
+            out.extend(c.iter().copied());
+            out
+        });
+        HumanClip {
+            meta: self.meta.clone(),
+            rate_hz: self.rate_hz,
+            frames,
+            contacts,
+        }
+    }
+
     /// The clip resampled to `rate_hz` (linear/slerp interpolation; contacts by nearest frame).
     pub fn resample(&self, rate_hz: f64) -> HumanClip {
         let mut out = HumanClip {
@@ -654,6 +696,68 @@ mod tests {
             }
         }
         assert_eq!(Segment::LeftToe.mvn_id(), 23);
+    }
+
+    fn moving_clip(with_contacts: bool) -> HumanClip {
+        let frames = (0..5)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let mut f = HumanFrame::empty(t);
+                f.segments[Segment::Pelvis.index()] = Some(Iso3::translation(t, 0.0, 0.9));
+                f
+            })
+            .collect();
+        HumanClip {
+            meta: ClipMeta {
+                format: "test".to_owned(),
+                source: "moving pelvis".to_owned(),
+                unit: LengthUnit::Metres,
+                converted_from_y_up: false,
+                ground_offset_m: 0.0,
+                dropped_calibration_frames: 0,
+                skeleton: String::new(),
+            },
+            rate_hz: 100.0,
+            frames,
+            contacts: with_contacts.then(|| {
+                (0..5)
+                    .map(|k| FootContact {
+                        contact: [true, k < 2],
+                    })
+                    .collect()
+            }),
+        }
+    }
+
+    #[test]
+    fn held_start_repeats_the_first_frame_and_shifts_the_rest() {
+        let clip = moving_clip(true);
+        let held = clip.with_held_start(0.032);
+        // 0.032 s at 100 Hz: 3 held frames, the clip 0.03 s later.
+        assert_eq!(held.frames.len(), 8);
+        assert!((held.duration_s() - clip.duration_s() - 0.03).abs() < 1e-12);
+        let pelvis_x = |f: &HumanFrame| f.position(Segment::Pelvis).map(|p| p.x);
+        for (k, f) in held.frames.iter().enumerate() {
+            assert!(
+                (f.t_s - k as f64 * 0.01).abs() < 1e-12,
+                "frame {k} at {}",
+                f.t_s
+            );
+        }
+        for f in &held.frames[..4] {
+            assert_eq!(pelvis_x(f), Some(0.0));
+        }
+        for (a, b) in held.frames[3..].iter().zip(&clip.frames) {
+            assert_eq!(pelvis_x(a), pelvis_x(b));
+        }
+        let contacts = held.contacts.as_deref().unwrap_or_default();
+        assert_eq!(contacts.len(), 8);
+        assert!(contacts[..5].iter().all(|c| c.contact == [true, true]));
+        assert!(contacts[5..].iter().all(|c| c.contact == [true, false]));
+        // Nothing to hold: the clip as is.
+        assert_eq!(clip.with_held_start(0.0), clip);
+        assert_eq!(clip.with_held_start(f64::NAN), clip);
+        assert_eq!(moving_clip(false).with_held_start(0.05).contacts, None);
     }
 
     #[test]

@@ -135,6 +135,15 @@ pub struct SimulateOptions {
     pub prediction: Prediction,
     /// Extra simulated time after the clip (s), to see the robot settle.
     pub settle_s: f64,
+    /// The clip's first frame is held this long before it plays (s; default 0: the
+    /// recording as it is), as [`HumanClip::with_held_start`]: the human stands in the first
+    /// pose before the recording begins, as in a live session where robot and human stand
+    /// before they walk. CMU walks lift the first foot 70-100 ms into the recording, while
+    /// the robot needs about 0.2 s to move its ZMP over a foot: without a lead-in no
+    /// predictor can follow that first step in time (with the oracle every CMU 07 walk's
+    /// first lift is 0.12-0.15 s late, and 07_05 falls a gait cycle behind for the rest of
+    /// the clip). Times in the report (ticks, delays) are on the clock that includes it.
+    pub lead_in_s: f64,
     /// Called with each tick's telemetry and the simulated robot (its ground truth), after
     /// the command was sent (diagnostics, logging).
     pub trace: Option<fn(&super::imitation::ImitationTelemetry, &SimulatedNao)>,
@@ -147,6 +156,7 @@ impl Default for SimulateOptions {
             control: ImitationParams::default(),
             prediction: Prediction::Off,
             settle_s: 0.5,
+            lead_in_s: 0.0,
             trace: None,
         }
     }
@@ -286,6 +296,13 @@ pub fn simulate_observed(
     if options.prediction == Prediction::Model && predictor.is_none() {
         return Err(SimulateError::NoPredictor);
     }
+    let held;
+    let clip = if options.lead_in_s > 0.0 {
+        held = clip.with_held_start(options.lead_in_s);
+        &held
+    } else {
+        clip
+    };
     let dt = options.sim.control_dt_s;
     let stand = nao_stand_pose();
     let mut sim = SimulatedNao::new(model, options.sim.clone(), &stand)?;
