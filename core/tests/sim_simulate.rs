@@ -276,10 +276,13 @@ fn trace_prediction() {
         .map(|p| root.join(p))
         .collect();
     let db = mimic_core::primitives::PrimitiveDatabase::load(&files).unwrap();
-    let opts = mimic_core::primitives::PredictorOptions {
+    let mut opts = mimic_core::primitives::PredictorOptions {
         horizon_s: 1.2,
         ..Default::default()
     };
+    if let Some(w) = std::env::var("WINDOW").ok().and_then(|v| v.parse().ok()) {
+        opts.window_s = w;
+    }
     let mut p = mimic_core::primitives::Predictor::new(db, 100.0, opts).unwrap();
     let track = estimate_clip(&clip, &mimic_core::mocap::stance::StanceParams::default());
     // Per tick: time, predicted lifts (time, new stance), stance, primitive, phase.

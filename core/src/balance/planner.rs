@@ -118,6 +118,13 @@ pub struct PlannerParams {
     /// and 0.023 s with the HMM predictor (off: 0.134 / 0.150 s), 50 % / 39 % of the lifts
     /// without delay (50 % / 26 %), but 3 falls instead of none: 07_05 swings its rear foot a
     /// second time and drags it, 07_09 loses its swing foot at the end of the clip.
+    /// Session 8 (`double_support_inset_m` 0.025 m, `min_single_support_s` 0.25 s), no noise
+    /// and two noise seeds: HMM pooled 0.020-0.022 s, 39-42 % without delay, 53-54 of 63
+    /// lifts followed (off: 0.13 s, 29-32 %, 42-44); but on the recordings 07_12 with the HMM
+    /// and 07_05 / 07_06 / 07_09 with the oracle fall, from standing (0.5 s lead-in) 07_09
+    /// with the oracle (all three noise conditions: the right foot swings a second time, the
+    /// support knee reaches its straight limit, the whole-body solver pitches the torso 40°
+    /// back). Still off.
     pub resync_other_support: bool,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of
