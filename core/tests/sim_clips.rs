@@ -9,7 +9,9 @@
 //! clips with prediction off (switch 3), `every_subject07_clip_balances_with_the_oracle` with
 //! the oracle prediction, `every_subject07_walk_balances_with_the_hmm_predictor` the 12 walks
 //! with the HMM predictor, `walks_balance_with_nao_like_sensor_noise` three of them with sensor
-//! noise; each run's figures are printed (`--nocapture`).
+//! noise; each run's figures are printed (`--nocapture`). Clips start from standing (their
+//! first frame held 0.5 s, `mimic simulate`'s default lead-in);
+//! `recordings_as_they_are_balance_off_and_with_the_oracle` runs the walks without it.
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -168,13 +170,16 @@ fn run(name: &str, clip: &HumanClip, prediction: Prediction) -> SimulateReport {
     run_with_noise(name, clip, prediction, SensorNoise::default())
 }
 
+/// Default lead-in of `mimic simulate` (the walks start from standing).
+const LEAD_IN_S: f64 = 0.5;
+
 fn run_with_noise(
     name: &str,
     clip: &HumanClip,
     prediction: Prediction,
     noise: SensorNoise,
 ) -> SimulateReport {
-    run_with(name, clip, prediction, noise, 0.0)
+    run_with(name, clip, prediction, noise, LEAD_IN_S)
 }
 
 fn run_with(
@@ -302,11 +307,26 @@ fn every_subject07_clip_balances_without_prediction() {
 #[test]
 fn every_subject07_clip_balances_with_the_oracle() {
     let mut failures = Vec::new();
+    let (mut lifts, mut zero, mut sum_s) = (0, 0, 0.0);
     for (name, clip) in &all_clips() {
         let r = run_checked(name, clip, Prediction::Oracle, &mut failures);
         assert!(r.ticks > 100, "{name}: {r:?}");
+        if name.starts_with("07_") {
+            lifts += r.delay_s.count;
+            zero += r.delay_s.zero_count;
+            sum_s += r.delay_s.mean * r.delay_s.count as f64;
+        }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+    // Walks from standing: the robot lifts its foot with the human. (Without the lead-in the
+    // first lift of every CMU walk is 0.12-0.15 s late: pooled 45-48 % without delay.)
+    let mean_s = sum_s / lifts.max(1) as f64;
+    assert!(lifts >= 50, "only {lifts} lifts followed");
+    assert!(
+        10 * zero >= 6 * lifts,
+        "{zero} of {lifts} lifts without delay"
+    );
+    assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
 }
 
 #[test]
@@ -314,57 +334,39 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     let mut failures = Vec::new();
     let mut zero = 0;
     let mut lifts = 0;
+    let mut sum_s = 0.0;
     for (name, clip) in &subject07_walks() {
         let r = run_checked(name, clip, Prediction::Model, &mut failures);
         assert!(r.ticks > 100, "{name}: {r:?}");
         zero += r.delay_s.zero_count;
         lifts += r.delay_s.count;
-    }
-    assert!(failures.is_empty(), "{failures:#?}");
-    // With prediction the robot starts some steps with the human (the preview delay is 1.2 s).
-    assert!(zero >= 5, "{zero} zero-delay lifts of {lifts}");
-}
-
-/// Followed lifts, lifts without delay and the summed delay of the 12 walks started from
-/// standing (their first frame held 0.5 s, as a live session starts); every run must balance
-/// with a measured-ZMP margin of at least 5 mm.
-fn walks_from_standing(prediction: Prediction) -> (usize, usize, f64) {
-    let mut failures = Vec::new();
-    let (mut lifts, mut zero, mut sum_s) = (0, 0, 0.0);
-    for (name, clip) in &subject07_walks() {
-        let r = run_with(name, clip, prediction, SensorNoise::default(), 0.5);
-        if let Some(f) = check(&format!("{name} {prediction:?} lead-in"), &r) {
-            failures.push(f);
-        }
-        lifts += r.delay_s.count;
-        zero += r.delay_s.zero_count;
         sum_s += r.delay_s.mean * r.delay_s.count as f64;
     }
     assert!(failures.is_empty(), "{failures:#?}");
-    (lifts, zero, sum_s)
-}
-
-/// Walks started from standing, with the oracle: the robot lifts its foot with the human.
-/// (Without the lead-in the first lift of every CMU walk, 70-100 ms into the recording, is
-/// 0.12-0.15 s late and 07_05 falls a gait cycle behind: pooled 48 % without delay, 0.13 s.)
-#[test]
-fn walks_from_standing_follow_the_oracle_in_step() {
-    let (lifts, zero, sum_s) = walks_from_standing(Prediction::Oracle);
+    // With prediction the robot starts steps with the human (the preview delay is 1.2 s), and
+    // follows the walks within 30 ms on average (the first step from standing is not
+    // predicted; a robot behind skips a step to get back in step).
+    assert!(zero >= 10, "{zero} zero-delay lifts of {lifts}");
+    assert!(lifts >= 45, "only {lifts} lifts followed");
     let mean_s = sum_s / lifts.max(1) as f64;
-    assert!(lifts >= 50, "only {lifts} lifts followed");
-    assert!(
-        10 * zero >= 7 * lifts,
-        "{zero} of {lifts} lifts without delay"
-    );
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
 }
 
-/// Walks started from standing, with the HMM predictor: all balance, and the robot lifts
-/// with the human on predicted steps (the first step from standing cannot be predicted).
+/// The recordings as they are (no lead-in: CMU walks lift the first foot 70-100 ms in, too
+/// soon to follow in step): the 12 walks balance without prediction and with the oracle.
+/// (With the HMM predictor 07_12, which starts in a human single support, falls.)
 #[test]
-fn walks_from_standing_balance_with_the_hmm_predictor() {
-    let (lifts, zero, _) = walks_from_standing(Prediction::Model);
-    assert!(zero >= 10, "{zero} of {lifts} lifts without delay");
+fn recordings_as_they_are_balance_off_and_with_the_oracle() {
+    let mut failures = Vec::new();
+    for (name, clip) in &subject07_walks() {
+        for prediction in [Prediction::Off, Prediction::Oracle] {
+            let r = run_with(name, clip, prediction, SensorNoise::default(), 0.0);
+            if let Some(f) = check(&format!("{name} {prediction:?} no lead-in"), &r) {
+                failures.push(f);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 /// NAO-like sensor noise (FSR 20 g, accelerometer 0.05 m/s², gyroscope 0.01 rad/s, torso

@@ -113,8 +113,8 @@ pub struct PlannerParams {
     pub resync_max_wait_s: f64,
     /// Resynchronise also onto the next predicted lift of the *other* support foot when it
     /// comes before the delayed lift or at most `resync_max_wait_s` after it: the robot skips
-    /// one human step (and swings the same foot twice) instead of a gait cycle. Off by
-    /// default. Measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s with the oracle
+    /// one human step (and swings the same foot twice) instead of a gait cycle. Session 7
+    /// (then off by default), measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s with the oracle
     /// and 0.023 s with the HMM predictor (off: 0.134 / 0.150 s), 50 % / 39 % of the lifts
     /// without delay (50 % / 26 %), but 3 falls instead of none: 07_05 swings its rear foot a
     /// second time and drags it, 07_09 loses its swing foot at the end of the clip.
@@ -124,7 +124,10 @@ pub struct PlannerParams {
     /// and 07_05 / 07_06 / 07_09 with the oracle fall, from standing (0.5 s lead-in) 07_09
     /// with the oracle (all three noise conditions: the right foot swings a second time, the
     /// support knee reaches its straight limit, the whole-body solver pitches the torso 40°
-    /// back). Still off.
+    /// back). With `com_height_offset_m` −0.01 m (the knees bent 1 cm more) none of them falls
+    /// from standing (108 runs), the HMM pooled 0.022-0.024 s, 28-30 % without delay: on by
+    /// default since session 8. On the recordings as they are 07_12 with the HMM still falls
+    /// (the clip starts in a human single support).
     pub resync_other_support: bool,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of
@@ -185,7 +188,7 @@ impl Default for PlannerParams {
             min_single_support_s: 0.25,
             unpredicted_lift_delay_s: 0.9,
             resync_max_wait_s: 0.4,
-            resync_other_support: false,
+            resync_other_support: true,
             min_human_phase_s: 0.08,
             predicted_touchdown_lead_s: 0.08,
             predicted_lift_anticipation_s: 0.05,
@@ -1736,7 +1739,10 @@ mod tests {
     /// delayed lift, so the robot makes it instead and follows every later step on time.
     #[test]
     fn a_robot_behind_the_human_gets_back_in_step() {
-        let lifts = lifts_behind(PlannerParams::default());
+        let lifts = lifts_behind(PlannerParams {
+            resync_other_support: false,
+            ..PlannerParams::default()
+        });
         assert!(lifts.len() >= 5, "{lifts:?}");
         // No lift is the delayed one: the robot's first lift is the human's third, on time.
         assert!((lifts[0].human_t_s - 2.1).abs() < 1e-9, "{lifts:?}");
@@ -1747,6 +1753,7 @@ mod tests {
         // Without resynchronising the robot stays behind.
         let late = lifts_behind(PlannerParams {
             resync_max_wait_s: 0.0,
+            resync_other_support: false,
             ..PlannerParams::default()
         });
         assert!(

@@ -206,9 +206,9 @@ enum Command {
         sim: Option<PathBuf>,
         /// Seconds the clip's first frame is held before it plays (the human stands in the
         /// first pose, as a live session starts; 0: the recording as it is). CMU walks lift
-        /// the first foot 70-100 ms in, too soon for any prediction: 0.5 measures the delays
-        /// of a walk that starts from standing.
-        #[arg(long, default_value_t = 0.0)]
+        /// the first foot 70-100 ms in, too soon for any prediction; the default 0.5 measures
+        /// the delays of a walk that starts from standing.
+        #[arg(long, default_value_t = 0.5)]
         lead_in: f64,
         #[arg(long)]
         json: bool,

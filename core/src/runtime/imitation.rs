@@ -105,6 +105,16 @@ pub struct ImitationParams {
     /// pose; asking for 10 cm saturated the legs at the bottom of the built squat clip, the
     /// CoM task failed and the robot tipped over (measured); 6 cm keeps a margin.
     pub com_max_drop_m: f64,
+    /// The CoM height target is the stand pose's moved by this much (m; negative: lower), plus
+    /// the human's height change (at most `com_max_drop_m` in magnitude). Default −0.01 m
+    /// (session 8): the stand pose's legs are about 2 cm short of straight, and with the CoM
+    /// over one sole the support leg leans 15-20° sideways; a swing could then straighten the
+    /// support knee into its limit (−5.3°), where the whole-body solver loses the leg's DoF
+    /// and pitched the torso 40° back (CMU 07_09 with the oracle and `resync_other_support`
+    /// fell so). Over the 36 CMU 07 runs from standing (0.5 s lead-in), no noise and two noise
+    /// seeds: −0.01 m no fall, measured-ZMP margin ≥ 9.1 mm; 0: 07_09 with the oracle falls
+    /// in all three; −0.02 m: 07_12 with the HMM falls, fewer lifts without delay.
+    pub com_height_offset_m: f64,
     /// While the swing foot still carries more than `lift_max_load_fraction` of the weight
     /// its target is its ground pose raised by this much (m), so the servos unload it.
     /// Default 0: 4 mm lets the built single-leg clip lift its foot (it then falls after
@@ -145,6 +155,7 @@ impl Default for ImitationParams {
             swing: SwingParams::default(),
             com_max_rise_m: 0.005,
             com_max_drop_m: 0.06,
+            com_height_offset_m: -0.01,
             plan_footholds: true,
             lift_wait_max_s: 0.0,
             touchdown_load_fraction: 0.1,
@@ -392,6 +403,13 @@ impl ImitationController {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(ImitationError::InvalidParameter { name, value });
             }
+        }
+        let offset = params.com_height_offset_m;
+        if !(offset.is_finite() && offset.abs() <= params.com_max_drop_m.max(0.0)) {
+            return Err(ImitationError::InvalidParameter {
+                name: "com_height_offset_m",
+                value: offset,
+            });
         }
         params.swing.validate().map_err(
             |crate::balance::swing::SwingError::InvalidParameter { name, value }| {
@@ -735,6 +753,7 @@ impl ImitationController {
                     robot_ref.x + d.x,
                     robot_ref.y + d.y,
                     self.robot_com0.z
+                        + self.params.com_height_offset_m
                         + (map.scale * (p.z - map.pelvis_z0))
                             .clamp(-self.params.com_max_drop_m, self.params.com_max_rise_m),
                 )

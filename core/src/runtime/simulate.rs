@@ -135,7 +135,7 @@ pub struct SimulateOptions {
     pub prediction: Prediction,
     /// Extra simulated time after the clip (s), to see the robot settle.
     pub settle_s: f64,
-    /// The clip's first frame is held this long before it plays (s; default 0: the
+    /// The clip's first frame is held this long before it plays (s; default 0.5 s; 0: the
     /// recording as it is), as [`HumanClip::with_held_start`]: the human stands in the first
     /// pose before the recording begins, as in a live session where robot and human stand
     /// before they walk. CMU walks lift the first foot 70-100 ms into the recording, while
@@ -156,7 +156,7 @@ impl Default for SimulateOptions {
             control: ImitationParams::default(),
             prediction: Prediction::Off,
             settle_s: 0.5,
-            lead_in_s: 0.0,
+            lead_in_s: 0.5,
             trace: None,
         }
     }
