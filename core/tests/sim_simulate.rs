@@ -10,6 +10,7 @@
 use std::path::Path;
 
 use mimic_core::mocap::load::load_clip;
+use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase, BUNDLED_MODELS};
 use mimic_core::runtime::simulate::{simulate, Prediction, SimulateOptions};
 use mimic_core::sim::SimulatedNao;
 
@@ -50,6 +51,13 @@ fn standing_human_start_is_smooth() {
     let report = simulate(&clip, &SimulateOptions::default()).unwrap();
     assert!(!report.fell, "{report:?}");
     assert!(report.zmp_margin_m.min > 0.03, "{report:?}");
+}
+
+/// The HMM predictor of the bundled primitives (`mimic simulate --prediction on`).
+fn bundled_predictor(opts: PredictorOptions, rate_hz: f64) -> Predictor {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let files: Vec<_> = BUNDLED_MODELS.iter().map(|p| root.join(p)).collect();
+    Predictor::new(PrimitiveDatabase::load(&files).unwrap(), rate_hz, opts).unwrap()
 }
 
 fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
@@ -232,17 +240,13 @@ fn trace_clip() {
     // MODEL=1: the HMM predictor of the bundled primitives (`--prediction on`).
     let mut predictor = std::env::var("MODEL").is_ok().then(|| {
         options.prediction = Prediction::Model;
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-        let files: Vec<_> = mimic_core::primitives::BUNDLED_MODELS
-            .iter()
-            .map(|p| root.join(p))
-            .collect();
-        let db = mimic_core::primitives::PrimitiveDatabase::load(&files).unwrap();
-        let opts = mimic_core::primitives::PredictorOptions {
-            horizon_s: options.control.balance.preview.preview_s,
-            ..Default::default()
-        };
-        mimic_core::primitives::Predictor::new(db, 1.0 / options.sim.control_dt_s, opts).unwrap()
+        bundled_predictor(
+            PredictorOptions {
+                horizon_s: options.control.balance.preview.preview_s,
+                ..Default::default()
+            },
+            1.0 / options.sim.control_dt_s,
+        )
     });
     let robot = mimic_core::kinematics::RobotModel::nao_v50().unwrap();
     let report = mimic_core::runtime::simulate::simulate_with_predictor(
@@ -270,20 +274,14 @@ fn trace_prediction() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join(format!("../assets/mocap/cmu/subject07/{name}.bvh"));
     let clip = load_clip(&path).unwrap().with_held_start(lead);
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let files: Vec<_> = mimic_core::primitives::BUNDLED_MODELS
-        .iter()
-        .map(|p| root.join(p))
-        .collect();
-    let db = mimic_core::primitives::PrimitiveDatabase::load(&files).unwrap();
-    let mut opts = mimic_core::primitives::PredictorOptions {
+    let mut opts = PredictorOptions {
         horizon_s: 1.2,
         ..Default::default()
     };
     if let Some(w) = std::env::var("WINDOW").ok().and_then(|v| v.parse().ok()) {
         opts.window_s = w;
     }
-    let mut p = mimic_core::primitives::Predictor::new(db, 100.0, opts).unwrap();
+    let mut p = bundled_predictor(opts, 100.0);
     let track = estimate_clip(&clip, &mimic_core::mocap::stance::StanceParams::default());
     // Per tick: time, predicted lifts (time, new stance), stance, primitive, phase.
     type Seen = (f64, Vec<(f64, Stance)>, Stance, usize, f64);

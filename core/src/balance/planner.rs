@@ -114,10 +114,10 @@ pub struct PlannerParams {
     /// Resynchronise also onto the next predicted lift of the *other* support foot when it
     /// comes before the delayed lift or at most `resync_max_wait_s` after it: the robot skips
     /// one human step (and swings the same foot twice) instead of a gait cycle. Session 7
-    /// (then off by default), measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s with the oracle
-    /// and 0.023 s with the HMM predictor (off: 0.134 / 0.150 s), 50 % / 39 % of the lifts
-    /// without delay (50 % / 26 %), but 3 falls instead of none: 07_05 swings its rear foot a
-    /// second time and drags it, 07_09 loses its swing foot at the end of the clip.
+    /// (then off by default), measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s
+    /// with the oracle and 0.023 s with the HMM predictor (off: 0.134 / 0.150 s), 50 % / 39 %
+    /// of the lifts without delay (50 % / 26 %), but 3 falls instead of none: 07_05 swings its
+    /// rear foot a second time and drags it, 07_09 loses its swing foot at the end of the clip.
     /// Session 8 (`double_support_inset_m` 0.025 m, `min_single_support_s` 0.25 s), no noise
     /// and two noise seeds: HMM pooled 0.020-0.022 s, 39-42 % without delay, 53-54 of 63
     /// lifts followed (off: 0.13 s, 29-32 %, 42-44); but on the recordings 07_12 with the HMM

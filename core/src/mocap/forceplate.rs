@@ -996,7 +996,7 @@ mod tests {
     /// One 0.6 x 0.4 m plate at the origin (Z-up lab), two feet, hand-made force.
     #[test]
     fn synthetic_plate_logic() {
-        use crate::mocap::skeleton::{ClipMeta, HumanFrame, LengthUnit};
+        use crate::mocap::skeleton::{ClipMeta, HumanFrame};
         let foot = |x: f64, y: f64| FootPoints {
             heel_in_world: Vec3::new(x - 0.1, y, 0.0),
             toe_in_world: Vec3::new(x + 0.1, y, 0.0),
@@ -1023,15 +1023,7 @@ mod tests {
             })
             .collect();
         let clip = HumanClip {
-            meta: ClipMeta {
-                format: "test".into(),
-                source: "synthetic".into(),
-                unit: LengthUnit::Metres,
-                converted_from_y_up: false,
-                ground_offset_m: 0.0,
-                dropped_calibration_frames: 0,
-                skeleton: "markers".into(),
-            },
+            meta: ClipMeta::in_metres("test", "synthetic", "markers"),
             rate_hz: 10.0,
             frames,
             contacts: None,

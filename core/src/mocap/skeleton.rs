@@ -419,6 +419,22 @@ pub struct ClipMeta {
     pub skeleton: String,
 }
 
+impl ClipMeta {
+    /// Metadata of a clip built in memory (a live frame, generated data): metres, Z up,
+    /// ground at z = 0, nothing dropped.
+    pub fn in_metres(format: &str, source: &str, skeleton: &str) -> ClipMeta {
+        ClipMeta {
+            format: format.to_owned(),
+            source: source.to_owned(),
+            unit: LengthUnit::Metres,
+            converted_from_y_up: false,
+            ground_offset_m: 0.0,
+            dropped_calibration_frames: 0,
+            skeleton: skeleton.to_owned(),
+        }
+    }
+}
+
 /// Per-frame foot contact flags given by the source (MVNX `footContacts`, force plates).
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FootContact {
@@ -708,15 +724,7 @@ mod tests {
             })
             .collect();
         HumanClip {
-            meta: ClipMeta {
-                format: "test".to_owned(),
-                source: "moving pelvis".to_owned(),
-                unit: LengthUnit::Metres,
-                converted_from_y_up: false,
-                ground_offset_m: 0.0,
-                dropped_calibration_frames: 0,
-                skeleton: String::new(),
-            },
+            meta: ClipMeta::in_metres("test", "moving pelvis", ""),
             rate_hz: 100.0,
             frames,
             contacts: with_contacts.then(|| {

@@ -371,7 +371,7 @@ pub fn estimate_clip(clip: &HumanClip, params: &StanceParams) -> StanceTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mocap::skeleton::{ClipMeta, LengthUnit};
+    use crate::mocap::skeleton::ClipMeta;
     use crate::spatial::Vec3;
 
     /// Synthetic gait: each foot alternates 0.6 s stance and 0.4 s swing (lifted 8 cm,
@@ -403,15 +403,7 @@ mod tests {
             frames.push(f);
         }
         HumanClip {
-            meta: ClipMeta {
-                format: "synthetic".into(),
-                source: "test".into(),
-                unit: LengthUnit::Metres,
-                converted_from_y_up: false,
-                ground_offset_m: 0.0,
-                dropped_calibration_frames: 0,
-                skeleton: "feet".into(),
-            },
+            meta: ClipMeta::in_metres("synthetic", "test", "feet"),
             rate_hz,
             frames,
             contacts: None,

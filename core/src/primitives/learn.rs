@@ -34,7 +34,7 @@ use crate::hmm::{
     CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, OnlineFilter,
     ScatterPrior, SequenceSet, TemporalGaussians, Topology, UpdateMask,
 };
-use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit, Segment};
+use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, Segment};
 use crate::mocap::stance::{estimate_clip, Stance, StanceEstimator, StanceParams};
 use crate::spatial::{heading_rad, Quat, Vec3};
 use nalgebra::{DMatrix, DVector};
@@ -710,15 +710,7 @@ fn sway_of(clip: &HumanClip) -> Result<Vec<Vec3>> {
 }
 
 fn synthetic_meta(source: &str) -> ClipMeta {
-    ClipMeta {
-        format: "synthetic".into(),
-        source: source.into(),
-        unit: LengthUnit::Metres,
-        converted_from_y_up: false,
-        ground_offset_m: 0.0,
-        dropped_calibration_frames: 0,
-        skeleton: "canonical".into(),
-    }
+    ClipMeta::in_metres("synthetic", source, "canonical")
 }
 
 /// Pelvis, spine, head and arms: the segments above the hips (also what the reproduction

@@ -50,7 +50,7 @@ use super::reproduce::{state_at_phase, upcoming_changes, PrimitivePlayer};
 use super::RuntimeError;
 use crate::balance::planner::StanceChange;
 use crate::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
-use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, LengthUnit};
+use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame};
 use crate::mocap::stance::{Stance, StanceEstimator};
 use crate::primitives::{PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase};
 use crate::retarget::mapping::{Mapping, MappingFile};
@@ -651,15 +651,7 @@ impl Pipeline {
         support: [bool; 2],
     ) -> Result<Retargeter, String> {
         let clip = HumanClip {
-            meta: ClipMeta {
-                format: "runtime".to_owned(),
-                source: "first mocap frame".to_owned(),
-                unit: LengthUnit::Metres,
-                converted_from_y_up: false,
-                ground_offset_m: 0.0,
-                dropped_calibration_frames: 0,
-                skeleton: String::new(),
-            },
+            meta: ClipMeta::in_metres("runtime", "first mocap frame", ""),
             rate_hz: 100.0,
             frames: vec![frame.clone()],
             contacts: None,

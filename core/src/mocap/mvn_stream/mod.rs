@@ -140,15 +140,7 @@ mod tests {
             })
             .collect();
         HumanClip {
-            meta: ClipMeta {
-                format: "synthetic".into(),
-                source: "mvn_stream test".into(),
-                unit: LengthUnit::Metres,
-                converted_from_y_up: false,
-                ground_offset_m: 0.0,
-                dropped_calibration_frames: 0,
-                skeleton: "mvn".into(),
-            },
+            meta: ClipMeta::in_metres("synthetic", "mvn_stream test", "mvn"),
             rate_hz,
             frames,
             contacts: None,
