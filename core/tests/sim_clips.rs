@@ -323,7 +323,7 @@ fn every_subject07_clip_balances_with_the_oracle() {
     let mean_s = sum_s / lifts.max(1) as f64;
     assert!(lifts >= 50, "only {lifts} lifts followed");
     assert!(
-        10 * zero >= 6 * lifts,
+        10 * zero >= 7 * lifts,
         "{zero} of {lifts} lifts without delay"
     );
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
@@ -345,8 +345,10 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     assert!(failures.is_empty(), "{failures:#?}");
     // With prediction the robot starts steps with the human (the preview delay is 1.2 s), and
     // follows the walks within 30 ms on average (the first step from standing is not
-    // predicted; a robot behind skips a step to get back in step).
-    assert!(zero >= 10, "{zero} zero-delay lifts of {lifts}");
+    // predicted; a robot behind skips a step to get back in step). The swing foot leaves
+    // the ground sooner with the faster-rising clearance bump (session 9: 43 % of the lifts
+    // without delay instead of 28 %).
+    assert!(10 * zero >= 4 * lifts, "{zero} zero-delay lifts of {lifts}");
     assert!(lifts >= 45, "only {lifts} lifts followed");
     let mean_s = sum_s / lifts.max(1) as f64;
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
@@ -354,7 +356,9 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
 
 /// The recordings as they are (no lead-in: CMU walks lift the first foot 70-100 ms in, too
 /// soon to follow in step): the 12 walks balance without prediction and with the oracle.
-/// (With the HMM predictor 07_12, which starts in a human single support, falls.)
+/// (With the HMM predictor 07_12, which starts in a human single support, falls; its leg
+/// motion is not a human walk — thigh abduction to ±85°, a heel above the pelvis — and the
+/// stance estimator finds one stance change in it.)
 #[test]
 fn recordings_as_they_are_balance_off_and_with_the_oracle() {
     let mut failures = Vec::new();

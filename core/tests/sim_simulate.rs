@@ -30,6 +30,38 @@ fn cmu_walk_runs_through_the_pipeline() {
     assert!(report.tick_time_us.median > 0.0);
     assert!(report.tick_time_us.p99 >= report.tick_time_us.median);
     assert!(report.zmp_margin_m.min <= report.zmp_margin_m.median);
+    // Every human lift is listed once, in clip order, and the statistics are theirs.
+    let d = &report.delay_s;
+    assert_eq!(report.lifts.len(), d.count + d.missed, "{report:?}");
+    assert!(d.count >= 3, "{report:?}");
+    assert!(report
+        .lifts
+        .windows(2)
+        .all(|w| w[0].human_t_s < w[1].human_t_s));
+    let delays: Vec<f64> = report.lifts.iter().filter_map(|l| l.delay_s).collect();
+    assert_eq!(delays.len(), d.count);
+    assert_eq!(delays.iter().filter(|x| **x <= 1e-9).count(), d.zero_count);
+    let mean = delays.iter().sum::<f64>() / delays.len() as f64;
+    assert!((mean - d.mean).abs() < 1e-12, "{mean} vs {}", d.mean);
+    for l in &report.lifts {
+        let (Some(left), Some(delay), Some(lift)) =
+            (l.robot_left_ground_t_s, l.delay_s, l.robot_lift_t_s)
+        else {
+            assert!(
+                l.delay_s.is_none() && l.robot_left_ground_t_s.is_none(),
+                "{l:?}"
+            );
+            continue;
+        };
+        assert!(
+            (delay - (left - l.human_t_s).max(0.0)).abs() < 1e-12,
+            "{l:?}"
+        );
+        // The foot leaves the ground after the planner lifted it, and without prediction
+        // the planner lifts a preview length (1.2 s, to within a tick) after the human.
+        assert!(left >= lift - 1e-6, "{l:?}");
+        assert!(lift - l.human_t_s >= 1.19, "{l:?}");
+    }
 }
 
 /// Regression (start transient): the planner used to start at the first mapped CoM target, so
@@ -322,5 +354,32 @@ fn trace_prediction() {
             };
         }
         println!("{line}");
+    }
+}
+
+/// Exploration: per-frame foot points of a clip (CLIP, STEP frames).
+#[test]
+#[ignore = "exploration"]
+fn trace_feet() {
+    use mimic_core::mocap::skeleton::Side;
+    let name = std::env::var("CLIP").unwrap_or_else(|_| "07_12".to_string());
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../assets/mocap/cmu/subject07/{name}.bvh"));
+    let clip = load_clip(&path).unwrap();
+    let step: usize = std::env::var("STEP")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(6);
+    for f in clip.frames.iter().step_by(step) {
+        let l = f.foot(Side::Left).unwrap();
+        let r = f.foot(Side::Right).unwrap();
+        let p = f
+            .position(mimic_core::mocap::skeleton::Segment::Pelvis)
+            .unwrap();
+        println!(
+            "{:.3} pelvis[{:+.3} {:+.3} {:.3}] L heel[{:+.3} {:+.3} {:.3}] toe z {:.3}  R heel[{:+.3} {:+.3} {:.3}] toe z {:.3}",
+            f.t_s, p.x, p.y, p.z, l.heel_in_world.x, l.heel_in_world.y, l.heel_in_world.z, l.toe_in_world.z,
+            r.heel_in_world.x, r.heel_in_world.y, r.heel_in_world.z, r.toe_in_world.z
+        );
     }
 }

@@ -9,8 +9,11 @@
 //! * horizontal position and yaw: lift-off pose to foothold through the quintic smooth step
 //!   `10 s³ - 15 s⁴ + 6 s⁵` (zero velocity and acceleration at both ends);
 //! * height: the straight line between the two sole heights plus the clearance bump
-//!   `h 16 s² (1 - s)²` (apex `h` at mid-swing, zero vertical velocity at lift-off and at
-//!   touchdown, so the foot neither scuffs nor stamps).
+//!   `h k s^p (1 - s)²`, normalised by `k` to the apex `h` at `s = p / (p + 2)`: zero
+//!   vertical velocity at touchdown (the foot does not stamp) and, for `p > 1`, at lift-off
+//!   (it does not scuff). `p = 2` is the symmetric bump `h 16 s² (1 - s)²` with the apex at
+//!   mid-swing; a smaller `p` ([`SwingParams::lift_off_exponent`]) clears the ground sooner
+//!   after the lift.
 //!
 //! Conventions: poses are `world_from_foot` of the ankle frame (see [`super::support`]), flat
 //! (yaw only); times in seconds on the controller clock; metres. Allocation-free.
@@ -33,6 +36,18 @@ pub struct SwingParams {
     /// When the robot's touchdown comes before the swing has landed (the human landed
     /// earlier than predicted), the foot comes down within this (s).
     pub late_landing_s: f64,
+    /// Exponent `p` of the clearance bump's rise, in `[1, 3]` (2: symmetric, apex at
+    /// mid-swing). The position-controlled leg takes a few ticks to take a lifted foot off
+    /// the ground; a faster rise lets it leave sooner after the planned lift.
+    /// Default 1.75 (session 9; apex at 47 % of the swing). With 2 the robot's foot left the
+    /// ground 30-40 ms after the planned lift (CMU 07 walks). Over the 12 walks from standing
+    /// (off / oracle / HMM, no noise and two NAO-like noise seeds, 108 runs): with 1.75 no
+    /// fall, the HMM predictor follows 43-45 % of the lifts without delay (2: 28 %), the
+    /// oracle 75 % (68 %), measured-ZMP margin ≥ 11.1 mm (9.1 mm). The neighbours do not fall
+    /// either, but one landing's margin is sensitive: 1.65 ≥ 6.2 mm, 1.7 ≥ 0.3 mm, 1.8
+    /// −13.3 mm, 1.85 −1.0 mm (07_06 with the HMM). 1.5: 51 % / 76 % without delay, but
+    /// 07_11 with the oracle and 07_12 with the HMM fall; 1: three falls.
+    pub lift_off_exponent: f64,
 }
 
 impl Default for SwingParams {
@@ -44,6 +59,7 @@ impl Default for SwingParams {
             nominal_duration_s: 0.4,
             min_duration_s: 0.2,
             late_landing_s: 0.06,
+            lift_off_exponent: 1.75,
         }
     }
 }
@@ -84,6 +100,11 @@ impl SwingParams {
                 self.late_landing_s,
                 self.late_landing_s > 0.0,
             ),
+            (
+                "lift_off_exponent",
+                self.lift_off_exponent,
+                (1.0..=3.0).contains(&self.lift_off_exponent),
+            ),
         ];
         for (name, value, ok) in checks {
             if !(value.is_finite() && ok) {
@@ -109,10 +130,20 @@ pub struct Swing {
     started_s: f64,
     phase: f64,
     height_m: f64,
+    /// Rise exponent `p` of the clearance bump and its normalisation `k`.
+    lift_off_exponent: f64,
+    bump_scale: f64,
+}
+
+/// Normalisation `k` of the bump `k s^p (1 - s)²` to a unit apex (at `s = p / (p + 2)`).
+fn bump_scale(p: f64) -> f64 {
+    let apex = p / (p + 2.0);
+    1.0 / (apex.powf(p) * (1.0 - apex) * (1.0 - apex))
 }
 
 impl Swing {
-    /// A swing of `foot` lifting off at `world_from_start` at `t_s` towards `world_from_goal`.
+    /// A swing of `foot` lifting off at `world_from_start` at `t_s` towards `world_from_goal`,
+    /// with the symmetric clearance bump (see [`Swing::with_lift_off_exponent`]).
     pub fn new(
         foot: Foot,
         t_s: f64,
@@ -127,7 +158,30 @@ impl Swing {
             started_s: t_s,
             phase: 0.0,
             height_m: height_m.max(0.0),
+            lift_off_exponent: 2.0,
+            bump_scale: 16.0,
         }
+    }
+
+    /// The same swing with the clearance bump's rise exponent `p` (clamped to `[1, 3]`; see
+    /// [`SwingParams::lift_off_exponent`]).
+    #[must_use]
+    pub fn with_lift_off_exponent(mut self, p: f64) -> Self {
+        let p = if p.is_finite() {
+            p.clamp(1.0, 3.0)
+        } else {
+            2.0
+        };
+        self.lift_off_exponent = p;
+        self.bump_scale = bump_scale(p);
+        self
+    }
+
+    /// Height of the clearance bump above the straight line between the sole heights at
+    /// phase `s` (m).
+    pub fn clearance_at(&self, s: f64) -> f64 {
+        let s = s.clamp(0.0, 1.0);
+        self.height_m * self.bump_scale * s.powf(self.lift_off_exponent) * (1.0 - s) * (1.0 - s)
     }
 
     /// The swinging foot.
@@ -193,8 +247,7 @@ impl Swing {
         let a = self.world_from_start.translation.vector;
         let b = self.world_from_goal.translation.vector;
         let xy = a + (b - a) * blend;
-        let bump = self.height_m * 16.0 * s * s * (1.0 - s) * (1.0 - s);
-        let z = a.z + (b.z - a.z) * blend + bump;
+        let z = a.z + (b.z - a.z) * blend + self.clearance_at(s);
         let yaw_a = heading_rad(&self.world_from_start.rotation);
         let yaw_b = heading_rad(&self.world_from_goal.rotation);
         let yaw = yaw_a + wrap_angle_rad(yaw_b - yaw_a) * blend;
@@ -214,6 +267,44 @@ mod tests {
             na::Translation3::new(x, y, z),
             Quat::from_axis_angle(&Vec3::z_axis(), yaw),
         )
+    }
+
+    #[test]
+    fn clearance_bump_peaks_at_its_apex_and_rises_sooner_with_a_smaller_exponent() {
+        let start = at(0.0, 0.0, 0.0, 0.0);
+        let goal = at(0.1, 0.0, 0.0, 0.0);
+        let sym = Swing::new(Foot::Left, 0.0, &start, &goal, 0.02);
+        // p = 2 is the symmetric bump 16 h s² (1 − s)².
+        for k in 0..=20 {
+            let s = k as f64 / 20.0;
+            let want = 0.02 * 16.0 * s * s * (1.0 - s) * (1.0 - s);
+            assert!((sym.clearance_at(s) - want).abs() < 1e-12, "s {s}");
+            let two = sym.with_lift_off_exponent(2.0);
+            assert!((two.clearance_at(s) - want).abs() < 1e-12, "s {s}");
+        }
+        for p in [1.0, 1.5, 1.75, 2.5, 3.0] {
+            let sw = sym.with_lift_off_exponent(p);
+            let apex = p / (p + 2.0);
+            assert!((sw.clearance_at(apex) - 0.02).abs() < 1e-12, "p {p}");
+            assert_eq!(sw.clearance_at(0.0), 0.0);
+            assert_eq!(sw.clearance_at(1.0), 0.0);
+            for k in 1..100 {
+                let s = k as f64 / 100.0;
+                assert!(sw.clearance_at(s) <= 0.02 + 1e-12, "p {p} s {s}");
+            }
+            // Earlier in the swing the foot is higher with a smaller exponent.
+            let early = 0.1;
+            if p < 2.0 {
+                assert!(sw.clearance_at(early) > sym.clearance_at(early), "p {p}");
+            } else if p > 2.0 {
+                assert!(sw.clearance_at(early) < sym.clearance_at(early), "p {p}");
+            }
+        }
+        // Out-of-range exponents are clamped.
+        let lo = sym.with_lift_off_exponent(0.2);
+        assert!((lo.clearance_at(1.0 / 3.0) - 0.02).abs() < 1e-12);
+        let nan = sym.with_lift_off_exponent(f64::NAN);
+        assert!((nan.clearance_at(0.5) - 0.02).abs() < 1e-12);
     }
 
     #[test]
@@ -338,5 +429,19 @@ mod tests {
             ..SwingParams::default()
         };
         assert!(bad.validate().is_err());
+        for p in [0.99, 3.01, f64::NAN] {
+            let bad = SwingParams {
+                lift_off_exponent: p,
+                ..SwingParams::default()
+            };
+            assert!(bad.validate().is_err(), "{p}");
+        }
+        for p in [1.0, 2.0, 3.0] {
+            let ok = SwingParams {
+                lift_off_exponent: p,
+                ..SwingParams::default()
+            };
+            assert!(ok.validate().is_ok(), "{p}");
+        }
     }
 }

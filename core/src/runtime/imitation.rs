@@ -844,7 +844,10 @@ impl ImitationController {
             let goal = self
                 .foothold_estimate(&map, &feet, foot, &now_feet)
                 .unwrap_or(start);
-            self.swing = Some(Swing::new(foot, t_s, &start, &goal, sp.height_m));
+            self.swing = Some(
+                Swing::new(foot, t_s, &start, &goal, sp.height_m)
+                    .with_lift_off_exponent(sp.lift_off_exponent),
+            );
             self.swing_delay_s = lift.delay_s.max(0.0);
             self.unload_wait_since_s = Some(t_s);
             self.landing_deadline_s = None;
@@ -878,7 +881,8 @@ impl ImitationController {
                     // Still carrying weight: hold it down (raised by `unload_lift_m`) and start
                     // the swing from here once it has unloaded.
                     let start = feet.get(kw).copied().unwrap_or_else(Iso3::identity);
-                    *sw = Swing::new(foot, t_s, &start, sw.goal(), sp.height_m);
+                    *sw = Swing::new(foot, t_s, &start, sw.goal(), sp.height_m)
+                        .with_lift_off_exponent(sp.lift_off_exponent);
                     let mut hold = start;
                     hold.translation.vector.z += self.params.unload_lift_m;
                     swing_target = Some(hold);

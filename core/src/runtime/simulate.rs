@@ -18,8 +18,9 @@
 //! changes; for every human DS→SS change, the delay of the
 //! robot's own foot leaving the ground (its sole's contact force vanishing after the
 //! planner's lift of that step) after the human's change, 0 when earlier, or a miss when the
-//! robot never made that step; the controller time per tick (stance estimation to command,
-//! physics excluded).
+//! robot never made that step (statistics in [`DelayStats`], each lift in
+//! [`SimulateReport::lifts`] with the planner's lift time); the controller time per tick
+//! (stance estimation to command, physics excluded).
 //!
 //! [`simulate_observed`] also hands every tick ([`SimTick`]) to an observer (the rerun
 //! logger of `mimic simulate --rrd`, in `session`).
@@ -29,7 +30,7 @@ use std::time::Instant;
 use super::imitation::{ImitationController, ImitationError, ImitationParams, ImitationTelemetry};
 use crate::balance::planner::{LiftEvent, StanceChange};
 use crate::balance::support::SupportPolygon;
-use crate::balance::{swing_foot, Stance};
+use crate::balance::{swing_foot, Foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
 use crate::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
 use crate::mocap::stance::estimate_clip;
@@ -188,6 +189,21 @@ pub struct DelayStats {
     pub missed: usize,
 }
 
+/// One human lift (DS→SS change) and the robot's following of it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HumanLift {
+    /// Clip time of the human's change (s).
+    pub human_t_s: f64,
+    /// The foot the human lifted.
+    pub foot: Foot,
+    /// When the planner lifted the robot's same foot for this step (s; none: not planned).
+    pub robot_lift_t_s: Option<f64>,
+    /// When the robot's same foot left the ground for this step (s; none: not followed).
+    pub robot_left_ground_t_s: Option<f64>,
+    /// `robot_left_ground_t_s − human_t_s`, 0 when earlier (s; none: not followed).
+    pub delay_s: Option<f64>,
+}
+
 /// Tick timing (µs).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct TickTimeStats {
@@ -216,6 +232,10 @@ pub struct SimulateReport {
     pub stance_changes: usize,
     /// Robot lift delays after the human's DS→SS changes.
     pub delay_s: DelayStats,
+    /// Every human DS→SS change in clip order: when, which foot, and when the robot's foot
+    /// left the ground for that step (none: not followed).
+    #[serde(default)]
+    pub lifts: Vec<HumanLift>,
     /// Controller time per tick.
     pub tick_time_us: TickTimeStats,
 }
@@ -451,6 +471,7 @@ pub fn simulate_observed(
     // robot's foot really left the ground (its sole's contact force vanished) at or after
     // the lift command; 0 when earlier than the human.
     let mut delays = Vec::new();
+    let mut lifts = Vec::new();
     let mut missed = 0usize;
     for &(tc, from, to) in &human_changes {
         if from != Stance::DS {
@@ -471,10 +492,18 @@ pub fn simulate_observed(
                 .get(k)
                 .and_then(|v| v.iter().copied().find(|&t| t >= l.robot_t_s - EPS_TICK_S))
         });
-        match left {
-            Some(t_leave) => delays.push((t_leave - tc).max(0.0)),
+        let delay = left.map(|t_leave| (t_leave - tc).max(0.0));
+        match delay {
+            Some(d) => delays.push(d),
             None => missed += 1,
         }
+        lifts.push(HumanLift {
+            human_t_s: tc,
+            foot: sw,
+            robot_lift_t_s: lift.map(|l| l.robot_t_s),
+            robot_left_ground_t_s: left,
+            delay_s: delay,
+        });
     }
     let n = delays.len() as f64;
     let mean = if n > 0.0 {
@@ -515,6 +544,7 @@ pub fn simulate_observed(
         cop_margin_m,
         stance_changes: human_changes.len(),
         delay_s,
+        lifts,
         tick_time_us: TickTimeStats {
             median: median_of(&mut tick_us.clone()),
             p99: percentile_of(&mut tick_us, 0.99),
