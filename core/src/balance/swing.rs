@@ -44,9 +44,10 @@ pub struct SwingParams {
     /// (off / oracle / HMM, no noise and two NAO-like noise seeds, 108 runs): with 1.75 no
     /// fall, the HMM predictor follows 43-45 % of the lifts without delay (2: 28 %), the
     /// oracle 75 % (68 %), measured-ZMP margin ≥ 11.1 mm (9.1 mm). The neighbours do not fall
-    /// either, but one landing's margin is sensitive: 1.65 ≥ 6.2 mm, 1.7 ≥ 0.3 mm, 1.8
-    /// −13.3 mm, 1.85 −1.0 mm (07_06 with the HMM). 1.5: 51 % / 76 % without delay, but
-    /// 07_11 with the oracle and 07_12 with the HMM fall; 1: three falls.
+    /// either, but single landings set the smallest margin: 1.65 ≥ 6.2 mm (07_02 with the
+    /// HMM, noise), 1.7 ≥ 0.3 mm and 1.8 −13.3 mm (07_06 with the HMM), 1.85 −1.0 mm (07_07
+    /// with the HMM, noise; 1.65 and 1.85 without the runs off under noise). 1.5: 51 % / 76 % without delay, but
+    /// 07_11 with the oracle and 07_12 with the HMM fall; 1: 5 of the 24 runs fall.
     pub lift_off_exponent: f64,
 }
 
