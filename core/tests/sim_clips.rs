@@ -323,7 +323,7 @@ fn every_subject07_clip_balances_with_the_oracle() {
     let mean_s = sum_s / lifts.max(1) as f64;
     assert!(lifts >= 50, "only {lifts} lifts followed");
     assert!(
-        10 * zero >= 7 * lifts,
+        10 * zero >= 6 * lifts,
         "{zero} of {lifts} lifts without delay"
     );
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
@@ -345,13 +345,28 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     assert!(failures.is_empty(), "{failures:#?}");
     // With prediction the robot starts steps with the human (the preview delay is 1.2 s), and
     // follows the walks within 30 ms on average (the first step from standing is not
-    // predicted; a robot behind skips a step to get back in step). The swing foot leaves
-    // the ground sooner with the faster-rising clearance bump (session 9: 43 % of the lifts
-    // without delay instead of 28 %).
-    assert!(10 * zero >= 4 * lifts, "{zero} zero-delay lifts of {lifts}");
+    // predicted; a robot behind skips a step to get back in step).
+    assert!(zero >= 10, "{zero} zero-delay lifts of {lifts}");
     assert!(lifts >= 45, "only {lifts} lifts followed");
     let mean_s = sum_s / lifts.max(1) as f64;
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
+}
+
+/// A gait trial of another subject and lab (biomechZoo HC030A05, C3D markers, 9 stance
+/// changes) balances without prediction, with the oracle and with the HMM predictor.
+/// Regression: with the faster-rising swing bump (`SwingParams::lift_off_exponent` 1.75) the
+/// oracle run fell at 2.2 s (the robot stood on one tilted sole with its swing foot still up
+/// and lifted the support foot); the symmetric bump (2) is the default.
+#[test]
+fn another_labs_gait_trial_balances() {
+    let clip = load_clip(&asset("tests/data/gait_forceplate/biomechzoo/HC030A05.c3d")).unwrap();
+    let mut failures = Vec::new();
+    for prediction in [Prediction::Off, Prediction::Oracle, Prediction::Model] {
+        let r = run_checked("HC030A05", &clip, prediction, &mut failures);
+        assert!(r.ticks > 200, "{prediction:?}: {r:?}");
+        assert!(r.stance_changes >= 6, "{prediction:?}: {r:?}");
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 /// The recordings as they are (no lead-in: CMU walks lift the first foot 70-100 ms in, too

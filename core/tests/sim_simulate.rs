@@ -180,8 +180,13 @@ fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &Simu
 #[ignore = "exploration: per-tick trace, run with --ignored --nocapture (CLIP=07_01)"]
 fn trace_clip() {
     let name = std::env::var("CLIP").unwrap_or_else(|_| "07_01".to_string());
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join(format!("../assets/mocap/cmu/subject07/{name}.bvh"));
+    // FILE=path: any motion file instead of a CMU walk.
+    let path = std::env::var("FILE")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|_| {
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("../assets/mocap/cmu/subject07/{name}.bvh"))
+        });
     let mut clip = load_clip(&path).unwrap();
     if std::env::var("STATIC").is_ok() {
         let first = clip.frames[0].clone();

@@ -39,15 +39,16 @@ pub struct SwingParams {
     /// Exponent `p` of the clearance bump's rise, in `[1, 3]` (2: symmetric, apex at
     /// mid-swing). The position-controlled leg takes a few ticks to take a lifted foot off
     /// the ground; a faster rise lets it leave sooner after the planned lift.
-    /// Default 1.75 (session 9; apex at 47 % of the swing). With 2 the robot's foot left the
-    /// ground 30-40 ms after the planned lift (CMU 07 walks). Over the 12 walks from standing
-    /// (off / oracle / HMM, no noise and two NAO-like noise seeds, 108 runs): with 1.75 no
-    /// fall, the HMM predictor follows 43-45 % of the lifts without delay (2: 28 %), the
-    /// oracle 75 % (68 %), measured-ZMP margin ≥ 11.1 mm (9.1 mm). The neighbours do not fall
-    /// either, but single landings set the smallest margin: 1.65 ≥ 6.2 mm (07_02 with the
-    /// HMM, noise), 1.7 ≥ 0.3 mm and 1.8 −13.3 mm (07_06 with the HMM), 1.85 −1.0 mm (07_07
-    /// with the HMM, noise; 1.65 and 1.85 without the runs off under noise). 1.5: 51 % / 76 % without delay, but
-    /// 07_11 with the oracle and 07_12 with the HMM fall; 1: 5 of the 24 runs fall.
+    /// Default 2 (session 9, measured with the rest of the defaults tuned around it). With 2
+    /// the robot's foot leaves the ground 30-40 ms after the planned lift, with 1.75 mostly
+    /// 20-30 ms: over the 12 CMU 07 walks from standing (off / oracle / HMM, no noise and two
+    /// NAO-like noise seeds, 108 runs) 1.75 lets the HMM predictor follow 43-45 % of the lifts
+    /// without delay (2: 28 %) and the oracle 75 % (68 %), no fall, measured-ZMP margin
+    /// ≥ 11.1 mm (9.1 mm) — but the biomechZoo gait trial HC030A05 with the oracle falls
+    /// (the robot stands on one tilted sole, its swing foot still up, and lifts the support
+    /// foot), as with 1.6-1.7; 1.8 and 1.85 balance it, but then one CMU landing puts the
+    /// measured ZMP outside the soles (07_06 with the HMM −13.3 mm, 07_07 −1.0 mm under
+    /// noise), 1.9 too (07_12 −22.2 mm under noise). 1.5: two CMU falls; 1: five of 24 runs.
     pub lift_off_exponent: f64,
 }
 
@@ -60,7 +61,7 @@ impl Default for SwingParams {
             nominal_duration_s: 0.4,
             min_duration_s: 0.2,
             late_landing_s: 0.06,
-            lift_off_exponent: 1.75,
+            lift_off_exponent: 2.0,
         }
     }
 }
