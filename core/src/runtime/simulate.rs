@@ -232,8 +232,8 @@ pub struct SimulateReport {
     pub stance_changes: usize,
     /// Robot lift delays after the human's DS→SS changes.
     pub delay_s: DelayStats,
-    /// Every human DS→SS change in clip order: when, which foot, and when the robot's foot
-    /// left the ground for that step (none: not followed).
+    /// Every human DS→SS change in clip order: when, which foot, the planner's lift of that
+    /// step and when the robot's foot left the ground (the sample of `delay_s`).
     #[serde(default)]
     pub lifts: Vec<HumanLift>,
     /// Controller time per tick.
@@ -470,9 +470,7 @@ pub fn simulate_observed(
     // Delays: each human DS→SS change to the planner's lift of that step, timed by when the
     // robot's foot really left the ground (its sole's contact force vanished) at or after
     // the lift command; 0 when earlier than the human.
-    let mut delays = Vec::new();
     let mut lifts = Vec::new();
-    let mut missed = 0usize;
     for &(tc, from, to) in &human_changes {
         if from != Stance::DS {
             continue;
@@ -492,19 +490,16 @@ pub fn simulate_observed(
                 .get(k)
                 .and_then(|v| v.iter().copied().find(|&t| t >= l.robot_t_s - EPS_TICK_S))
         });
-        let delay = left.map(|t_leave| (t_leave - tc).max(0.0));
-        match delay {
-            Some(d) => delays.push(d),
-            None => missed += 1,
-        }
         lifts.push(HumanLift {
             human_t_s: tc,
             foot: sw,
             robot_lift_t_s: lift.map(|l| l.robot_t_s),
             robot_left_ground_t_s: left,
-            delay_s: delay,
+            delay_s: left.map(|t_leave| (t_leave - tc).max(0.0)),
         });
     }
+    let delays: Vec<f64> = lifts.iter().filter_map(|l| l.delay_s).collect();
+    let missed = lifts.len() - delays.len();
     let n = delays.len() as f64;
     let mean = if n > 0.0 {
         delays.iter().sum::<f64>() / n
