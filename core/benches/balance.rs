@@ -116,6 +116,7 @@ fn planner_tick(c: &mut Criterion) {
                     predicted_changes: &preds,
                     footholds: [None; 2],
                     landing_pending: false,
+                    capture_point_measured_in_world: None,
                 })
                 .unwrap_or_else(|e| panic!("planner tick {k}: {e}"));
             k += 1;

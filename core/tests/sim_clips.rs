@@ -1,7 +1,7 @@
 //! Balance on real clips (issue 5 "Must show"): CMU subject-07 walks and standing, squatting
 //! and single-leg clips built from the data, run through the full pipeline on the simulated
-//! NAO; each must end without a fall with the measured ZMP (FSR centre of pressure) at least
-//! 5 mm inside the measured support polygon. The true centre of pressure (simulator contact
+//! NAO; each must end without a fall with the measured ZMP (FSR centre of pressure of the feet
+//! in contact) at least 5 mm inside the measured support polygon. The true centre of pressure (simulator contact
 //! forces) is printed beside it: it touches a sole edge on most walks (a landing foot rocks),
 //! so no goal is asserted on it.
 //!
@@ -11,7 +11,7 @@
 //! with the HMM predictor, `walks_balance_with_nao_like_sensor_noise` three of them with sensor
 //! noise; each run's figures are printed (`--nocapture`). Clips start from standing (their
 //! first frame held 0.5 s, `mimic simulate`'s default lead-in);
-//! `recordings_as_they_are_balance_off_and_with_the_oracle` runs the walks without it.
+//! `recordings_as_they_are_balance` runs the walks without it (off / oracle / HMM).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -318,12 +318,13 @@ fn every_subject07_clip_balances_with_the_oracle() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
-    // Walks from standing: the robot lifts its foot with the human. (Without the lead-in the
-    // first lift of every CMU walk is 0.12-0.15 s late: pooled 45-48 % without delay.)
+    // Walks from standing: the robot lifts its foot with the human, at least 80 % of the
+    // lifts without delay (the issue's goal; measured 55 of 59). (Without the lead-in the
+    // first lift of every CMU walk is 0.12-0.15 s late: pooled 80 %.)
     let mean_s = sum_s / lifts.max(1) as f64;
     assert!(lifts >= 50, "only {lifts} lifts followed");
     assert!(
-        10 * zero >= 6 * lifts,
+        10 * zero >= 8 * lifts,
         "{zero} of {lifts} lifts without delay"
     );
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
@@ -343,10 +344,14 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
         sum_s += r.delay_s.mean * r.delay_s.count as f64;
     }
     assert!(failures.is_empty(), "{failures:#?}");
-    // With prediction the robot starts steps with the human (the preview delay is 1.2 s), and
-    // follows the walks within 30 ms on average (the first step from standing is not
-    // predicted; a robot behind skips a step to get back in step).
-    assert!(zero >= 10, "{zero} zero-delay lifts of {lifts}");
+    // With prediction the robot starts steps with the human (the preview delay is 1.2 s):
+    // at least 80 % of the followed lifts without delay (the issue's goal; measured 44 of
+    // 53) and within 30 ms on average (the first step from standing is not predicted; a
+    // robot behind skips a step to get back in step). Regression: before the capture-point
+    // lift conditions (`PlannerParams::lift_capture_point`, `lift_measured_capture_point`)
+    // lifting 0.08-0.1 s ahead of the predicted human lift made 07_05, 07_06 or 07_09 fall
+    // (the robot rolled over its support sole's outer edge).
+    assert!(10 * zero >= 8 * lifts, "{zero} zero-delay lifts of {lifts}");
     assert!(lifts >= 45, "only {lifts} lifts followed");
     let mean_s = sum_s / lifts.max(1) as f64;
     assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
@@ -370,15 +375,15 @@ fn another_labs_gait_trial_balances() {
 }
 
 /// The recordings as they are (no lead-in: CMU walks lift the first foot 70-100 ms in, too
-/// soon to follow in step): the 12 walks balance without prediction and with the oracle.
-/// (With the HMM predictor 07_12, which starts in a human single support, falls; its leg
-/// motion is not a human walk — thigh abduction to ±85°, a heel above the pelvis — and the
-/// stance estimator finds one stance change in it.)
+/// soon to follow in step): the 12 walks balance without prediction, with the oracle and
+/// with the HMM predictor. Regression: 07_12 with the HMM predictor (it starts in a human
+/// single support; its leg motion is not a human walk — thigh abduction to ±85°, a heel
+/// above the pelvis) fell before the capture-point lift conditions.
 #[test]
-fn recordings_as_they_are_balance_off_and_with_the_oracle() {
+fn recordings_as_they_are_balance() {
     let mut failures = Vec::new();
     for (name, clip) in &subject07_walks() {
-        for prediction in [Prediction::Off, Prediction::Oracle] {
+        for prediction in [Prediction::Off, Prediction::Oracle, Prediction::Model] {
             let r = run_with(name, clip, prediction, SensorNoise::default(), 0.0);
             if let Some(f) = check(&format!("{name} {prediction:?} no lead-in"), &r) {
                 failures.push(f);

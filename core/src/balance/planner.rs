@@ -45,8 +45,10 @@
 //!   stance estimate and ignored (an observed lift counts from when it began), also in the
 //!   predicted changes;
 //! * the robot lifts at the planned time only once the human has lifted that foot (or the lift
-//!   was predicted), no swing of the last step is still landing (`landing_pending`) and the
-//!   model ZMP is at least `lift_margin_m` inside the new support sole; without prediction the
+//!   was predicted), no swing of the last step is still landing (`landing_pending`), the
+//!   model's capture point `c + ċ/ω` is at least `lift_margin_m` inside the new support sole
+//!   (`lift_capture_point`; otherwise its ZMP) and so is the robot's measured capture point
+//!   (the caller's, by `lift_measured_capture_margin_m`); without prediction the
 //!   human touchdown is replayed with the same delay, so single-support durations are kept
 //!   (but never shorter than `min_single_support_s`: the stance estimate of a brisk first
 //!   step can show a 0.1 s single support, less than a NAO foot needs to swing);
@@ -75,7 +77,8 @@ pub struct PlannerParams {
     pub zmp_lead_s: f64,
     /// Natural frequency of the critically damped CoM filter in direct phases (Hz).
     pub direct_bandwidth_hz: f64,
-    /// The robot lifts only when the model ZMP is at least this far inside the new sole (m).
+    /// The robot lifts only when the model ZMP (with `lift_capture_point`: the model's
+    /// capture point) is at least this far inside the new sole (m).
     pub lift_margin_m: f64,
     /// A predicted lift the human has not made is dropped this long after its time (s).
     pub ready_timeout_s: f64,
@@ -136,12 +139,21 @@ pub struct PlannerParams {
     pub min_human_phase_s: f64,
     /// Switch 2: the robot lands this long before the predicted human touchdown, so the
     /// ZMP can move to the next support foot although the human's double support is short
-    /// (CMU walks: 40-120 ms) (s). Default 0.08 s: over the 12 CMU walks with the oracle and
-    /// the HMM predictor, 13 of 24 runs balance with 0.08 or 0.1 s, 11 with 0.05 s, 10 with
-    /// 0.12 s.
+    /// (CMU walks: 40-120 ms) (s). Default 0.12 s (session 10, with the capture-point lift
+    /// conditions; before them 0.08 s): the robot's double support starts 0.12 s before the
+    /// human's, so the lateral CoM transfer is done by its (anticipated) lift. See
+    /// `predicted_lift_anticipation_s` for the measurements.
     pub predicted_touchdown_lead_s: f64,
     /// Switch 2: the robot lifts this long before the predicted human lift, without waiting
-    /// for the human (the foot needs a few ticks to leave the ground) (s).
+    /// for the human (the position-controlled foot needs 30-40 ms to leave the ground) (s).
+    /// Default 0.10 s (session 10; before 0.05 s), with `predicted_touchdown_lead_s` 0.12 s
+    /// and both capture-point lift conditions: over the 12 CMU 07 walks (oracle and HMM,
+    /// from standing and as recorded, no noise and two NAO-like noise seeds: 144 runs) no
+    /// fall, the HMM predictor follows 83-91 % of the human lifts without delay (was 28 %)
+    /// and the oracle 79-93 %. Neighbours from standing without noise: lead 0.10 s: HMM 72 %;
+    /// lead 0.14 s: 85 %, but two falls over all 144 runs; anticipation 0.08 s: 60 %;
+    /// 0.12 s: one fall. Without the capture-point conditions 0.10 / 0.12 s made one to
+    /// three HMM runs of 12 fall.
     pub predicted_lift_anticipation_s: f64,
     /// Switch 3 (no prediction): the double-support CoM/ZMP target is the human's delayed by
     /// the preview length, so the preview window holds the robot's true future reference.
@@ -173,6 +185,24 @@ pub struct PlannerParams {
     /// noise and two noise seeds) with 0.025 m; 0.02 m: 07_02 with the HMM falls under
     /// noise; 0.03 m: 07_09 with the HMM falls; 0.01 m: 07_10 with the HMM falls.
     pub double_support_inset_m: f64,
+    /// The robot lifts only when the model's capture point `c + ċ/ω` (ω = √(g/z_c)), not only
+    /// its ZMP, is at least `lift_margin_m` inside the new sole: a CoM that still moves
+    /// towards the sole edge would carry the robot over it once it stands on one foot (the
+    /// preview then asks for a ZMP beyond the edge: measured 8 cm outside on CMU 07_05 with
+    /// the HMM lifting 0.08 s early). Default on (session 10).
+    pub lift_capture_point: bool,
+    /// The robot lifts only when its *measured* capture point (the caller's, from the
+    /// measured CoM and its filtered velocity) is at least `lift_measured_capture_margin_m`
+    /// inside the new sole: a real CoM that lags the model's and then swings past it (a short
+    /// robot double support, the lateral transfer still under way) carries the robot over
+    /// the sole's outer edge once it stands on one foot (measured on CMU 07_09 with the HMM
+    /// lifting 0.1 s before the human: the CoM moved outwards at 0.35 m/s at the lift, the
+    /// support sole rolled 15° and the robot fell). Default on (session 10).
+    pub lift_measured_capture_point: bool,
+    /// Margin of the measured capture-point condition (m; negative: outside the sole).
+    /// Default 0.01 m: from standing without noise 0 and −0.01 m let 07_09 and 07_12 with
+    /// the HMM fall, 0.015 m none, 0.02 m 07_12.
+    pub lift_measured_capture_margin_m: f64,
 }
 
 impl Default for PlannerParams {
@@ -190,14 +220,17 @@ impl Default for PlannerParams {
             resync_max_wait_s: 0.4,
             resync_other_support: true,
             min_human_phase_s: 0.08,
-            predicted_touchdown_lead_s: 0.08,
-            predicted_lift_anticipation_s: 0.05,
+            predicted_touchdown_lead_s: 0.12,
+            predicted_lift_anticipation_s: 0.10,
             com_height_tolerance_m: 0.002,
             com_height_range_m: [0.1, 0.4],
             replan_threshold_m: 0.005,
             single_support_zmp_inward_m: 0.0,
             single_support_zmp_forward_m: 0.0,
             double_support_inset_m: 0.025,
+            lift_capture_point: true,
+            lift_measured_capture_point: true,
+            lift_measured_capture_margin_m: 0.01,
         }
     }
 }
@@ -235,6 +268,10 @@ pub struct PlannerInput<'a> {
     /// The swing foot of the last single support is still in the air (its timed swing has
     /// not landed): no new lift until it is down.
     pub landing_pending: bool,
+    /// The robot's measured capture point `c + ċ/ω` (from its measured CoM), when known;
+    /// with [`PlannerParams::lift_measured_capture_point`] a lift waits until it is inside
+    /// the new sole.
+    pub capture_point_measured_in_world: Option<Vec2>,
 }
 
 /// How the CoM is produced this tick.
@@ -506,6 +543,11 @@ impl StancePlanner {
                 "double_support_inset_m",
                 params.double_support_inset_m,
                 (0.0..0.5 * sole.width_m).contains(&params.double_support_inset_m),
+            ),
+            (
+                "lift_measured_capture_margin_m",
+                params.lift_measured_capture_margin_m,
+                params.lift_measured_capture_margin_m.abs() < 0.5 * sole.width_m,
             ),
             (
                 "com_height_range_m",
@@ -1077,7 +1119,21 @@ impl StancePlanner {
                         (None, false) => break,
                     };
                     let com = self.current_com();
-                    let zmp = Vec2::new(self.model().zmp_m(&com[0]), self.model().zmp_m(&com[1]));
+                    let model = *self.model();
+                    // The capture-point conditions hold lifts planned from a prediction
+                    // (revised within the last few tenths of a second, so the CoM can still
+                    // be in transit); a replayed lift (switch 3) was previewed a preview
+                    // length ahead.
+                    let capture = p.predicted;
+                    let zmp = if capture && self.params.lift_capture_point {
+                        let w = model.omega_rad_s();
+                        Vec2::new(
+                            com[0].pos_m + com[0].vel_m_s / w,
+                            com[1].pos_m + com[1].vel_m_s / w,
+                        )
+                    } else {
+                        Vec2::new(model.zmp_m(&com[0]), model.zmp_m(&com[1]))
+                    };
                     let w = match f {
                         Foot::Left => wl,
                         Foot::Right => wr,
@@ -1085,6 +1141,14 @@ impl StancePlanner {
                     let sole = SupportPolygon::hull(&self.sole.corners_in_world(f, w))?;
                     if sole.signed_distance_m(zmp) < self.params.lift_margin_m {
                         break;
+                    }
+                    if let (true, Some(cp)) = (
+                        capture && self.params.lift_measured_capture_point,
+                        input.capture_point_measured_in_world,
+                    ) {
+                        if sole.signed_distance_m(cp) < self.params.lift_measured_capture_margin_m {
+                            break;
+                        }
                     }
                     let delay = t - human_t;
                     self.current_delay_s = delay.max(0.0);
@@ -1426,6 +1490,18 @@ mod tests {
         predicted: &[StanceChange],
         com_target: &dyn Fn(f64) -> Vec3,
     ) -> Run {
+        run_measured(p, timeline, duration_s, predicted, com_target, &|_| None)
+    }
+
+    /// As [`run_predicted`] with the robot's measured capture point given per tick.
+    fn run_measured(
+        p: &mut StancePlanner,
+        timeline: &[(f64, Stance)],
+        duration_s: f64,
+        predicted: &[StanceChange],
+        com_target: &dyn Fn(f64) -> Vec3,
+        capture_point: &dyn Fn(f64) -> Option<Vec2>,
+    ) -> Run {
         let (l, r) = feet();
         let mut out = vec![];
         let n = (duration_s / DT).round() as usize;
@@ -1440,6 +1516,7 @@ mod tests {
                 predicted_changes: predicted,
                 footholds: [None; 2],
                 landing_pending: false,
+                capture_point_measured_in_world: capture_point(t),
             };
             out.push(p.update(&input).unwrap());
         }
@@ -1513,6 +1590,7 @@ mod tests {
                             predicted_changes: &[],
                             footholds: [None, None],
                             landing_pending: false,
+                            capture_point_measured_in_world: None,
                         })
                         .unwrap(),
                 );
@@ -1624,6 +1702,114 @@ mod tests {
             .find(|o| (o.t_s - (land - DT)).abs() < 1e-6)
             .unwrap();
         assert_eq!(ss.robot_stance, Stance::RS);
+    }
+
+    #[test]
+    fn a_lift_waits_for_the_measured_capture_point_inside_the_new_sole() {
+        let timeline = [(0.0, Stance::DS), (2.0, Stance::RS), (2.6, Stance::DS)];
+        let changes: Vec<StanceChange> = timeline
+            .iter()
+            .map(|&(t_s, stance)| StanceChange { t_s, stance })
+            .collect();
+        let (_, right) = feet();
+        let sole = SoleGeometry::default();
+        let centre_r = sole.centre_in_world(Foot::Right, &right);
+        // The measured capture point stays between the feet until 2.2 s, then it is over the
+        // right sole.
+        let release_s = 2.2;
+        let cp = |t: f64| {
+            Some(if t < release_s - 1e-9 {
+                Vec2::new(centre_r.x, 0.0)
+            } else {
+                centre_r
+            })
+        };
+        let mut p = planner();
+        let r = run_measured(&mut p, &timeline, 3.0, &changes, &pelvis_mid, &cp);
+        let lifts: Vec<_> = r.out.iter().filter_map(|o| o.lift).collect();
+        assert_eq!(lifts.len(), 1, "{lifts:?}");
+        assert!(
+            (lifts[0].robot_t_s - release_s).abs() < 1e-6,
+            "lifted at {} (planned {})",
+            lifts[0].robot_t_s,
+            2.0 - PlannerParams::default().predicted_lift_anticipation_s
+        );
+        // Without the condition the same measured capture point does not hold the lift.
+        let mut p = StancePlanner::new(
+            &PreviewParams::default(),
+            &PlannerParams {
+                lift_measured_capture_point: false,
+                ..PlannerParams::default()
+            },
+            &sole,
+        )
+        .unwrap();
+        let r = run_measured(&mut p, &timeline, 3.0, &changes, &pelvis_mid, &cp);
+        let lift = r.out.iter().find_map(|o| o.lift).unwrap();
+        assert!(lift.robot_t_s < 2.0, "{lift:?}");
+    }
+
+    #[test]
+    fn a_predicted_lift_waits_for_the_model_capture_point_inside_the_new_sole() {
+        // The oracle predicts the human lift at 2 s; the robot would lift at 1.9 s. Just
+        // before, the model CoM is put over the new support sole (its ZMP there too: no
+        // acceleration) but moving outwards at 0.4 m/s, as after a slipping prediction: its
+        // capture point lies beyond the sole's outer edge.
+        let timeline = [(0.0, Stance::DS), (2.0, Stance::RS), (2.5, Stance::DS)];
+        let changes: Vec<StanceChange> = timeline
+            .iter()
+            .map(|&(t_s, stance)| StanceChange { t_s, stance })
+            .collect();
+        let sole = SoleGeometry::default();
+        let (l, rt) = feet();
+        let centre_r = sole.centre_in_world(Foot::Right, &rt);
+        let planned_s = 2.0 - PlannerParams::default().predicted_lift_anticipation_s;
+        let first_lift = |capture: bool| -> Option<LiftEvent> {
+            let params = PlannerParams {
+                lift_capture_point: capture,
+                ..PlannerParams::default()
+            };
+            let mut p = StancePlanner::new(&PreviewParams::default(), &params, &sole).unwrap();
+            for k in 0..250 {
+                let t = k as f64 * DT;
+                let o = p
+                    .update(&PlannerInput {
+                        t_s: t,
+                        human_stance: stance_at(&timeline, t),
+                        com_target_in_world: pelvis_mid(t),
+                        world_from_left_foot: l,
+                        world_from_right_foot: rt,
+                        predicted_changes: &changes,
+                        footholds: [None; 2],
+                        landing_pending: false,
+                        capture_point_measured_in_world: None,
+                    })
+                    .unwrap();
+                if o.lift.is_some() {
+                    return o.lift;
+                }
+                if (t - (planned_s - DT)).abs() < 1e-6 {
+                    assert_eq!(p.phase, PlannerPhase::Preview);
+                    let mut y = p.preview.state(Axis::Y);
+                    y.com = CartState {
+                        pos_m: centre_r.y,
+                        vel_m_s: -0.4,
+                        acc_m_s2: 0.0,
+                    };
+                    p.preview.set_state(Axis::Y, y);
+                    let mut x = p.preview.state(Axis::X);
+                    x.com = CartState::at_rest(centre_r.x);
+                    p.preview.set_state(Axis::X, x);
+                }
+            }
+            None
+        };
+        // On the model ZMP alone the robot lifts on time.
+        let on_zmp = first_lift(false).unwrap();
+        assert!((on_zmp.robot_t_s - planned_s).abs() < 1e-6, "{on_zmp:?}");
+        // With the capture-point condition it waits until the model CoM has been stopped.
+        let on_cp = first_lift(true).unwrap();
+        assert!(on_cp.robot_t_s > planned_s + 0.5 * DT, "{on_cp:?}");
     }
 
     #[test]
@@ -1833,6 +2019,7 @@ mod tests {
                     predicted_changes: preds,
                     footholds: [None; 2],
                     landing_pending: false,
+                    capture_point_measured_in_world: None,
                 })
                 .unwrap();
             saw_plan |= o.next_lift.is_some();
@@ -1856,13 +2043,20 @@ mod tests {
         };
         let r = run(&mut p, &timeline, 7.0, true, &target);
         // The CoM follows the squat; the model height stays until the stance changes.
-        let at_2_9 = r.out.iter().find(|o| (o.t_s - 2.9).abs() < 1e-9).unwrap();
+        // (The robot lifts `predicted_lift_anticipation_s` before the human's 3 s.)
+        let before_s = 3.0 - PlannerParams::default().predicted_lift_anticipation_s - 0.05;
+        let before = r
+            .out
+            .iter()
+            .find(|o| (o.t_s - before_s).abs() < 1e-6)
+            .unwrap();
+        assert_eq!(before.robot_stance, Stance::DS);
         assert!(
-            (at_2_9.com_in_world.z - 0.22).abs() < 5e-3,
+            (before.com_in_world.z - 0.22).abs() < 5e-3,
             "{}",
-            at_2_9.com_in_world
+            before.com_in_world
         );
-        assert!((at_2_9.model_com_height_m - 0.26).abs() < 1e-12);
+        assert!((before.model_com_height_m - 0.26).abs() < 1e-12);
         let lift = r.out.iter().find(|o| o.lift.is_some()).unwrap();
         assert!(lift.gains_recomputed);
         assert!(
@@ -1894,6 +2088,7 @@ mod tests {
                 predicted_changes: &[],
                 footholds: [None; 2],
                 landing_pending: false,
+                capture_point_measured_in_world: None,
             })
             .unwrap_err();
         assert!(matches!(err, PlannerError::NonFiniteInput { .. }));

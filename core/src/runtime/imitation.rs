@@ -138,6 +138,9 @@ pub struct ImitationParams {
     /// In its second half a swing foot carrying more than this fraction of the weight has
     /// touched down (early): the swing ends there.
     pub touchdown_load_fraction: f64,
+    /// Time constant of the first-order filter on the measured CoM velocity of the measured
+    /// capture point given to the planner (s).
+    pub capture_point_filter_s: f64,
     /// Servo compliance compensation: every command is offset by the deflection its servo
     /// will have under the joint's static load (weights and measured FSR forces).
     pub compliance: ComplianceParams,
@@ -159,6 +162,7 @@ impl Default for ImitationParams {
             plan_footholds: true,
             lift_wait_max_s: 0.0,
             touchdown_load_fraction: 0.1,
+            capture_point_filter_s: 0.03,
             unload_lift_m: 0.0,
             compliance: ComplianceParams::default(),
         }
@@ -194,7 +198,9 @@ pub struct ImitationTelemetry {
     pub swing_target: Option<Iso3>,
     /// Robot feet (ankle frames), `[left, right]`.
     pub world_from_foot: [Iso3; 2],
-    /// Margin of the measured ZMP to the measured support polygon (m, positive inside).
+    /// Margin of the measured ZMP to the measured support polygon (m, positive inside): the
+    /// centre of pressure of the feet in contact (each carrying more than `contact_fraction`
+    /// of the weight) to their polygon.
     pub zmp_margin_m: Option<f64>,
     /// The robot's next planned lift, `(time, foot)`.
     pub next_lift: Option<(f64, Foot)>,
@@ -329,6 +335,11 @@ pub struct ImitationController {
     /// The human feet in the last double-support frame (both flat: their yaws are sound).
     human_last_ds: Option<HumanFeet>,
     last_human_stance: Stance,
+    /// Measured CoM of the last tick (m) and its filtered velocity (m/s).
+    com_meas_last: Option<Vec2>,
+    com_vel_meas_m_s: Vec2,
+    /// Measured capture point of the last tick (for the planner's lift condition).
+    capture_point_meas: Option<Vec2>,
     c_cmd: Option<Vec2>,
     command: RobotCommand,
     telemetry: ImitationTelemetry,
@@ -399,6 +410,7 @@ impl ImitationController {
             ("unload_lift_m", params.unload_lift_m),
             ("lift_wait_max_s", params.lift_wait_max_s),
             ("touchdown_load_fraction", params.touchdown_load_fraction),
+            ("capture_point_filter_s", params.capture_point_filter_s),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(ImitationError::InvalidParameter { name, value });
@@ -480,6 +492,9 @@ impl ImitationController {
             human_at_lift: [None; 2],
             human_last_ds: None,
             last_human_stance: Stance::DS,
+            com_meas_last: None,
+            com_vel_meas_m_s: Vec2::zeros(),
+            capture_point_meas: None,
             c_cmd: None,
             command: RobotCommand {
                 position_rad: *stand_lola,
@@ -702,7 +717,21 @@ impl ImitationController {
             [false, true] => Some(Stance::RS),
             [false, false] => None,
         };
-        let zmp_margin_m = match (measured_stance, zmp) {
+        // The margin is that of the feet in contact: their own centre of pressure to their
+        // support polygon (a lifting foot's last newtons, under `contact_fraction`, would pull
+        // the all-sensor centre of pressure between the feet, outside the polygon of the foot
+        // that supports).
+        let mut fsr_support_n = fsr_n;
+        for (i, f) in fsr_support_n.iter_mut().enumerate() {
+            if !loaded.get(i / 4).copied().unwrap_or(false) {
+                *f = 0.0;
+            }
+        }
+        let zmp_support = b
+            .fsr
+            .centre_of_pressure_in_world(&fsr_support_n, &feet[0], &feet[1])
+            .ok();
+        let zmp_margin_m = match (measured_stance, zmp_support) {
             (Some(st), Some(p)) => SupportPolygon::of_stance(st, &b.sole, &feet[0], &feet[1])
                 .ok()
                 .map(|poly| poly.signed_distance_m(p)),
@@ -814,6 +843,7 @@ impl ImitationController {
             predicted_changes: predicted,
             footholds,
             landing_pending,
+            capture_point_measured_in_world: self.capture_point_meas,
         })?;
         // --- feedback ---
         let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
@@ -821,6 +851,16 @@ impl ImitationController {
         let c_meas = self
             .wb
             .measured_com_in_world(model, &self.q_meas, torso_angles, pivot)?;
+        // Measured capture point for the next tick's lift condition.
+        let c_meas_xy = Vec2::new(c_meas.x, c_meas.y);
+        if let Some(last) = self.com_meas_last {
+            let v = (c_meas_xy - last) / dt;
+            let alpha = dt / (self.params.capture_point_filter_s + dt);
+            self.com_vel_meas_m_s += (v - self.com_vel_meas_m_s) * alpha;
+        }
+        self.com_meas_last = Some(c_meas_xy);
+        let omega = (STANDARD_GRAVITY_MPS2 / plan.model_com_height_m.max(0.05)).sqrt();
+        self.capture_point_meas = Some(c_meas_xy + self.com_vel_meas_m_s / omega);
         let fb = self.feedback.update(&FeedbackInput {
             com_vel_desired_m_s: Vec2::new(plan.com_vel_m_s.x, plan.com_vel_m_s.y),
             com_desired_in_world: c_d,
