@@ -42,9 +42,10 @@ fn balance_stage_runs_in_the_loop_and_replays_bit_for_bit() {
     let dir = std::env::temp_dir().join(format!("mimic-balance-loop-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    // 2 s: standing, the weight shift and the first single support. Later in this walk the
-    // simulated robot still falls (issue 5's open work, traced by `sim_simulate`).
-    let duration_s = 2.0;
+    // The whole walk (4.3 s, as recorded: its first lift comes 0.36 s in). Regression: before
+    // the planner's capture-point lift conditions (session 10) the robot fell later in this
+    // walk, so only its first 2 s were run.
+    let duration_s = 4.3;
     let on_read = read_records(&run_clip(&dir, "on", true, duration_s)).unwrap();
     let off_read = read_records(&run_clip(&dir, "off", false, duration_s)).unwrap();
     let (on, off): (Vec<_>, Vec<_>) = (on_read.ticks().collect(), off_read.ticks().collect());

@@ -229,7 +229,7 @@ impl ParamsPanel {
             .checkbox(&mut p.balance_in_loop, BALANCE_IN_LOOP_LABEL)
             .on_hover_text(
                 "ZMP preview control, CoM-ZMP feedback and PSEM drive the legs (read when the \
-                 loop starts; off by default: the simulated NAO still falls in some walks)",
+                 loop starts; off by default, so the robot's legs follow the mapping unless                  asked; with it the simulated NAO walks the CMU 07 recordings in predict mode)",
             )
             .changed();
         section_ui(ui, "Retargeting (CLIK)");

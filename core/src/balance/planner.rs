@@ -129,8 +129,9 @@ pub struct PlannerParams {
     /// support knee reaches its straight limit, the whole-body solver pitches the torso 40°
     /// back). With `com_height_offset_m` −0.01 m (the knees bent 1 cm more) none of them falls
     /// from standing (108 runs), the HMM pooled 0.022-0.024 s, 28-30 % without delay: on by
-    /// default since session 8. On the recordings as they are 07_12 with the HMM still falls
-    /// (the clip starts in a human single support).
+    /// default since session 8. On the recordings as they are 07_12 with the HMM still fell
+    /// (the clip starts in a human single support) until the capture-point lift conditions
+    /// of session 10.
     pub resync_other_support: bool,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of

@@ -136,10 +136,12 @@ pub struct RuntimeParams {
     /// carried in the snapshot for the balance stage and the workbench's ZMP display.
     pub balance: BalanceParams,
     /// Run the balance stage in the loop ([`crate::runtime::imitation::ImitationController`]:
-    /// ZMP preview control, CoM-ZMP feedback, PSEM). Off by default: the simulated NAO does
-    /// not yet walk through every clip with it (see the README's balance section). Its
-    /// control period is `balance.preview.dt_s`, which must match the robot's cycle (0.01 s
-    /// in simulation, 0.012 s on LoLA). Read when the stage is built (the first frame).
+    /// ZMP preview control, CoM-ZMP feedback, PSEM). Off by default: its control period is
+    /// `balance.preview.dt_s`, which must match the robot's cycle (0.01 s in simulation,
+    /// 0.012 s on LoLA), so a robot's parameter file turns it on with its own period. In
+    /// simulation (predict mode, the recordings as they are) the NAO walks the 12 CMU 07
+    /// clips with it without a fall (session 10; `runtime_balance` runs 07_05 whole). Read
+    /// when the stage is built (the first frame).
     pub balance_in_loop: bool,
 }
 
