@@ -1445,12 +1445,19 @@ mod tests {
     }
 
     fn planner() -> StancePlanner {
-        StancePlanner::new(
-            &PreviewParams::default(),
-            &PlannerParams::default(),
-            &SoleGeometry::default(),
-        )
-        .unwrap()
+        planner_with(PlannerParams::default())
+    }
+
+    fn planner_with(params: PlannerParams) -> StancePlanner {
+        StancePlanner::new(&PreviewParams::default(), &params, &SoleGeometry::default()).unwrap()
+    }
+
+    /// The timeline's changes as a prediction (an oracle).
+    fn oracle(timeline: &[(f64, Stance)]) -> Vec<StanceChange> {
+        timeline
+            .iter()
+            .map(|&(t_s, stance)| StanceChange { t_s, stance })
+            .collect()
     }
 
     /// Human stance timeline as (start time, stance) breakpoints.
@@ -1708,10 +1715,7 @@ mod tests {
     #[test]
     fn a_lift_waits_for_the_measured_capture_point_inside_the_new_sole() {
         let timeline = [(0.0, Stance::DS), (2.0, Stance::RS), (2.6, Stance::DS)];
-        let changes: Vec<StanceChange> = timeline
-            .iter()
-            .map(|&(t_s, stance)| StanceChange { t_s, stance })
-            .collect();
+        let changes = oracle(&timeline);
         let (_, right) = feet();
         let sole = SoleGeometry::default();
         let centre_r = sole.centre_in_world(Foot::Right, &right);
@@ -1736,15 +1740,10 @@ mod tests {
             2.0 - PlannerParams::default().predicted_lift_anticipation_s
         );
         // Without the condition the same measured capture point does not hold the lift.
-        let mut p = StancePlanner::new(
-            &PreviewParams::default(),
-            &PlannerParams {
-                lift_measured_capture_point: false,
-                ..PlannerParams::default()
-            },
-            &sole,
-        )
-        .unwrap();
+        let mut p = planner_with(PlannerParams {
+            lift_measured_capture_point: false,
+            ..PlannerParams::default()
+        });
         let r = run_measured(&mut p, &timeline, 3.0, &changes, &pelvis_mid, &cp);
         let lift = r.out.iter().find_map(|o| o.lift).unwrap();
         assert!(lift.robot_t_s < 2.0, "{lift:?}");
@@ -1757,20 +1756,16 @@ mod tests {
         // acceleration) but moving outwards at 0.4 m/s, as after a slipping prediction: its
         // capture point lies beyond the sole's outer edge.
         let timeline = [(0.0, Stance::DS), (2.0, Stance::RS), (2.5, Stance::DS)];
-        let changes: Vec<StanceChange> = timeline
-            .iter()
-            .map(|&(t_s, stance)| StanceChange { t_s, stance })
-            .collect();
+        let changes = oracle(&timeline);
         let sole = SoleGeometry::default();
         let (l, rt) = feet();
         let centre_r = sole.centre_in_world(Foot::Right, &rt);
         let planned_s = 2.0 - PlannerParams::default().predicted_lift_anticipation_s;
         let first_lift = |capture: bool| -> Option<LiftEvent> {
-            let params = PlannerParams {
+            let mut p = planner_with(PlannerParams {
                 lift_capture_point: capture,
                 ..PlannerParams::default()
-            };
-            let mut p = StancePlanner::new(&PreviewParams::default(), &params, &sole).unwrap();
+            });
             for k in 0..250 {
                 let t = k as f64 * DT;
                 let o = p
