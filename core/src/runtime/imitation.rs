@@ -859,7 +859,8 @@ impl ImitationController {
             self.com_vel_meas_m_s += (v - self.com_vel_meas_m_s) * alpha;
         }
         self.com_meas_last = Some(c_meas_xy);
-        let omega = (STANDARD_GRAVITY_MPS2 / plan.model_com_height_m.max(0.05)).sqrt();
+        // ω of the planner's cart-table model (its gravity and current CoM height).
+        let omega = (b.preview.gravity_m_s2 / plan.model_com_height_m.max(0.05)).sqrt();
         self.capture_point_meas = Some(c_meas_xy + self.com_vel_meas_m_s / omega);
         let fb = self.feedback.update(&FeedbackInput {
             com_vel_desired_m_s: Vec2::new(plan.com_vel_m_s.x, plan.com_vel_m_s.y),
