@@ -1120,7 +1120,7 @@ impl StancePlanner {
                         (None, false) => break,
                     };
                     let com = self.current_com();
-                    let model = *self.model();
+                    let model = self.model();
                     // The capture-point conditions hold lifts planned from a prediction
                     // (revised within the last few tenths of a second, so the CoM can still
                     // be in transit); a replayed lift (switch 3) was previewed a preview

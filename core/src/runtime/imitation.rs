@@ -720,17 +720,20 @@ impl ImitationController {
         // The margin is that of the feet in contact: their own centre of pressure to their
         // support polygon (a lifting foot's last newtons, under `contact_fraction`, would pull
         // the all-sensor centre of pressure between the feet, outside the polygon of the foot
-        // that supports).
-        let mut fsr_support_n = fsr_n;
-        for (i, f) in fsr_support_n.iter_mut().enumerate() {
-            if !loaded.get(i / 4).copied().unwrap_or(false) {
-                *f = 0.0;
+        // that supports). In double support that is the all-sensor one.
+        let zmp_support = if loaded == [true, true] {
+            zmp
+        } else {
+            let mut fsr_support_n = fsr_n;
+            for (i, f) in fsr_support_n.iter_mut().enumerate() {
+                if !loaded.get(i / 4).copied().unwrap_or(false) {
+                    *f = 0.0;
+                }
             }
-        }
-        let zmp_support = b
-            .fsr
-            .centre_of_pressure_in_world(&fsr_support_n, &feet[0], &feet[1])
-            .ok();
+            b.fsr
+                .centre_of_pressure_in_world(&fsr_support_n, &feet[0], &feet[1])
+                .ok()
+        };
         let zmp_margin_m = match (measured_stance, zmp_support) {
             (Some(st), Some(p)) => SupportPolygon::of_stance(st, &b.sole, &feet[0], &feet[1])
                 .ok()
