@@ -32,6 +32,8 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use mimic_core::balance::filter::LowPassVec2;
+use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
+use mimic_core::mocap::mvn_stream::{LatestSample, StreamSample};
 use mimic_core::mocap::skeleton::HumanClip;
 use mimic_core::mocap::stance::Stance;
 use mimic_core::primitives::PrimitiveDatabase;
@@ -43,9 +45,9 @@ use mimic_core::robot::{
     JOINT_COUNT,
 };
 use mimic_core::runtime::{
-    params_channel, run_loop, InputSource, LoopOptions, Mode, MvnSource, OperatorRequest,
-    ParamsSender, Pipeline, PrimitiveStatus, RunReport, RuntimeParams, SourceStatus, TickInput,
-    TickObserver, TickOutput,
+    params_channel, run_loop, InputSource, LoopOptions, Mode, MvnSource, ObserverList,
+    OperatorRequest, ParamsSender, Pipeline, PrimitiveStatus, RunReport, RuntimeParams,
+    SourceStatus, TickInput, TickObserver, TickOutput,
 };
 use mimic_core::sim::{SimConfig, SimulatedNao};
 use mimic_core::spatial::{Iso3, Vec2};
@@ -290,13 +292,28 @@ impl RobotInterface for Instrumented {
             LoopRobot::Other(r) => r.link_stats(),
         }
     }
+
+    fn ground_truth(&self) -> Option<mimic_core::robot::GroundTruth> {
+        match &self.robot {
+            LoopRobot::Sim(s) => s.ground_truth(),
+            LoopRobot::Other(r) => r.ground_truth(),
+        }
+    }
+
+    fn respawn(&mut self) -> Result<Option<&RobotState>, RobotError> {
+        match &mut self.robot {
+            LoopRobot::Sim(s) => RobotInterface::respawn(s.as_mut()),
+            LoopRobot::Other(r) => r.respawn(),
+        }
+    }
 }
 
 /// What the loop imitates (sent from the UI; built there, so the loop thread only moves it).
 #[derive(Debug)]
 pub enum InputChoice {
-    /// The clip's frame at the playhead.
-    Clip(Arc<HumanClip>),
+    /// The clip's frame at the playhead, played through its loop (the root carried on at
+    /// each loop point, re-anchored at a jump).
+    Clip(Arc<HumanClip>, LoopPlan),
     /// A live MVN stream (the receiver thread's mailbox, read without allocation).
     Live(Box<MvnSource>),
 }
@@ -305,7 +322,7 @@ pub enum InputChoice {
 /// while a clip is loaded; the frame's time is the robot clock, so the stance estimator
 /// sees the playback's real pace).
 struct PlayheadSource {
-    clip: Option<Arc<HumanClip>>,
+    clip: Option<(Arc<HumanClip>, LoopedPlayback)>,
     live: Option<Box<MvnSource>>,
     /// Robot time minus stream time at the live stream's first frame: the stream's frames
     /// keep their own spacing on the robot clock (no jump back when switching inputs).
@@ -319,8 +336,8 @@ impl InputSource for PlayheadSource {
     fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus {
         while let Ok(c) = self.inputs.try_recv() {
             match c {
-                InputChoice::Clip(c) => {
-                    self.clip = Some(c);
+                InputChoice::Clip(c, plan) => {
+                    self.clip = Some((c, LoopedPlayback::new(plan)));
                     self.live = None;
                 }
                 InputChoice::Live(l) => self.live = Some(l),
@@ -345,26 +362,26 @@ impl InputSource for PlayheadSource {
             return status;
         }
         input.mocap_new = false;
-        let Some(clip) = self.clip.as_ref() else {
+        let Some((clip, playback)) = self.clip.as_mut() else {
             input.mocap_age_s = f64::INFINITY;
             return SourceStatus::Live;
         };
         let t = f64::from_bits(self.shared.playhead_bits.load(Ordering::Relaxed));
+        let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
         let i = clip
             .frames
-            .partition_point(|f| f.t_s <= t)
+            .partition_point(|f| f.t_s - t0 <= t)
             .saturating_sub(1);
-        match clip.frames.get(i) {
-            Some(f) => {
-                if self.last != Some(i) {
-                    input.mocap.clone_from(f);
-                    input.mocap.t_s = run_time_s;
-                    input.mocap_new = true;
-                    self.last = Some(i);
-                }
-                input.mocap_age_s = 0.0;
+        if clip.frames.get(i).is_some() {
+            if self.last != Some(i) {
+                playback.frame(clip, t, &mut input.mocap);
+                input.mocap.t_s = run_time_s;
+                input.mocap_new = true;
+                self.last = Some(i);
             }
-            None => input.mocap_age_s = f64::INFINITY,
+            input.mocap_age_s = 0.0;
+        } else {
+            input.mocap_age_s = f64::INFINITY;
         }
         SourceStatus::Live
     }
@@ -594,7 +611,7 @@ impl ControlLoop {
         let (inputs_tx, inputs_rx) = mpsc::channel();
         let live = matches!(input, Some(InputChoice::Live(_)));
         let (clip, live_source) = match input {
-            Some(InputChoice::Clip(c)) => (Some(c), None),
+            Some(InputChoice::Clip(c, plan)) => (Some((c, LoopedPlayback::new(plan))), None),
             Some(InputChoice::Live(l)) => (None, Some(l)),
             None => (None, None),
         };
@@ -705,8 +722,8 @@ impl ControlLoop {
     }
 
     /// Sends the clip to imitate (replaces a live input).
-    pub fn set_clip(&self, clip: Arc<HumanClip>) {
-        let _ = self.inputs_tx.send(InputChoice::Clip(clip));
+    pub fn set_clip(&self, clip: Arc<HumanClip>, plan: LoopPlan) {
+        let _ = self.inputs_tx.send(InputChoice::Clip(clip, plan));
     }
 
     /// Imitates a live stream from the next tick (until a clip is sent again).
@@ -831,6 +848,327 @@ pub fn simulate_to(
         }
     }
     Ok(out)
+}
+
+/// What a scripted drive of the control loop does at a moment of its run ([`run_scripted`]):
+/// the operator's and the visitor's actions on the workbench.
+#[derive(Clone, Debug)]
+pub enum ScriptEvent {
+    /// Move the playhead to this clip time (a scrub or a restart elsewhere).
+    Seek(f64),
+    /// Playback speed factor.
+    Speed(f64),
+    /// Pause (`false`) or play (`true`) the clip.
+    Playing(bool),
+    /// Switch the mode (a parameter snapshot with `mode` set, as the mode buttons send).
+    Mode(Mode),
+    /// Switch the input to a live stream fed with `clip`'s frames from this moment on (the
+    /// stream's own clock), until [`ScriptEvent::ClipInput`].
+    LiveInput(Arc<HumanClip>),
+    /// Switch back to the loaded clip at the playhead.
+    ClipInput,
+    /// The operator's reset: on the simulator the robot is stood up again (respawn).
+    Reset,
+}
+
+/// What a scripted drive saw ([`run_scripted`]).
+#[derive(Clone, Debug)]
+pub struct ScriptedReport {
+    /// The loop's report.
+    pub report: RunReport,
+    /// The simulator's figures (falls, true centre-of-pressure margin, torso tilt; the
+    /// lifts of this report are the human lifts the pipeline observed live).
+    pub figures: mimic_core::runtime::simulate::SimulateReport,
+    /// Human lifts (DS→SS changes of the pipeline's causal stance estimate) while the
+    /// robot stood and the human walked, and how many of them a robot step of the same foot
+    /// followed within `follow_window_s`.
+    pub human_lifts: usize,
+    pub followed_lifts: usize,
+    /// Ticks per mode.
+    pub ticks_per_mode: [u64; 3],
+    /// Fall latches of the safety layer (ticks in its fallen mode).
+    pub fallen_ticks: u64,
+}
+
+/// Robot steps counted as following a human lift when the same foot leaves the ground at
+/// most this long after it (s): direct mode's preview delay and a step's time to unload.
+pub const FOLLOW_WINDOW_S: f64 = 1.6;
+
+/// Drives the workbench's control loop synchronously on the simulated NAO for `duration_s`
+/// of robot time, with the workbench's own playhead ([`crate::state::Playback`], looping at
+/// the clip's [`LoopPlan`]) and input source, applying `script` (events at run times, in
+/// order): the same pipeline, source and observer as the window, without the wall clock.
+pub fn run_scripted(
+    clip: Arc<HumanClip>,
+    plan: LoopPlan,
+    params: RuntimeParams,
+    database: Option<Arc<PrimitiveDatabase>>,
+    script: &[(f64, ScriptEvent)],
+    duration_s: f64,
+) -> Result<ScriptedReport, ControlError> {
+    let db = database.map(|d| PrimitiveDatabase::clone(&d));
+    let mut pipeline = Pipeline::nao_v50_with(params, Mode::Direct, db)
+        .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    let (robot, _) = open_robot(&Backend::Sim, pipeline.stand_pose_rad())?;
+    let extras = Rc::new(Cell::new(Extras::default()));
+    let mut robot = Instrumented {
+        robot,
+        extras: Rc::clone(&extras),
+        torso_frame: torso_frame(),
+    };
+    let (params_tx, params_rx) = params_channel();
+    let (requests_tx, requests_rx) = mpsc::channel();
+    let (inputs_tx, inputs_rx) = mpsc::channel();
+    let shared = Arc::new(Shared {
+        stop: Arc::new(AtomicBool::new(false)),
+        live: AtomicBool::new(false),
+        has_clip: AtomicBool::new(true),
+        playhead_bits: AtomicU64::new(0.0f64.to_bits()),
+        ticks: AtomicU64::new(0),
+        dropped: AtomicU64::new(0),
+    });
+    let playback = crate::state::Playback {
+        playing: true,
+        loop_in_s: plan.in_s,
+        loop_out_s: Some(plan.out_s),
+        ..crate::state::Playback::default()
+    };
+    let mut source = ScriptedSource {
+        inner: PlayheadSource {
+            clip: Some((Arc::clone(&clip), LoopedPlayback::new(plan))),
+            live: None,
+            live_offset_s: None,
+            inputs: inputs_rx,
+            shared: Arc::clone(&shared),
+            last: None,
+        },
+        clip,
+        plan,
+        playback,
+        script: script.to_vec(),
+        next: 0,
+        last_run_s: 0.0,
+        params,
+        params_tx,
+        requests_tx,
+        inputs_tx,
+        live: None,
+    };
+    let mut reporter = Reporter {
+        telemetry: TelemetrySink::Vec(Vec::new()),
+        events: None,
+        requests: Some(requests_rx),
+        shared: None,
+        extras,
+        params,
+        params_since_tick: 0,
+        zmp_filter: None,
+        safety_seq: 0,
+        emergency_stopped: false,
+        playhead: None,
+    };
+    let mut figures = mimic_core::runtime::simulate::SimFigures::new(
+        Vec::new(),
+        &params,
+        pipeline.model().total_mass_kg(),
+        robot.nominal_cycle_s(),
+        None,
+    );
+    let mut steps = StepFollowing::default();
+    let mut observers = ObserverList(vec![&mut reporter, &mut figures, &mut steps]);
+    let options = LoopOptions {
+        duration_s: Some(duration_s),
+        stop_at_source_end: false,
+        pace_to_wall_clock: false,
+        stop: None,
+    };
+    let report = run_loop(
+        &mut pipeline,
+        &mut robot,
+        &mut source,
+        Some(&params_rx),
+        &mut observers,
+        &options,
+    )
+    .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    drop(observers);
+    let (human_lifts, followed_lifts) = steps.followed();
+    Ok(ScriptedReport {
+        report,
+        figures: figures.report(mimic_core::runtime::simulate::TickTimeStats::default()),
+        human_lifts,
+        followed_lifts,
+        ticks_per_mode: steps.ticks_per_mode,
+        fallen_ticks: steps.fallen_ticks,
+    })
+}
+
+/// The playhead source of [`run_scripted`]: the workbench's playhead advanced on the robot
+/// clock, and the script's events applied when their run time comes.
+struct ScriptedSource {
+    inner: PlayheadSource,
+    clip: Arc<HumanClip>,
+    plan: LoopPlan,
+    playback: crate::state::Playback,
+    script: Vec<(f64, ScriptEvent)>,
+    next: usize,
+    last_run_s: f64,
+    params: RuntimeParams,
+    params_tx: ParamsSender,
+    requests_tx: Sender<OperatorRequest>,
+    inputs_tx: Sender<InputChoice>,
+    /// The live stream being fed: its mailbox, clip and start time.
+    live: Option<(Arc<LatestSample>, Arc<HumanClip>, f64, u64)>,
+}
+
+impl ScriptedSource {
+    fn apply(&mut self, event: ScriptEvent, run_time_s: f64) {
+        match event {
+            ScriptEvent::Seek(t) => self.playback.seek(t, self.clip.duration_s()),
+            ScriptEvent::Speed(v) => self.playback.speed = v,
+            ScriptEvent::Playing(on) => self.playback.playing = on,
+            ScriptEvent::Mode(m) => {
+                self.params.mode = Some(m);
+                let _ = self.params_tx.send(self.params);
+            }
+            ScriptEvent::LiveInput(clip) => {
+                let mailbox = Arc::new(LatestSample::new());
+                let src = MvnSource::new(Arc::clone(&mailbox));
+                let _ = self.inputs_tx.send(InputChoice::Live(Box::new(src)));
+                self.live = Some((mailbox, clip, run_time_s, 0));
+            }
+            ScriptEvent::ClipInput => {
+                self.live = None;
+                let _ = self
+                    .inputs_tx
+                    .send(InputChoice::Clip(Arc::clone(&self.clip), self.plan));
+            }
+            ScriptEvent::Reset => {
+                let _ = self.requests_tx.send(OperatorRequest::ResetFall);
+            }
+        }
+    }
+}
+
+impl InputSource for ScriptedSource {
+    fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus {
+        while let Some((t, e)) = self.script.get(self.next).cloned() {
+            if t > run_time_s {
+                break;
+            }
+            self.next += 1;
+            self.apply(e, run_time_s);
+        }
+        let dt = (run_time_s - self.last_run_s).max(0.0);
+        self.last_run_s = run_time_s;
+        self.playback.advance(dt, self.clip.duration_s());
+        self.inner
+            .shared
+            .playhead_bits
+            .store(self.playback.t_s.to_bits(), Ordering::Relaxed);
+        if let Some((mailbox, clip, t0, seq)) = self.live.as_mut() {
+            // The stream's sender: the clip's frame of the stream's own time, once per frame.
+            let t = run_time_s - *t0;
+            let k = (t * clip.rate_hz).floor() as u64;
+            if k >= *seq {
+                let n = clip.frames.len().max(1) as u64;
+                if let Some(f) = clip.frames.get((k % n) as usize) {
+                    let mut sample = StreamSample::empty(std::time::Instant::now());
+                    sample.frame.clone_from(f);
+                    sample.frame.t_s = t;
+                    sample.sample_counter = u32::try_from(k).unwrap_or(u32::MAX);
+                    mailbox.publish(&sample);
+                }
+                *seq = k + 1;
+            }
+        }
+        self.inner.poll(run_time_s, input)
+    }
+}
+
+/// Observer of [`run_scripted`]: the human's lifts (the pipeline's causal stance) and the
+/// robot's own (a sole's contact force vanishing, ground truth), ticks per mode, falls.
+#[derive(Default)]
+struct StepFollowing {
+    human: Vec<(f64, usize)>,
+    robot: Vec<(f64, usize)>,
+    last_stance: Option<Stance>,
+    airborne: [bool; 2],
+    ticks_per_mode: [u64; 3],
+    fallen_ticks: u64,
+    standing_robot: bool,
+}
+
+impl StepFollowing {
+    /// `(human lifts, followed by a robot step of the same foot)`.
+    fn followed(&self) -> (usize, usize) {
+        let end = self.robot.last().map_or(0.0, |r| r.0);
+        let lifts: Vec<&(f64, usize)> = self
+            .human
+            .iter()
+            .filter(|(t, _)| *t + FOLLOW_WINDOW_S <= end)
+            .collect();
+        let followed = lifts
+            .iter()
+            .filter(|(t, foot)| {
+                self.robot
+                    .iter()
+                    .any(|(r, f)| f == foot && *r >= *t - 0.3 && *r <= *t + FOLLOW_WINDOW_S)
+            })
+            .count();
+        (lifts.len(), followed)
+    }
+}
+
+impl TickObserver for StepFollowing {
+    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn on_tick(&mut self, _input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
+        let k = match output.mode {
+            Mode::Direct => 0,
+            Mode::Predict => 1,
+            Mode::Reproduce => 2,
+        };
+        if let Some(n) = self.ticks_per_mode.get_mut(k) {
+            *n += 1;
+        }
+        let fallen = output.safety.mode == mimic_core::robot::safety::SafetyMode::Fallen;
+        self.fallen_ticks += u64::from(fallen);
+        self.standing_robot = !fallen && output.balance.active;
+        if let Some(prev) = self.last_stance {
+            if prev == Stance::DS && output.stance != Stance::DS && self.standing_robot {
+                // The foot the human lifts: the one not supporting.
+                let foot = usize::from(output.stance == Stance::LS);
+                self.human.push((output.time_s, foot));
+            }
+        }
+        self.last_stance = Some(output.stance);
+        Ok(())
+    }
+
+    fn wants_ground_truth(&self) -> bool {
+        true
+    }
+
+    fn on_ground_truth(
+        &mut self,
+        _input: &TickInput,
+        output: &TickOutput,
+        truth: &mimic_core::robot::GroundTruth,
+    ) -> std::io::Result<()> {
+        for (k, f) in truth.sole_force_n.iter().enumerate() {
+            let up = *f <= 0.5;
+            if let Some(was) = self.airborne.get_mut(k) {
+                if up && !*was {
+                    self.robot.push((output.time_s, k));
+                }
+                *was = up;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Joint count of the LoLA order (re-exported for the panels).

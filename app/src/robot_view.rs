@@ -1,9 +1,12 @@
 //! The robot as the workbench draws it: every link's `world_from_link` pose (from the
 //! core's forward kinematics) plus the tree, and generated geometry per link. The
-//! official NAO meshes are not redistributable and the URDF's collision elements
-//! reference them, so link shapes are generated: a box along each parent→child offset
-//! (limbs), and named boxes for the torso, head and feet sized from NAO's published
-//! dimensions. Units: metres, world Z up.
+//! official NAO meshes are not redistributable (and the URDF's visual elements reference
+//! them), so the body is generated from the URDF alone ([`link_shapes`]): one rounded shape
+//! per link from its frames, its link lengths and its mass — capsules along the limbs
+//! (radius from the link's mass over its length, at the density of water), a sphere for a
+//! head (a leaf of the torso's upward chain, at its centre of mass), a shell around the
+//! torso's joints, plates under the soles — the same for any humanoid URDF. Units: metres,
+//! world Z up.
 
 use mimic_core::robot::JointArray;
 use mimic_core::spatial::{Iso3, Vec3};
@@ -17,6 +20,10 @@ pub struct RobotLinkPose {
     pub world_from_link: Iso3,
     /// Whether the joint above this link moves (drawn as a joint sphere).
     pub movable: bool,
+    /// The link's own mass (URDF inertial), kg.
+    pub mass_kg: f64,
+    /// Its centre of mass in the link frame, m.
+    pub com_in_link: Vec3,
 }
 
 /// Where the drawn joint positions come from (shown in the robot panel).
@@ -275,6 +282,8 @@ mod nao_fk {
                 parent: f.parent.map(|p| p.index()),
                 world_from_link,
                 movable,
+                mass_kg: f.inertial.mass_kg,
+                com_in_link: f.inertial.com_in_link,
             });
         }
         let lola_of_model = model
@@ -309,70 +318,158 @@ mod nao_fk {
 /// Shape of one drawn piece, in the frame of a link.
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub enum LinkShape {
-    /// Box centred at `centre_in_link` with half extents along the link axes.
-    Box {
+    /// A rounded box (the torso shell, a sole plate) centred at `centre_in_link` with half
+    /// extents along the link axes; `round_m` of its edges are rounded off.
+    Shell {
         centre_in_link: Vec3,
         half_extents_m: Vec3,
+        round_m: f64,
     },
-    /// Box from the link origin to `end_in_link` with the given half width.
-    Limb {
-        end_in_link: Vec3,
-        half_width_m: f64,
-    },
+    /// A capsule from the link origin to `end_in_link` (a limb to its child joint).
+    Capsule { end_in_link: Vec3, radius_m: f64 },
+    /// A sphere (a head) at `centre_in_link`.
+    Sphere { centre_in_link: Vec3, radius_m: f64 },
 }
 
-/// Named shapes from NAO's published dimensions (H25 V5 datasheet: torso 0.1 m deep,
-/// shoulders 0.098 m off the centre line, hips 0.085 m below the torso origin, foot
-/// about 0.16 × 0.09 m).
-pub fn named_shape(name: &str) -> Option<LinkShape> {
-    let b = |c: [f64; 3], h: [f64; 3]| LinkShape::Box {
-        centre_in_link: Vec3::new(c[0], c[1], c[2]),
-        half_extents_m: Vec3::new(h[0], h[1], h[2]),
-    };
-    match name {
-        "torso" => Some(b([-0.005, 0.0, 0.02], [0.048, 0.072, 0.1])),
-        "Head" => Some(b([0.0, 0.0, 0.06], [0.058, 0.064, 0.058])),
-        "l_sole" | "r_sole" => Some(b([0.025, 0.0, 0.012], [0.08, 0.045, 0.012])),
-        "l_wrist" | "r_wrist" => Some(b([0.035, 0.0, 0.0], [0.035, 0.018, 0.022])),
-        _ => None,
+/// Density the limb and head sizes are computed at (kg/m³): water, about a robot's mean.
+const BODY_DENSITY_KG_M3: f64 = 1000.0;
+/// Limb capsule radius range (m).
+const LIMB_RADIUS_M: (f64, f64) = (0.012, 0.045);
+
+/// Radius of a cylinder of the link's mass over `length_m`.
+fn limb_radius_m(mass_kg: f64, length_m: f64) -> f64 {
+    let r = (mass_kg.max(0.0) / (BODY_DENSITY_KG_M3 * std::f64::consts::PI * length_m.max(0.02)))
+        .sqrt();
+    r.clamp(LIMB_RADIUS_M.0, LIMB_RADIUS_M.1)
+}
+
+/// The point `p` (world) in the frame of `link`.
+fn in_link(link: &RobotLinkPose, p: &Vec3) -> Vec3 {
+    link.world_from_link
+        .inverse_transform_point(&nalgebra::Point3::from(*p))
+        .coords
+}
+
+/// The drawn links below `i` (through decorative and massless fixed frames) with their
+/// origin: `(child index, origin in the world)`.
+fn drawn_children(links: &[RobotLinkPose], i: usize, out: &mut Vec<usize>) {
+    out.clear();
+    for (k, l) in links.iter().enumerate() {
+        if l.parent == Some(i) && !is_decorative(&l.name) {
+            out.push(k);
+        }
     }
 }
 
-/// The shapes drawn for every link: named ones plus limbs to each drawn child.
+/// The shapes drawn for every link (see the module docs): the torso (the link with the
+/// most drawn children) as a shell around its child joints, a head sphere on a leaf link
+/// above the torso, a sole plate on each lowest leaf, a capsule from every other link to
+/// each drawn child.
 pub fn link_shapes(links: &[RobotLinkPose], out: &mut Vec<(usize, LinkShape)>) {
     out.clear();
+    let mut children = Vec::with_capacity(8);
+    let torso = (0..links.len())
+        .filter(|&i| links.get(i).is_some_and(|l| !is_decorative(&l.name)))
+        .max_by_key(|&i| {
+            drawn_children(links, i, &mut children);
+            children.len()
+        });
+    let lowest = links
+        .iter()
+        .map(|l| l.world_from_link.translation.vector.z)
+        .fold(f64::INFINITY, f64::min);
+    let torso_z = torso
+        .and_then(|t| links.get(t))
+        .map_or(0.0, |l| l.world_from_link.translation.vector.z);
     for (i, l) in links.iter().enumerate() {
         if is_decorative(&l.name) {
             continue;
         }
-        if let Some(s) = named_shape(&l.name) {
-            out.push((i, s));
-        }
-        let Some(p) = l.parent else { continue };
-        let Some(parent) = links.get(p) else { continue };
-        if parent.name == "torso" || parent.name.ends_with("sole") {
-            continue;
-        }
-        let end_in_parent =
-            parent
-                .world_from_link
-                .inverse_transform_point(&nalgebra::Point3::from(
-                    l.world_from_link.translation.vector,
+        drawn_children(links, i, &mut children);
+        let z = l.world_from_link.translation.vector.z;
+        if Some(i) == torso {
+            // A shell around the joints the torso carries (shoulders, hips, neck).
+            let mut lo = Vec3::repeat(f64::INFINITY);
+            let mut hi = Vec3::repeat(f64::NEG_INFINITY);
+            for &c in &children {
+                if let Some(child) = links.get(c) {
+                    let p = in_link(l, &child.world_from_link.translation.vector);
+                    lo = lo.inf(&p);
+                    hi = hi.sup(&p);
+                }
+            }
+            if lo.x.is_finite() {
+                let depth = 0.5 * (hi.y - lo.y).max(0.05);
+                let centre = Vec3::new(0.5 * (lo.x + hi.x) - 0.005, 0.0, 0.5 * (lo.z + hi.z));
+                let half = Vec3::new(
+                    (0.5 * (hi.x - lo.x)).max(0.45 * depth),
+                    0.5 * (hi.y - lo.y) * 0.78,
+                    0.5 * (hi.z - lo.z) * 0.92,
+                );
+                out.push((
+                    i,
+                    LinkShape::Shell {
+                        centre_in_link: centre,
+                        half_extents_m: half,
+                        round_m: 0.35 * half.x.min(half.y),
+                    },
                 ));
-        if end_in_parent.coords.norm() < 0.012 {
+            }
             continue;
         }
-        let leg = parent.name.contains("Thigh")
-            || parent.name.contains("Tibia")
-            || parent.name.contains("Hip")
-            || parent.name.contains("Pelvis");
-        out.push((
-            p,
-            LinkShape::Limb {
-                end_in_link: end_in_parent.coords,
-                half_width_m: if leg { 0.032 } else { 0.024 },
-            },
-        ));
+        if children.is_empty() {
+            if z > torso_z && l.mass_kg > 0.0 {
+                // A head: a ball of its mass, at its centre of mass, a little larger.
+                let r =
+                    (3.0 * l.mass_kg / (4.0 * std::f64::consts::PI * BODY_DENSITY_KG_M3)).cbrt();
+                out.push((
+                    i,
+                    LinkShape::Sphere {
+                        centre_in_link: l.com_in_link,
+                        radius_m: 1.15 * r.clamp(0.03, 0.12),
+                    },
+                ));
+            } else if (z - lowest).abs() < 0.01 {
+                // A sole: a plate forward of the ankle's vertical.
+                out.push((
+                    i,
+                    LinkShape::Shell {
+                        centre_in_link: Vec3::new(0.02, 0.0, 0.01),
+                        half_extents_m: Vec3::new(0.08, 0.045, 0.01),
+                        round_m: 0.01,
+                    },
+                ));
+            } else if l.mass_kg > 0.0 {
+                // A hand (or any other end link): a ball of its mass.
+                let r =
+                    (3.0 * l.mass_kg / (4.0 * std::f64::consts::PI * BODY_DENSITY_KG_M3)).cbrt();
+                out.push((
+                    i,
+                    LinkShape::Sphere {
+                        centre_in_link: l.com_in_link,
+                        radius_m: r.clamp(LIMB_RADIUS_M.0, LIMB_RADIUS_M.1),
+                    },
+                ));
+            }
+            continue;
+        }
+        for &c in &children {
+            let Some(child) = links.get(c) else { continue };
+            let end = in_link(l, &child.world_from_link.translation.vector);
+            let len = end.norm();
+            if len < 0.012 {
+                continue;
+            }
+            // The heaviest of the link and its (short-offset) child carries the segment.
+            let mass = l.mass_kg.max(child.mass_kg);
+            out.push((
+                i,
+                LinkShape::Capsule {
+                    end_in_link: end,
+                    radius_m: limb_radius_m(mass, len),
+                },
+            ));
+        }
     }
 }
 
@@ -395,11 +492,36 @@ mod tests {
         assert!((r.height_m - 0.574).abs() < 0.03, "{}", r.height_m);
         let mut shapes = Vec::new();
         link_shapes(&r.links, &mut shapes);
-        let limbs = shapes
+        let count = |f: fn(&LinkShape) -> bool| shapes.iter().filter(|(_, s)| f(s)).count();
+        let capsules = count(|s| matches!(s, LinkShape::Capsule { .. }));
+        assert!(capsules >= 8, "thighs, tibias, arms: {capsules}");
+        // A head and two hands, one torso shell and two sole plates, from the URDF alone.
+        assert_eq!(
+            count(|s| matches!(s, LinkShape::Sphere { .. })),
+            3,
+            "{shapes:?}"
+        );
+        assert_eq!(
+            count(|s| matches!(s, LinkShape::Shell { .. })),
+            3,
+            "{shapes:?}"
+        );
+        let mut balls: Vec<&str> = shapes
             .iter()
-            .filter(|(_, s)| matches!(s, LinkShape::Limb { .. }))
-            .count();
-        assert!(limbs >= 8, "thighs, tibias, arms: {limbs}");
+            .filter(|(_, s)| matches!(s, LinkShape::Sphere { .. }))
+            .map(|(i, _)| r.links[*i].name.as_str())
+            .collect();
+        balls.sort_unstable();
+        assert_eq!(balls, ["Head", "l_wrist", "r_wrist"]);
+        // A thigh (0.39 kg over 0.1 m) is thicker than an upper arm (0.16 kg over 0.1 m).
+        let radius_of = |name: &str| {
+            shapes.iter().find_map(|(i, s)| match s {
+                LinkShape::Capsule { radius_m, .. } if r.links[*i].name == name => Some(*radius_m),
+                _ => None,
+            })
+        };
+        let (thigh, arm) = (radius_of("LThigh").unwrap(), radius_of("LBicep").unwrap());
+        assert!(thigh > arm + 0.005, "thigh {thigh} arm {arm}");
     }
 
     #[test]

@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use mimic_core::mocap::load::load_clip;
+use mimic_core::mocap::looping::LoopPlan;
 use mimic_core::mocap::skeleton::{HumanClip, HumanFrame, Segment};
 use mimic_core::mocap::stance::{estimate_clip, Stance, StanceParams, StanceTrack};
 use mimic_core::primitives::PrimitiveDatabase;
@@ -160,6 +161,8 @@ pub struct LoadedClip {
     pub ground_truth: Option<Vec<Stance>>,
     /// Standing height estimate (max head height over the clip), metres.
     pub height_m: f64,
+    /// Where the clip loops (a matching gait phase, the root carried on).
+    pub loop_plan: LoopPlan,
 }
 
 impl LoadedClip {
@@ -199,12 +202,20 @@ impl LoadedClip {
             .map(|p| p.z)
             .fold(0.0, f64::max)
             + 0.12;
+        let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
+        let changes: Vec<_> = observed
+            .changes
+            .iter()
+            .map(|c| (c.t_s - t0, c.from, c.to))
+            .collect();
+        let loop_plan = LoopPlan::find(&clip, &changes);
         Ok(LoadedClip {
             path: path.to_path_buf(),
             clip: Arc::new(clip),
             observed,
             ground_truth,
             height_m,
+            loop_plan,
         })
     }
 
@@ -234,6 +245,10 @@ pub struct Playback {
     /// Playback speed factor (1 = real time).
     pub speed: f64,
     pub looping: bool,
+    /// Looping: the clip plays to `loop_out_s` (the end when unset), then goes on at
+    /// `loop_in_s` (a matching gait phase, [`LoopPlan`]).
+    pub loop_in_s: f64,
+    pub loop_out_s: Option<f64>,
 }
 
 impl Default for Playback {
@@ -243,6 +258,8 @@ impl Default for Playback {
             playing: false,
             speed: 1.0,
             looping: true,
+            loop_in_s: 0.0,
+            loop_out_s: None,
         }
     }
 }
@@ -254,13 +271,18 @@ impl Playback {
             return;
         }
         self.t_s += dt_s * self.speed;
-        if self.t_s > duration_s {
-            if self.looping {
-                self.t_s %= duration_s;
+        let out_s = self.loop_out_s.unwrap_or(duration_s).min(duration_s);
+        let in_s = self.loop_in_s.clamp(0.0, out_s);
+        if self.looping && self.t_s > out_s {
+            let period = out_s - in_s;
+            self.t_s = if period > 0.0 {
+                in_s + (self.t_s - out_s) % period
             } else {
-                self.t_s = duration_s;
-                self.playing = false;
-            }
+                in_s
+            };
+        } else if self.t_s > duration_s {
+            self.t_s = duration_s;
+            self.playing = false;
         }
         if self.t_s < 0.0 {
             self.t_s = 0.0;
@@ -593,6 +615,10 @@ impl WorkbenchState {
         let mut p = file
             .params(dir)
             .map_err(|e| err(&dir.join("session.toml"), e.to_string()))?;
+        // The session's mode, unless its parameters name one.
+        if p.mode.is_none() {
+            p.mode = file.mode;
+        }
         let extra = dir.join(SESSION_PARAMS_FILE);
         if extra.is_file() {
             let text = std::fs::read_to_string(&extra).map_err(|e| err(&extra, e.to_string()))?;
@@ -646,9 +672,19 @@ impl WorkbenchState {
         self.start_analysis();
         if let (Some(c), Some(l), None) = (self.control.as_ref(), self.loaded.as_ref(), &self.live)
         {
-            c.set_clip(Arc::clone(&l.clip));
+            c.set_clip(Arc::clone(&l.clip), l.loop_plan);
         }
         self.playback.t_s = 0.0;
+        match self.loaded.as_ref() {
+            Some(l) => {
+                self.playback.loop_in_s = l.loop_plan.in_s;
+                self.playback.loop_out_s = Some(l.loop_plan.out_s);
+            }
+            None => {
+                self.playback.loop_in_s = 0.0;
+                self.playback.loop_out_s = None;
+            }
+        }
         self.refresh_pose();
         self.frame_cameras();
     }
@@ -755,7 +791,7 @@ impl WorkbenchState {
         };
         l.stop();
         if let (Some(c), Some(loaded)) = (self.control.as_ref(), self.loaded.as_ref()) {
-            c.set_clip(Arc::clone(&loaded.clip));
+            c.set_clip(Arc::clone(&loaded.clip), loaded.loop_plan);
         }
         self.refresh_pose();
     }
@@ -845,7 +881,7 @@ impl WorkbenchState {
             None => self
                 .loaded
                 .as_ref()
-                .map(|l| InputChoice::Clip(Arc::clone(&l.clip))),
+                .map(|l| InputChoice::Clip(Arc::clone(&l.clip), l.loop_plan)),
         };
         let c = ControlLoop::start(
             backend.clone(),

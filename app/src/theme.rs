@@ -20,7 +20,8 @@ pub const HUMAN_JOINT: Srgba = [250, 250, 250, 255];
 pub const SELECTED: Srgba = [255, 235, 80, 255];
 
 pub const ROBOT_BODY: Srgba = [232, 234, 238, 255];
-pub const ROBOT_LIMB: Srgba = [70, 126, 214, 255];
+/// The robot's accent (chest plate, eye band): NAO's blue.
+pub const ROBOT_ACCENT: Srgba = [52, 118, 204, 255];
 pub const ROBOT_JOINT: Srgba = [120, 124, 134, 255];
 
 pub const SUPPORT_FILL: Srgba = [90, 210, 130, 60];

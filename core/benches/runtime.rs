@@ -28,7 +28,7 @@ fn bench(c: &mut Criterion) {
         ("runtime_tick_predict_balance", Mode::Predict, true),
     ] {
         let params = RuntimeParams {
-            balance_in_loop: balance,
+            kinematic_only: !balance,
             ..RuntimeParams::for_backend("sim").expect("sim layer")
         };
         let mut pipeline =

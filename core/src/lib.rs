@@ -21,6 +21,7 @@
 
 pub mod balance;
 pub mod hmm;
+pub mod imitation;
 pub mod kinematics;
 pub mod mocap;
 pub mod primitives;

@@ -9,10 +9,10 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::PathBuf;
 
+use mimic_core::imitation::{ImitationController, ImitationParams};
 use mimic_core::kinematics::RobotModel;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::robot::RobotInterface;
-use mimic_core::runtime::imitation::{ImitationController, ImitationParams};
 use mimic_core::sim::{nao_stand_pose, SimConfig, SimulatedNao};
 
 struct Counting;

@@ -10,10 +10,10 @@
 
 use mimic_core::balance::support::SupportPolygon;
 use mimic_core::balance::Stance;
+use mimic_core::imitation::{ImitationController, ImitationParams};
 use mimic_core::kinematics::RobotModel;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::robot::{FootFsr, RobotInterface, STANDARD_GRAVITY_MPS2};
-use mimic_core::runtime::imitation::{ImitationController, ImitationParams};
 use mimic_core::sim::{nao_stand_pose, SimConfig, SimulatedNao};
 
 #[test]

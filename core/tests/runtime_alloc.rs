@@ -50,7 +50,7 @@ fn steady_state(mode: Mode, balance: bool) -> (usize, usize) {
     .unwrap();
     let mut source = ClipSource::new(clip);
     let params = RuntimeParams {
-        balance_in_loop: balance,
+        kinematic_only: !balance,
         ..RuntimeParams::default()
     };
     let db = PrimitiveDatabase::load(&[PathBuf::from(concat!(

@@ -1,4 +1,4 @@
-//! The balance stage in the runtime loop (`balance_in_loop`): CMU walking in predict mode on
+//! The balance stage in the runtime loop (on unless `kinematic_only`): CMU walking in predict mode on
 //! the simulated NAO, the imitation controller (preview control, CoM-ZMP feedback, PSEM)
 //! producing the leg targets while the mapping keeps the arms; the predicted lifts reach
 //! the planner; the session replays bit for bit.
@@ -19,7 +19,7 @@ fn asset(rel: &str) -> PathBuf {
 
 fn run_clip(dir: &Path, name: &str, balance: bool, duration_s: f64) -> PathBuf {
     let params = dir.join(format!("{name}.toml"));
-    std::fs::write(&params, format!("balance_in_loop = {balance}\n")).unwrap();
+    std::fs::write(&params, format!("kinematic_only = {}\n", !balance)).unwrap();
     let session = dir.join(name);
     let config = RunConfig {
         source: asset("assets/mocap/cmu/subject07/07_05.bvh")

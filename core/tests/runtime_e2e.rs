@@ -63,7 +63,7 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
         std::thread::sleep(Duration::from_millis(2000));
         let p = RuntimeParams {
             imitation_gain: 0.0,
-            ..RuntimeParams::default()
+            ..RuntimeParams::for_backend("lola").unwrap()
         };
         assert!(params_tx.send(p).unwrap());
     });

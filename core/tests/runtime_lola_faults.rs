@@ -25,7 +25,8 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
         "/../assets/mocap/cmu/subject07/07_05.bvh"
     )))
     .unwrap();
-    let mut pipeline = Pipeline::nao_v50(RuntimeParams::default(), Mode::Direct).unwrap();
+    let mut pipeline =
+        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
     let limits = pipeline.safety().config().limits.clone();
     let path = std::env::temp_dir().join(format!("mimic-rt-faults-{}.sock", std::process::id()));
     let n = 300u64;

@@ -244,13 +244,13 @@ fn modes_switch_live_through_parameter_snapshots() {
         std::thread::sleep(Duration::from_millis(1200));
         let predict = RuntimeParams {
             mode: Some(Mode::Predict),
-            ..RuntimeParams::default()
+            ..RuntimeParams::for_backend("mock").unwrap()
         };
         assert!(tx.send(predict).unwrap());
         std::thread::sleep(Duration::from_millis(1500));
         let reproduce = RuntimeParams {
             mode: Some(Mode::Reproduce),
-            ..RuntimeParams::default()
+            ..RuntimeParams::for_backend("mock").unwrap()
         };
         assert!(tx.send(reproduce).unwrap());
     });

@@ -95,7 +95,7 @@ fn run_and_replay_write_rrd_files() {
 #[test]
 fn simulate_writes_an_rrd_without_changing_the_run() {
     use mimic_core::kinematics::RobotModel;
-    use mimic_core::runtime::simulate::{simulate_with_predictor, Prediction, SimulateOptions};
+    use mimic_core::runtime::simulate::{simulate_observed, Prediction, SimulateOptions};
     use mimic_core::session::rerun_log::RerunSink;
     let dir = std::env::temp_dir().join(format!("mimic-sim-rerun-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -111,7 +111,7 @@ fn simulate_writes_an_rrd_without_changing_the_run() {
         settle_s: 0.1,
         ..SimulateOptions::default()
     };
-    let plain = simulate_with_predictor(&model, &clip, &options, None).unwrap();
+    let plain = simulate_observed(&model, &clip, &options, None, None).unwrap();
     let rrd = dir.join("simulate.rrd");
     let logged = mimic_core::session::simulate_to_rerun(
         &model,

@@ -24,13 +24,13 @@ use std::sync::OnceLock;
 use mimic_core::kinematics::RobotModel;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
-use mimic_core::primitives::{
-    squat_clip, standing_clip, Predictor, PredictorOptions, PrimitiveDatabase, BUNDLED_MODELS,
-};
+use mimic_core::primitives::{squat_clip, standing_clip, PrimitiveDatabase, BUNDLED_MODELS};
+use mimic_core::robot::GroundTruth;
 use mimic_core::runtime::simulate::{
-    simulate, simulate_with_predictor, Prediction, SimulateOptions, SimulateReport,
+    simulate_observed, Prediction, SimulateOptions, SimulateReport,
 };
-use mimic_core::sim::{SensorNoise, SimulatedNao};
+use mimic_core::runtime::{RuntimeParams, TickInput, TickObserver, TickOutput};
+use mimic_core::sim::SensorNoise;
 use mimic_core::spatial::Vec3;
 
 /// Goal of the issue for the smallest ZMP margin (m).
@@ -137,23 +137,37 @@ fn built_clips() -> Vec<(String, HumanClip)> {
     ]
 }
 
-fn trace(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
-    let c = sim.center_of_mass_in_world();
-    let f = sim.sole_force_n();
-    let soles = sim.world_from_sole();
-    let r = sim.world_from_torso().rotation.euler_angles();
-    let torso = (r.0, r.1);
-    println!(
-        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] cd[{:+.3} {:+.3} {:.3}] ct[{:+.3} {:+.3} {:.3}] next {:?} marg {:?} swz {:?} solez[{:.4} {:.4}] sole_roll[{:+.2} {:+.2}] torso_rp[{:+.2} {:+.2}]",
-        t.t_s, t.human_stance, t.robot_stance, t.measured_stance, f[0], f[1],
-        t.com_desired_in_world.x, t.com_desired_in_world.y, t.com_desired_in_world.z,
-        c.x, c.y, c.z, t.next_lift, t.zmp_margin_m,
-        t.swing_target.map(|s| (s.translation.z * 1e4).round() / 1e4),
-        soles[0].translation.z, soles[1].translation.z,
-        soles[0].rotation.euler_angles().0.to_degrees(),
-        soles[1].rotation.euler_angles().0.to_degrees(),
-        torso.0.to_degrees(), torso.1.to_degrees(),
-    );
+/// `TRACE=NAME`: one line per tick of that run (exploration).
+struct Trace;
+
+impl TickObserver for Trace {
+    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn on_tick(&mut self, _input: &TickInput, _output: &TickOutput) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn wants_ground_truth(&self) -> bool {
+        true
+    }
+    fn on_ground_truth(
+        &mut self,
+        input: &TickInput,
+        o: &TickOutput,
+        g: &GroundTruth,
+    ) -> std::io::Result<()> {
+        let b = &o.balance;
+        let r = g.world_from_torso.rotation.euler_angles();
+        println!(
+            "{:.2} h{:?} r{:?} F[{:.0} {:.0}] cd{:?} ct[{:+.3} {:+.3} {:.3}] next {:?} marg {:?} solez[{:.4} {:.4}] torso_rp[{:+.2} {:+.2}] oracle {}",
+            o.time_s, o.stance, b.robot_stance, g.sole_force_n[0], g.sole_force_n[1],
+            b.com_desired_in_world, g.com_in_world.x, g.com_in_world.y, g.com_in_world.z,
+            b.next_lift, b.zmp_margin_m,
+            g.world_from_sole[0].translation.z, g.world_from_sole[1].translation.z,
+            r.0.to_degrees(), r.1.to_degrees(), input.oracle.as_slice().len(),
+        );
+        Ok(())
+    }
 }
 
 /// The bundled primitive database, read once.
@@ -192,30 +206,28 @@ fn run_with(
     let mut options = SimulateOptions {
         prediction,
         lead_in_s,
-        trace: std::env::var("TRACE")
-            .is_ok_and(|v| v == name)
-            .then_some(trace as fn(&_, &_)),
         ..SimulateOptions::default()
     };
     options.sim.noise = noise;
-    // PARAMS=file.toml: controller parameters (exploration).
+    // PARAMS=file.toml: runtime parameters over the simulator's robot layer (exploration).
     if let Ok(path) = std::env::var("PARAMS") {
-        options.control = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        options.params = RuntimeParams::load_for_backend("sim", &[Path::new(&path)]).unwrap();
     }
     // SIM=file.toml: simulator parameters (exploration).
     if let Ok(path) = std::env::var("SIM") {
         options.sim = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     }
-    // The HMM predictor learned from the bundled primitives (`mimic simulate --prediction on`).
-    let mut predictor = (prediction == Prediction::Model).then(|| {
-        let opts = PredictorOptions {
-            horizon_s: options.control.balance.preview.preview_s,
-            ..PredictorOptions::default()
-        };
-        Predictor::new(bundled_database(), 1.0 / options.sim.control_dt_s, opts).unwrap()
-    });
+    // The bundled primitives' HMM predictor (`mimic simulate --prediction hmm`).
+    let primitives = (prediction == Prediction::Model).then(bundled_database);
     let robot = RobotModel::nao_v50().unwrap();
-    let r = simulate_with_predictor(&robot, clip, &options, predictor.as_mut()).unwrap();
+    let mut trace = Trace;
+    let observer: Option<&mut dyn TickObserver> = if std::env::var("TRACE").is_ok_and(|v| v == name)
+    {
+        Some(&mut trace)
+    } else {
+        None
+    };
+    let r = simulate_observed(&robot, clip, &options, primitives, observer).unwrap();
     println!(
         "{name:>10} {prediction:?}: fell {} ticks {} margin min {:.4} median {:.4} m (true CoP \
          min {:.4} median {:.4} m), changes {}, delay mean {:.3} s sd {:.3} max {:.3} zero {} \
@@ -424,15 +436,31 @@ fn walks_balance_with_nao_like_sensor_noise() {
     assert!(changed >= 2, "the noise changed only {changed} of 3 runs");
 }
 
-thread_local! {
-    /// `(t_s, torso roll rad, right sole height m)` of every traced tick.
-    static TRACED: std::cell::RefCell<Vec<(f64, f64, f64)>> = const { std::cell::RefCell::new(Vec::new()) };
-}
+/// `(t_s, torso roll rad, right sole height m)` of every tick (ground truth).
+#[derive(Default)]
+struct RollAndLift(Vec<(f64, f64, f64)>);
 
-fn record(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
-    let roll = sim.world_from_torso().rotation.euler_angles().0;
-    let right_z = sim.world_from_sole()[1].translation.z;
-    TRACED.with(|v| v.borrow_mut().push((t.t_s, roll, right_z)));
+impl TickObserver for RollAndLift {
+    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn on_tick(&mut self, _input: &TickInput, _output: &TickOutput) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn wants_ground_truth(&self) -> bool {
+        true
+    }
+    fn on_ground_truth(
+        &mut self,
+        _input: &TickInput,
+        o: &TickOutput,
+        g: &GroundTruth,
+    ) -> std::io::Result<()> {
+        let roll = g.world_from_torso.rotation.euler_angles().0;
+        self.0
+            .push((o.time_s, roll, g.world_from_sole[1].translation.z));
+        Ok(())
+    }
 }
 
 /// The built single-leg clip with and without servo compliance compensation: while the
@@ -445,20 +473,19 @@ fn compliance_compensation_levels_the_robot_on_one_leg() {
     for enabled in [false, true] {
         let mut options = SimulateOptions {
             prediction: Prediction::Off,
-            trace: Some(record as fn(&_, &_)),
             ..SimulateOptions::default()
         };
-        options.control.compliance.enabled = enabled;
-        TRACED.with(|v| v.borrow_mut().clear());
-        let r = simulate(&clip, &options).unwrap();
+        options.params.controller.compliance.enabled = enabled;
+        let mut traced = RollAndLift::default();
+        let model = RobotModel::nao_v50().unwrap();
+        let r = simulate_observed(&model, &clip, &options, None, Some(&mut traced)).unwrap();
         assert!(!r.fell, "compensation {enabled}: {r:?}");
-        let hold: Vec<(f64, f64, f64)> = TRACED.with(|v| {
-            v.borrow()
-                .iter()
-                .copied()
-                .filter(|(t, _, _)| (3.0..=4.3).contains(t))
-                .collect()
-        });
+        let hold: Vec<(f64, f64, f64)> = traced
+            .0
+            .iter()
+            .copied()
+            .filter(|(t, _, _)| (3.0..=4.3).contains(t))
+            .collect();
         assert!(hold.len() > 100);
         let n = hold.len() as f64;
         let roll = hold.iter().map(|(_, r, _)| r.abs()).sum::<f64>() / n;

@@ -11,8 +11,9 @@ use std::path::Path;
 
 use mimic_core::mocap::load::load_clip;
 use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase, BUNDLED_MODELS};
-use mimic_core::runtime::simulate::{simulate, Prediction, SimulateOptions};
-use mimic_core::sim::SimulatedNao;
+use mimic_core::robot::GroundTruth;
+use mimic_core::runtime::simulate::{simulate, simulate_observed, Prediction, SimulateOptions};
+use mimic_core::runtime::{RuntimeParams, TickInput, TickObserver, TickOutput};
 
 #[test]
 fn cmu_walk_runs_through_the_pipeline() {
@@ -85,102 +86,63 @@ fn standing_human_start_is_smooth() {
     assert!(report.zmp_margin_m.min > 0.03, "{report:?}");
 }
 
-/// The HMM predictor of the bundled primitives (`mimic simulate --prediction on`).
+/// The HMM predictor of the bundled primitives (`mimic simulate --prediction hmm`).
 fn bundled_predictor(opts: PredictorOptions, rate_hz: f64) -> Predictor {
+    Predictor::new(bundled_database(), rate_hz, opts).unwrap()
+}
+
+fn bundled_database() -> PrimitiveDatabase {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let files: Vec<_> = BUNDLED_MODELS.iter().map(|p| root.join(p)).collect();
-    Predictor::new(PrimitiveDatabase::load(&files).unwrap(), rate_hz, opts).unwrap()
+    PrimitiveDatabase::load(&files).unwrap()
 }
 
-fn print_tick(t: &mimic_core::runtime::imitation::ImitationTelemetry, sim: &SimulatedNao) {
-    let z = t.zmp_measured_in_world.unwrap_or_default();
-    let com = sim.center_of_mass_in_world();
-    let cop = sim.cop_in_world().unwrap_or_default();
-    let soles = sim.world_from_sole();
-    let torso = sim.world_from_torso();
-    let (roll, pitch, _) = torso.rotation.euler_angles();
-    let sole_rp = soles.map(|s| {
-        let (r, p, _) = s.rotation.euler_angles();
-        (r.to_degrees(), p.to_degrees(), s.translation.z * 1000.0)
-    });
-    let f = sim.sole_force_n();
-    println!(
-        "{:.2} h{:?} r{:?} m{:?} F[{:.0} {:.0}] zd[{:+.3} {:+.3}] zm[{:+.3} {:+.3}] cop[{:+.3} {:+.3}] cd[{:+.3} {:+.3} {:.3}] cc[{:+.3} {:+.3}] cm[{:+.3} {:+.3} {:.3}] ct[{:+.3} {:+.3} {:.3}] marg {:?} L[{:+.3} {:+.3}] R[{:+.3} {:+.3}] sw {:?} tl[{:+.1} {:+.1}] solL[{:+.1} {:+.1} {:.1}] solR[{:+.1} {:+.1} {:.1}] Ft[{:.0} {:.0}]",
-        t.t_s, t.human_stance, t.robot_stance, t.measured_stance, t.foot_force_n[0], t.foot_force_n[1],
-        t.zmp_desired_in_world.x, t.zmp_desired_in_world.y, z.x, z.y, cop.x, cop.y,
-        t.com_desired_in_world.x, t.com_desired_in_world.y, t.com_desired_in_world.z,
-        t.com_command_in_world.x, t.com_command_in_world.y,
-        t.com_measured_in_world.x, t.com_measured_in_world.y, t.com_measured_in_world.z,
-        com.x, com.y, com.z,
-        t.zmp_margin_m.map(|m| (m * 1000.0).round() / 1000.0),
-        t.world_from_foot[0].translation.x, t.world_from_foot[0].translation.y,
-        t.world_from_foot[1].translation.x, t.world_from_foot[1].translation.y,
-        t.swing_target.map(|s| {
-            let v = s.translation.vector;
-            ((v.x * 1000.0).round(), (v.y * 1000.0).round(), (v.z * 1000.0).round())
-        }),
-        roll.to_degrees(), pitch.to_degrees(),
-        sole_rp[0].0, sole_rp[0].1, sole_rp[0].2, sole_rp[1].0, sole_rp[1].1, sole_rp[1].2,
-        f[0], f[1],
-    );
-    if let Some(l) = t.lift {
-        println!("LIFT {l:?}");
+/// One line per tick: the pipeline's balance status beside the simulator's ground truth.
+struct PrintTick;
+
+impl TickObserver for PrintTick {
+    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
+        Ok(())
     }
-    if std::env::var("NEXT").is_ok() {
+    fn on_tick(&mut self, _input: &TickInput, o: &TickOutput) -> std::io::Result<()> {
+        if let Some(l) = o.balance.lift {
+            println!("LIFT {l:?}");
+        }
+        Ok(())
+    }
+    fn wants_ground_truth(&self) -> bool {
+        true
+    }
+    fn on_ground_truth(
+        &mut self,
+        input: &TickInput,
+        o: &TickOutput,
+        g: &GroundTruth,
+    ) -> std::io::Result<()> {
+        let b = &o.balance;
+        let (roll, pitch, _) = g.world_from_torso.rotation.euler_angles();
+        let cop = g.cop_in_world.unwrap_or_default();
         println!(
-            "   next {:?} zref {:+.3} {:+.3}",
-            t.next_lift, t.zmp_reference_in_world.x, t.zmp_reference_in_world.y
+            "{:.2} h{:?} r{:?} F[{:.0} {:.0}] zd{:?} zm{:?} cop[{:+.3} {:+.3}] cd{:?} cm{:?} ct[{:+.3} {:+.3} {:.3}] marg {:?} next {:?} tl[{:+.1} {:+.1}] oracle {} safety {:?}",
+            o.time_s, o.stance, b.robot_stance, g.sole_force_n[0], g.sole_force_n[1],
+            b.zmp_desired_in_world, b.zmp_measured_in_world, cop.x, cop.y,
+            b.com_desired_in_world, b.com_measured_in_world,
+            g.com_in_world.x, g.com_in_world.y, g.com_in_world.z,
+            b.zmp_margin_m.map(|m| (m * 1000.0).round() / 1000.0), b.next_lift,
+            roll.to_degrees(), pitch.to_degrees(), input.oracle.as_slice().len(), o.safety.mode,
         );
-    }
-    if std::env::var("JOINTS").is_ok() {
-        let q = sim.state().joints.position_rad;
-        let c = sim.command().position_rad;
-        let names = mimic_core::robot::LOLA_JOINT_NAMES;
-        let mut line = String::from("   err(deg)");
-        for (k, n) in names.iter().enumerate() {
-            if n.contains("Hip") || n.contains("Knee") || n.contains("Ankle") {
-                line += &format!(" {}:{:+.1}", n, (q[k] - c[k]).to_degrees());
-            }
-        }
-        let s = soles.map(|s| s.translation.vector);
-        if std::env::var("CMDS").is_ok() {
-            line += " cmd(deg)";
-            for (k, n) in names.iter().enumerate() {
-                if n.contains("Hip") || n.contains("Knee") || n.contains("Ankle") {
-                    line += &format!(" {}:{:+.1}", n, c[k].to_degrees());
-                }
-            }
-        }
-        let (r, p, _) = t.world_from_torso_solved.rotation.euler_angles();
-        let cs = t.com_solved_in_world;
-        line += &format!(
-            " tl_cmd[{:+.1} {:+.1}] c_solved[{:+.3} {:+.3}] sw_solved {:?}",
-            r.to_degrees(),
-            p.to_degrees(),
-            cs.x,
-            cs.y,
-            t.swing_solved.map(|s| {
-                let v = s.translation.vector;
-                (
-                    (v.x * 1000.0).round(),
-                    (v.y * 1000.0).round(),
-                    (v.z * 1000.0).round(),
-                )
-            })
-        );
-        line += &format!(
-            " soleL[{:+.3} {:+.3}] soleR[{:+.3} {:+.3}]",
-            s[0].x, s[0].y, s[1].x, s[1].y
-        );
-        println!("{line}");
+        Ok(())
     }
 }
 
+/// Exploration: a per-tick trace of one simulated run. CLIP=07_01 (or FILE=path), ORACLE=1
+/// or MODEL=1 (default: direct mode), PARAMS=file.toml (runtime parameters over the
+/// simulator's robot layer), SIMCFG=file.toml, LEADIN, SETTLE, STATIC=1 (the first frame
+/// held throughout).
 #[test]
 #[ignore = "exploration: per-tick trace, run with --ignored --nocapture (CLIP=07_01)"]
 fn trace_clip() {
     let name = std::env::var("CLIP").unwrap_or_else(|_| "07_01".to_string());
-    // FILE=path: any motion file instead of a CMU walk.
     let path = std::env::var("FILE")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|_| {
@@ -199,100 +161,30 @@ fn trace_clip() {
     let mut options = SimulateOptions {
         prediction: if std::env::var("ORACLE").is_ok() {
             Prediction::Oracle
+        } else if std::env::var("MODEL").is_ok() {
+            Prediction::Model
         } else {
             Prediction::Off
         },
-        trace: Some(print_tick),
         ..SimulateOptions::default()
     };
-    // PARAMS=file.toml: controller parameters (exploration).
     if let Ok(path) = std::env::var("PARAMS") {
-        options.control = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        options.params = RuntimeParams::load_for_backend("sim", &[Path::new(&path)]).unwrap();
     }
-    // SIMCFG=file.toml: simulator parameters (exploration).
     if let Ok(path) = std::env::var("SIMCFG") {
         options.sim = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     }
-    if let Some(v) = std::env::var("SERVO").ok().and_then(|v| v.parse().ok()) {
-        options.sim.servo_error_at_max_effort_rad = v;
-    }
-    if let Some(v) = std::env::var("FWD").ok().and_then(|v| v.parse().ok()) {
-        options.control.wholebody.step_limits.max_forward_m = v;
-    }
     let env_f64 = |name: &str| std::env::var(name).ok().and_then(|v| v.parse::<f64>().ok());
-    if let Some(v) = env_f64("KP") {
-        options.control.balance.feedback.k_p_per_s = v;
-    }
-    if let Some(v) = env_f64("KC") {
-        options.control.balance.feedback.k_c_per_s = v;
-    }
-    if let Some(v) = env_f64("SOLVER") {
-        options.sim.solver_iterations = v as usize;
-    }
-    if let Some(v) = env_f64("CLIK") {
-        options.control.wholebody.clik_steps_per_tick = v as usize;
-    }
-    if let Some(v) = env_f64("LIFTLOAD") {
-        options.control.lift_max_load_fraction = v;
-    }
     if let Some(v) = env_f64("LEADIN") {
         options.lead_in_s = v;
     }
     if let Some(v) = env_f64("SETTLE") {
         options.settle_s = v;
     }
-    if let Some(v) = env_f64("TYAW") {
-        options.control.wholebody.torso_axis_weights[2] = v;
-    }
-    if let Some(v) = env_f64("TPRIO") {
-        options.control.wholebody.torso_priority = v as u32;
-    }
-    if let Some(v) = env_f64("TW") {
-        options.control.wholebody.torso_weight = v;
-    }
-    if let Some(v) = env_f64("MINPHASE") {
-        options.control.balance.planner.min_phase_s = v;
-    }
-    if let Some(v) = env_f64("LEAD") {
-        options.control.balance.planner.zmp_lead_s = v;
-    }
-    if let Some(v) = env_f64("FWD") {
-        options.control.wholebody.step_limits.max_forward_m = v;
-    }
-    if let Some(v) = env_f64("RISE") {
-        options.control.com_max_rise_m = v;
-    }
-    if let Some(v) = env_f64("UNLOAD") {
-        options.control.unload_lift_m = v;
-    }
-    if std::env::var("HOLDS").is_ok() {
-        options.control.plan_footholds = true;
-    }
-    if std::env::var("SOC").is_ok() {
-        options.control.wholebody.swing_over_com = true;
-    }
-    if std::env::var("OPEN").is_ok() {
-        options.control.balance.feedback.enabled = false;
-    }
-    // MODEL=1: the HMM predictor of the bundled primitives (`--prediction on`).
-    let mut predictor = std::env::var("MODEL").is_ok().then(|| {
-        options.prediction = Prediction::Model;
-        bundled_predictor(
-            PredictorOptions {
-                horizon_s: options.control.balance.preview.preview_s,
-                ..Default::default()
-            },
-            1.0 / options.sim.control_dt_s,
-        )
-    });
+    let primitives = (options.prediction == Prediction::Model).then(bundled_database);
     let robot = mimic_core::kinematics::RobotModel::nao_v50().unwrap();
-    let report = mimic_core::runtime::simulate::simulate_with_predictor(
-        &robot,
-        &clip,
-        &options,
-        predictor.as_mut(),
-    )
-    .unwrap();
+    let report =
+        simulate_observed(&robot, &clip, &options, primitives, Some(&mut PrintTick)).unwrap();
     println!("{}", serde_json::to_string(&report).unwrap());
 }
 

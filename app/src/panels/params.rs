@@ -30,7 +30,7 @@ pub const K_P_STANDING_LABEL: &str = "K_p standing";
 pub const K_C_STANDING_LABEL: &str = "K_c standing";
 pub const IMITATION_GAIN_LABEL: &str = "imitation gain";
 pub const SAVE_LABEL: &str = "Save to session";
-pub const BALANCE_IN_LOOP_LABEL: &str = "balance stage in the loop";
+pub const KINEMATIC_ONLY_LABEL: &str = "kinematic only (no balance)";
 /// Labels of the mode buttons (the mode's name).
 pub const MODE_LABELS: [(&str, Mode); 3] = [
     ("direct", Mode::Direct),
@@ -226,10 +226,11 @@ impl ParamsPanel {
                 );
             });
         changed |= ui
-            .checkbox(&mut p.balance_in_loop, BALANCE_IN_LOOP_LABEL)
+            .checkbox(&mut p.kinematic_only, KINEMATIC_ONLY_LABEL)
             .on_hover_text(
-                "ZMP preview control, CoM-ZMP feedback and PSEM drive the legs (read when the \
-                 loop starts; off by default, so the robot's legs follow the mapping unless                  asked; with it the simulated NAO walks the CMU 07 recordings in predict mode)",
+                "Expert option: send the mapped pose without the balance stage (a robot hanging \
+                 in a harness). Off by default: ZMP preview control, CoM-ZMP feedback and PSEM \
+                 balance the robot in every mode. Read when the loop starts.",
             )
             .changed();
         section_ui(ui, "Retargeting (CLIK)");

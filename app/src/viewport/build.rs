@@ -201,7 +201,8 @@ pub fn convex_hull(pts: &mut [[f32; 2]], out: &mut Vec<[f32; 2]>) {
     }
 }
 
-/// Adds the robot's generated geometry, shifted by `offset`.
+/// Adds the robot's generated geometry (see [`crate::robot_view`]), shifted by `offset`:
+/// white shells, capsules and balls, grey joints, an accent on the chest.
 pub fn add_robot(
     scene: &mut ViewScene,
     robot: &RobotView,
@@ -209,22 +210,51 @@ pub fn add_robot(
     shapes: &mut Vec<(usize, LinkShape)>,
 ) {
     link_shapes(&robot.links, shapes);
-    let body = linear_from_srgba(theme::ROBOT_BODY);
-    let limb = linear_from_srgba(theme::ROBOT_LIMB);
+    let colors = RobotColors {
+        body: linear_from_srgba(theme::ROBOT_BODY),
+        joint: linear_from_srgba(theme::ROBOT_JOINT),
+        accent: linear_from_srgba(theme::ROBOT_ACCENT),
+    };
     for (i, shape) in shapes.iter() {
         let Some(link) = robot.links.get(*i) else {
             continue;
         };
-        add_link_shape(scene, link, shape, offset, body, limb);
+        add_link_shape(scene, link, shape, offset, &colors);
     }
-    for l in &robot.links {
-        if l.movable && !l.name.contains("Finger") && !l.name.contains("Thumb") {
-            let p = v3(&l.world_from_link.translation.vector) + offset;
-            scene.sphere(p, 0.022, linear_from_srgba(theme::ROBOT_JOINT));
+    for (i, l) in robot.links.iter().enumerate() {
+        if !l.movable || l.name.contains("Finger") || l.name.contains("Thumb") {
+            continue;
         }
+        // A joint ball slightly larger than the capsule it joins.
+        let r = shapes
+            .iter()
+            .filter_map(|(k, s)| match s {
+                LinkShape::Capsule { radius_m, .. } if *k == i => Some(*radius_m),
+                _ => None,
+            })
+            .fold(0.0, f64::max);
+        let p = v3(&l.world_from_link.translation.vector) + offset;
+        let radius = if r > 0.0 { 1.08 * r as f32 } else { 0.018 };
+        scene.sphere(p, radius, colors.joint);
     }
     let c = robot.centre_in_world();
     scene.blob([c[0] + offset.x, c[1] + offset.y], 0.16, 0.4);
+}
+
+struct RobotColors {
+    body: [f32; 4],
+    joint: [f32; 4],
+    accent: [f32; 4],
+}
+
+fn link_axes(r: &nalgebra::UnitQuaternion<f64>) -> [Vec3; 3] {
+    let m = r.to_rotation_matrix();
+    let m = m.matrix();
+    [
+        Vec3::new(m[(0, 0)] as f32, m[(1, 0)] as f32, m[(2, 0)] as f32),
+        Vec3::new(m[(0, 1)] as f32, m[(1, 1)] as f32, m[(2, 1)] as f32),
+        Vec3::new(m[(0, 2)] as f32, m[(1, 2)] as f32, m[(2, 2)] as f32),
+    ]
 }
 
 fn add_link_shape(
@@ -232,48 +262,69 @@ fn add_link_shape(
     link: &RobotLinkPose,
     shape: &LinkShape,
     offset: Vec3,
-    body: [f32; 4],
-    limb: [f32; 4],
+    colors: &RobotColors,
 ) {
     let iso = &link.world_from_link;
-    let axes_of = |r: &nalgebra::UnitQuaternion<f64>| {
-        let m = r.to_rotation_matrix();
-        let m = m.matrix();
-        [
-            Vec3::new(m[(0, 0)] as f32, m[(1, 0)] as f32, m[(2, 0)] as f32),
-            Vec3::new(m[(0, 1)] as f32, m[(1, 1)] as f32, m[(2, 1)] as f32),
-            Vec3::new(m[(0, 2)] as f32, m[(1, 2)] as f32, m[(2, 2)] as f32),
-        ]
-    };
+    let at =
+        |p: &mimic_core::spatial::Vec3| v3(&(iso * nalgebra::Point3::from(*p)).coords) + offset;
     match shape {
-        LinkShape::Box {
+        LinkShape::Shell {
             centre_in_link,
             half_extents_m,
+            round_m,
         } => {
-            let c = iso * nalgebra::Point3::from(*centre_in_link);
-            scene.oriented_box(
-                v3(&c.coords) + offset,
-                axes_of(&iso.rotation),
-                v3(half_extents_m),
-                body,
-            );
+            let axes = link_axes(&iso.rotation);
+            let c = at(centre_in_link);
+            let h = v3(half_extents_m);
+            let r = *round_m as f32;
+            // The core box, inset by the rounding on x and y, and a cylinder on each of its
+            // four vertical edges: a shell with rounded corners.
+            let inner = Vec3::new((h.x - r).max(0.0), (h.y - r).max(0.0), h.z);
+            scene.oriented_box(c, axes, Vec3::new(h.x, inner.y, h.z), colors.body);
+            scene.oriented_box(c, axes, Vec3::new(inner.x, h.y, h.z), colors.body);
+            for (sx, sy) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+                let e = c + axes[0] * (sx * inner.x) + axes[1] * (sy * inner.y);
+                scene.bone(e - axes[2] * h.z, e + axes[2] * h.z, r, colors.body);
+            }
+            // The torso's accent: a chest plate in front, high up (a tall shell).
+            if h.z > 2.0 * h.x {
+                let front = c + axes[0] * (h.x + 0.002) + axes[2] * (0.45 * h.z);
+                scene.oriented_box(
+                    front,
+                    axes,
+                    Vec3::new(0.003, 0.45 * h.y, 0.22 * h.z),
+                    colors.accent,
+                );
+            }
         }
-        LinkShape::Limb {
+        LinkShape::Capsule {
             end_in_link,
-            half_width_m,
+            radius_m,
         } => {
             let a = v3(&iso.translation.vector) + offset;
-            let b = v3(&(iso * nalgebra::Point3::from(*end_in_link)).coords) + offset;
-            let d = b - a;
-            let len = d.length();
-            let Some(w) = d.try_normalize() else { return };
-            // Box axes: along the limb, and the link's axes made orthogonal to it.
-            let [lx, ly, _] = axes_of(&iso.rotation);
-            let helper = if lx.dot(w).abs() < 0.9 { lx } else { ly };
-            let u = (helper - w * helper.dot(w)).normalize();
-            let t = w.cross(u);
-            let hw = *half_width_m as f32;
-            scene.oriented_box((a + b) * 0.5, [u, t, w], Vec3::new(hw, hw, len * 0.5), limb);
+            let b = at(end_in_link);
+            let r = *radius_m as f32;
+            scene.bone(a, b, r, colors.body);
+            scene.sphere(a, r, colors.body);
+            scene.sphere(b, r, colors.body);
+        }
+        LinkShape::Sphere {
+            centre_in_link,
+            radius_m,
+        } => {
+            let c = at(centre_in_link);
+            let r = *radius_m as f32;
+            scene.sphere(c, r, colors.body);
+            if r > 0.04 {
+                // A head: the accent band of the eyes, in front.
+                let axes = link_axes(&iso.rotation);
+                scene.oriented_box(
+                    c + axes[0] * (0.86 * r),
+                    axes,
+                    Vec3::new(0.2 * r, 0.62 * r, 0.14 * r),
+                    colors.accent,
+                );
+            }
         }
     }
 }

@@ -312,6 +312,30 @@ impl ComZmpFeedback {
         &self.params
     }
 
+    /// Live tuning: new gains and ZMP filter (the sampled-loop condition re-checked; a new
+    /// filter restarts from the next measurement).
+    ///
+    /// # Errors
+    /// As [`check_feedback_stability`]; unchanged on error.
+    pub fn set_tuning(
+        &mut self,
+        params: &FeedbackParams,
+        filter: &FilterParams,
+    ) -> Result<(), FeedbackError> {
+        check_feedback_stability(
+            params,
+            filter,
+            self.dt_s,
+            self.com_height_m,
+            self.gravity_m_s2,
+        )?;
+        if filter != self.filter.params() {
+            self.filter = LowPassVec2::new(filter, self.dt_s)?;
+        }
+        self.params = *params;
+        Ok(())
+    }
+
     /// Changes the model CoM height (re-checks the sampled-loop condition).
     ///
     /// # Errors

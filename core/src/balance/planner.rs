@@ -457,6 +457,8 @@ pub struct StancePlanner {
     /// Support foot of the last robot single support, until the CoM returns to direct control.
     last_support: Option<Foot>,
     started: bool,
+    /// A switch between the delayed and the live reference asked for and not yet made.
+    requested_delayed: Option<bool>,
 }
 
 fn third_order_jerk(s: &CartState, target: f64, w: f64) -> f64 {
@@ -464,6 +466,45 @@ fn third_order_jerk(s: &CartState, target: f64, w: f64) -> f64 {
 }
 
 impl StancePlanner {
+    /// Asks for the reference delayed by the preview length (`true`: direct mode, no
+    /// prediction) or the live one (`false`: predicted stance changes drive the plan). The
+    /// switch is made at the robot's next double support with no landing pending: the planned
+    /// stance changes of the old reference are dropped (the robot stands until the new
+    /// reference plans its next step: a delay, never a lift the new plan did not make) and the
+    /// delayed history restarts from the current double-support target, so the reference
+    /// does not jump to where the human was a preview length ago.
+    pub fn request_delayed_reference(&mut self, delayed: bool) {
+        self.requested_delayed = (delayed != self.params.delayed_reference).then_some(delayed);
+    }
+
+    /// Whether the plan runs on the delayed reference now.
+    pub fn delayed_reference(&self) -> bool {
+        self.params.delayed_reference
+    }
+
+    /// Whether a reference switch is waiting for the robot's next double support.
+    pub fn reference_switch_pending(&self) -> bool {
+        self.requested_delayed.is_some()
+    }
+
+    /// Makes an asked-for reference switch when the robot stands on both feet.
+    fn switch_reference_if_due(&mut self, landing_pending: bool) {
+        let Some(delayed) = self.requested_delayed else {
+            return;
+        };
+        if self.robot_stance != Stance::DS || landing_pending {
+            return;
+        }
+        self.params.delayed_reference = delayed;
+        self.requested_delayed = None;
+        self.queue.truncate(0);
+        self.step_unconfirmed = false;
+        let newest = self.history.get(self.history_head).copied();
+        if let Some(v) = newest {
+            self.history.iter_mut().for_each(|h| *h = v);
+        }
+    }
+
     /// Builds the planner (computes the preview gains).
     ///
     /// # Errors
@@ -588,6 +629,7 @@ impl StancePlanner {
             last_touchdown_t_s: f64::NEG_INFINITY,
             last_support: None,
             started: false,
+            requested_delayed: None,
         })
     }
 
@@ -994,6 +1036,7 @@ impl StancePlanner {
     /// # Errors
     /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
     pub fn update(&mut self, input: &PlannerInput<'_>) -> Result<PlannerOutput, PlannerError> {
+        self.switch_reference_if_due(input.landing_pending);
         let t = input.t_s;
         let target = input.com_target_in_world;
         if !t.is_finite() {

@@ -162,9 +162,16 @@ enum Command {
         source: String,
         #[arg(long, default_value = "sim")]
         robot: String,
-        /// predict, direct or reproduce.
-        #[arg(long, default_value = "direct")]
-        mode: String,
+        /// The mode (default: the source session's, else predict).
+        #[arg(long, value_enum)]
+        mode: Option<CliMode>,
+        /// Predict mode's source of stance changes (default: the parameters', hmm).
+        #[arg(long, value_enum)]
+        prediction: Option<CliPrediction>,
+        /// Loop a clip source forever at a matching gait phase, the root carried on (give
+        /// --duration-s to end).
+        #[arg(long = "loop")]
+        looping: bool,
         /// New session folder to record into (never overwritten).
         #[arg(long)]
         record: Option<PathBuf>,
@@ -193,13 +200,15 @@ enum Command {
         /// standing and squatting models).
         #[arg(long)]
         model: Vec<PathBuf>,
-        /// on (HMM predictor), off (switch 3: the robot lags by the preview length) or oracle
-        /// (the clip's own future stance changes: an upper bound).
-        #[arg(long, default_value = "on")]
-        prediction: String,
-        /// Balance/whole-body parameter TOML (an `ImitationParams` table).
+        /// hmm (predict mode with the HMM predictor; `on` is an alias), off (direct mode: the
+        /// robot lags by the preview length) or oracle (predict mode with the clip's own
+        /// future stance changes: an upper bound).
+        #[arg(long, value_enum, default_value_t = SimPrediction::Hmm)]
+        prediction: SimPrediction,
+        /// Runtime parameter TOML files applied over the defaults and the simulator's robot
+        /// layer, in order (the same files as `mimic run --params`).
         #[arg(long)]
-        params: Option<PathBuf>,
+        params: Vec<PathBuf>,
         /// Simulator parameter TOML (a `SimConfig` table: physics step, solver substeps,
         /// servo gains, friction, sensor noise, …).
         #[arg(long)]
@@ -210,6 +219,9 @@ enum Command {
         /// the delays of a walk that starts from standing.
         #[arg(long, default_value_t = 0.5)]
         lead_in: f64,
+        /// Resample the clip to this rate first, Hz (a stream of another rate).
+        #[arg(long)]
+        rate: Option<f64>,
         #[arg(long)]
         json: bool,
         /// Write a rerun recording (.rrd) of every simulated tick.
@@ -232,6 +244,69 @@ enum Command {
         #[arg(long)]
         rerun: Option<String>,
     },
+}
+
+/// `mimic run --mode`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum CliMode {
+    /// The retargeted human, balanced on the reference delayed by the preview length.
+    Direct,
+    /// The retargeted human, balanced with the predicted stance changes.
+    Predict,
+    /// A learned primitive reproduced by GMR, balanced.
+    Reproduce,
+}
+
+impl From<CliMode> for mimic_core::runtime::Mode {
+    fn from(m: CliMode) -> Self {
+        match m {
+            CliMode::Direct => mimic_core::runtime::Mode::Direct,
+            CliMode::Predict => mimic_core::runtime::Mode::Predict,
+            CliMode::Reproduce => mimic_core::runtime::Mode::Reproduce,
+        }
+    }
+}
+
+/// `mimic run --prediction`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum CliPrediction {
+    /// The HMM predictor of the primitive models.
+    Hmm,
+    /// The clip source's own future stance changes.
+    Oracle,
+    /// None: the reference delayed by the preview length.
+    None,
+}
+
+/// The mode a session folder names (`None`: not a session, or none named).
+fn session_mode(source: &str) -> Result<Option<mimic_core::runtime::Mode>> {
+    let path = std::path::Path::new(source);
+    if !mimic_core::session::is_session_dir(path) {
+        return Ok(None);
+    }
+    Ok(mimic_core::session::SessionFile::load(path)?.mode)
+}
+
+impl From<CliPrediction> for mimic_core::runtime::PredictionSource {
+    fn from(p: CliPrediction) -> Self {
+        match p {
+            CliPrediction::Hmm => mimic_core::runtime::PredictionSource::Hmm,
+            CliPrediction::Oracle => mimic_core::runtime::PredictionSource::Oracle,
+            CliPrediction::None => mimic_core::runtime::PredictionSource::None,
+        }
+    }
+}
+
+/// `mimic simulate --prediction`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum SimPrediction {
+    /// Predict mode with the HMM predictor of the primitive models.
+    #[value(alias = "on")]
+    Hmm,
+    /// Direct mode: no prediction.
+    Off,
+    /// Predict mode with the clip's own future stance changes.
+    Oracle,
 }
 
 #[derive(Subcommand)]
@@ -266,6 +341,26 @@ enum EvalCommand {
         /// Resample the test clips to this rate first, Hz.
         #[arg(long)]
         rate: Option<f64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The balance table: every clip through the runtime loop on the simulated NAO in
+    /// direct mode, with the oracle and with the HMM predictor; a row per clip and mode,
+    /// then the modes pooled.
+    Balance {
+        files: Vec<PathBuf>,
+        /// Primitive model files of the HMM predictor (default: the bundled ones).
+        #[arg(long)]
+        model: Vec<PathBuf>,
+        /// Seconds each clip's first frame is held first (0: the recordings as they are).
+        #[arg(long, default_value_t = 0.5)]
+        lead_in: f64,
+        /// Resample the clips to this rate first, Hz.
+        #[arg(long)]
+        rate: Option<f64>,
+        /// Runtime parameter TOML files over the defaults and the simulator's layer.
+        #[arg(long)]
+        params: Vec<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -357,10 +452,23 @@ fn main() -> Result<()> {
                     json,
                 },
         } => eval_prediction(&model, &files, horizon_s, rate, json),
+        Command::Eval {
+            command:
+                EvalCommand::Balance {
+                    files,
+                    model,
+                    lead_in,
+                    rate,
+                    params,
+                    json,
+                },
+        } => eval_balance(&files, &model, (lead_in, rate), &params, json),
         Command::Run {
             source,
             robot,
             mode,
+            prediction,
+            looping,
             record,
             duration_s,
             params,
@@ -368,16 +476,22 @@ fn main() -> Result<()> {
             rrd,
             rerun,
         } => {
+            let mode = match mode {
+                Some(m) => m.into(),
+                None => session_mode(&source)?.unwrap_or(mimic_core::runtime::Mode::Predict),
+            };
             let config = mimic_core::session::RunConfig {
                 source,
                 backend: robot,
-                mode: mimic_core::runtime::Mode::parse(&mode)?,
+                mode,
                 record,
                 duration_s,
                 params_files: params,
                 models: model,
                 rrd,
                 rerun_addr: rerun,
+                looping,
+                prediction: prediction.map(Into::into),
             };
             let summary = mimic_core::session::run(&config, None, None)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -390,14 +504,15 @@ fn main() -> Result<()> {
             params,
             sim,
             lead_in,
+            rate,
             json,
             rrd,
             rerun,
         } => simulate(
             &file,
             &model,
-            (&prediction, lead_in),
-            (params.as_deref(), sim.as_deref()),
+            (prediction, lead_in, rate),
+            (&params, sim.as_deref()),
             json,
             (rrd.as_deref(), rerun.as_deref()),
         ),
@@ -969,31 +1084,139 @@ fn eval_prediction(
     Ok(())
 }
 
+fn eval_balance(
+    files: &[PathBuf],
+    models: &[PathBuf],
+    (lead_in_s, rate_hz): (f64, Option<f64>),
+    params: &[PathBuf],
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::PrimitiveDatabase;
+    use mimic_core::runtime::simulate::{
+        simulate_observed, PooledFigures, Prediction, SimulateOptions, SimulateReport,
+    };
+    use mimic_core::runtime::RuntimeParams;
+    let layers: Vec<&std::path::Path> = params.iter().map(PathBuf::as_path).collect();
+    let base = SimulateOptions {
+        lead_in_s,
+        params: RuntimeParams::load_for_backend("sim", &layers)?,
+        ..SimulateOptions::default()
+    };
+    let model_files = if models.is_empty() {
+        mimic_core::primitives::bundled_model_paths()
+    } else {
+        models.to_vec()
+    };
+    let db = PrimitiveDatabase::load(&model_files)?;
+    let robot = mimic_core::kinematics::RobotModel::nao_v50()?;
+    let modes = [
+        ("off", Prediction::Off),
+        ("oracle", Prediction::Oracle),
+        ("hmm", Prediction::Model),
+    ];
+    let mut rows: Vec<(String, &str, SimulateReport)> = Vec::new();
+    for file in files {
+        let mut clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+        if let Some(r) = rate_hz {
+            clip = clip.resample(r);
+        }
+        let name = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        for (label, prediction) in modes {
+            let options = SimulateOptions {
+                prediction,
+                ..base.clone()
+            };
+            let primitives = (prediction == Prediction::Model).then(|| db.clone());
+            let r = simulate_observed(&robot, &clip, &options, primitives, None)
+                .with_context(|| format!("simulating {} ({label})", file.display()))?;
+            if !as_json {
+                let d = &r.delay_s;
+                println!(
+                    "{name:>10} {label:>6}: {}  {}/{} lifts without delay, {} missed, mean \
+                     {:.3} s, true CoP min {:+.1} mm, tilt max {:.1} deg",
+                    if r.fell { "FELL" } else { "up  " },
+                    d.zero_count,
+                    d.count,
+                    d.missed,
+                    d.mean,
+                    r.cop_margin_m.min * 1e3,
+                    r.max_torso_tilt_rad.to_degrees()
+                );
+            }
+            rows.push((name.clone(), label, r));
+        }
+    }
+    let pooled: Vec<(&str, PooledFigures)> = modes
+        .iter()
+        .map(|(label, _)| {
+            let runs = rows.iter().filter(|r| r.1 == *label).map(|r| &r.2);
+            (*label, PooledFigures::of(runs))
+        })
+        .collect();
+    if as_json {
+        let runs: Vec<_> = rows
+            .iter()
+            .map(|(n, m, r)| json!({"clip": n, "mode": m, "report": r}))
+            .collect();
+        let pooled: serde_json::Map<String, serde_json::Value> = pooled
+            .iter()
+            .map(|(m, p)| Ok(((*m).to_owned(), serde_json::to_value(p)?)))
+            .collect::<Result<_>>()?;
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({"runs": runs, "pooled": pooled}))?
+        );
+    } else {
+        for (label, p) in &pooled {
+            println!(
+                "pooled {label:>6}: falls {} of {} runs, {} of {} followed lifts without delay \
+                 ({:.0} %), {} missed, mean delay {:.3} s, true CoP min {:+.1} mm, tilt max \
+                 {:.1} deg",
+                p.falls,
+                p.runs,
+                p.without_delay,
+                p.followed,
+                100.0 * p.without_delay_share(),
+                p.missed,
+                p.mean_delay_s,
+                p.cop_margin_min_m * 1e3,
+                p.max_torso_tilt_rad.to_degrees()
+            );
+        }
+    }
+    Ok(())
+}
+
 fn simulate(
     file: &std::path::Path,
     models: &[PathBuf],
-    (prediction, lead_in_s): (&str, f64),
-    (params, sim): (Option<&std::path::Path>, Option<&std::path::Path>),
+    (prediction, lead_in_s, rate_hz): (SimPrediction, f64, Option<f64>),
+    (params, sim): (&[PathBuf], Option<&std::path::Path>),
     as_json: bool,
     (rrd, viewer): (Option<&std::path::Path>, Option<&str>),
 ) -> Result<()> {
-    use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase};
-    use mimic_core::runtime::imitation::ImitationParams;
-    use mimic_core::runtime::simulate::{simulate_with_predictor, Prediction, SimulateOptions};
-    let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    use mimic_core::primitives::PrimitiveDatabase;
+    use mimic_core::runtime::simulate::{simulate_observed, Prediction, SimulateOptions};
+    use mimic_core::runtime::RuntimeParams;
+    let mut clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+    if let Some(r) = rate_hz {
+        if !(r.is_finite() && r > 0.0) {
+            anyhow::bail!("--rate {r}: expected a positive rate in Hz");
+        }
+        clip = clip.resample(r);
+    }
     if !(lead_in_s.is_finite() && lead_in_s >= 0.0) {
         anyhow::bail!("--lead-in {lead_in_s}: expected a non-negative number of seconds");
     }
+    let files: Vec<&std::path::Path> = params.iter().map(PathBuf::as_path).collect();
     let mut options = SimulateOptions {
         lead_in_s,
+        params: RuntimeParams::load_for_backend("sim", &files)?,
         ..SimulateOptions::default()
     };
-    if let Some(p) = params {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        options.control = toml::from_str::<ImitationParams>(&text)
-            .with_context(|| format!("parsing {}", p.display()))?;
-    }
     if let Some(p) = sim {
         let text =
             std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -1001,37 +1224,26 @@ fn simulate(
             .with_context(|| format!("parsing {}", p.display()))?;
     }
     options.prediction = match prediction {
-        "on" => Prediction::Model,
-        "off" => Prediction::Off,
-        "oracle" => Prediction::Oracle,
-        other => anyhow::bail!("--prediction {other:?}: expected on, off or oracle"),
+        SimPrediction::Hmm => Prediction::Model,
+        SimPrediction::Off => Prediction::Off,
+        SimPrediction::Oracle => Prediction::Oracle,
     };
-    let mut predictor = if options.prediction == Prediction::Model {
+    let primitives = if options.prediction == Prediction::Model {
         let files: Vec<PathBuf> = if models.is_empty() {
-            let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-            mimic_core::primitives::BUNDLED_MODELS
-                .iter()
-                .map(|p| root.join(p))
-                .collect()
+            mimic_core::primitives::bundled_model_paths()
         } else {
             models.to_vec()
         };
-        let db = PrimitiveDatabase::load(&files)?;
-        let rate_hz = 1.0 / options.sim.control_dt_s;
-        let opts = PredictorOptions {
-            horizon_s: options.control.balance.preview.preview_s,
-            ..PredictorOptions::default()
-        };
-        Some(Predictor::new(db, rate_hz, opts)?)
+        Some(PrimitiveDatabase::load(&files)?)
     } else {
         None
     };
     let robot = mimic_core::kinematics::RobotModel::nao_v50()?;
     let report = if rrd.is_some() || viewer.is_some() {
         let sink = mimic_core::session::rerun_log::RerunSink::from_options(rrd, viewer);
-        mimic_core::session::simulate_to_rerun(&robot, &clip, &options, predictor.as_mut(), &sink)?
+        mimic_core::session::simulate_to_rerun(&robot, &clip, &options, primitives, &sink)?
     } else {
-        simulate_with_predictor(&robot, &clip, &options, predictor.as_mut())?
+        simulate_observed(&robot, &clip, &options, primitives, None)?
     };
     if as_json {
         println!("{}", serde_json::to_string_pretty(&report)?);

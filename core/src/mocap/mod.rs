@@ -5,6 +5,7 @@ pub mod bvh;
 pub mod c3d;
 pub mod forceplate;
 pub mod load;
+pub mod looping;
 pub mod markers;
 pub mod mvn_stream;
 pub mod mvnx;

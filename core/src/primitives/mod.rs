@@ -47,6 +47,13 @@ pub const BUNDLED_MODELS: [&str; 3] = [
     "assets/models/standing.json",
     "assets/models/squatting.json",
 ];
+/// The bundled model files in this source tree (the repository's `assets/models`), for a
+/// run that names none.
+pub fn bundled_model_paths() -> Vec<std::path::PathBuf> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    BUNDLED_MODELS.iter().map(|p| root.join(p)).collect()
+}
+
 pub use eval::{evaluate_prediction, EvalOptions, LeadStats, PredictionEval, TimingStats};
 pub use learn::{
     learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions, LearnReport,

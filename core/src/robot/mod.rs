@@ -527,6 +527,12 @@ pub enum RobotError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A simulated robot could not be rebuilt standing.
+    #[error("cannot respawn the simulated robot: {message}")]
+    Respawn {
+        /// Why.
+        message: String,
+    },
     /// The mock server could not be set up.
     #[error("mock LoLA server at {path}: {source}")]
     MockSetup {
@@ -556,6 +562,37 @@ pub trait RobotInterface {
     fn nominal_cycle_s(&self) -> f64;
     /// Link counters.
     fn link_stats(&self) -> LinkStats;
+    /// What only a simulator knows (contact forces, true poses), as of the state just
+    /// answered; `None` on a real robot (the default).
+    fn ground_truth(&self) -> Option<GroundTruth> {
+        None
+    }
+    /// A simulator stands the robot up again where it began (after a fall) and returns the
+    /// state it answers now, the command still owed; a real robot cannot (`None`, the
+    /// default).
+    fn respawn(&mut self) -> Result<Option<&RobotState>, RobotError> {
+        Ok(None)
+    }
+}
+
+/// A simulated robot's ground truth after one control period: what the figures of a run are
+/// measured against (the controller itself only sees [`RobotState`]).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct GroundTruth {
+    /// Normal force on each sole `[left, right]` over the period (N).
+    pub sole_force_n: [f64; 2],
+    /// Centre of pressure of the contact forces (world XY, m); `None` without contact.
+    pub cop_in_world: Option<crate::spatial::Vec2>,
+    /// Pose of each sole frame `[left, right]` in the world.
+    pub world_from_sole: [crate::spatial::Iso3; 2],
+    /// Torso pose in the world.
+    pub world_from_torso: crate::spatial::Iso3,
+    /// Whole-body centre of mass (world, m).
+    pub com_in_world: crate::spatial::Vec3,
+    /// Tilt of the torso's up axis from the vertical (rad).
+    pub torso_tilt_rad: f64,
+    /// The simulator's fall criterion holds (torso too low or too tilted).
+    pub fallen: bool,
 }
 
 /// `Ok` when `value` is finite and positive, else [`RobotError::InvalidConfig`] naming `field`.

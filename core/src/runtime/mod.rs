@@ -25,15 +25,18 @@
 //! Times: `time_s` of robot states (s); the run's clock is `state.time_s` minus the first
 //! state's; mocap ages are measured on the local monotonic clock.
 
-pub mod imitation;
 pub mod params;
 pub mod pipeline;
 pub mod reproduce;
 pub mod simulate;
 pub mod timing;
 
-pub use params::{params_channel, ParamsError, ParamsReceiver, ParamsSender, RuntimeParams};
-pub use pipeline::{Mode, OperatorRequest, Pipeline, PrimitiveStatus, TickInput, TickOutput};
+pub use params::{
+    params_channel, ParamsError, ParamsReceiver, ParamsSender, PredictionSource, RuntimeParams,
+};
+pub use pipeline::{
+    ChangeList, Mode, OperatorRequest, Pipeline, PrimitiveStatus, TickInput, TickOutput,
+};
 pub use timing::{TickTiming, TimingSummary};
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -42,10 +45,13 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use crate::mocap::looping::{LoopPlan, LoopedPlayback};
 use crate::mocap::mvn_stream::{LatestSample, StreamSample};
 use crate::mocap::skeleton::HumanClip;
+use crate::mocap::stance::{estimate_clip, Stance, StanceParams};
+use crate::primitives::PredictedChange;
 use crate::robot::safety::{EventLog, SafetyError, SafetyEvent};
-use crate::robot::{LinkStats, RobotError, RobotInterface};
+use crate::robot::{GroundTruth, LinkStats, RobotError, RobotInterface};
 
 /// Errors of the runtime.
 #[derive(Debug, thiserror::Error)]
@@ -91,7 +97,7 @@ pub enum RuntimeError {
     },
     /// The balance stage's control period is not the robot's cycle.
     #[error(
-        "balance_in_loop: balance.preview.dt_s = {dt_s} s, but the robot's cycle is \
+        "balance stage: balance.preview.dt_s = {dt_s} s, but the robot's cycle is \
          {robot_cycle_s} s (the robot layer of the backend sets it)"
     )]
     CycleMismatch {
@@ -127,23 +133,70 @@ pub trait InputSource {
     fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus;
 }
 
+/// How far ahead a clip source announces its own stance changes (s): beyond any preview
+/// horizon the balance stage uses (it takes those within its own).
+pub const ORACLE_HORIZON_S: f64 = 2.0;
+
 /// A clip played on the robot's clock: at run time `t` the latest frame with
-/// `t_s - t_first <= t` is the input (age = time since that frame's time).
+/// `t_s - t_first <= t` is the input (age = time since that frame's time). It also knows its
+/// own future: each tick it lists the clip's coming stance changes (offline stance labelling,
+/// [`estimate_clip`]) in [`TickInput::oracle`], the oracle of predict mode. Looping
+/// ([`ClipSource::looping`]) it plays on forever through the clip's [`LoopPlan`], each pass
+/// carried on where the last ended.
 #[derive(Debug)]
 pub struct ClipSource {
     clip: HumanClip,
-    next: usize,
-    current: Option<usize>,
+    /// `(frame index, pass)` of the frame in the input.
+    current: Option<(usize, u64)>,
+    /// Stance changes of the clip, times from its first frame (s).
+    changes: Vec<(f64, Stance, Stance)>,
+    hold_end: bool,
+    looping: Option<LoopedPlayback>,
 }
 
 impl ClipSource {
-    /// Play `clip` from its first frame.
+    /// Play `clip` from its first frame (stance changes labelled with the default stance
+    /// parameters).
     pub fn new(clip: HumanClip) -> Self {
+        Self::with_stance_params(clip, &StanceParams::default())
+    }
+
+    /// Play `clip`, its stance changes labelled with `params`.
+    pub fn with_stance_params(clip: HumanClip, params: &StanceParams) -> Self {
+        let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
+        let changes = estimate_clip(&clip, params)
+            .changes
+            .iter()
+            .map(|c| (c.t_s - t0, c.from, c.to))
+            .collect();
         Self {
             clip,
-            next: 0,
             current: None,
+            changes,
+            hold_end: false,
+            looping: None,
         }
+    }
+
+    /// After its last frame the performer holds the last pose: the frame stays fresh (age 0)
+    /// instead of ageing into a dropout. For runs that go on past the clip's end to let the
+    /// robot settle.
+    pub fn holding_end(mut self) -> Self {
+        self.hold_end = true;
+        self
+    }
+
+    /// Loop the clip forever at a matching gait phase, the root carried on
+    /// ([`LoopPlan::find`]); the source never finishes.
+    pub fn looping(mut self) -> Self {
+        let plan = LoopPlan::find(&self.clip, &self.changes);
+        self.looping = Some(LoopedPlayback::new(plan));
+        self
+    }
+
+    /// The loop, when looping.
+    pub fn loop_plan(&self) -> Option<&LoopPlan> {
+        self.looping.as_ref().map(LoopedPlayback::plan)
     }
 
     /// Duration of the clip (s).
@@ -153,32 +206,117 @@ impl ClipSource {
             _ => 0.0,
         }
     }
+
+    /// The clip's stance changes: `(time from its first frame s, from, to)`.
+    pub fn stance_changes(&self) -> &[(f64, Stance, Stance)] {
+        &self.changes
+    }
+
+    /// The clip played.
+    pub fn clip(&self) -> &HumanClip {
+        &self.clip
+    }
+
+    /// Play time of the clip's change at clip time `t_s` in pass `pass` (`None`: not played
+    /// in that pass).
+    fn play_time_s(&self, t_s: f64, pass: u64) -> Option<f64> {
+        match self.looping.as_ref().map(LoopedPlayback::plan) {
+            None => (pass == 0).then_some(t_s),
+            Some(p) if pass == 0 => (t_s < p.out_s).then_some(t_s),
+            Some(p) => (t_s >= p.in_s && t_s < p.out_s)
+                .then(|| p.out_s + (pass - 1) as f64 * p.period_s() + (t_s - p.in_s)),
+        }
+    }
+
+    /// Every stance change the source plays before play time `until_s`: `(play time s,
+    /// from, to)` (a looping clip's passes unrolled).
+    pub fn changes_until(&self, until_s: f64) -> Vec<(f64, Stance, Stance)> {
+        let passes = match self.looping.as_ref().map(LoopedPlayback::plan) {
+            Some(p) => p.clip_time(until_s).1 + 1,
+            None => 1,
+        };
+        let mut out = Vec::new();
+        for pass in 0..passes {
+            for &(t_s, from, to) in &self.changes {
+                if let Some(t) = self.play_time_s(t_s, pass).filter(|t| *t < until_s) {
+                    out.push((t, from, to));
+                }
+            }
+        }
+        out
+    }
+
+    /// The clip's coming stance changes after play time `run_time_s`, within
+    /// [`ORACLE_HORIZON_S`], on the play clock (a looping clip's later passes included).
+    fn fill_oracle(&self, run_time_s: f64, oracle: &mut ChangeList) {
+        oracle.clear();
+        let passes = match self.looping.as_ref().map(LoopedPlayback::plan) {
+            Some(p) => {
+                let (_, pass) = p.clip_time(run_time_s);
+                pass..pass + 3
+            }
+            None => 0..1,
+        };
+        for pass in passes {
+            for &(t_s, from, to) in &self.changes {
+                let Some(play_t_s) = self.play_time_s(t_s, pass) else {
+                    continue;
+                };
+                let ahead_s = play_t_s - run_time_s;
+                if ahead_s <= 0.0 {
+                    continue;
+                }
+                if ahead_s > ORACLE_HORIZON_S
+                    || !oracle.push(PredictedChange {
+                        t_s: play_t_s,
+                        ahead_s,
+                        from,
+                        to,
+                    })
+                {
+                    return;
+                }
+            }
+        }
+    }
 }
 
 impl InputSource for ClipSource {
     fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus {
         let t0 = self.clip.frames.first().map_or(0.0, |f| f.t_s);
-        let mut advanced = false;
-        while let Some(f) = self.clip.frames.get(self.next) {
-            if f.t_s - t0 <= run_time_s {
-                self.current = Some(self.next);
-                self.next += 1;
-                advanced = true;
-            } else {
-                break;
-            }
-        }
-        input.mocap_new = advanced;
-        match self.current.and_then(|i| self.clip.frames.get(i)) {
-            Some(f) => {
-                if advanced {
-                    input.mocap.clone_from(f);
+        let (clip_t_s, pass) = match self.looping.as_ref() {
+            Some(l) => l.plan().clip_time(run_time_s),
+            None => (run_time_s, 0),
+        };
+        let next = self.clip.frames.partition_point(|f| f.t_s - t0 <= clip_t_s);
+        let index = next.checked_sub(1);
+        input.mocap_new = false;
+        match index.and_then(|i| self.clip.frames.get(i).map(|f| (i, f))) {
+            Some((i, f)) => {
+                let frame_t_s = f.t_s - t0;
+                if self.current != Some((i, pass)) {
+                    self.current = Some((i, pass));
+                    input.mocap_new = true;
+                    match self.looping.as_mut() {
+                        Some(l) => {
+                            l.frame(&self.clip, clip_t_s, &mut input.mocap);
+                        }
+                        None => input.mocap.clone_from(f),
+                    }
+                    // On the play clock: a looping clip's times run on across passes.
+                    input.mocap.t_s = t0 + run_time_s - (clip_t_s - frame_t_s);
                 }
-                input.mocap_age_s = (run_time_s - (f.t_s - t0)).max(0.0);
+                let finished = self.looping.is_none() && next >= self.clip.frames.len();
+                input.mocap_age_s = if finished && self.hold_end {
+                    0.0
+                } else {
+                    (clip_t_s - frame_t_s).max(0.0)
+                };
             }
             None => input.mocap_age_s = f64::INFINITY,
         }
-        if self.next >= self.clip.frames.len() {
+        self.fill_oracle(run_time_s, &mut input.oracle);
+        if self.looping.is_none() && next >= self.clip.frames.len() {
             SourceStatus::Finished
         } else {
             SourceStatus::Live
@@ -251,6 +389,21 @@ pub trait TickObserver {
     fn on_safety_event(&mut self, _event: &SafetyEvent) -> std::io::Result<()> {
         Ok(())
     }
+    /// Whether [`TickObserver::on_ground_truth`] should be called (a simulator's truth costs
+    /// a little to gather). Default: no.
+    fn wants_ground_truth(&self) -> bool {
+        false
+    }
+    /// After `on_tick`, a simulated robot's ground truth of the tick's command period (only
+    /// when [`TickObserver::wants_ground_truth`] and the robot has one).
+    fn on_ground_truth(
+        &mut self,
+        _input: &TickInput,
+        _output: &TickOutput,
+        _truth: &GroundTruth,
+    ) -> std::io::Result<()> {
+        Ok(())
+    }
 }
 
 /// Two observers in turn (e.g. the session recorder and the rerun logger).
@@ -282,6 +435,54 @@ impl TickObserver for BothObservers<'_> {
     fn on_safety_event(&mut self, event: &SafetyEvent) -> std::io::Result<()> {
         self.first.on_safety_event(event)?;
         self.second.on_safety_event(event)
+    }
+    fn wants_ground_truth(&self) -> bool {
+        self.first.wants_ground_truth() || self.second.wants_ground_truth()
+    }
+    fn on_ground_truth(
+        &mut self,
+        input: &TickInput,
+        output: &TickOutput,
+        truth: &GroundTruth,
+    ) -> std::io::Result<()> {
+        self.first.on_ground_truth(input, output, truth)?;
+        self.second.on_ground_truth(input, output, truth)
+    }
+}
+
+/// Any number of observers in turn (set up once; a tick does not allocate).
+pub struct ObserverList<'a>(pub Vec<&'a mut dyn TickObserver>);
+
+impl TickObserver for ObserverList<'_> {
+    fn on_params(&mut self, tick: u64, params: &RuntimeParams) -> std::io::Result<()> {
+        self.0
+            .iter_mut()
+            .try_for_each(|o| o.on_params(tick, params))
+    }
+    fn on_tick(&mut self, input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
+        self.0.iter_mut().try_for_each(|o| o.on_tick(input, output))
+    }
+    fn poll_request(&mut self) -> Option<OperatorRequest> {
+        self.0.iter_mut().find_map(|o| o.poll_request())
+    }
+    fn on_safety_log(&mut self, log: &EventLog) {
+        self.0.iter_mut().for_each(|o| o.on_safety_log(log));
+    }
+    fn on_safety_event(&mut self, event: &SafetyEvent) -> std::io::Result<()> {
+        self.0.iter_mut().try_for_each(|o| o.on_safety_event(event))
+    }
+    fn wants_ground_truth(&self) -> bool {
+        self.0.iter().any(|o| o.wants_ground_truth())
+    }
+    fn on_ground_truth(
+        &mut self,
+        input: &TickInput,
+        output: &TickOutput,
+        truth: &GroundTruth,
+    ) -> std::io::Result<()> {
+        self.0
+            .iter_mut()
+            .try_for_each(|o| o.on_ground_truth(input, output, truth))
     }
 }
 
@@ -323,6 +524,9 @@ pub struct RunReport {
     pub skipped_cycles: u64,
     /// Ticks whose controller input counted as live (fresh mocap, or a reproduction).
     pub fresh_ticks: u64,
+    /// Ticks whose joint targets the balance stage produced.
+    #[serde(default)]
+    pub balance_ticks: u64,
     /// Compute time per tick.
     pub timing: TimingSummary,
     /// Robot link counters at the end.
@@ -339,7 +543,7 @@ pub struct RunReport {
 /// gains and the feedback's stability check assume it).
 pub fn check_cycle(params: &RuntimeParams, robot_cycle_s: f64) -> Result<(), RuntimeError> {
     let dt_s = params.balance.preview.dt_s;
-    if params.balance_in_loop && (dt_s - robot_cycle_s).abs() > 1e-6 * robot_cycle_s.abs() {
+    if !params.kinematic_only && (dt_s - robot_cycle_s).abs() > 1e-6 * robot_cycle_s.abs() {
         return Err(RuntimeError::CycleMismatch {
             dt_s,
             robot_cycle_s,
@@ -369,6 +573,7 @@ pub fn run_loop(
     let mut tick: u64 = 0;
     let mut skipped: u64 = 0;
     let mut fresh_ticks: u64 = 0;
+    let mut balance_ticks: u64 = 0;
     let mut params_changes: u64 = 0;
     let mut run_time_s = 0.0;
     let mut source_finished = false;
@@ -414,6 +619,15 @@ pub fn run_loop(
         }
         for _ in 0..8 {
             match observer.poll_request() {
+                Some(OperatorRequest::ResetFall) => {
+                    // A simulator stands the robot up again: the balance stage restarts
+                    // from the stand pose on this tick's (fresh) state.
+                    if let Some(fresh) = robot.respawn()? {
+                        input.set_robot(fresh);
+                        pipeline.restart_after_respawn();
+                    }
+                    pipeline.operator_request(OperatorRequest::ResetFall);
+                }
                 Some(r) => pipeline.operator_request(r),
                 None => break,
             }
@@ -424,6 +638,7 @@ pub fn run_loop(
         pipeline.tick(&input, &mut output);
         robot.send_command(&output.command)?;
         fresh_ticks += u64::from(output.input_fresh);
+        balance_ticks += u64::from(output.balance.active);
         let compute_s = start.elapsed().as_secs_f64();
         timing.record(
             start.duration_since(wall0).as_secs_f64(),
@@ -433,6 +648,13 @@ pub fn run_loop(
         observer
             .on_tick(&input, &output)
             .map_err(|source| RuntimeError::Observer { tick, source })?;
+        if observer.wants_ground_truth() {
+            if let Some(truth) = robot.ground_truth() {
+                observer
+                    .on_ground_truth(&input, &output, &truth)
+                    .map_err(|source| RuntimeError::Observer { tick, source })?;
+            }
+        }
         observer.on_safety_log(pipeline.safety().log());
         for event in pipeline.safety().log().since(event_seq) {
             observer
@@ -458,6 +680,7 @@ pub fn run_loop(
         run_time_s,
         skipped_cycles: skipped,
         fresh_ticks,
+        balance_ticks,
         timing: timing.summary(),
         link: robot.link_stats(),
         safety_interventions: pipeline.safety().events().total(),
@@ -472,13 +695,12 @@ mod tests {
 
     #[test]
     fn the_balance_period_must_be_the_robot_cycle() {
-        let sim = RuntimeParams::for_backend("sim").unwrap();
-        let lola = RuntimeParams::for_backend("lola").unwrap();
-        // Without the balance stage any period goes.
-        check_cycle(&sim, crate::robot::lola::LOLA_CYCLE_S).unwrap();
-        let (mut sim_on, mut lola_on) = (sim, lola);
-        sim_on.balance_in_loop = true;
-        lola_on.balance_in_loop = true;
+        let sim_on = RuntimeParams::for_backend("sim").unwrap();
+        let lola_on = RuntimeParams::for_backend("lola").unwrap();
+        // Kinematic-only copying has no balance stage: any period goes.
+        let mut kinematic = sim_on;
+        kinematic.kinematic_only = true;
+        check_cycle(&kinematic, crate::robot::lola::LOLA_CYCLE_S).unwrap();
         check_cycle(&sim_on, crate::sim::SimConfig::default().control_dt_s).unwrap();
         check_cycle(&lola_on, crate::robot::lola::LOLA_CYCLE_S).unwrap();
         let e = check_cycle(&sim_on, crate::robot::lola::LOLA_CYCLE_S).unwrap_err();

@@ -21,6 +21,7 @@ use super::pipeline::Mode;
 use crate::balance::feedback::check_feedback_stability;
 use crate::balance::filter::LowPass;
 use crate::balance::BalanceParams;
+use crate::imitation::{ControllerParams, ImitationParams};
 use crate::mocap::stance::StanceParams;
 use crate::retarget::retargeter::{RetargetError, RetargetTuning};
 
@@ -96,6 +97,32 @@ impl Default for SafetyParams {
     }
 }
 
+/// Where predict mode's stance changes come from.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PredictionSource {
+    /// The primitives' online predictor (recognition, phase, the recognised primitive's
+    /// coming stance changes).
+    #[default]
+    Hmm,
+    /// The source's own future stance changes ([`crate::runtime::TickInput::oracle`]; a clip
+    /// has them, a live stream has none): an upper bound for any predictor.
+    Oracle,
+    /// No prediction: the balance stage delays the reference by the preview length.
+    None,
+}
+
+impl PredictionSource {
+    /// Its name in parameter files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            PredictionSource::Hmm => "hmm",
+            PredictionSource::Oracle => "oracle",
+            PredictionSource::None => "none",
+        }
+    }
+}
+
 /// Every gain and threshold of the tick, as one snapshot.
 #[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -135,14 +162,19 @@ pub struct RuntimeParams {
     /// Balance parameters (preview length, feedback gains `K_p`/`K_c`, ZMP filter cut-off);
     /// carried in the snapshot for the balance stage and the workbench's ZMP display.
     pub balance: BalanceParams,
-    /// Run the balance stage in the loop ([`crate::runtime::imitation::ImitationController`]:
-    /// ZMP preview control, CoM-ZMP feedback, PSEM). Off by default: its control period is
-    /// `balance.preview.dt_s`, which must match the robot's cycle (0.01 s in simulation,
-    /// 0.012 s on LoLA), so a robot's parameter file turns it on with its own period. In
-    /// simulation (predict mode, the recordings as they are) the NAO walks the 12 CMU 07
-    /// clips with it without a fall (session 10; `runtime_balance` runs 07_05 whole). Read
-    /// when the stage is built (the first frame).
-    pub balance_in_loop: bool,
+    /// The balanced imitation controller's own parameters (whole body, timed swing,
+    /// footholds, foot-contact thresholds, servo compliance); read when the balance stage is
+    /// built (the first mocap frame).
+    pub controller: ControllerParams,
+    /// Predict mode: where the predicted stance changes come from (`hmm`: the primitives'
+    /// online predictor; `oracle`: the source's own future stance changes, which only a
+    /// recorded clip has, for evaluation; `none`: no prediction, the robot lags by the
+    /// preview length as in direct mode).
+    pub prediction: PredictionSource,
+    /// Expert option: copy the mapped pose kinematically, without the balance stage (a robot
+    /// hanging in a harness, mapping studies). Off by default: every mode runs balanced.
+    /// Read when the balance stage would be built (the first mocap frame).
+    pub kinematic_only: bool,
 }
 
 impl Default for RuntimeParams {
@@ -162,7 +194,9 @@ impl Default for RuntimeParams {
             safety: SafetyParams::default(),
             retarget: RetargetTuning::default(),
             balance: BalanceParams::default(),
-            balance_in_loop: false,
+            controller: ControllerParams::default(),
+            prediction: PredictionSource::Hmm,
+            kinematic_only: false,
         }
     }
 }
@@ -249,6 +283,15 @@ impl RuntimeParams {
                 reason: "unstable feedback gains: need K_p >= 0, K_c > K_p, stable when sampled",
             });
         }
+        if let Err(crate::imitation::ImitationError::InvalidParameter { name, value }) =
+            self.imitation().validate()
+        {
+            return Err(ParamsError::Invalid {
+                field: name,
+                value,
+                reason: "balanced controller parameter out of range ([controller] table)",
+            });
+        }
         let l = self.predict_lead_s;
         check(
             "predict_lead_s",
@@ -264,6 +307,17 @@ impl RuntimeParams {
             "must be in (0, 3]",
         )?;
         Ok(())
+    }
+
+    /// The balance stage's parameters: `balance`, `stance` and `controller`, at the balance
+    /// period `balance.preview.dt_s`.
+    pub fn imitation(&self) -> ImitationParams {
+        ImitationParams {
+            balance: self.balance,
+            stance: self.stance,
+            dt_s: self.balance.preview.dt_s,
+            controller: self.controller,
+        }
     }
 
     /// Parse one TOML layer on top of `self` (keys present override, tables merge).

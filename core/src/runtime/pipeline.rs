@@ -9,26 +9,31 @@
 //! Stages: stance estimation (causal [`StanceEstimator`]) → recognition/prediction or
 //! reproduction (by [`Mode`], below) → mapping (the CLIK [`Retargeter`], built on the first
 //! mocap frame, which also calibrates the normaliser on that frame) → robot joint targets in
-//! the LoLA order (stand pose + `imitation_gain` × retargeted offset) → safety
-//! ([`SafetyLayer`]) → command. Balance (ZMP preview) is not in this loop yet: the
-//! retargeter's support-foot task and the safety layer's dropout/fall handling are what keeps
-//! the robot standing.
+//! the LoLA order (stand pose + `imitation_gain` × retargeted offset) → balance stage (the
+//! [`ImitationController`]: stance-phase ZMP/CoM planner with preview control, CoM-ZMP
+//! feedback, timed swing, PSEM whole body; the mapping's head and arm targets are its
+//! specified joints) → safety ([`SafetyLayer`]) → command. The balance stage runs in every
+//! mode; `kinematic_only` (an expert option) sends the mapped pose without it.
 //!
-//! Modes (the seed's three switches, [`Mode`]; switched with [`Pipeline::set_mode`] or a
-//! parameter snapshot whose `mode` is set, from the next tick, without stopping the loop):
-//! * `direct`: the retargeted human pose;
-//! * `predict`: as direct, and every new mocap frame also goes through the primitives
-//!   [`Predictor`] (online recognition, phase, velocity factor, the predicted stance changes of
-//!   the recognised primitive's timeline), reported in [`TickOutput::primitive`] for the stages
-//!   that follow (the balance stage's planner takes predicted stance changes). With
-//!   `predict_lead_s > 0` a change due within that time already sets the support foot given to
-//!   the mapping. The predictor is built once, after the first 10 mocap frames (their mean
-//!   interval is the input rate it adapts its transitions to);
+//! Modes are the three switches of the source paper ([`Mode`]; switched with
+//! [`Pipeline::set_mode`] or a parameter snapshot whose `mode` is set, from the next tick,
+//! without stopping the loop):
+//! * `direct`: the retargeted human pose, balanced on the reference delayed by the preview
+//!   length (the robot lags the human by it and shifts its ZMP before the delayed lift);
+//! * `predict`: every new mocap frame also goes through the primitives [`Predictor`] (online
+//!   recognition, phase, velocity factor, the predicted stance changes of the recognised
+//!   primitive's timeline), reported in [`TickOutput::primitive`]; the predicted lifts and
+//!   touchdowns within the preview horizon drive the planner on the live reference, so the
+//!   robot moves its ZMP before the human lifts a foot. `prediction = "oracle"` takes the
+//!   source's own future changes instead ([`TickInput::oracle`], for evaluation), `"none"`
+//!   none. With `predict_lead_s > 0` a change due within that time already sets the support
+//!   foot given to the mapping. The predictor is built once, after the first 10 mocap frames
+//!   (their mean interval is the input rate it adapts its transitions to);
 //! * `reproduce`: the learned primitive `reproduce_primitive` is played on the robot clock by a
 //!   [`PrimitivePlayer`] (GMR mean over the cycle, turned into a human frame on the body of the
-//!   latest mocap frame when the mode started) and mapped instead of the mocap frames; the
-//!   mocap stream is then only needed for that first frame (its dropouts do not stop the
-//!   reproduction).
+//!   latest mocap frame when the mode started) and mapped instead of the mocap frames, its
+//!   own stance changes driving the planner; the mocap stream is then only needed for that
+//!   first frame (its dropouts do not stop the reproduction).
 //!
 //! `predict` and `reproduce` need a primitive database ([`Pipeline::with_primitives`]);
 //! without one they are refused with [`RuntimeError::ModeUnavailable`].
@@ -45,10 +50,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::params::RuntimeParams;
+use super::params::{PredictionSource, RuntimeParams};
 use super::reproduce::{state_at_phase, upcoming_changes, PrimitivePlayer};
 use super::RuntimeError;
-use crate::balance::planner::StanceChange;
+use crate::balance::planner::{LiftEvent, StanceChange};
+use crate::balance::Foot;
+use crate::imitation::ImitationController;
 use crate::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame};
 use crate::mocap::stance::{Stance, StanceEstimator};
@@ -62,20 +69,20 @@ use crate::robot::safety::{
 use crate::robot::{
     joint_index, JointArray, RobotCommand, RobotState, JOINT_COUNT, LOLA_JOINT_NAMES,
 };
-use crate::runtime::imitation::{ImitationController, ImitationParams};
 use crate::spatial::Iso3;
 
-/// The seed's three switches.
+/// The source paper's three switches, all balanced (see the module docs).
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
-    /// Direct pass-through: the retargeted human pose, through safety.
+    /// The retargeted human pose, balanced on the reference delayed by the preview length.
     #[default]
     Direct,
-    /// Direct mapping plus online recognition/prediction with the HMM primitives (needs a
-    /// primitive database).
+    /// The retargeted human pose, balanced with the predicted stance changes (needs a
+    /// primitive database for the HMM predictor).
     Predict,
-    /// Reproduce a learned primitive by GMR (needs a primitive database).
+    /// A learned primitive reproduced by GMR, balanced with its own stance changes (needs a
+    /// primitive database).
     Reproduce,
 }
 
@@ -115,6 +122,53 @@ pub struct TickInput {
     pub mocap: HumanFrame,
     /// Age of the latest mocap frame on the local clock (s); infinite before the first.
     pub mocap_age_s: f64,
+    /// The source's own coming stance changes (a recorded clip knows its future; a live
+    /// stream has none): predict mode's oracle ([`PredictionSource::Oracle`]).
+    pub oracle: ChangeList,
+}
+
+/// Up to [`TICK_CHANGES`] stance changes, soonest first, without allocation.
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChangeList {
+    count: usize,
+    items: [PredictedChange; TICK_CHANGES],
+}
+
+impl ChangeList {
+    /// No change.
+    pub fn empty() -> Self {
+        Self {
+            count: 0,
+            items: [PredictedChange {
+                t_s: 0.0,
+                ahead_s: 0.0,
+                from: Stance::DS,
+                to: Stance::DS,
+            }; TICK_CHANGES],
+        }
+    }
+
+    /// The changes held.
+    pub fn as_slice(&self) -> &[PredictedChange] {
+        self.items.get(..self.count).unwrap_or(&[])
+    }
+
+    /// Remove every change.
+    pub fn clear(&mut self) {
+        self.count = 0;
+    }
+
+    /// Append a change; `false` (and nothing kept) when full.
+    pub fn push(&mut self, change: PredictedChange) -> bool {
+        match self.items.get_mut(self.count) {
+            Some(slot) => {
+                *slot = change;
+                self.count += 1;
+                true
+            }
+            None => false,
+        }
+    }
 }
 
 impl TickInput {
@@ -126,6 +180,7 @@ impl TickInput {
             mocap_new: false,
             mocap: HumanFrame::empty(0.0),
             mocap_age_s: f64::INFINITY,
+            oracle: ChangeList::empty(),
         }
     }
 
@@ -226,7 +281,7 @@ pub struct TickOutput {
     pub mode: Mode,
     /// The primitives stage (predict and reproduce modes).
     pub primitive: PrimitiveStatus,
-    /// The balance stage (when `balance_in_loop` is set).
+    /// The balance stage (every mode, unless `kinematic_only` is set).
     pub balance: BalanceStatus,
 }
 
@@ -250,6 +305,16 @@ pub struct BalanceStatus {
     pub zmp_margin_m: Option<f64>,
     /// Predicted DS→SS changes handed to the planner this tick.
     pub predicted_lifts: u32,
+    /// Predicted stance changes of any kind (lifts and touchdowns) handed to the planner.
+    pub predicted_changes: u32,
+    /// Whether the planner runs on the reference delayed by the preview length (direct mode,
+    /// or predict mode without a prediction source).
+    pub delayed_reference: bool,
+    /// Set on the tick the planner lifts a robot foot: which support, the human lift it
+    /// follows and its delay.
+    pub lift: Option<LiftEvent>,
+    /// The planner's next lift `(time s, support foot)`, when one is planned.
+    pub next_lift: Option<(f64, Foot)>,
     /// Ticks the balance controller failed so far (its targets then fall back to the mapping).
     pub errors: u64,
 }
@@ -266,6 +331,10 @@ impl BalanceStatus {
             com_measured_in_world: [0.0; 3],
             zmp_margin_m: None,
             predicted_lifts: 0,
+            predicted_changes: 0,
+            delayed_reference: true,
+            lift: None,
+            next_lift: None,
             errors: 0,
         }
     }
@@ -400,7 +469,7 @@ pub struct Pipeline {
     rate: RateEstimate,
     player: PrimitivePlayer,
     status: PrimitiveStatus,
-    /// The balance stage (built on the first mocap frame while `balance_in_loop` is set).
+    /// The balance stage (built on the first mocap frame unless `kinematic_only` is set).
     balance: Option<ImitationController>,
     balance_failed: bool,
     balance_t0_s: Option<f64>,
@@ -535,8 +604,26 @@ impl Pipeline {
     /// `mode` set also switches the mode; a snapshot the pipeline cannot run is refused whole.
     pub fn set_params(&mut self, params: RuntimeParams) -> Result<(), RuntimeError> {
         params.validate()?;
+        // The balance period is the robot's cycle, fixed for the run.
+        let (dt_s, running_s) = (
+            params.balance.preview.dt_s,
+            self.params.balance.preview.dt_s,
+        );
+        if (dt_s - running_s).abs() > 1e-9 {
+            return Err(RuntimeError::CycleMismatch {
+                dt_s,
+                robot_cycle_s: running_s,
+            });
+        }
         let mode = params.mode.unwrap_or(self.mode);
         check_mode(mode, self.primitives.as_ref(), &params)?;
+        if let Some(b) = self.balance.as_mut() {
+            b.set_tuning(&params.imitation())
+                .map_err(|e| RuntimeError::Setup {
+                    what: "balance stage tuning",
+                    message: e.to_string(),
+                })?;
+        }
         let mut config = self.safety.config().clone();
         apply_safety_params(&mut config, &params);
         self.safety
@@ -572,6 +659,22 @@ impl Pipeline {
             }
             OperatorRequest::ClearEmergencyStop => self.emergency_stopped = false,
             OperatorRequest::ResetFall => self.safety.reset_fall(),
+        }
+    }
+
+    /// The robot was put back standing in the stand pose (a simulator's respawn): the
+    /// balance stage is rebuilt from it on the next tick (its world, planner and whole-body
+    /// state start anew) and the safety layer ramps stiffness up again. The mapping, the
+    /// predictor and the mode go on.
+    pub fn restart_after_respawn(&mut self) {
+        self.balance = None;
+        self.balance_failed = false;
+        self.balance_t0_s = None;
+        self.balance_status = BalanceStatus::empty();
+        self.last_tick_time_s = None;
+        self.safety.reset_fall();
+        if !self.emergency_stopped {
+            self.safety.start();
         }
     }
 
@@ -854,7 +957,7 @@ impl Pipeline {
                 }
             }
         }
-        let fresh = if self.mode == Mode::Reproduce {
+        let mapped = if self.mode == Mode::Reproduce {
             let ok = self.reproduce(input, tick_dt_s);
             if self.retargeter.is_some() && self.player.is_started() {
                 if !ok {
@@ -871,11 +974,22 @@ impl Pipeline {
                 && self.last_retarget_ok
                 && input.mocap_age_s <= self.params.input_timeout_s
         };
-        if self.params.balance_in_loop {
-            self.balance_tick(input);
-        } else {
+        // Live input: the mapping's targets when copying kinematically; otherwise the
+        // balance stage's (a frame the retargeter cannot map, say a marker set without
+        // arms, leaves the head and arms at their last targets while the legs balance).
+        let fresh = if self.params.kinematic_only {
             self.balance_status.active = false;
-        }
+            mapped
+        } else {
+            self.balance_tick(input);
+            let balanced = self.balance_status.active;
+            match self.mode {
+                Mode::Reproduce => mapped && balanced,
+                Mode::Direct | Mode::Predict => {
+                    balanced && input.mocap_age_s <= self.params.input_timeout_s
+                }
+            }
+        };
         self.controller.stiffness = [self.params.command_stiffness; JOINT_COUNT];
         self.controller.input_fresh = fresh;
         out.tick = input.tick;
@@ -892,15 +1006,31 @@ impl Pipeline {
         out.balance = self.balance_status;
     }
 
+    /// Where this tick's predicted stance changes come from: none in direct mode, the
+    /// parameter's source in predict mode, the primitive played in reproduce mode.
+    pub fn prediction_source(&self) -> PredictionSource {
+        match self.mode {
+            Mode::Direct => PredictionSource::None,
+            Mode::Predict => self.params.prediction,
+            Mode::Reproduce => PredictionSource::Hmm,
+        }
+    }
+
     /// The balance stage: the imitation controller ([`ImitationController`]: stance-phase
     /// ZMP/CoM planning with preview control, CoM-ZMP feedback from the FSRs, PSEM whole-body
     /// step) turns the human frame and the measured robot state into the joint targets; the
     /// upper body (head, arms) keeps the mapping's targets as PSEM's specified joints. Built on
-    /// the first tick with a frame (warm-up: it allocates then, never after). Predicted DS→SS
-    /// changes (predict and reproduce modes) go to the planner, so the robot's ZMP moves over
-    /// the new support foot before the human lifts; without them the planner lags by the
-    /// preview length (the seed's switch 3). A failure falls back to the mapping's targets
-    /// and is counted.
+    /// the first tick with a frame (warm-up: it allocates then, never after).
+    ///
+    /// The modes are the paper's three switches: in *predict* mode the predicted stance
+    /// changes (lifts and touchdowns, from the HMM predictor or the oracle) within the
+    /// preview horizon go to the planner, which runs on the live reference, so the robot's
+    /// ZMP moves over the new support foot before the human lifts; in *reproduce* mode the
+    /// played primitive's own changes do the same; in *direct* mode (and predict mode with
+    /// no source) the reference is delayed by the preview length and the ZMP shifts before
+    /// the delayed lift. A switch between the live and the delayed reference takes effect
+    /// at the robot's next double support ([`ImitationController::request_delayed_reference`]).
+    /// A failure falls back to the mapping's targets and is counted.
     fn balance_tick(&mut self, input: &TickInput) {
         let reproducing = self.mode == Mode::Reproduce && self.player.is_started();
         if self.balance_failed || !(self.have_frame || reproducing) {
@@ -918,28 +1048,44 @@ impl Pipeline {
                 }
             }
         }
+        let source = self.prediction_source();
         let Some(bal) = self.balance.as_mut() else {
             return;
         };
         let t0 = *self.balance_t0_s.get_or_insert(input.robot.time_s);
         let t_s = input.robot.time_s - t0;
         let preview_s = bal.params().balance.preview.preview_s;
+        // The predictor's `ahead_s` count from the frame it saw (as old as the input's age;
+        // in reproduce mode the player runs on this tick), the oracle's from this tick.
+        let (changes, age_s): (&[PredictedChange], f64) = match source {
+            PredictionSource::None => (&[], 0.0),
+            PredictionSource::Hmm if self.status.valid && self.mode == Mode::Reproduce => {
+                (self.status.changes(), 0.0)
+            }
+            PredictionSource::Hmm if self.status.valid => (
+                self.status.changes(),
+                input.mocap_age_s.clamp(0.0, preview_s),
+            ),
+            PredictionSource::Hmm => (&[], 0.0),
+            PredictionSource::Oracle => (input.oracle.as_slice(), 0.0),
+        };
         self.balance_changes.clear();
-        if self.status.valid && self.mode != Mode::Direct {
-            for c in self.status.changes() {
-                if c.from == Stance::DS
-                    && c.to != Stance::DS
-                    && c.ahead_s > 0.0
-                    && c.ahead_s <= preview_s
-                    && self.balance_changes.len() < self.balance_changes.capacity()
-                {
-                    self.balance_changes.push(StanceChange {
-                        t_s: t_s + c.ahead_s,
-                        stance: c.to,
-                    });
-                }
+        let mut lifts = 0u32;
+        for c in changes {
+            let ahead_s = c.ahead_s - age_s;
+            if c.from != c.to
+                && ahead_s > 0.0
+                && ahead_s <= preview_s
+                && self.balance_changes.len() < self.balance_changes.capacity()
+            {
+                lifts += u32::from(c.from == Stance::DS);
+                self.balance_changes.push(StanceChange {
+                    t_s: t_s + ahead_s,
+                    stance: c.to,
+                });
             }
         }
+        bal.request_delayed_reference(source == PredictionSource::None);
         for (j, index) in self.model_index.iter().enumerate() {
             if let Some(i) = *index {
                 // the model's length was checked when `upper_q` was made
@@ -974,7 +1120,11 @@ impl Pipeline {
                     t.com_measured_in_world.z,
                 ];
                 b.zmp_margin_m = t.zmp_margin_m;
-                b.predicted_lifts = u32::try_from(self.balance_changes.len()).unwrap_or(u32::MAX);
+                b.predicted_lifts = lifts;
+                b.predicted_changes = u32::try_from(self.balance_changes.len()).unwrap_or(u32::MAX);
+                b.delayed_reference = bal.delayed_reference();
+                b.lift = t.lift;
+                b.next_lift = t.next_lift;
             }
             Err(_) => {
                 self.balance_status.active = false;
@@ -1003,12 +1153,7 @@ impl Pipeline {
             .forward_kinematics(&q, &Base::new(sole, Iso3::identity()), &mut scratch)
             .map_err(|e| setup(&e))?;
         let world_from_left_ankle = scratch.world_from_frame(ankle).map_err(|e| setup(&e))?;
-        let params = ImitationParams {
-            balance: self.params.balance,
-            stance: self.params.stance,
-            dt_s: self.params.balance.preview.dt_s,
-            ..ImitationParams::default()
-        };
+        let params = self.params.imitation();
         ImitationController::new(
             &self.model,
             &params,
@@ -1026,6 +1171,8 @@ fn check_mode(
 ) -> Result<(), RuntimeError> {
     match (mode, primitives) {
         (Mode::Direct, _) => Ok(()),
+        // The oracle and "none" need no primitive model.
+        (Mode::Predict, None) if params.prediction != PredictionSource::Hmm => Ok(()),
         (Mode::Predict | Mode::Reproduce, None) => Err(RuntimeError::ModeUnavailable {
             mode: mode.name(),
             reason: "no primitive model was given (--model FILE or `model` in session.toml)",

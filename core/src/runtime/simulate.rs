@@ -1,45 +1,45 @@
-//! The full imitation pipeline closed on the simulated NAO: human clip → stance estimation →
-//! stance-phase planner → CoM-ZMP feedback (simulated FSRs and IMU) → PSEM whole-body
-//! controller → [`SimulatedNao`] (issue 5 items 5 and 6, `mimic simulate`).
+//! `mimic simulate`: the runtime loop ([`run_loop`], the same [`Pipeline`] that drives the
+//! workbench, `mimic run` and the robot, safety layer included) on the simulated NAO, with an
+//! observer ([`SimFigures`]) that measures the run against the simulator's ground truth.
 //!
-//! The controller and its human → robot motion mapping are
-//! [`super::imitation::ImitationController`]; this file owns the simulated robot, the
-//! prediction source and the figures.
-//!
-//! Prediction: [`Prediction::Off`] (switch 3: the robot lifts a preview length after the human)
-//! or [`Prediction::Oracle`], the clip's own future stance changes (an upper bound for a
-//! predictor) fed to the planner within its preview horizon.
+//! The clip plays as a [`ClipSource`] (its frames at their own rate, as a live stream would
+//! deliver them), after a lead-in of its first frame held (the human stands before walking)
+//! and, past its end, holding its last frame while the robot settles. [`Prediction`] chooses
+//! the mode: [`Prediction::Off`] is direct mode (the reference delayed by the preview length),
+//! [`Prediction::Oracle`] predict mode with the clip's own future stance changes (an upper
+//! bound for a predictor), [`Prediction::Model`] predict mode with the HMM predictor of the
+//! primitive database given.
 //!
 //! Figures ([`SimulateReport`]): fall; ticks; the margin of the measured ZMP (FSR centre of
-//! pressure) to the measured support polygon, as the issue asks, and, from the simulator's
-//! ground truth, the margin of the true centre of pressure (contact forces; the FSR estimate
-//! can never leave the hull of the FSRs) to the support polygon of the soles really in
-//! contact (carrying more than `contact_fraction` of the weight); the number of human stance
-//! changes; for every human DS→SS change, the delay of the
-//! robot's own foot leaving the ground (its sole's contact force vanishing after the
-//! planner's lift of that step) after the human's change, 0 when earlier, or a miss when the
-//! robot never made that step (statistics in [`DelayStats`], each lift in
-//! [`SimulateReport::lifts`] with the planner's lift time); the controller time per tick
-//! (stance estimation to command, physics excluded).
-//!
-//! [`simulate_observed`] also hands every tick ([`SimTick`]) to an observer (the rerun
-//! logger of `mimic simulate --rrd`, in `session`).
+//! pressure of the feet in contact) to their support polygon; from the simulator's ground
+//! truth the margin of the true centre of pressure (contact forces) to the support polygon
+//! of the soles really in contact (carrying more than `contact_fraction` of the weight) and
+//! the largest torso tilt; the number of human stance changes; for every human DS→SS change
+//! the delay of the robot's own foot leaving the ground (its sole's contact force vanishing
+//! after the planner's lift of that step) after the human's change, 0 when earlier, or a miss
+//! when the robot never made that step (statistics in [`DelayStats`], each lift in
+//! [`SimulateReport::lifts`]); the pipeline's compute time per tick (physics excluded).
 
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
-use super::imitation::{ImitationController, ImitationError, ImitationParams, ImitationTelemetry};
-use crate::balance::planner::{LiftEvent, StanceChange};
-use crate::balance::support::SupportPolygon;
+use super::params::{PredictionSource, RuntimeParams};
+use super::{
+    run_loop, BothObservers, ClipSource, LoopOptions, Mode, NoObserver, Pipeline, RuntimeError,
+    TickInput, TickObserver, TickOutput,
+};
+use crate::balance::planner::LiftEvent;
+use crate::balance::support::{SoleGeometry, SupportPolygon};
 use crate::balance::{swing_foot, Foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
-use crate::mocap::skeleton::{HumanClip, HumanFrame, Segment, Side};
-use crate::mocap::stance::estimate_clip;
-use crate::primitives::Predictor;
-use crate::robot::{RobotCommand, RobotError, RobotInterface, RobotState};
+use crate::mocap::skeleton::{HumanClip, Segment, Side};
+use crate::primitives::PrimitiveDatabase;
+use crate::retarget::mapping::MappingFile;
+use crate::robot::{GroundTruth, RobotError};
 use crate::sim::{nao_stand_pose, SimConfig, SimError, SimulatedNao};
 use crate::spatial::Iso3;
 
-/// Errors of the pipeline.
+/// Errors of a simulated run.
 #[derive(Debug, thiserror::Error)]
 pub enum SimulateError {
     /// The clip has no frame with both feet and the pelvis.
@@ -54,23 +54,18 @@ pub enum SimulateError {
     /// Robot interface.
     #[error(transparent)]
     Robot(#[from] RobotError),
-    /// The controller.
+    /// The runtime loop or its pipeline.
     #[error(transparent)]
-    Imitation(#[from] ImitationError),
-    /// `Prediction::Model` without a predictor.
-    #[error("prediction from a model was asked for but no predictor was given")]
+    Runtime(#[from] RuntimeError),
+    /// `Prediction::Model` without a primitive database.
+    #[error("prediction from a model was asked for but no primitive model was given")]
     NoPredictor,
     /// Kinematics.
     #[error(transparent)]
     Kinematics(#[from] KinematicsError),
-    /// The tick observer failed.
-    #[error("tick observer failed at tick {tick}: {message}")]
-    Observer {
-        /// Tick index.
-        tick: u64,
-        /// Its message.
-        message: String,
-    },
+    /// The NAO mapping.
+    #[error("NAO mapping: {0}")]
+    Mapping(#[from] crate::retarget::mapping::MappingError),
 }
 
 /// A sole carrying at most this is off the ground (N).
@@ -90,49 +85,37 @@ fn stance_of(contact: [bool; 2]) -> Option<Stance> {
     }
 }
 
-/// One simulated tick, as [`simulate_observed`]'s observer sees it (after the command was
-/// sent; `robot` is the state the controller read this tick).
-pub struct SimTick<'a> {
-    /// Tick index.
-    pub tick: u64,
-    /// Clip and controller time (s).
-    pub t_s: f64,
-    /// The human frame imitated.
-    pub frame: &'a HumanFrame,
-    /// The command sent.
-    pub command: &'a RobotCommand,
-    /// The robot state read this tick (joints, FSRs, IMU).
-    pub robot: &'a RobotState,
-    /// The controller's telemetry.
-    pub telemetry: &'a ImitationTelemetry,
-    /// The predicted stance changes handed to the planner (prediction on or oracle).
-    pub predicted: &'a [StanceChange],
-    /// The simulated robot (ground truth).
-    pub sim: &'a SimulatedNao,
-}
-
-/// The per-tick observer of [`simulate_observed`].
-pub type SimObserver<'o> = dyn FnMut(&SimTick<'_>) -> Result<(), String> + 'o;
-
-/// Where the planner's predicted stance changes come from.
+/// Where the planner's predicted stance changes come from, as the mode of the run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Prediction {
-    /// No prediction (switch 3).
+    /// Direct mode: no prediction, the reference delayed by the preview length.
     Off,
-    /// The clip's own future stance changes within the preview horizon (perfect predictor).
+    /// Predict mode with the clip's own future stance changes (perfect predictor).
     Oracle,
-    /// The HMM primitive predictor given to [`simulate_with_predictor`] (switch 2).
+    /// Predict mode with the HMM predictor of the primitive database given.
     Model,
 }
 
-/// Pipeline options.
+impl Prediction {
+    /// The pipeline mode and prediction source of this choice.
+    pub fn mode(self) -> (Mode, PredictionSource) {
+        match self {
+            Prediction::Off => (Mode::Direct, PredictionSource::None),
+            Prediction::Oracle => (Mode::Predict, PredictionSource::Oracle),
+            Prediction::Model => (Mode::Predict, PredictionSource::Hmm),
+        }
+    }
+}
+
+/// Options of a simulated run.
 #[derive(Debug, Clone)]
 pub struct SimulateOptions {
     /// Simulator.
     pub sim: SimConfig,
-    /// The controller (balance, whole body, stance estimator, contact threshold).
-    pub control: ImitationParams,
-    /// Prediction source.
+    /// Runtime parameters (the simulator's robot layer applied by default): the balance
+    /// stage's planner, feedback and controller, the stance estimator, safety.
+    pub params: RuntimeParams,
+    /// Prediction source (and so the mode).
     pub prediction: Prediction,
     /// Extra simulated time after the clip (s), to see the robot settle.
     pub settle_s: f64,
@@ -141,24 +124,19 @@ pub struct SimulateOptions {
     /// pose before the recording begins, as in a live session where robot and human stand
     /// before they walk. CMU walks lift the first foot 70-100 ms into the recording, while
     /// the robot needs about 0.2 s to move its ZMP over a foot: without a lead-in no
-    /// predictor can follow that first step in time (with the oracle every CMU 07 walk's
-    /// first lift is 0.12-0.15 s late, and 07_05 falls a gait cycle behind for the rest of
-    /// the clip). Times in the report (ticks, delays) are on the clock that includes it.
+    /// predictor can follow that first step in time. Times in the report (ticks, delays) are
+    /// on the clock that includes it.
     pub lead_in_s: f64,
-    /// Called with each tick's telemetry and the simulated robot (its ground truth), after
-    /// the command was sent (diagnostics, logging).
-    pub trace: Option<fn(&super::imitation::ImitationTelemetry, &SimulatedNao)>,
 }
 
 impl Default for SimulateOptions {
     fn default() -> Self {
         Self {
             sim: SimConfig::default(),
-            control: ImitationParams::default(),
+            params: RuntimeParams::for_backend("sim").unwrap_or_default(),
             prediction: Prediction::Off,
             settle_s: 0.5,
             lead_in_s: 0.5,
-            trace: None,
         }
     }
 }
@@ -218,8 +196,14 @@ pub struct TickTimeStats {
 pub struct SimulateReport {
     /// The robot fell.
     pub fell: bool,
+    /// Times the robot fell (a run that stops at a fall has at most one).
+    #[serde(default)]
+    pub falls: usize,
     /// Control ticks run.
     pub ticks: usize,
+    /// Ticks whose joint targets the balance stage produced.
+    #[serde(default)]
+    pub balance_ticks: usize,
     /// Margin of the measured ZMP (the FSR centre of pressure, what the controller sees) to
     /// the support polygon of the soles the FSRs find loaded. Bounded below by the FSRs'
     /// inset from the sole edges (17.5 mm on NAO) whenever one sole carries the weight.
@@ -228,6 +212,9 @@ pub struct SimulateReport {
     /// polygon of the soles really in contact: 0 whenever a sole rocks on an edge.
     #[serde(default)]
     pub cop_margin_m: MarginStats,
+    /// Largest tilt of the true torso's up axis from the vertical (rad).
+    #[serde(default)]
+    pub max_torso_tilt_rad: f64,
     /// Human stance changes.
     pub stance_changes: usize,
     /// Robot lift delays after the human's DS→SS changes.
@@ -236,8 +223,33 @@ pub struct SimulateReport {
     /// step and when the robot's foot left the ground (the sample of `delay_s`).
     #[serde(default)]
     pub lifts: Vec<HumanLift>,
-    /// Controller time per tick.
+    /// Pipeline compute time per tick (physics excluded).
     pub tick_time_us: TickTimeStats,
+}
+
+impl DelayStats {
+    /// Statistics of the delays of the followed lifts, `missed` not followed.
+    pub fn of(delays: &[f64], missed: usize) -> Self {
+        let n = delays.len() as f64;
+        let mean = if n > 0.0 {
+            delays.iter().sum::<f64>() / n
+        } else {
+            0.0
+        };
+        let sd = if n > 1.0 {
+            (delays.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+        } else {
+            0.0
+        };
+        DelayStats {
+            mean,
+            sd,
+            max: delays.iter().copied().fold(0.0, f64::max),
+            zero_count: delays.iter().filter(|d| **d <= 1e-9).count(),
+            count: delays.len(),
+            missed,
+        }
+    }
 }
 
 fn median_of(v: &mut [f64]) -> f64 {
@@ -253,16 +265,257 @@ fn median_of(v: &mut [f64]) -> f64 {
     }
 }
 
-fn percentile_of(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    let k = ((v.len() - 1) as f64 * p).round() as usize;
-    v.get(k).copied().unwrap_or(0.0)
+/// Figures of several runs taken together (the balance table's pooled row).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct PooledFigures {
+    /// Runs.
+    pub runs: usize,
+    /// Runs in which the robot fell.
+    pub falls: usize,
+    /// Human lifts the robot followed.
+    pub followed: usize,
+    /// Of those, without delay.
+    pub without_delay: usize,
+    /// Human lifts not followed.
+    pub missed: usize,
+    /// Mean delay of the followed lifts (s).
+    pub mean_delay_s: f64,
+    /// Smallest true centre-of-pressure margin over the runs (m).
+    pub cop_margin_min_m: f64,
+    /// Largest torso tilt over the runs (rad).
+    pub max_torso_tilt_rad: f64,
 }
 
-/// Runs `clip` through the pipeline on a fresh simulated NAO V5.
+impl PooledFigures {
+    /// The runs `reports` pooled.
+    pub fn of<'a>(reports: impl IntoIterator<Item = &'a SimulateReport>) -> Self {
+        let mut p = PooledFigures {
+            cop_margin_min_m: f64::INFINITY,
+            ..PooledFigures::default()
+        };
+        let mut delay_sum = 0.0;
+        for r in reports {
+            p.runs += 1;
+            p.falls += usize::from(r.fell);
+            p.followed += r.delay_s.count;
+            p.without_delay += r.delay_s.zero_count;
+            p.missed += r.delay_s.missed;
+            delay_sum += r.delay_s.mean * r.delay_s.count as f64;
+            p.cop_margin_min_m = p.cop_margin_min_m.min(r.cop_margin_m.min);
+            p.max_torso_tilt_rad = p.max_torso_tilt_rad.max(r.max_torso_tilt_rad);
+        }
+        p.mean_delay_s = if p.followed > 0 {
+            delay_sum / p.followed as f64
+        } else {
+            0.0
+        };
+        if !p.cop_margin_min_m.is_finite() {
+            p.cop_margin_min_m = 0.0;
+        }
+        p
+    }
+
+    /// Share of the followed lifts without delay.
+    pub fn without_delay_share(&self) -> f64 {
+        self.without_delay as f64 / self.followed.max(1) as f64
+    }
+}
+
+/// The observer of a simulated run: collects the figures of [`SimulateReport`] from the
+/// pipeline's outputs and the simulator's ground truth, and stops the run when the robot has
+/// fallen.
+pub struct SimFigures {
+    human_changes: Vec<(f64, Stance, Stance)>,
+    sole: SoleGeometry,
+    sole_from_ankle: Iso3,
+    contact_n: f64,
+    t0_s: Option<f64>,
+    dt_s: f64,
+    margins: Vec<f64>,
+    cop_margins: Vec<f64>,
+    planned_lifts: Vec<LiftEvent>,
+    left_ground: [Vec<f64>; 2],
+    airborne_prev: [bool; 2],
+    max_tilt_rad: f64,
+    balance_ticks: usize,
+    ticks: usize,
+    fell: bool,
+    falls: usize,
+    was_fallen: bool,
+    stop: Option<Arc<AtomicBool>>,
+}
+
+impl SimFigures {
+    /// Figures for a clip whose stance changes are `human_changes` (times from the run's
+    /// start), on a robot of total mass `mass_kg` with the run's parameters; `stop`, when
+    /// given, is set when the robot falls (else the falls are counted and the run goes on).
+    pub fn new(
+        human_changes: Vec<(f64, Stance, Stance)>,
+        params: &RuntimeParams,
+        mass_kg: f64,
+        dt_s: f64,
+        stop: Option<Arc<AtomicBool>>,
+    ) -> Self {
+        let weight_n = mass_kg * crate::robot::STANDARD_GRAVITY_MPS2;
+        Self {
+            human_changes,
+            sole: params.balance.sole,
+            // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
+            sole_from_ankle: Iso3::translation(0.0, 0.0, -params.balance.sole.sole_z_in_foot_m),
+            contact_n: params.controller.contact_fraction * weight_n,
+            t0_s: None,
+            dt_s,
+            margins: Vec::with_capacity(4096),
+            cop_margins: Vec::with_capacity(4096),
+            planned_lifts: Vec::with_capacity(256),
+            left_ground: [Vec::with_capacity(256), Vec::with_capacity(256)],
+            airborne_prev: [false, false],
+            max_tilt_rad: 0.0,
+            balance_ticks: 0,
+            ticks: 0,
+            fell: false,
+            falls: 0,
+            was_fallen: false,
+            stop,
+        }
+    }
+
+    fn run_time_s(&mut self, output: &TickOutput) -> f64 {
+        output.time_s - *self.t0_s.get_or_insert(output.time_s)
+    }
+
+    /// The report, with the pipeline's compute time per tick (µs).
+    pub fn report(mut self, tick_time_us: TickTimeStats) -> SimulateReport {
+        let lifts = self.match_lifts();
+        let delays: Vec<f64> = lifts.iter().filter_map(|l| l.delay_s).collect();
+        let delay_s = DelayStats::of(&delays, lifts.len() - delays.len());
+        let stats = |v: &mut Vec<f64>| {
+            let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+            if min.is_finite() {
+                MarginStats {
+                    min,
+                    median: median_of(v),
+                }
+            } else {
+                MarginStats::default()
+            }
+        };
+        SimulateReport {
+            fell: self.fell,
+            falls: self.falls,
+            ticks: self.ticks,
+            balance_ticks: self.balance_ticks,
+            zmp_margin_m: stats(&mut self.margins),
+            cop_margin_m: stats(&mut self.cop_margins),
+            max_torso_tilt_rad: self.max_tilt_rad,
+            stance_changes: self.human_changes.len(),
+            delay_s,
+            lifts,
+            tick_time_us,
+        }
+    }
+
+    /// Each human DS→SS change to the planner's lift of that step, timed by when the robot's
+    /// foot really left the ground (its sole's contact force vanished) at or after the lift
+    /// command; 0 when earlier than the human.
+    fn match_lifts(&self) -> Vec<HumanLift> {
+        let mut lifts = Vec::new();
+        for &(tc, from, to) in &self.human_changes {
+            if from != Stance::DS {
+                continue;
+            }
+            let Some(sw) = swing_foot(to) else { continue };
+            let k = sw.index();
+            let lift = self
+                .planned_lifts
+                .iter()
+                .filter(|l| l.support == sw.other() && (l.human_t_s - tc).abs() <= HUMAN_MATCH_S)
+                .min_by(|a, b| {
+                    (a.human_t_s - tc)
+                        .abs()
+                        .total_cmp(&(b.human_t_s - tc).abs())
+                });
+            let left = lift.and_then(|l| {
+                self.left_ground
+                    .get(k)
+                    .and_then(|v| v.iter().copied().find(|&t| t >= l.robot_t_s - EPS_TICK_S))
+            });
+            lifts.push(HumanLift {
+                human_t_s: tc,
+                foot: sw,
+                robot_lift_t_s: lift.map(|l| l.robot_t_s),
+                robot_left_ground_t_s: left,
+                delay_s: left.map(|t_leave| (t_leave - tc).max(0.0)),
+            });
+        }
+        lifts
+    }
+}
+
+impl TickObserver for SimFigures {
+    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn on_tick(&mut self, _input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
+        self.run_time_s(output);
+        self.ticks += 1;
+        let b = &output.balance;
+        if b.active {
+            self.balance_ticks += 1;
+        }
+        if let Some(m) = b.zmp_margin_m {
+            self.margins.push(m);
+        }
+        if let Some(lift) = b.lift {
+            if self.planned_lifts.len() < self.planned_lifts.capacity() {
+                self.planned_lifts.push(lift);
+            }
+        }
+        Ok(())
+    }
+
+    fn wants_ground_truth(&self) -> bool {
+        true
+    }
+
+    fn on_ground_truth(
+        &mut self,
+        _input: &TickInput,
+        output: &TickOutput,
+        truth: &GroundTruth,
+    ) -> std::io::Result<()> {
+        let t = self.run_time_s(output);
+        let force = truth.sole_force_n;
+        let in_contact = force.map(|f| f > self.contact_n);
+        if let (Some(cop), Some(stance)) = (truth.cop_in_world, stance_of(in_contact)) {
+            let [l, r] = truth.world_from_sole.map(|w| w * self.sole_from_ankle);
+            if let Ok(poly) = SupportPolygon::of_stance(stance, &self.sole, &l, &r) {
+                self.cop_margins.push(poly.signed_distance_m(cop));
+            }
+        }
+        for (k, leave) in self.left_ground.iter_mut().enumerate() {
+            let airborne = force.get(k).copied().unwrap_or(0.0) <= AIRBORNE_FORCE_N;
+            if airborne && !self.airborne_prev.get(k).copied().unwrap_or(true) {
+                leave.push(t + self.dt_s);
+            }
+        }
+        self.airborne_prev = force.map(|f| f <= AIRBORNE_FORCE_N);
+        self.max_tilt_rad = self.max_tilt_rad.max(truth.torso_tilt_rad);
+        if truth.fallen {
+            self.fell = true;
+            if let Some(stop) = self.stop.as_ref() {
+                stop.store(true, Ordering::Relaxed);
+            }
+        }
+        self.falls += usize::from(truth.fallen && !self.was_fallen);
+        self.was_fallen = truth.fallen;
+        Ok(())
+    }
+}
+
+/// Runs `clip` through the runtime loop on a fresh simulated NAO V5 (direct mode or the
+/// oracle: no primitive database needed).
 ///
 /// # Errors
 /// [`SimulateError`] for an unusable clip or failing components.
@@ -271,278 +524,83 @@ pub fn simulate(
     options: &SimulateOptions,
 ) -> Result<SimulateReport, SimulateError> {
     let model = RobotModel::nao_v50()?;
-    simulate_with_model(&model, clip, options)
+    simulate_observed(&model, clip, options, None, None)
 }
 
-/// [`simulate`] with a given NAO model (LoLA joint names).
+/// [`simulate`] with a NAO model (LoLA joint names), the primitive database of
+/// [`Prediction::Model`], and an extra observer that sees every tick (the rerun logger of
+/// `mimic simulate --rrd`, diagnostics).
 ///
 /// # Errors
-/// As [`simulate`].
-pub fn simulate_with_model(
-    model: &RobotModel,
-    clip: &HumanClip,
-    options: &SimulateOptions,
-) -> Result<SimulateReport, SimulateError> {
-    simulate_with_predictor(model, clip, options, None)
-}
-
-/// [`simulate_with_model`] with the HMM predictor used when `options.prediction` is
-/// [`Prediction::Model`] (it must run at the control rate, `1 / control_dt_s`; its DS→SS
-/// predictions within the preview horizon drive the planner).
-///
-/// # Errors
-/// As [`simulate`]; [`SimulateError::NoPredictor`] for `Prediction::Model` without one.
-pub fn simulate_with_predictor(
-    model: &RobotModel,
-    clip: &HumanClip,
-    options: &SimulateOptions,
-    predictor: Option<&mut Predictor>,
-) -> Result<SimulateReport, SimulateError> {
-    simulate_observed(model, clip, options, predictor, None)
-}
-
-/// [`simulate_with_predictor`], handing every tick to `observer` (which may stop the run
-/// with an error).
-///
-/// # Errors
-/// As [`simulate_with_predictor`]; [`SimulateError::Observer`] when the observer fails.
+/// As [`simulate`]; [`SimulateError::NoPredictor`] for `Prediction::Model` without a
+/// database.
 pub fn simulate_observed(
     model: &RobotModel,
     clip: &HumanClip,
     options: &SimulateOptions,
-    mut predictor: Option<&mut Predictor>,
-    mut observer: Option<&mut SimObserver<'_>>,
+    primitives: Option<PrimitiveDatabase>,
+    observer: Option<&mut dyn TickObserver>,
 ) -> Result<SimulateReport, SimulateError> {
-    if options.prediction == Prediction::Model && predictor.is_none() {
+    if options.prediction == Prediction::Model && primitives.is_none() {
         return Err(SimulateError::NoPredictor);
     }
-    let held;
-    let clip = if options.lead_in_s > 0.0 {
-        held = clip.with_held_start(options.lead_in_s);
-        &held
-    } else {
-        clip
-    };
-    let dt = options.sim.control_dt_s;
-    let stand = nao_stand_pose();
-    let mut sim = SimulatedNao::new(model, options.sim.clone(), &stand)?;
-    let l_ankle = model.frame_id("l_ankle")?;
-    let world_from_left = sim
-        .world()
-        .world_from_frame(l_ankle)
-        .ok_or(SimError::MissingFrame {
-            frame: "l_ankle".to_string(),
-        })?;
-    let mut control = ImitationParams {
-        dt_s: dt,
-        ..options.control
-    };
-    // Switch 3 delays the robot's reference by the preview length; with a prediction the
-    // robot runs in step with the human.
-    control.balance.planner.delayed_reference = options.prediction == Prediction::Off;
-    let mut controller = ImitationController::new(model, &control, &stand, &world_from_left)?;
-    let first = clip
-        .frames
-        .iter()
-        .find(|f| {
-            f.position(Segment::Pelvis).is_some()
-                && f.foot(Side::Left).is_some()
-                && f.foot(Side::Right).is_some()
-        })
-        .ok_or_else(|| SimulateError::EmptyClip {
+    if !clip.frames.iter().any(|f| {
+        f.position(Segment::Pelvis).is_some()
+            && f.foot(Side::Left).is_some()
+            && f.foot(Side::Right).is_some()
+    }) {
+        return Err(SimulateError::EmptyClip {
             source_name: clip.meta.source.clone(),
-        })?;
-    let track = estimate_clip(clip, &control.stance);
-    let human_changes: Vec<(f64, Stance, Stance)> = track
-        .changes
-        .iter()
-        .map(|c| (c.t_s, c.from, c.to))
-        .collect();
-    let mut oracle: Vec<StanceChange> = Vec::with_capacity(64);
-
-    let duration = clip.duration_s() + options.settle_s;
-    let ticks_total = (duration / dt).floor() as usize;
-    let mut margins: Vec<f64> = Vec::with_capacity(ticks_total);
-    let mut cop_margins: Vec<f64> = Vec::with_capacity(ticks_total);
-    let mut tick_us: Vec<f64> = Vec::with_capacity(ticks_total);
-    let mut planned_lifts: Vec<LiftEvent> = Vec::with_capacity(256);
-    let mut left_ground: [Vec<f64>; 2] = [Vec::with_capacity(256), Vec::with_capacity(256)];
-    let mut airborne_prev = [false, false];
-    let weight_n = model.total_mass_kg() * crate::robot::STANDARD_GRAVITY_MPS2;
-    // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
-    let sole_from_ankle = Iso3::translation(0.0, 0.0, -control.balance.sole.sole_z_in_foot_m);
-    let mut fell = false;
-    let mut ticks = 0usize;
-    let mut last_frame = first.clone();
-    let preview_s = control.balance.preview.preview_s;
-    for tick in 0..ticks_total {
-        let t = tick as f64 * dt;
-        let state = sim.wait_for_state()?;
-        let started = Instant::now();
-        let frame = clip
-            .sample(t.min(clip.duration_s()))
-            .unwrap_or_else(|| last_frame.clone());
-        oracle.clear();
-        if let (Prediction::Model, Some(p)) = (options.prediction, predictor.as_deref_mut()) {
-            if let Ok(pred) = p.step(&frame) {
-                // Lifts and touchdowns: the planner plans the lift after a predicted
-                // touchdown, and the timed swing lands at it.
-                for c in &pred.changes {
-                    if c.from != c.to
-                        && c.t_s > t
-                        && c.t_s <= t + preview_s
-                        && oracle.len() < oracle.capacity()
-                    {
-                        oracle.push(StanceChange {
-                            t_s: c.t_s,
-                            stance: c.to,
-                        });
-                    }
-                }
-            }
-        }
-        if options.prediction == Prediction::Oracle {
-            for &(tc, _, to) in &human_changes {
-                if tc > t && tc <= t + preview_s && oracle.len() < oracle.capacity() {
-                    oracle.push(StanceChange {
-                        t_s: tc,
-                        stance: to,
-                    });
-                }
-            }
-        }
-        let command = *controller.tick(model, t, &frame, &oracle, state)?;
-        tick_us.push(started.elapsed().as_secs_f64() * 1e6);
-        let tel = controller.telemetry();
-        if let Some(m) = tel.zmp_margin_m {
-            margins.push(m);
-        }
-        if let Some(lift) = tel.lift {
-            if planned_lifts.len() < planned_lifts.capacity() {
-                planned_lifts.push(lift);
-            }
-        }
-        sim.send_command(&command)?;
-        // Ground truth after the physics ran this command's period: the true centre of
-        // pressure against the soles in contact, and when a lifted foot left the ground.
-        let force = sim.sole_force_n();
-        let in_contact = force.map(|f| f > control.contact_fraction * weight_n);
-        if let (Some(cop), Some(stance)) = (sim.cop_in_world(), stance_of(in_contact)) {
-            let [l, r] = sim.world_from_sole().map(|w| w * sole_from_ankle);
-            if let Ok(poly) = SupportPolygon::of_stance(stance, &control.balance.sole, &l, &r) {
-                cop_margins.push(poly.signed_distance_m(cop));
-            }
-        }
-        for (k, leave) in left_ground.iter_mut().enumerate() {
-            let airborne = force.get(k).copied().unwrap_or(0.0) <= AIRBORNE_FORCE_N;
-            if airborne && !airborne_prev.get(k).copied().unwrap_or(true) {
-                leave.push(t + dt);
-            }
-        }
-        airborne_prev = force.map(|f| f <= AIRBORNE_FORCE_N);
-        if let Some(trace) = options.trace {
-            trace(controller.telemetry(), &sim);
-        }
-        if let Some(obs) = observer.as_deref_mut() {
-            let view = SimTick {
-                tick: tick as u64,
-                t_s: t,
-                frame: &frame,
-                command: &command,
-                robot: sim.state(),
-                telemetry: controller.telemetry(),
-                predicted: &oracle,
-                sim: &sim,
-            };
-            obs(&view).map_err(|message| SimulateError::Observer {
-                tick: tick as u64,
-                message,
-            })?;
-        }
-        ticks += 1;
-        last_frame = frame;
-        if sim.has_fallen() {
-            fell = true;
-            break;
-        }
-    }
-
-    // Delays: each human DS→SS change to the planner's lift of that step, timed by when the
-    // robot's foot really left the ground (its sole's contact force vanished) at or after
-    // the lift command; 0 when earlier than the human.
-    let mut lifts = Vec::new();
-    for &(tc, from, to) in &human_changes {
-        if from != Stance::DS {
-            continue;
-        }
-        let Some(sw) = swing_foot(to) else { continue };
-        let k = sw.index();
-        let lift = planned_lifts
-            .iter()
-            .filter(|l| l.support == sw.other() && (l.human_t_s - tc).abs() <= HUMAN_MATCH_S)
-            .min_by(|a, b| {
-                (a.human_t_s - tc)
-                    .abs()
-                    .total_cmp(&(b.human_t_s - tc).abs())
-            });
-        let left = lift.and_then(|l| {
-            left_ground
-                .get(k)
-                .and_then(|v| v.iter().copied().find(|&t| t >= l.robot_t_s - EPS_TICK_S))
-        });
-        lifts.push(HumanLift {
-            human_t_s: tc,
-            foot: sw,
-            robot_lift_t_s: lift.map(|l| l.robot_t_s),
-            robot_left_ground_t_s: left,
-            delay_s: left.map(|t_leave| (t_leave - tc).max(0.0)),
         });
     }
-    let delays: Vec<f64> = lifts.iter().filter_map(|l| l.delay_s).collect();
-    let missed = lifts.len() - delays.len();
-    let n = delays.len() as f64;
-    let mean = if n > 0.0 {
-        delays.iter().sum::<f64>() / n
+    let clip = if options.lead_in_s > 0.0 {
+        clip.with_held_start(options.lead_in_s)
     } else {
-        0.0
+        clip.clone()
     };
-    let sd = if n > 1.0 {
-        (delays.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    let (mode, source) = options.prediction.mode();
+    let mut params = options.params;
+    params.prediction = source;
+    params.mode = Some(mode);
+    let primitives = if options.prediction == Prediction::Model {
+        primitives
     } else {
-        0.0
+        None
     };
-    let delay_s = DelayStats {
-        mean,
-        sd,
-        max: delays.iter().copied().fold(0.0, f64::max),
-        zero_count: delays.iter().filter(|d| **d <= 1e-9).count(),
-        count: delays.len(),
-        missed,
+    let mapping = MappingFile::nao()?.resolve(model)?;
+    let mut pipeline = Pipeline::with_primitives(model.clone(), mapping, params, mode, primitives)?;
+    let mut sim = SimulatedNao::new(model, options.sim.clone(), &nao_stand_pose())?;
+    let duration_s = clip.duration_s() + options.settle_s;
+    let mut source = ClipSource::with_stance_params(clip, &params.stance).holding_end();
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut figures = SimFigures::new(
+        source.stance_changes().to_vec(),
+        &params,
+        model.total_mass_kg(),
+        options.sim.control_dt_s,
+        Some(Arc::clone(&stop)),
+    );
+    let loop_options = LoopOptions {
+        duration_s: Some(duration_s),
+        stop_at_source_end: false,
+        pace_to_wall_clock: false,
+        stop: Some(stop),
     };
-    let stats = |v: &mut Vec<f64>| {
-        let min = v.iter().copied().fold(f64::INFINITY, f64::min);
-        if min.is_finite() {
-            MarginStats {
-                min,
-                median: median_of(v),
-            }
-        } else {
-            MarginStats::default()
-        }
+    let mut none = NoObserver;
+    let mut both = BothObservers {
+        first: &mut figures,
+        second: observer.unwrap_or(&mut none),
     };
-    let zmp_margin_m = stats(&mut margins);
-    let cop_margin_m = stats(&mut cop_margins);
-    Ok(SimulateReport {
-        fell,
-        ticks,
-        zmp_margin_m,
-        cop_margin_m,
-        stance_changes: human_changes.len(),
-        delay_s,
-        lifts,
-        tick_time_us: TickTimeStats {
-            median: median_of(&mut tick_us.clone()),
-            p99: percentile_of(&mut tick_us, 0.99),
-        },
-    })
+    let report = run_loop(
+        &mut pipeline,
+        &mut sim,
+        &mut source,
+        None,
+        &mut both,
+        &loop_options,
+    )?;
+    Ok(figures.report(TickTimeStats {
+        median: report.timing.median_s * 1e6,
+        p99: report.timing.p99_s * 1e6,
+    }))
 }

@@ -37,9 +37,10 @@ use crate::primitives::PrimitiveDatabase;
 use crate::robot::lola::{LolaBackend, LolaConfig};
 use crate::robot::mock::{MockConfig, MockLolaServer};
 use crate::robot::RobotInterface;
+use crate::runtime::simulate::SimFigures;
 use crate::runtime::{
-    run_loop, BothObservers, ClipSource, InputSource, LoopOptions, Mode, MvnSource, NoObserver,
-    ParamsReceiver, Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
+    run_loop, ClipSource, InputSource, LoopOptions, Mode, MvnSource, ObserverList, ParamsReceiver,
+    Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
 };
 use record::{read_records, Record, Recorder};
 use rerun_log::{RerunLogger, RerunSink};
@@ -80,6 +81,18 @@ pub enum SessionError {
         path: PathBuf,
         /// Encoder message.
         message: String,
+    },
+    /// A session folder without records (a clip-only session such as `sessions/demo`).
+    #[error(
+        "{} is a clip-only session (its session.toml names what to play, but it has no \
+         records.mpk): there is nothing to replay. Record a run of it first, e.g. `mimic run \
+         --source {} --robot sim --record NEW_FOLDER --duration-s 10`, then replay NEW_FOLDER",
+        path.display(),
+        path.display()
+    )]
+    NotRecorded {
+        /// The folder.
+        path: PathBuf,
     },
     /// The records are not a valid session.
     #[error("{}: bad records: {reason}", path.display())]
@@ -321,17 +334,33 @@ pub struct RunConfig {
     /// Parameter files applied in order over the defaults (robot file, session file).
     pub params_files: Vec<PathBuf>,
     /// Primitive model files (the database of the predict and reproduce modes); empty: the
-    /// source session's models, if the source is a session.
+    /// source session's models, if the source is a session that names some, else the
+    /// bundled ones.
     pub models: Vec<PathBuf>,
     /// Write a rerun recording to this `.rrd` file.
     pub rrd: Option<PathBuf>,
     /// Stream to a rerun viewer at this address (`HOST:PORT` or a `rerun+http://` URL).
     pub rerun_addr: Option<String>,
+    /// A clip source loops forever at a matching gait phase, the root carried on (needs a
+    /// duration to end).
+    pub looping: bool,
+    /// Predict mode's source of stance changes, over the parameter files' (`None`: theirs).
+    pub prediction: Option<crate::runtime::PredictionSource>,
 }
 
 /// Summary of `mimic run`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
+    /// Mode the run ended in.
+    pub mode: Mode,
+    /// Where predict mode's stance changes came from.
+    pub prediction: crate::runtime::PredictionSource,
+    /// Share of the ticks whose joint targets the balance stage produced.
+    pub balance_share: f64,
+    /// On the simulated robot: falls, the true centre-of-pressure margin, the largest torso
+    /// tilt, and the human lifts of a clip source with the robot steps that followed them
+    /// (the figures of `mimic simulate`).
+    pub simulated: Option<crate::runtime::simulate::SimulateReport>,
     /// Loop report.
     pub report: RunReport,
     /// Session folder written.
@@ -345,7 +374,7 @@ enum Source {
     Mvn(Box<MvnSource>, ReceiverThread),
 }
 
-fn open_source(source: &str) -> Result<Source, SessionError> {
+fn open_source(source: &str, looping: bool) -> Result<Source, SessionError> {
     let err = |message: String| SessionError::Source {
         source_name: source.to_owned(),
         message,
@@ -362,7 +391,8 @@ fn open_source(source: &str) -> Result<Source, SessionError> {
     } else {
         load_clip(path).map_err(|e| err(e.to_string()))?
     };
-    Ok(Source::Clip(ClipSource::new(clip)))
+    let clip = ClipSource::new(clip);
+    Ok(Source::Clip(if looping { clip.looping() } else { clip }))
 }
 
 /// `mimic run` (see the module docs). `stop` ends the run from another thread; `params_rx`
@@ -373,21 +403,29 @@ pub fn run(
     params_rx: Option<&ParamsReceiver>,
 ) -> Result<RunSummary, SessionError> {
     let files: Vec<&Path> = config.params_files.iter().map(PathBuf::as_path).collect();
-    let params =
+    let mut params =
         RuntimeParams::load_for_backend(&config.backend, &files).map_err(RuntimeError::from)?;
+    if let Some(p) = config.prediction {
+        params.prediction = p;
+    }
     let model_paths: Vec<PathBuf> = if config.models.is_empty() {
         let src = Path::new(&config.source);
-        if is_session_dir(src) {
+        let session_models = if is_session_dir(src) {
             SessionFile::load(src)?.model_paths(src)
         } else {
             Vec::new()
+        };
+        if session_models.is_empty() {
+            crate::primitives::bundled_model_paths()
+        } else {
+            session_models
         }
     } else {
         config.models.clone()
     };
     let primitives = load_primitives(&model_paths)?;
     let mut pipeline = Pipeline::nao_v50_with(params, config.mode, primitives)?;
-    let mut source = open_source(&config.source)?;
+    let mut source = open_source(&config.source, config.looping)?;
     let live = matches!(source, Source::Mvn(..));
 
     let mut mock: Option<MockLolaServer> = None;
@@ -427,14 +465,12 @@ pub fn run(
         },
     };
 
+    // Written relative to the new session folder where they can be (a committed recording
+    // must not name this machine's paths), else absolute.
+    let record_dir = config.record.as_deref();
     let absolute_paths: Vec<String> = model_paths
         .iter()
-        .map(|p| {
-            std::path::absolute(p)
-                .unwrap_or_else(|_| p.clone())
-                .display()
-                .to_string()
-        })
+        .map(|p| path_for_session(p, record_dir))
         .collect();
     let mut recorder = match &config.record {
         Some(dir) => {
@@ -477,6 +513,21 @@ pub fn run(
         pace_to_wall_clock: live && config.backend == "sim",
         stop,
     };
+    // On the simulated robot the run is measured as `mimic simulate` measures it.
+    let mut figures = (config.backend == "sim").then(|| {
+        let changes = match (&source, config.duration_s) {
+            (Source::Clip(c), Some(d)) => c.changes_until(d),
+            (Source::Clip(c), None) => c.changes_until(c.duration_s()),
+            (Source::Mvn(..), _) => Vec::new(),
+        };
+        SimFigures::new(
+            changes,
+            pipeline.params(),
+            pipeline.model().total_mass_kg(),
+            robot.nominal_cycle_s(),
+            None,
+        )
+    });
     let src: &mut dyn InputSource = match &mut source {
         Source::Clip(c) => c,
         Source::Mvn(m, _) => m.as_mut(),
@@ -491,27 +542,18 @@ pub fn run(
     if let (Some(r), Some(db)) = (rerun.as_mut(), pipeline.primitives()) {
         r.set_primitive_names(db.primitives().iter().map(|p| p.name().to_owned()));
     }
-    let mut none = NoObserver;
-    let mut none2 = NoObserver;
-    let mut both;
-    let observer: &mut dyn TickObserver = match (recorder.as_mut(), rerun.as_mut()) {
-        (Some(r), None) => r,
-        (None, Some(l)) => l,
-        (Some(r), Some(l)) => {
-            both = BothObservers {
-                first: r,
-                second: l,
-            };
-            &mut both
-        }
-        (None, None) => {
-            both = BothObservers {
-                first: &mut none,
-                second: &mut none2,
-            };
-            &mut both
-        }
-    };
+    let mut list: Vec<&mut dyn TickObserver> = Vec::with_capacity(3);
+    if let Some(r) = recorder.as_mut() {
+        list.push(r);
+    }
+    if let Some(l) = rerun.as_mut() {
+        list.push(l);
+    }
+    if let Some(f) = figures.as_mut() {
+        list.push(f);
+    }
+    let mut observers = ObserverList(list);
+    let observer: &mut dyn TickObserver = &mut observers;
     let result = run_loop(
         &mut pipeline,
         robot.as_mut(),
@@ -534,11 +576,45 @@ pub fn run(
     if let Source::Mvn(_, thread) = source {
         let _ = thread.stop();
     }
+    let report = result?;
+    let simulated = figures.map(|f| {
+        f.report(crate::runtime::simulate::TickTimeStats {
+            median: report.timing.median_s * 1e6,
+            p99: report.timing.p99_s * 1e6,
+        })
+    });
+    let balance_share = report.balance_ticks as f64 / report.ticks.max(1) as f64;
     Ok(RunSummary {
-        report: result?,
+        mode: pipeline.mode(),
+        prediction: pipeline.params().prediction,
+        balance_share,
+        simulated,
+        report,
         recorded: config.record.clone(),
         records,
     })
+}
+
+/// `path` as a session file names it: relative to the session folder `dir` when both lie
+/// under one root, else absolute.
+fn path_for_session(path: &Path, dir: Option<&Path>) -> String {
+    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    let Some(base) = dir.and_then(|d| std::path::absolute(d).ok()) else {
+        return abs.display().to_string();
+    };
+    let (a, b): (Vec<_>, Vec<_>) = (abs.components().collect(), base.components().collect());
+    let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    if common <= 1 {
+        return abs.display().to_string();
+    }
+    let mut rel = PathBuf::new();
+    for _ in common..b.len() {
+        rel.push("..");
+    }
+    for c in a.iter().skip(common) {
+        rel.push(c.as_os_str());
+    }
+    rel.display().to_string()
 }
 
 /// A fresh socket path for the in-process mock LoLA server: process id and a per-process
@@ -549,70 +625,29 @@ fn mock_socket_path() -> PathBuf {
     std::env::temp_dir().join(format!("mimic-mock-{}-{n}.sock", std::process::id()))
 }
 
-/// `mimic simulate --rrd FILE / --rerun ADDR`: the balanced imitation on the simulated NAO
-/// ([`crate::runtime::simulate::simulate_observed`]) with every tick logged to rerun: the
-/// human frame, the commanded and measured robot (drawn at the simulator's true torso pose),
-/// desired and measured CoM and ZMP, the support polygon of the feet that carry load, the
-/// observed human stance and the predicted DS→SS changes handed to the planner.
+/// `mimic simulate --rrd FILE / --rerun ADDR`: the simulated run
+/// ([`crate::runtime::simulate::simulate_observed`], the runtime loop on the simulated NAO)
+/// with every tick logged to rerun by the same logger as `mimic run`: the human frame, the
+/// commanded and measured robot, desired and measured CoM and ZMP, the observed human stance
+/// and the predicted stance changes.
 pub fn simulate_to_rerun(
     model: &crate::kinematics::RobotModel,
     clip: &HumanClip,
     options: &crate::runtime::simulate::SimulateOptions,
-    predictor: Option<&mut crate::primitives::Predictor>,
+    primitives: Option<PrimitiveDatabase>,
     sink: &RerunSink,
 ) -> Result<crate::runtime::simulate::SimulateReport, SessionError> {
-    use crate::balance::support::SupportPolygon;
-    use crate::primitives::PredictedChange;
-    use crate::runtime::simulate::{simulate_observed, SimTick};
     let mut logger = RerunLogger::with_model(sink, "mimic-simulate", model.clone())?;
-    if let Some(p) = predictor.as_ref() {
-        logger.set_primitive_names(
-            p.database()
-                .primitives()
-                .iter()
-                .map(|m| m.name().to_owned()),
-        );
+    if let Some(db) = primitives.as_ref() {
+        logger.set_primitive_names(db.primitives().iter().map(|m| m.name().to_owned()));
     }
-    let torso = model.frame_id("torso").ok();
-    let sole = options.control.balance.sole;
-    let mut predicted: Vec<PredictedChange> = Vec::with_capacity(16);
-    let mut observe = |t: &SimTick<'_>| -> Result<(), String> {
-        let tel = t.telemetry;
-        predicted.clear();
-        let mut from = tel.human_stance;
-        for c in t.predicted.iter().take(predicted.capacity()) {
-            predicted.push(PredictedChange {
-                t_s: c.t_s,
-                ahead_s: c.t_s - t.t_s,
-                from,
-                to: c.stance,
-            });
-            from = c.stance;
-        }
-        let polygon = tel.measured_stance.and_then(|st| {
-            let [l, r] = &tel.world_from_foot;
-            SupportPolygon::of_stance(st, &sole, l, r).ok()
-        });
-        let log = rerun_log::TickLog {
-            tick: t.tick,
-            time_s: t.t_s,
-            human: Some(t.frame),
-            joints_commanded_rad: Some(&t.command.position_rad),
-            joints_measured_rad: Some(&t.robot.joints.position_rad),
-            world_from_torso: torso.and_then(|f| t.sim.world().world_from_frame(f)),
-            fsr: Some(&t.robot.fsr),
-            com_desired_in_world: Some(tel.com_desired_in_world),
-            com_measured_in_world: Some(tel.com_measured_in_world),
-            zmp_desired_in_world: Some(tel.zmp_desired_in_world),
-            zmp_measured_in_world: tel.zmp_measured_in_world,
-            support_polygon_in_world: polygon.as_ref().map(SupportPolygon::vertices),
-            stance_observed: Some(tel.human_stance),
-            predicted_changes: &predicted,
-            ..rerun_log::TickLog::default()
-        };
-        logger.log_tick(&log).map_err(|e| e.to_string())
-    };
-    let report = simulate_observed(model, clip, options, predictor, Some(&mut observe))?;
+    let report = crate::runtime::simulate::simulate_observed(
+        model,
+        clip,
+        options,
+        primitives,
+        Some(&mut logger),
+    )?;
     logger.finish()?;
     Ok(report)
 }

@@ -141,6 +141,11 @@ pub fn replay_observed(
     observer: &mut dyn TickObserver,
 ) -> Result<ReplayReport, SessionError> {
     let file = SessionFile::load(dir)?;
+    if !dir.join(super::record::RECORDS_FILE).is_file() {
+        return Err(SessionError::NotRecorded {
+            path: dir.to_path_buf(),
+        });
+    }
     let read = read_records(dir)?;
     let mut records = read.records.into_iter();
     let io = |source| SessionError::Io {

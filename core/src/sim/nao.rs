@@ -21,8 +21,8 @@ use super::world::{from_rvec, to_rvec, RobotWorld};
 use super::{SimConfig, SimError};
 use crate::kinematics::{JointVec, RobotModel};
 use crate::robot::{
-    Capabilities, FootFsr, FsrReading, JointArray, LinkStats, RobotCommand, RobotError,
-    RobotInterface, RobotState, JOINT_COUNT, LOLA_JOINT_NAMES, STANDARD_GRAVITY_MPS2,
+    Capabilities, FootFsr, FsrReading, GroundTruth, JointArray, LinkStats, RobotCommand,
+    RobotError, RobotInterface, RobotState, JOINT_COUNT, LOLA_JOINT_NAMES, STANDARD_GRAVITY_MPS2,
 };
 use crate::spatial::{Iso3, Vec2, Vec3};
 
@@ -68,6 +68,9 @@ struct SoleAccumulator {
 /// The simulated robot.
 #[derive(Debug)]
 pub struct SimulatedNao {
+    /// The model and pose the robot was built from (a respawn rebuilds it from them).
+    model: RobotModel,
+    initial_rad: JointArray,
     world: RobotWorld,
     config: SimConfig,
     substeps: usize,
@@ -159,6 +162,8 @@ impl SimulatedNao {
         };
         let rng = NoiseRng::new(config.noise.seed);
         let mut sim = Self {
+            model: model.clone(),
+            initial_rad: *initial_rad,
             world,
             config,
             substeps,
@@ -189,6 +194,25 @@ impl SimulatedNao {
         sim.state.battery.charge_fraction = 1.0;
         sim.read_sensors_with_accel(Vec3::zeros());
         Ok(sim)
+    }
+
+    /// Puts the robot back where it was built, standing in its initial pose with the servos
+    /// holding it (after a fall: the workbench's reset); its clock and cycle count go on,
+    /// and the state it answers now is the fresh robot's.
+    ///
+    /// # Errors
+    /// As [`SimulatedNao::new`] (the configuration was valid at construction).
+    pub fn respawn(&mut self) -> Result<(), SimError> {
+        let mut fresh = Self::new(&self.model, self.config.clone(), &self.initial_rad)?;
+        fresh.time_s = self.time_s;
+        fresh.physics_steps = self.physics_steps;
+        fresh.stats = self.stats;
+        fresh.started = self.started;
+        fresh.reply_owed = self.reply_owed;
+        fresh.state.cycle = self.state.cycle;
+        fresh.state.time_s = self.state.time_s;
+        *self = fresh;
+        Ok(())
     }
 
     /// The bundled NAO V5 in [`nao_stand_pose`].
@@ -565,5 +589,26 @@ impl RobotInterface for SimulatedNao {
 
     fn link_stats(&self) -> LinkStats {
         self.stats
+    }
+
+    fn respawn(&mut self) -> Result<Option<&RobotState>, RobotError> {
+        SimulatedNao::respawn(self).map_err(|e| RobotError::Respawn {
+            message: e.to_string(),
+        })?;
+        Ok(Some(&self.state))
+    }
+
+    fn ground_truth(&self) -> Option<GroundTruth> {
+        let torso = self.world_from_torso();
+        let up = torso.rotation * Vec3::z();
+        Some(GroundTruth {
+            sole_force_n: self.sole_force_n,
+            cop_in_world: self.cop_in_world(),
+            world_from_sole: self.world_from_sole(),
+            world_from_torso: torso,
+            com_in_world: self.center_of_mass_in_world(),
+            torso_tilt_rad: up.z.clamp(-1.0, 1.0).acos(),
+            fallen: self.has_fallen(),
+        })
     }
 }

@@ -788,7 +788,36 @@ struct Mailbox {
     extras: Option<StreamExtras>,
 }
 
+impl Default for LatestSample {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl LatestSample {
+    /// An empty mailbox (a receiver thread makes its own; tests and in-process senders feed
+    /// one with [`LatestSample::publish`]).
+    pub fn new() -> Self {
+        LatestSample {
+            inner: Mutex::new(Mailbox {
+                seq: 0,
+                sample: None,
+                stats: StreamStats::default(),
+                extras: None,
+            }),
+        }
+    }
+
+    /// Makes `sample` the latest (its sequence number one more than the last).
+    pub fn publish(&self, sample: &StreamSample) {
+        let mut g = self.lock();
+        match g.sample.as_mut() {
+            Some(dst) => dst.clone_from(sample),
+            None => g.sample = Some(sample.clone()),
+        }
+        g.seq += 1;
+    }
+
     fn lock(&self) -> std::sync::MutexGuard<'_, Mailbox> {
         // A panic while holding the lock cannot leave the plain data inconsistent.
         self.inner
@@ -845,14 +874,7 @@ impl ReceiverThread {
         let mut rx = MvnReceiver::bind(config)?;
         let addr = rx.local_addr();
         let stop = Arc::new(AtomicBool::new(false));
-        let latest = Arc::new(LatestSample {
-            inner: Mutex::new(Mailbox {
-                seq: 0,
-                sample: None,
-                stats: StreamStats::default(),
-                extras: None,
-            }),
-        });
+        let latest = Arc::new(LatestSample::new());
         let (stop2, latest2) = (Arc::clone(&stop), Arc::clone(&latest));
         let timeout = config.read_timeout.max(Duration::from_millis(1));
         let handle = std::thread::Builder::new()

@@ -1,13 +1,16 @@
 //! The balanced imitation controller: one control tick from a human frame and a robot state to
-//! a joint command (issue 5 items 2–4, used by [`super::simulate`] on the simulated NAO and by
-//! the runtime loop on any [`crate::robot::RobotInterface`]).
+//! a joint command. It is the balance stage of the runtime pipeline
+//! ([`crate::runtime::Pipeline`]), on every robot behind [`crate::robot::RobotInterface`]
+//! (the simulated NAO, LoLA, the mock).
 //!
 //! Per tick: measured robot (joint angles, FSR centre of pressure, foot loads, IMU) → human
 //! stance estimation → stance-phase ZMP/CoM planner (preview control; predicted stance changes
 //! from the caller: none, the HMM predictor or the clip's own future) → CoM-ZMP feedback
 //! (eq. 10) → swing-foot target → PSEM whole-body step → command.
 //!
-//! Motion mapping used here (a plain, documented one; the upper body holds the stand pose):
+//! Motion mapping used here (a plain, documented one; the upper body takes the pipeline's
+//! mapped head and arm joints, [`ImitationController::set_upper_body_rad`], or holds the
+//! stand pose):
 //! * the human is scaled by `k = robot torso height / human pelvis height` (first frame);
 //! * horizontal quantities are mapped *relative to the feet*: the CoM target is the robot's
 //!   supporting feet's midpoint plus `k` times the human pelvis offset from the human
@@ -17,7 +20,7 @@
 //! * the swing foot follows a timed trajectory ([`crate::balance::swing`]): from its lift-off
 //!   pose to a foothold limited to NAO's steps, landing at the planner's touchdown (or the
 //!   predicted one; hovering at the apex while none is known), 2 cm clearance; the foothold is
-//!   the human touchdown mapped relative to the support foot (switch 3: the delayed human
+//!   the human touchdown mapped relative to the support foot (direct mode: the delayed human
 //!   feet hold it) or, with prediction, the human step at lift-off mirrored ahead of the
 //!   support foot (a foot lifting `d` behind lands `d` ahead), yaw from the last human double
 //!   support; the planner gets the footholds so a landing does not move the previewed ZMP; a
@@ -75,20 +78,87 @@ pub enum ImitationError {
     },
 }
 
-/// Parameters of the controller (unknown fields are errors, missing ones take the defaults).
+/// Parameters of the balanced imitation controller (unknown fields are errors, missing ones
+/// take the defaults): the balance stage's shared parts (planner, preview, feedback, sole),
+/// the stance estimator, the control period, and the controller's own [`ControllerParams`].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ImitationParams {
     /// Balance (preview, planner, feedback, filter, sole, FSR layout).
     pub balance: BalanceParams,
-    /// Whole-body controller.
-    pub wholebody: WholeBodyParams,
     /// Stance estimator.
     pub stance: StanceParams,
-    /// A robot foot is in contact when its FSRs carry more than this fraction of the weight.
-    pub contact_fraction: f64,
     /// Control period (s).
     pub dt_s: f64,
+    /// Whole body, swing, footholds, contact thresholds and compliance.
+    pub controller: ControllerParams,
+}
+
+impl Default for ImitationParams {
+    fn default() -> Self {
+        Self {
+            balance: BalanceParams::default(),
+            stance: StanceParams::default(),
+            dt_s: 0.01,
+            controller: ControllerParams::default(),
+        }
+    }
+}
+
+impl ImitationParams {
+    /// Check ranges (fractions and times positive, the CoM height offset within the drop
+    /// limit, the swing's own ranges).
+    ///
+    /// # Errors
+    /// [`ImitationError::InvalidParameter`] naming the field.
+    pub fn validate(&self) -> Result<(), ImitationError> {
+        let c = &self.controller;
+        for (name, value) in [
+            ("contact_fraction", c.contact_fraction),
+            ("dt_s", self.dt_s),
+            ("lift_max_load_fraction", c.lift_max_load_fraction),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ImitationError::InvalidParameter { name, value });
+            }
+        }
+        for (name, value) in [
+            ("com_max_rise_m", c.com_max_rise_m),
+            ("com_max_drop_m", c.com_max_drop_m),
+            ("unload_lift_m", c.unload_lift_m),
+            ("lift_wait_max_s", c.lift_wait_max_s),
+            ("touchdown_load_fraction", c.touchdown_load_fraction),
+            ("capture_point_filter_s", c.capture_point_filter_s),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ImitationError::InvalidParameter { name, value });
+            }
+        }
+        let offset = c.com_height_offset_m;
+        if !(offset.is_finite() && offset.abs() <= c.com_max_drop_m.max(0.0)) {
+            return Err(ImitationError::InvalidParameter {
+                name: "com_height_offset_m",
+                value: offset,
+            });
+        }
+        c.swing.validate().map_err(
+            |crate::balance::swing::SwingError::InvalidParameter { name, value }| {
+                ImitationError::InvalidParameter { name, value }
+            },
+        )?;
+        Ok(())
+    }
+}
+
+/// The controller's own parameters (the runtime parameters' `[controller]` table): whole-body
+/// solver, timed swing, footholds, the foot-contact thresholds and servo compliance.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerParams {
+    /// Whole-body controller.
+    pub wholebody: WholeBodyParams,
+    /// A robot foot is in contact when its FSRs carry more than this fraction of the weight.
+    pub contact_fraction: f64,
     /// The swing foot stays on the ground until its sole carries less than this fraction of
     /// the weight, so the robot never lifts a foot it still stands on (measured by the FSRs).
     pub lift_max_load_fraction: f64,
@@ -146,24 +216,21 @@ pub struct ImitationParams {
     pub compliance: ComplianceParams,
 }
 
-impl Default for ImitationParams {
+impl Default for ControllerParams {
     fn default() -> Self {
         Self {
-            balance: BalanceParams::default(),
             wholebody: WholeBodyParams::default(),
-            stance: StanceParams::default(),
             contact_fraction: 0.05,
-            dt_s: 0.01,
             lift_max_load_fraction: 0.15,
             swing: SwingParams::default(),
             com_max_rise_m: 0.005,
             com_max_drop_m: 0.06,
             com_height_offset_m: -0.01,
+            unload_lift_m: 0.0,
             plan_footholds: true,
             lift_wait_max_s: 0.0,
             touchdown_load_fraction: 0.1,
             capture_point_filter_s: 0.03,
-            unload_lift_m: 0.0,
             compliance: ComplianceParams::default(),
         }
     }
@@ -395,45 +462,18 @@ impl ImitationController {
         stand_lola: &[f64; LOLA_JOINT_NAMES.len()],
         world_from_left_ankle: &Iso3,
     ) -> Result<Self, ImitationError> {
-        for (name, value) in [
-            ("contact_fraction", params.contact_fraction),
-            ("dt_s", params.dt_s),
-            ("lift_max_load_fraction", params.lift_max_load_fraction),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ImitationError::InvalidParameter { name, value });
-            }
-        }
-        for (name, value) in [
-            ("com_max_rise_m", params.com_max_rise_m),
-            ("com_max_drop_m", params.com_max_drop_m),
-            ("unload_lift_m", params.unload_lift_m),
-            ("lift_wait_max_s", params.lift_wait_max_s),
-            ("touchdown_load_fraction", params.touchdown_load_fraction),
-            ("capture_point_filter_s", params.capture_point_filter_s),
-        ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(ImitationError::InvalidParameter { name, value });
-            }
-        }
-        let offset = params.com_height_offset_m;
-        if !(offset.is_finite() && offset.abs() <= params.com_max_drop_m.max(0.0)) {
-            return Err(ImitationError::InvalidParameter {
-                name: "com_height_offset_m",
-                value: offset,
-            });
-        }
-        params.swing.validate().map_err(
-            |crate::balance::swing::SwingError::InvalidParameter { name, value }| {
-                ImitationError::InvalidParameter { name, value }
-            },
-        )?;
+        params.validate()?;
         let index = index_lola_joints(model)?;
         let mut q0 = JointVec::zeros(model);
         for (k, &i) in index.iter().enumerate() {
             q0.set(i, stand_lola.get(k).copied().unwrap_or(0.0))?;
         }
-        let mut wb = WholeBodyController::nao(model, params.wholebody, &q0, world_from_left_ankle)?;
+        let mut wb = WholeBodyController::nao(
+            model,
+            params.controller.wholebody,
+            &q0,
+            world_from_left_ankle,
+        )?;
         let feet = *wb.world_from_foot();
         let mid = 0.5 * (feet[0].translation.vector + feet[1].translation.vector);
         let robot_com0 =
@@ -465,7 +505,8 @@ impl ImitationController {
         )?;
         let mass_kg = model.total_mass_kg();
         let c2 = Vec2::new(robot_com0.x, robot_com0.y);
-        let compliance = ComplianceCompensator::new(model, params.compliance, wb.foot_frames())?;
+        let compliance =
+            ComplianceCompensator::new(model, params.controller.compliance, wb.foot_frames())?;
         Ok(Self {
             params: *params,
             index,
@@ -569,6 +610,42 @@ impl ImitationController {
         Ok(())
     }
 
+    /// Live tuning from a parameter snapshot: the CoM-ZMP feedback gains and ZMP filter, and
+    /// the controller's per-tick thresholds and swing (contact and lift fractions, CoM
+    /// height limits, swing timing). The whole-body solver, the compliance model, the
+    /// planner and the preview gains keep the values they were built with (read when the
+    /// stage is built).
+    ///
+    /// # Errors
+    /// [`ImitationError`] for a snapshot out of range or unstable gains; unchanged then.
+    pub fn set_tuning(&mut self, params: &ImitationParams) -> Result<(), ImitationError> {
+        params.validate()?;
+        self.feedback
+            .set_tuning(&params.balance.feedback, &params.balance.zmp_filter)?;
+        let built = self.params.controller;
+        self.params.balance.feedback = params.balance.feedback;
+        self.params.balance.zmp_filter = params.balance.zmp_filter;
+        self.params.controller = ControllerParams {
+            wholebody: built.wholebody,
+            compliance: built.compliance,
+            ..params.controller
+        };
+        Ok(())
+    }
+
+    /// Asks for the reference delayed by the preview length (direct mode) or the live one
+    /// (predict and reproduce modes); the planner makes the switch at the robot's next double
+    /// support ([`StancePlanner::request_delayed_reference`]) and the human-feet history of
+    /// the delayed footholds restarts from the feet of that tick.
+    pub fn request_delayed_reference(&mut self, delayed: bool) {
+        self.planner.request_delayed_reference(delayed);
+    }
+
+    /// Whether the planner runs on the delayed reference now.
+    pub fn delayed_reference(&self) -> bool {
+        self.planner.delayed_reference()
+    }
+
     /// The whole-body controller (its joint state and feet).
     pub fn wholebody(&self) -> &WholeBodyController {
         &self.wb
@@ -588,9 +665,9 @@ impl ImitationController {
         let kw = foot.index();
         let ks = 1 - kw;
         let support_pose = *feet.get(ks)?;
-        let limits = &self.params.wholebody.step_limits;
-        let sole_z = self.params.wholebody.sole.sole_z_in_foot_m;
-        let delayed = self.params.balance.planner.delayed_reference;
+        let limits = &self.params.controller.wholebody.step_limits;
+        let sole_z = self.params.controller.wholebody.sole.sole_z_in_foot_m;
+        let delayed = self.planner.delayed_reference();
         if delayed {
             if let Some(hold) = self.footholds(map, feet).get(kw).copied().flatten() {
                 return Some(hold);
@@ -666,8 +743,8 @@ impl ImitationController {
                             foot.other(),
                             support_pose,
                             &target,
-                            &self.params.wholebody.step_limits,
-                            self.params.wholebody.sole.sole_z_in_foot_m,
+                            &self.params.controller.wholebody.step_limits,
+                            self.params.controller.wholebody.sole.sole_z_in_foot_m,
                         ));
                     }
                     break;
@@ -710,7 +787,7 @@ impl ImitationController {
             .fsr
             .centre_of_pressure_in_world(&fsr_n, &feet[0], &feet[1])
             .ok();
-        let loaded = foot_n.map(|f| f > self.params.contact_fraction * self.weight_n);
+        let loaded = foot_n.map(|f| f > self.params.controller.contact_fraction * self.weight_n);
         let measured_stance = match loaded {
             [true, true] => Some(Stance::DS),
             [true, false] => Some(Stance::LS),
@@ -785,9 +862,11 @@ impl ImitationController {
                     robot_ref.x + d.x,
                     robot_ref.y + d.y,
                     self.robot_com0.z
-                        + self.params.com_height_offset_m
-                        + (map.scale * (p.z - map.pelvis_z0))
-                            .clamp(-self.params.com_max_drop_m, self.params.com_max_rise_m),
+                        + self.params.controller.com_height_offset_m
+                        + (map.scale * (p.z - map.pelvis_z0)).clamp(
+                            -self.params.controller.com_max_drop_m,
+                            self.params.controller.com_max_rise_m,
+                        ),
                 )
             }
             None => self.robot_com0,
@@ -817,7 +896,7 @@ impl ImitationController {
         }
         // --- footholds: the current swing's, or the coming one's ---
         let mut footholds = [None; 2];
-        if self.params.plan_footholds {
+        if self.params.controller.plan_footholds {
             let swinging = self.swing.filter(|sw| {
                 swing_foot(self.telemetry.robot_stance) == Some(sw.foot()) || !sw.landed()
             });
@@ -837,6 +916,7 @@ impl ImitationController {
             }
         }
         let landing_pending = self.swing.is_some_and(|sw| !sw.landed());
+        let delayed_before = self.planner.delayed_reference();
         let plan: PlannerOutput = self.planner.update(&PlannerInput {
             t_s,
             human_stance,
@@ -848,6 +928,10 @@ impl ImitationController {
             landing_pending,
             capture_point_measured_in_world: self.capture_point_meas,
         })?;
+        if self.planner.delayed_reference() != delayed_before {
+            // The reference switched: the delayed footholds start from the feet now.
+            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
+        }
         // --- feedback ---
         let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
         let pivot = zmp.unwrap_or(c_d);
@@ -858,7 +942,7 @@ impl ImitationController {
         let c_meas_xy = Vec2::new(c_meas.x, c_meas.y);
         if let Some(last) = self.com_meas_last {
             let v = (c_meas_xy - last) / dt;
-            let alpha = dt / (self.params.capture_point_filter_s + dt);
+            let alpha = dt / (self.params.controller.capture_point_filter_s + dt);
             self.com_vel_meas_m_s += (v - self.com_vel_meas_m_s) * alpha;
         }
         self.com_meas_last = Some(c_meas_xy);
@@ -878,7 +962,7 @@ impl ImitationController {
         let cmd = self.feedback.integrate_command(self.c_cmd, &fb, c_d);
         self.c_cmd = Some(cmd);
         // --- the timed swing ---
-        let sp = self.params.swing;
+        let sp = self.params.controller.swing;
         if let Some(lift) = plan.lift {
             let foot = lift.support.other();
             let start = feet
@@ -907,12 +991,12 @@ impl ImitationController {
                 let kw = foot.index();
                 wb_stance = single_support(foot.other());
                 let loaded = foot_n.get(kw).copied().unwrap_or(0.0)
-                    > self.params.lift_max_load_fraction * self.weight_n;
+                    > self.params.controller.lift_max_load_fraction * self.weight_n;
                 let may_wait = self
                     .unload_wait_since_s
-                    .is_some_and(|t0| t_s - t0 < self.params.lift_wait_max_s);
+                    .is_some_and(|t0| t_s - t0 < self.params.controller.lift_wait_max_s);
                 let touching = foot_n.get(kw).copied().unwrap_or(0.0)
-                    > self.params.touchdown_load_fraction * self.weight_n;
+                    > self.params.controller.touchdown_load_fraction * self.weight_n;
                 if sw.landed() {
                     // Down on its foothold (or early, on the ground): both feet support.
                     wb_stance = Stance::DS;
@@ -928,7 +1012,7 @@ impl ImitationController {
                     *sw = Swing::new(foot, t_s, &start, sw.goal(), sp.height_m)
                         .with_lift_off_exponent(sp.lift_off_exponent);
                     let mut hold = start;
-                    hold.translation.vector.z += self.params.unload_lift_m;
+                    hold.translation.vector.z += self.params.controller.unload_lift_m;
                     swing_target = Some(hold);
                 } else {
                     self.unload_wait_since_s = None;

@@ -1,0 +1,152 @@
+//! The demo never falls: the bundled demo session (CMU 07_01 in predict mode on the simulated
+//! NAO) driven through the workbench's own control loop, playhead and input source for ten
+//! minutes of robot time, as visitors and operators use it: the clip's loop points, 20
+//! restarts at random playheads, a scrub, 5 live mode switches, playback speeds from 0.5× to
+//! 2×, a switch to a live stream and back, and a reset (the simulated robot stood up again).
+//! The robot must not fall, and it must really walk: most of the human's lifts are followed
+//! by a robot step of the same foot.
+
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test code: a failed setup fails the test"
+)]
+
+use std::sync::Arc;
+
+use mimic_core::runtime::Mode;
+use mimic_workbench::control::{run_scripted, ScriptEvent};
+use mimic_workbench::state::{repo_root, Source, WorkbenchState};
+
+/// Robot time of the drive (s).
+const DURATION_S: f64 = 600.0;
+
+/// A small deterministic generator for the restart playheads.
+fn lcg(state: &mut u64) -> f64 {
+    *state = state
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    (*state >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn script(
+    duration_clip_s: f64,
+    live: Arc<mimic_core::mocap::skeleton::HumanClip>,
+) -> Vec<(f64, ScriptEvent)> {
+    let mut events = Vec::new();
+    let mut seed = 7u64;
+    // 20 restarts at random playheads, every 27 s from 15 s on.
+    for k in 0..20 {
+        let t = 15.0 + 27.0 * f64::from(k);
+        events.push((t, ScriptEvent::Seek(lcg(&mut seed) * duration_clip_s)));
+    }
+    // A scrub: the playhead dragged forward in small jumps.
+    for k in 0..8 {
+        events.push((
+            50.0 + 0.15 * f64::from(k),
+            ScriptEvent::Seek(0.4 * f64::from(k)),
+        ));
+    }
+    // 5 live mode switches.
+    for (t, m) in [
+        (90.0, Mode::Direct),
+        (140.0, Mode::Predict),
+        (190.0, Mode::Direct),
+        (250.0, Mode::Reproduce),
+        (280.0, Mode::Predict),
+    ] {
+        events.push((t, ScriptEvent::Mode(m)));
+    }
+    // Playback speeds.
+    for (t, v) in [(320.0, 0.5), (350.0, 2.0), (380.0, 1.5), (410.0, 1.0)] {
+        events.push((t, ScriptEvent::Speed(v)));
+    }
+    // A pause and play.
+    events.push((430.0, ScriptEvent::Playing(false)));
+    events.push((436.0, ScriptEvent::Playing(true)));
+    // A live stream and back to the clip.
+    events.push((460.0, ScriptEvent::LiveInput(live)));
+    events.push((500.0, ScriptEvent::ClipInput));
+    // A reset (respawn) while walking.
+    events.push((540.0, ScriptEvent::Reset));
+    events.sort_by(|a, b| a.0.total_cmp(&b.0));
+    events
+}
+
+#[test]
+fn the_demo_session_walks_ten_minutes_without_a_fall() {
+    let mut state = WorkbenchState::open(Source::Session(repo_root().join("sessions/demo")));
+    assert!(state.load_error.is_none(), "{:?}", state.load_error);
+    state.wait_for_analysis();
+    let params = state.params.applied;
+    assert_eq!(
+        params.mode,
+        Some(Mode::Predict),
+        "the demo runs predict mode"
+    );
+    assert!(!params.kinematic_only, "the demo runs balanced");
+    let loaded = state.loaded.as_ref().unwrap();
+    let plan = loaded.loop_plan;
+    assert!(plan.phase_matched, "{plan:?}");
+    let clip = Arc::clone(&loaded.clip);
+    let events = script(clip.duration_s(), Arc::clone(&clip));
+    let r = run_scripted(
+        clip,
+        plan,
+        params,
+        state.database.clone(),
+        &events,
+        DURATION_S,
+    )
+    .unwrap();
+    let f = &r.figures;
+    println!(
+        "ticks {} (direct/predict/reproduce {:?}), falls {}, fallen ticks {}, human lifts {} \
+         followed {}, true CoP margin min {:.4} m, max torso tilt {:.3} rad, balance ticks {}",
+        r.report.ticks,
+        r.ticks_per_mode,
+        f.falls,
+        r.fallen_ticks,
+        r.human_lifts,
+        r.followed_lifts,
+        f.cop_margin_m.min,
+        f.max_torso_tilt_rad,
+        r.report.balance_ticks
+    );
+    assert!(r.report.run_time_s >= DURATION_S - 0.02, "{:?}", r.report);
+    assert_eq!(f.falls, 0, "the robot fell");
+    assert_eq!(r.fallen_ticks, 0, "the safety layer latched a fall");
+    // Every mode ran, balanced.
+    assert!(
+        r.ticks_per_mode.iter().all(|&n| n > 1000),
+        "{:?}",
+        r.ticks_per_mode
+    );
+    assert!(
+        r.report.balance_ticks * 100 >= r.report.ticks * 99,
+        "balance stage ran {} of {} ticks",
+        r.report.balance_ticks,
+        r.report.ticks
+    );
+    // It walks: ten minutes of a walk are hundreds of human lifts, most followed.
+    assert!(r.human_lifts > 300, "{} human lifts", r.human_lifts);
+    assert!(
+        r.followed_lifts * 10 >= r.human_lifts * 8,
+        "{} of {} human lifts followed by a robot step",
+        r.followed_lifts,
+        r.human_lifts
+    );
+    // Upright and on its soles: the torso never leans past 20 degrees, and the true centre
+    // of pressure stays within 4 cm of the soles in contact (a landing foot rocks onto its
+    // edge; the contact model's sole is the URDF's 0.16 x 0.09 m box).
+    assert!(
+        f.max_torso_tilt_rad < 0.35,
+        "torso tilt {} rad",
+        f.max_torso_tilt_rad
+    );
+    assert!(
+        f.cop_margin_m.min > -0.04,
+        "true CoP margin {} m",
+        f.cop_margin_m.min
+    );
+}
