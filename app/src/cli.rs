@@ -108,7 +108,12 @@ pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
             .as_ref()
             .map(|l| std::sync::Arc::clone(&l.clip))
             .ok_or_else(|| anyhow::anyhow!("nothing loaded to simulate"))?;
-        let run = crate::control::simulate_to(&clip, state.params.applied, args.time)?;
+        let run = crate::control::simulate_to(
+            &clip,
+            state.params.applied,
+            args.time,
+            state.database.as_deref(),
+        )?;
         state.show_simulated_run(&run);
     }
     let mut headless = crate::snapshot::HeadlessRenderer::new()?;

@@ -32,7 +32,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use mimic_core::balance::filter::LowPassVec2;
-use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
+use mimic_core::mocap::looping::LoopedPlayback;
 use mimic_core::mocap::mvn_stream::{LatestSample, StreamSample};
 use mimic_core::mocap::skeleton::HumanClip;
 use mimic_core::mocap::stance::Stance;
@@ -313,7 +313,7 @@ impl RobotInterface for Instrumented {
 pub enum InputChoice {
     /// The clip's frame at the playhead, played through its loop (the root carried on at
     /// each loop point, re-anchored at a jump).
-    Clip(Arc<HumanClip>, LoopPlan),
+    Clip(Arc<HumanClip>, LoopedPlayback),
     /// A live MVN stream (the receiver thread's mailbox, read without allocation).
     Live(Box<MvnSource>),
 }
@@ -336,8 +336,8 @@ impl InputSource for PlayheadSource {
     fn poll(&mut self, run_time_s: f64, input: &mut TickInput) -> SourceStatus {
         while let Ok(c) = self.inputs.try_recv() {
             match c {
-                InputChoice::Clip(c, plan) => {
-                    self.clip = Some((c, LoopedPlayback::new(plan)));
+                InputChoice::Clip(c, playback) => {
+                    self.clip = Some((c, playback));
                     self.live = None;
                 }
                 InputChoice::Live(l) => self.live = Some(l),
@@ -611,7 +611,7 @@ impl ControlLoop {
         let (inputs_tx, inputs_rx) = mpsc::channel();
         let live = matches!(input, Some(InputChoice::Live(_)));
         let (clip, live_source) = match input {
-            Some(InputChoice::Clip(c, plan)) => (Some((c, LoopedPlayback::new(plan))), None),
+            Some(InputChoice::Clip(c, playback)) => (Some((c, playback)), None),
             Some(InputChoice::Live(l)) => (None, Some(l)),
             None => (None, None),
         };
@@ -722,8 +722,8 @@ impl ControlLoop {
     }
 
     /// Sends the clip to imitate (replaces a live input).
-    pub fn set_clip(&self, clip: Arc<HumanClip>, plan: LoopPlan) {
-        let _ = self.inputs_tx.send(InputChoice::Clip(clip, plan));
+    pub fn set_clip(&self, clip: Arc<HumanClip>, playback: LoopedPlayback) {
+        let _ = self.inputs_tx.send(InputChoice::Clip(clip, playback));
     }
 
     /// Imitates a live stream from the next tick (until a clip is sent again).
@@ -796,8 +796,9 @@ pub fn simulate_to(
     clip: &HumanClip,
     params: RuntimeParams,
     duration_s: f64,
+    database: Option<&PrimitiveDatabase>,
 ) -> Result<Vec<Telemetry>, ControlError> {
-    let mut pipeline = Pipeline::nao_v50(params, Mode::Direct)
+    let mut pipeline = Pipeline::nao_v50_with(params, Mode::Direct, database.cloned())
         .map_err(|e| ControlError::Pipeline(e.to_string()))?;
     let (robot, _) = open_robot(&Backend::Sim, pipeline.stand_pose_rad())?;
     let extras = Rc::new(Cell::new(Extras::default()));
@@ -888,6 +889,8 @@ pub struct ScriptedReport {
     pub ticks_per_mode: [u64; 3],
     /// Fall latches of the safety layer (ticks in its fallen mode).
     pub fallen_ticks: u64,
+    /// Robot time of the first tick in the fallen mode (s).
+    pub first_fall_s: Option<f64>,
 }
 
 /// Robot steps counted as following a human lift when the same foot leaves the ground at
@@ -900,7 +903,7 @@ pub const FOLLOW_WINDOW_S: f64 = 1.6;
 /// order): the same pipeline, source and observer as the window, without the wall clock.
 pub fn run_scripted(
     clip: Arc<HumanClip>,
-    plan: LoopPlan,
+    playback: LoopedPlayback,
     params: RuntimeParams,
     database: Option<Arc<PrimitiveDatabase>>,
     script: &[(f64, ScriptEvent)],
@@ -927,7 +930,9 @@ pub fn run_scripted(
         ticks: AtomicU64::new(0),
         dropped: AtomicU64::new(0),
     });
-    let playback = crate::state::Playback {
+    let plan = *playback.plan();
+    let template = playback.clone();
+    let head = crate::state::Playback {
         playing: true,
         loop_in_s: plan.in_s,
         loop_out_s: Some(plan.out_s),
@@ -935,7 +940,7 @@ pub fn run_scripted(
     };
     let mut source = ScriptedSource {
         inner: PlayheadSource {
-            clip: Some((Arc::clone(&clip), LoopedPlayback::new(plan))),
+            clip: Some((Arc::clone(&clip), playback)),
             live: None,
             live_offset_s: None,
             inputs: inputs_rx,
@@ -943,8 +948,8 @@ pub fn run_scripted(
             last: None,
         },
         clip,
-        plan,
-        playback,
+        template,
+        playback: head,
         script: script.to_vec(),
         next: 0,
         last_run_s: 0.0,
@@ -1000,6 +1005,7 @@ pub fn run_scripted(
         followed_lifts,
         ticks_per_mode: steps.ticks_per_mode,
         fallen_ticks: steps.fallen_ticks,
+        first_fall_s: steps.first_fall_s,
     })
 }
 
@@ -1008,7 +1014,7 @@ pub fn run_scripted(
 struct ScriptedSource {
     inner: PlayheadSource,
     clip: Arc<HumanClip>,
-    plan: LoopPlan,
+    template: LoopedPlayback,
     playback: crate::state::Playback,
     script: Vec<(f64, ScriptEvent)>,
     next: usize,
@@ -1039,9 +1045,10 @@ impl ScriptedSource {
             }
             ScriptEvent::ClipInput => {
                 self.live = None;
-                let _ = self
-                    .inputs_tx
-                    .send(InputChoice::Clip(Arc::clone(&self.clip), self.plan));
+                let _ = self.inputs_tx.send(InputChoice::Clip(
+                    Arc::clone(&self.clip),
+                    self.template.clone(),
+                ));
             }
             ScriptEvent::Reset => {
                 let _ = self.requests_tx.send(OperatorRequest::ResetFall);
@@ -1096,6 +1103,7 @@ struct StepFollowing {
     airborne: [bool; 2],
     ticks_per_mode: [u64; 3],
     fallen_ticks: u64,
+    first_fall_s: Option<f64>,
     standing_robot: bool,
 }
 
@@ -1136,6 +1144,9 @@ impl TickObserver for StepFollowing {
         }
         let fallen = output.safety.mode == mimic_core::robot::safety::SafetyMode::Fallen;
         self.fallen_ticks += u64::from(fallen);
+        if fallen && self.first_fall_s.is_none() {
+            self.first_fall_s = Some(output.time_s);
+        }
         self.standing_robot = !fallen && output.balance.active;
         if let Some(prev) = self.last_stance {
             if prev == Stance::DS && output.stance != Stance::DS && self.standing_robot {

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use mimic_core::mocap::load::load_clip;
-use mimic_core::mocap::looping::LoopPlan;
+use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
 use mimic_core::mocap::skeleton::{HumanClip, HumanFrame, Segment};
 use mimic_core::mocap::stance::{estimate_clip, Stance, StanceParams, StanceTrack};
 use mimic_core::primitives::PrimitiveDatabase;
@@ -163,6 +163,8 @@ pub struct LoadedClip {
     pub height_m: f64,
     /// Where the clip loops (a matching gait phase, the root carried on).
     pub loop_plan: LoopPlan,
+    /// The observed stance changes, times from the first frame (s).
+    pub changes: Vec<(f64, Stance, Stance)>,
 }
 
 impl LoadedClip {
@@ -216,7 +218,13 @@ impl LoadedClip {
             ground_truth,
             height_m,
             loop_plan,
+            changes,
         })
+    }
+
+    /// The control loop's playback of this clip: its loop, jumps phase-matched on its stance.
+    pub fn playback(&self) -> LoopedPlayback {
+        LoopedPlayback::with_changes(self.loop_plan, self.changes.clone())
     }
 
     /// Observed stance at time `t_s` (the frame at or before it).
@@ -672,7 +680,7 @@ impl WorkbenchState {
         self.start_analysis();
         if let (Some(c), Some(l), None) = (self.control.as_ref(), self.loaded.as_ref(), &self.live)
         {
-            c.set_clip(Arc::clone(&l.clip), l.loop_plan);
+            c.set_clip(Arc::clone(&l.clip), l.playback());
         }
         self.playback.t_s = 0.0;
         match self.loaded.as_ref() {
@@ -791,7 +799,7 @@ impl WorkbenchState {
         };
         l.stop();
         if let (Some(c), Some(loaded)) = (self.control.as_ref(), self.loaded.as_ref()) {
-            c.set_clip(Arc::clone(&loaded.clip), loaded.loop_plan);
+            c.set_clip(Arc::clone(&loaded.clip), loaded.playback());
         }
         self.refresh_pose();
     }
@@ -881,7 +889,7 @@ impl WorkbenchState {
             None => self
                 .loaded
                 .as_ref()
-                .map(|l| InputChoice::Clip(Arc::clone(&l.clip), l.loop_plan)),
+                .map(|l| InputChoice::Clip(Arc::clone(&l.clip), l.playback())),
         };
         let c = ControlLoop::start(
             backend.clone(),

@@ -232,12 +232,21 @@ fn the_simulated_loop_draws_zmp_com_traces_and_the_robot_support_polygon() {
     let mut state = test_state();
     state.seek(1.0);
     let clip = state.loaded.as_ref().map(|l| l.clip.clone()).expect("clip");
-    let run = mimic_workbench::control::simulate_to(&clip, state.params.applied, 1.0)
-        .expect("simulated loop runs");
+    let run = mimic_workbench::control::simulate_to(
+        &clip,
+        state.params.applied,
+        1.0,
+        state.database.as_deref(),
+    )
+    .expect("simulated loop runs");
     // About 100 ticks of 10 ms, each with the simulator's CoM and ZMP.
     assert!(run.len() >= 95, "{} ticks", run.len());
     assert!(run.iter().all(|t| t.com_in_world.is_some()));
     assert!(run.iter().filter(|t| t.zmp_in_world.is_some()).count() > 50);
+    // From above: the ground traces run between and under the robot's feet, which the
+    // robot's own body hides from the default three-quarter view.
+    state.cameras[1].pitch_rad = 1.25;
+    state.cameras[1].distance_m = 1.4;
     let before = r.render_state(&state, SIZE).expect("render");
     state.show_simulated_run(&run);
     assert_eq!(

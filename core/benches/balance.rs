@@ -117,6 +117,7 @@ fn planner_tick(c: &mut Criterion) {
                     footholds: [None; 2],
                     landing_pending: false,
                     capture_point_measured_in_world: None,
+                    support_loaded: None,
                 })
                 .unwrap_or_else(|e| panic!("planner tick {k}: {e}"));
             k += 1;

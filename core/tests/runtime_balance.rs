@@ -114,3 +114,28 @@ fn balance_stage_runs_in_the_loop_and_replays_bit_for_bit() {
     assert_eq!(report.ticks as usize, on.len());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The committed recorded demo session (`scripts/record-demo` makes it) replays bit for bit,
+/// and the clip-only demo session is refused by replay with an error that says what it is
+/// and how to record one.
+#[test]
+fn the_recorded_demo_session_replays_bit_for_bit() {
+    let report = replay(&asset("sessions/demo-recorded"), true).unwrap();
+    assert!(report.ticks >= 290, "{report:?}");
+    assert_eq!(report.mismatched_ticks, 0, "{:?}", report.first_mismatch);
+    assert_eq!(report.skipped_tail_bytes, 0);
+    let read = read_records(&asset("sessions/demo-recorded")).unwrap();
+    let (_, last) = read.ticks().last().unwrap();
+    assert_eq!(last.mode, Mode::Predict);
+    assert!(last.balance.active, "the demo runs balanced");
+    let e = replay(&asset("sessions/demo"), true).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(e, mimic_core::session::SessionError::NotRecorded { .. }),
+        "{text}"
+    );
+    assert!(
+        text.contains("clip-only session") && text.contains("--record"),
+        "{text}"
+    );
+}

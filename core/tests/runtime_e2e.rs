@@ -144,11 +144,20 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
         moved_before,
         "the controller never left the stand pose before the change"
     );
-    // ... and from tick k on, the target is the stand pose exactly.
+    // ... and from tick k on, the mapped joints (head, arms, hands) are the stand pose
+    // exactly; the legs are the balance stage's, which keeps the robot standing.
+    let mapped = (0..7).chain(18..25);
     for (i, o) in &ticks[k as usize..] {
-        assert_eq!(
-            o.target_rad, stand,
-            "tick {} after the change at {k}",
+        for j in mapped.clone() {
+            assert_eq!(
+                o.target_rad[j], stand[j],
+                "joint {j}, tick {} after the change at {k}",
+                i.tick
+            );
+        }
+        assert!(
+            o.balance.active,
+            "tick {}: balance stage not active",
             i.tick
         );
     }

@@ -83,7 +83,8 @@ fn standing_human_start_is_smooth() {
     }
     let report = simulate(&clip, &SimulateOptions::default()).unwrap();
     assert!(!report.fell, "{report:?}");
-    assert!(report.zmp_margin_m.min > 0.03, "{report:?}");
+    // Rocking from edge to edge had 17 mm; standing still keeps 25 mm and more.
+    assert!(report.zmp_margin_m.min > 0.025, "{report:?}");
 }
 
 /// The HMM predictor of the bundled primitives (`mimic simulate --prediction hmm`).

@@ -242,7 +242,8 @@ impl SceneRenderer {
                         buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
                         cull: Option<wgpu::Face>,
                         depth_write: bool,
-                        blend: Option<wgpu::BlendState>| {
+                        blend: Option<wgpu::BlendState>,
+                        depth_compare: wgpu::CompareFunction| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
                 layout: Some(&layout),
@@ -261,7 +262,7 @@ impl SceneRenderer {
                 depth_stencil: Some(wgpu::DepthStencilState {
                     format: DEPTH_FORMAT,
                     depth_write_enabled: Some(depth_write),
-                    depth_compare: Some(wgpu::CompareFunction::LessEqual),
+                    depth_compare: Some(depth_compare),
                     stencil: Default::default(),
                     bias: Default::default(),
                 }),
@@ -299,6 +300,7 @@ impl SceneRenderer {
             back,
             true,
             Some(wgpu::BlendState::ALPHA_BLENDING),
+            wgpu::CompareFunction::LessEqual,
         );
         let sphere_pipeline = pipeline(
             "mimic spheres",
@@ -315,6 +317,7 @@ impl SceneRenderer {
             back,
             true,
             Some(wgpu::BlendState::ALPHA_BLENDING),
+            wgpu::CompareFunction::LessEqual,
         );
         let box_pipeline = pipeline(
             "mimic boxes",
@@ -331,6 +334,7 @@ impl SceneRenderer {
             back,
             true,
             None,
+            wgpu::CompareFunction::LessEqual,
         );
         let ground_pipeline = pipeline(
             "mimic ground",
@@ -341,6 +345,7 @@ impl SceneRenderer {
             None,
             true,
             None,
+            wgpu::CompareFunction::LessEqual,
         );
         let flat_pipeline = pipeline(
             "mimic overlays",
@@ -355,6 +360,9 @@ impl SceneRenderer {
             None,
             false,
             Some(wgpu::BlendState::ALPHA_BLENDING),
+            // The ground overlays (support polygons, ZMP and CoM traces) show through the
+            // bodies standing on them: the robot would hide its own ZMP.
+            wgpu::CompareFunction::Always,
         );
         SceneRenderer {
             sample_count,

@@ -204,6 +204,11 @@ pub struct PlannerParams {
     /// Default 0.01 m: from standing without noise 0 and −0.01 m let 07_09 and 07_12 with
     /// the HMM fall, 0.015 m none, 0.02 m 07_12.
     pub lift_measured_capture_margin_m: f64,
+    /// The robot lifts a foot only while the other one carries load (measured,
+    /// [`PlannerInput::support_loaded`]). Default off: holding a lift while the plan's ZMP
+    /// moves on made three of the 12 CMU 07 walks fall with the oracle (from standing); the
+    /// demo's playhead jumps, for which it was made, are phase-matched at the source instead.
+    pub lift_requires_loaded_support: bool,
 }
 
 impl Default for PlannerParams {
@@ -231,6 +236,7 @@ impl Default for PlannerParams {
             double_support_inset_m: 0.025,
             lift_capture_point: true,
             lift_measured_capture_point: true,
+            lift_requires_loaded_support: false,
             lift_measured_capture_margin_m: 0.01,
         }
     }
@@ -273,6 +279,11 @@ pub struct PlannerInput<'a> {
     /// with [`PlannerParams::lift_measured_capture_point`] a lift waits until it is inside
     /// the new sole.
     pub capture_point_measured_in_world: Option<Vec2>,
+    /// Which robot feet the force sensors find carrying load (`[left, right]`), when known;
+    /// with [`PlannerParams::lift_requires_loaded_support`] a lift waits until the new
+    /// support foot carries load (a swing that "landed" above the ground, or a foot still
+    /// rocking on an edge, supports nothing).
+    pub support_loaded: Option<[bool; 2]>,
 }
 
 /// How the CoM is produced this tick.
@@ -1182,6 +1193,14 @@ impl StancePlanner {
                         Foot::Left => wl,
                         Foot::Right => wr,
                     };
+                    if let (true, Some(loaded)) = (
+                        self.params.lift_requires_loaded_support,
+                        input.support_loaded,
+                    ) {
+                        if !loaded.get(f.index()).copied().unwrap_or(false) {
+                            break;
+                        }
+                    }
                     let sole = SupportPolygon::hull(&self.sole.corners_in_world(f, w))?;
                     if sole.signed_distance_m(zmp) < self.params.lift_margin_m {
                         break;
@@ -1568,6 +1587,7 @@ mod tests {
                 footholds: [None; 2],
                 landing_pending: false,
                 capture_point_measured_in_world: capture_point(t),
+                support_loaded: None,
             };
             out.push(p.update(&input).unwrap());
         }
@@ -1642,6 +1662,7 @@ mod tests {
                             footholds: [None, None],
                             landing_pending: false,
                             capture_point_measured_in_world: None,
+                            support_loaded: None,
                         })
                         .unwrap(),
                 );
@@ -1822,6 +1843,7 @@ mod tests {
                         footholds: [None; 2],
                         landing_pending: false,
                         capture_point_measured_in_world: None,
+                        support_loaded: None,
                     })
                     .unwrap();
                 if o.lift.is_some() {
@@ -2059,6 +2081,7 @@ mod tests {
                     footholds: [None; 2],
                     landing_pending: false,
                     capture_point_measured_in_world: None,
+                    support_loaded: None,
                 })
                 .unwrap();
             saw_plan |= o.next_lift.is_some();
@@ -2128,6 +2151,7 @@ mod tests {
                 footholds: [None; 2],
                 landing_pending: false,
                 capture_point_measured_in_world: None,
+                support_loaded: None,
             })
             .unwrap_err();
         assert!(matches!(err, PlannerError::NonFiniteInput { .. }));

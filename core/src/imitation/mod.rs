@@ -927,6 +927,7 @@ impl ImitationController {
             footholds,
             landing_pending,
             capture_point_measured_in_world: self.capture_point_meas,
+            support_loaded: Some(loaded),
         })?;
         if self.planner.delayed_reference() != delayed_before {
             // The reference switched: the delayed footholds start from the feet now.

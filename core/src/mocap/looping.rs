@@ -22,8 +22,11 @@
 
 use super::skeleton::{HumanClip, HumanFrame, Segment, Side};
 use super::stance::Stance;
-use crate::spatial::{heading_rad, Iso3, Quat, Vec3};
+use crate::spatial::{heading_rad, wrap_angle_rad, Iso3, Quat, Vec3};
 
+/// A loop whose planted feet differ by less than this in heading (rad) is a straight walk:
+/// its passes are carried on without turning.
+const STRAIGHT_YAW_RAD: f64 = 0.175;
 /// Shortest loop (s): below this a clip loops whole.
 const MIN_LOOP_S: f64 = 0.8;
 /// A playhead that moves by more than this between two polls (s of clip time) has jumped.
@@ -55,18 +58,20 @@ fn foot_pose(frame: &HumanFrame, side: Side) -> Option<(Vec3, f64)> {
     Some((f.centre_in_world(), yaw))
 }
 
-/// The anchor of a whole-body alignment: the feet's midpoint (or the pelvis) and the
-/// pelvis heading.
+/// The anchor of a whole-body alignment: the feet's midpoint and their mean heel→toe
+/// heading (the pelvis and its heading without both feet; the pelvis yaws with every step,
+/// the feet on the ground do not).
 fn body_anchor(frame: &HumanFrame) -> Option<(Vec3, f64)> {
-    let yaw = frame
-        .pose(Segment::Pelvis)
-        .map(|p| heading_rad(&p.rotation))
-        .unwrap_or(0.0);
-    let centre = match (frame.foot(Side::Left), frame.foot(Side::Right)) {
-        (Some(l), Some(r)) => 0.5 * (l.centre_in_world() + r.centre_in_world()),
-        _ => frame.position(Segment::Pelvis)?,
-    };
-    Some((centre, yaw))
+    match (foot_pose(frame, Side::Left), foot_pose(frame, Side::Right)) {
+        (Some((cl, yl)), Some((cr, yr))) => {
+            let yaw = (yl.sin() + yr.sin()).atan2(yl.cos() + yr.cos());
+            Some((0.5 * (cl + cr), yaw))
+        }
+        _ => {
+            let pelvis = frame.pose(Segment::Pelvis)?;
+            Some((pelvis.translation.vector, heading_rad(&pelvis.rotation)))
+        }
+    }
 }
 
 /// The ground-plane motion taking anchor `a` onto anchor `b` (yaw about Z, horizontal
@@ -115,6 +120,16 @@ impl LoopPlan {
                 frame_at(clip, b).and_then(|f| foot_pose(f, side)),
             );
             if let (Some(pa), Some(pb)) = poses {
+                // A straight walk's planted feet point a few degrees apart from step to step;
+                // carried on with that yaw the loop would curve a little more at every pass
+                // (07_01: 1.2 degrees a pass, half a turn in five minutes). Below
+                // `STRAIGHT_YAW_RAD` the passes go on in the same direction.
+                let yaw = wrap_angle_rad(pb.1 - pa.1);
+                let pa = if yaw.abs() < STRAIGHT_YAW_RAD {
+                    (pa.0, pb.1)
+                } else {
+                    pa
+                };
                 return LoopPlan {
                     in_s: a,
                     out_s: b,
@@ -170,20 +185,46 @@ pub enum PlaybackStep {
 }
 
 /// A playhead over a clip, played with the loop's continuity (see the module docs).
+///
+/// A jump of the playhead (a scrub, a restart elsewhere) is phase-matched when the clip's
+/// stance changes are known ([`LoopedPlayback::with_changes`]): the performer finishes the
+/// current step, and at their next double support the playback continues at the first
+/// double support at or after the playhead that leads into a lift of the same foot, the
+/// performer re-anchored on their feet. The motion then changes as little as at a loop
+/// point. The frames played run up to a gait cycle ahead of the playhead after such a jump
+/// ([`LoopedPlayback::clip_time_s`] is the clip time played).
 #[derive(Clone, Debug)]
 pub struct LoopedPlayback {
     plan: LoopPlan,
     world_from_pass: Iso3,
-    last_t_s: Option<f64>,
+    /// The playhead at the last call.
+    last_playhead_s: Option<f64>,
+    /// The clip time played at the last call.
+    played_s: f64,
+    /// The last advance of a continuing playhead (s).
+    last_advance_s: f64,
+    /// A jump asked for and not yet made (waiting for the performer's double support).
+    pending: bool,
+    /// The clip's stance changes `(time from its first frame s, from, to)`.
+    changes: Vec<(f64, Stance, Stance)>,
 }
 
 impl LoopedPlayback {
-    /// Playback of a clip looping by `plan`.
+    /// Playback of a clip looping by `plan` (jumps re-anchored at once).
     pub fn new(plan: LoopPlan) -> Self {
+        Self::with_changes(plan, Vec::new())
+    }
+
+    /// Playback with the clip's stance changes, so that jumps are phase-matched.
+    pub fn with_changes(plan: LoopPlan, changes: Vec<(f64, Stance, Stance)>) -> Self {
         Self {
             plan,
             world_from_pass: Iso3::identity(),
-            last_t_s: None,
+            last_playhead_s: None,
+            played_s: 0.0,
+            last_advance_s: 0.0,
+            pending: false,
+            changes,
         }
     }
 
@@ -197,36 +238,119 @@ impl LoopedPlayback {
         &self.world_from_pass
     }
 
-    /// Writes the frame of clip time `t_s` into `out` (the clip's frame at or before it,
-    /// moved by the current pass's motion; its time stamp left as the clip's) and says how
-    /// the playhead moved since the last call. Does not allocate once `out` has the frame's
-    /// shape. Without a frame at `t_s`, `out` is left as it was.
-    pub fn frame(&mut self, clip: &HumanClip, t_s: f64, out: &mut HumanFrame) -> PlaybackStep {
-        let step = match self.last_t_s {
-            None => PlaybackStep::Continued,
-            Some(prev) => {
-                let wrapped = t_s < prev
-                    && prev >= self.plan.out_s - MAX_PLAYHEAD_STEP_S
-                    && t_s <= self.plan.in_s + MAX_PLAYHEAD_STEP_S;
-                if wrapped {
-                    self.world_from_pass *= self.plan.step;
-                    PlaybackStep::Wrapped
-                } else if (t_s - prev).abs() > MAX_PLAYHEAD_STEP_S {
-                    let before = frame_at(clip, prev).and_then(body_anchor);
-                    let after = frame_at(clip, t_s).and_then(body_anchor);
-                    if let (Some(b), Some(a)) = (before, after) {
-                        let w = self.world_from_pass;
-                        let b_world = (w * nalgebra::Point3::from(b.0), b.1 + yaw_of(&w));
-                        self.world_from_pass = ground_motion(a, (b_world.0.coords, b_world.1));
-                    }
-                    PlaybackStep::Jumped
-                } else {
-                    PlaybackStep::Continued
-                }
-            }
+    /// The clip time played at the last call (s).
+    pub fn clip_time_s(&self) -> f64 {
+        self.played_s
+    }
+
+    /// The performer's stance at clip time `t_s` (double support before the first change).
+    fn stance_at(&self, t_s: f64) -> Stance {
+        let i = self.changes.partition_point(|c| c.0 <= t_s);
+        match i.checked_sub(1).and_then(|k| self.changes.get(k)) {
+            Some(c) => c.2,
+            None => self.changes.first().map_or(Stance::DS, |c| c.1),
+        }
+    }
+
+    /// The support of the first lift after clip time `t_s`.
+    fn next_lift_after(&self, t_s: f64) -> Option<Stance> {
+        self.changes
+            .iter()
+            .find(|c| c.0 > t_s && c.1 == Stance::DS && c.2 != Stance::DS)
+            .map(|c| c.2)
+    }
+
+    /// The first touchdown (start of a double support) at or after `from_s` (wrapping into
+    /// the loop) that leads into a lift onto `support`.
+    fn matching_touchdown(&self, from_s: f64, support: Stance) -> Option<f64> {
+        let fits = |c: &&(f64, Stance, Stance)| {
+            c.2 == Stance::DS
+                && c.0 >= self.plan.in_s.min(from_s)
+                && c.0 < self.plan.out_s
+                && self.next_lift_after(c.0) == Some(support)
         };
-        self.last_t_s = Some(t_s);
-        if let Some(f) = frame_at(clip, t_s) {
+        self.changes
+            .iter()
+            .filter(|c| c.0 >= from_s)
+            .find(fits)
+            .or_else(|| {
+                self.changes
+                    .iter()
+                    .filter(|c| c.0 >= self.plan.in_s)
+                    .find(fits)
+            })
+            .map(|c| c.0)
+    }
+
+    /// Re-anchors the pass so that the frame at `to_s` stands where the frame at `from_s`
+    /// stands now.
+    fn re_anchor(&mut self, clip: &HumanClip, from_s: f64, to_s: f64) {
+        let before = frame_at(clip, from_s).and_then(body_anchor);
+        let after = frame_at(clip, to_s).and_then(body_anchor);
+        if let (Some(b), Some(a)) = (before, after) {
+            let w = self.world_from_pass;
+            let b_world = (w * nalgebra::Point3::from(b.0), b.1 + yaw_of(&w));
+            self.world_from_pass = ground_motion(a, (b_world.0.coords, b_world.1));
+        }
+    }
+
+    /// Writes the frame for playhead `t_s` (clip time) into `out` (the clip's frame at or
+    /// before the time played, moved by the current pass's motion; its time stamp left as
+    /// the clip's) and says how the playback moved since the last call. Does not allocate
+    /// once `out` has the frame's shape. Without a frame there, `out` is left as it was.
+    pub fn frame(&mut self, clip: &HumanClip, t_s: f64, out: &mut HumanFrame) -> PlaybackStep {
+        let (in_s, out_s) = (self.plan.in_s, self.plan.out_s);
+        let mut step = PlaybackStep::Continued;
+        match self.last_playhead_s {
+            // The clip beyond the loop's end is not played: it continues in the loop.
+            None if t_s >= out_s && self.plan.period_s() > 0.0 => {
+                self.played_s = in_s + (t_s - out_s) % self.plan.period_s();
+            }
+            None => self.played_s = t_s,
+            Some(prev) => {
+                let playhead_wrapped = t_s < prev
+                    && prev >= out_s - MAX_PLAYHEAD_STEP_S
+                    && t_s <= in_s + MAX_PLAYHEAD_STEP_S;
+                let advance = if playhead_wrapped {
+                    (out_s - prev).max(0.0) + (t_s - in_s).max(0.0)
+                } else if (t_s - prev).abs() > MAX_PLAYHEAD_STEP_S {
+                    self.pending = true;
+                    self.last_advance_s
+                } else {
+                    t_s - prev
+                };
+                self.last_advance_s = advance;
+                let mut played = self.played_s + advance;
+                if played >= out_s && self.plan.period_s() > 0.0 {
+                    played -= self.plan.period_s();
+                    self.world_from_pass *= self.plan.step;
+                    step = PlaybackStep::Wrapped;
+                }
+                self.played_s = played;
+            }
+        }
+        if self.pending {
+            let support = self.next_lift_after(self.played_s);
+            let target = match support {
+                Some(s) if !self.changes.is_empty() => {
+                    if self.stance_at(self.played_s) == Stance::DS {
+                        self.matching_touchdown(t_s, s)
+                    } else {
+                        None
+                    }
+                }
+                // No stance to match: jump at once.
+                _ => Some(t_s),
+            };
+            if let Some(to_s) = target {
+                self.re_anchor(clip, self.played_s, to_s);
+                self.played_s = to_s;
+                self.pending = false;
+                step = PlaybackStep::Jumped;
+            }
+        }
+        self.last_playhead_s = Some(t_s);
+        if let Some(f) = frame_at(clip, self.played_s) {
             out.clone_from(f);
             apply(&self.world_from_pass, out);
         }
@@ -321,13 +445,55 @@ mod tests {
         let plan = LoopPlan::find(&clip, &changes);
         let mut playback = LoopedPlayback::new(plan);
         let mut frame = HumanFrame::empty(0.0);
-        playback.frame(&clip, 3.0, &mut frame);
+        playback.frame(&clip, 1.8, &mut frame);
         let before = body_anchor(&frame).unwrap();
         assert_eq!(playback.frame(&clip, 0.4, &mut frame), PlaybackStep::Jumped);
         let after = body_anchor(&frame).unwrap();
         let d = (after.0 - before.0).xy().norm();
         assert!(d < 1e-9, "the feet midpoint moved {d} m");
-        assert!((after.1 - before.1).abs() < 1e-9);
+        let turned = wrap_angle_rad(after.1 - before.1);
+        assert!(turned.abs() < 1e-9, "the feet turned {turned} rad");
+    }
+
+    #[test]
+    fn a_phase_matched_jump_waits_for_double_support_and_lands_on_a_touchdown() {
+        let (clip, changes) = walk();
+        let plan = LoopPlan::find(&clip, &changes);
+        let mut playback = LoopedPlayback::with_changes(plan, changes.clone());
+        let mut frame = HumanFrame::empty(0.0);
+        let dt = 1.0 / clip.rate_hz;
+        // Walk to a single support, then ask for a jump back to 0.4 s.
+        let mut t = 0.0;
+        while playback.stance_at(playback.clip_time_s()) == Stance::DS || t < 1.0 {
+            playback.frame(&clip, t, &mut frame);
+            t += dt;
+        }
+        let mut jumped_at = None;
+        let mut target = 0.4;
+        let mut before = playback.clip_time_s();
+        for k in 0..400 {
+            let step = playback.frame(&clip, target, &mut frame);
+            if step == PlaybackStep::Jumped {
+                jumped_at = Some(k);
+                break;
+            }
+            // Until then the performer goes on walking: never a jump in single support.
+            before = playback.clip_time_s();
+            target += dt;
+        }
+        let k = jumped_at.expect("the jump was made");
+        assert!(k > 0, "a single support is finished first");
+        let played = playback.clip_time_s();
+        // Landed on a touchdown that starts a double support into a lift of the same foot.
+        assert!(changes
+            .iter()
+            .any(|c| (c.0 - played).abs() < 1e-9 && c.2 == Stance::DS));
+        assert_eq!(playback.stance_at(played), Stance::DS);
+        // ... and into a lift of the foot the performer was about to lift.
+        assert_eq!(
+            playback.next_lift_after(played),
+            playback.next_lift_after(before)
+        );
     }
 
     #[test]

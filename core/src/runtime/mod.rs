@@ -190,7 +190,7 @@ impl ClipSource {
     /// ([`LoopPlan::find`]); the source never finishes.
     pub fn looping(mut self) -> Self {
         let plan = LoopPlan::find(&self.clip, &self.changes);
-        self.looping = Some(LoopedPlayback::new(plan));
+        self.looping = Some(LoopedPlayback::with_changes(plan, self.changes.clone()));
         self
     }
 

@@ -370,7 +370,7 @@ pub struct RunSummary {
 }
 
 enum Source {
-    Clip(ClipSource),
+    Clip(Box<ClipSource>),
     Mvn(Box<MvnSource>, ReceiverThread),
 }
 
@@ -392,7 +392,11 @@ fn open_source(source: &str, looping: bool) -> Result<Source, SessionError> {
         load_clip(path).map_err(|e| err(e.to_string()))?
     };
     let clip = ClipSource::new(clip);
-    Ok(Source::Clip(if looping { clip.looping() } else { clip }))
+    Ok(Source::Clip(Box::new(if looping {
+        clip.looping()
+    } else {
+        clip
+    })))
 }
 
 /// `mimic run` (see the module docs). `stop` ends the run from another thread; `params_rx`
@@ -529,7 +533,7 @@ pub fn run(
         )
     });
     let src: &mut dyn InputSource = match &mut source {
-        Source::Clip(c) => c,
+        Source::Clip(c) => c.as_mut(),
         Source::Mvn(m, _) => m.as_mut(),
     };
     let mut rerun = match (&config.rrd, &config.rerun_addr) {
@@ -598,8 +602,11 @@ pub fn run(
 /// `path` as a session file names it: relative to the session folder `dir` when both lie
 /// under one root, else absolute.
 fn path_for_session(path: &Path, dir: Option<&Path>) -> String {
-    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
-    let Some(base) = dir.and_then(|d| std::path::absolute(d).ok()) else {
+    let abs = lexical(&std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf()));
+    let Some(base) = dir
+        .and_then(|d| std::path::absolute(d).ok())
+        .map(|d| lexical(&d))
+    else {
         return abs.display().to_string();
     };
     let (a, b): (Vec<_>, Vec<_>) = (abs.components().collect(), base.components().collect());
@@ -615,6 +622,23 @@ fn path_for_session(path: &Path, dir: Option<&Path>) -> String {
         rel.push(c.as_os_str());
     }
     rel.display().to_string()
+}
+
+/// `path` with its `.` and `..` components resolved lexically (no file system access).
+fn lexical(path: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                if !out.pop() {
+                    out.push(c.as_os_str());
+                }
+            }
+            other => out.push(other.as_os_str()),
+        }
+    }
+    out
 }
 
 /// A fresh socket path for the in-process mock LoLA server: process id and a per-process

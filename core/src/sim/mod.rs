@@ -31,6 +31,9 @@ pub use world::RobotWorld;
 use crate::balance::support::{FsrLayout, SoleGeometry};
 use crate::kinematics::KinematicsError;
 
+/// Longest physics step [`SimConfig::validate`] accepts (s).
+pub const MAX_PHYSICS_DT_S: f64 = 0.02;
+
 /// Errors of the simulator.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
@@ -212,6 +215,16 @@ impl SimConfig {
                 });
             }
         }
+        // Rigid-body integration of a 5 kg robot with 1-3 cm links is meaningless beyond a
+        // few milliseconds a step (a 2000 s step made rapier's contact solver produce NaN
+        // and panic); 20 ms is twice the coarsest step the simulator has been run at.
+        if self.physics_dt_s > MAX_PHYSICS_DT_S {
+            return Err(SimError::InvalidConfig {
+                field: "physics_dt_s",
+                value: self.physics_dt_s,
+                reason: "must be at most 0.02 s",
+            });
+        }
         if self.solver_iterations == 0 {
             return Err(SimError::InvalidConfig {
                 field: "solver_iterations",
@@ -235,5 +248,33 @@ impl SimConfig {
         })?;
         // `steps` is a small positive whole number here.
         Ok(steps as usize)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: a property test's 2000 s physics step (with a 0.4 nm sole) passed
+    /// validation and rapier's contact solver panicked on NaN in the first step.
+    #[test]
+    fn a_physics_step_of_seconds_is_refused() {
+        let config = SimConfig {
+            physics_dt_s: 2000.0,
+            control_dt_s: 4000.0,
+            ..SimConfig::default()
+        };
+        let e = config.validate().unwrap_err();
+        assert!(
+            matches!(
+                e,
+                SimError::InvalidConfig {
+                    field: "physics_dt_s",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        SimConfig::default().validate().unwrap();
     }
 }
