@@ -1129,10 +1129,6 @@ impl StepFollowing {
 }
 
 impl TickObserver for StepFollowing {
-    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
-        Ok(())
-    }
-
     fn on_tick(&mut self, _input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
         let k = match output.mode {
             Mode::Direct => 0,

@@ -141,12 +141,6 @@ fn built_clips() -> Vec<(String, HumanClip)> {
 struct Trace;
 
 impl TickObserver for Trace {
-    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
-        Ok(())
-    }
-    fn on_tick(&mut self, _input: &TickInput, _output: &TickOutput) -> std::io::Result<()> {
-        Ok(())
-    }
     fn wants_ground_truth(&self) -> bool {
         true
     }
@@ -478,12 +472,6 @@ fn walks_balance_with_nao_like_sensor_noise() {
 struct RollAndLift(Vec<(f64, f64, f64)>);
 
 impl TickObserver for RollAndLift {
-    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
-        Ok(())
-    }
-    fn on_tick(&mut self, _input: &TickInput, _output: &TickOutput) -> std::io::Result<()> {
-        Ok(())
-    }
     fn wants_ground_truth(&self) -> bool {
         true
     }

@@ -102,9 +102,6 @@ fn bundled_database() -> PrimitiveDatabase {
 struct PrintTick;
 
 impl TickObserver for PrintTick {
-    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
-        Ok(())
-    }
     fn on_tick(&mut self, _input: &TickInput, o: &TickOutput) -> std::io::Result<()> {
         if let Some(l) = o.balance.lift {
             println!("LIFT {l:?}");

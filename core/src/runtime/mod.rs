@@ -372,9 +372,14 @@ impl InputSource for MvnSource {
 /// Receives what the loop did each tick (the session recorder implements it).
 pub trait TickObserver {
     /// A parameter snapshot comes into force at `tick` (always called once before tick 0).
-    fn on_params(&mut self, tick: u64, params: &RuntimeParams) -> std::io::Result<()>;
-    /// One tick's input and output.
-    fn on_tick(&mut self, input: &TickInput, output: &TickOutput) -> std::io::Result<()>;
+    /// Default: ignored.
+    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
+        Ok(())
+    }
+    /// One tick's input and output. Default: ignored.
+    fn on_tick(&mut self, _input: &TickInput, _output: &TickOutput) -> std::io::Result<()> {
+        Ok(())
+    }
     /// Polled before each tick (after the parameter snapshot): an operator request to apply
     /// from this tick on (stiffness on/off, emergency stop). Called until it returns `None`.
     /// Must not block or allocate. Default: none.
@@ -490,14 +495,7 @@ impl TickObserver for ObserverList<'_> {
 #[derive(Debug, Default)]
 pub struct NoObserver;
 
-impl TickObserver for NoObserver {
-    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
-        Ok(())
-    }
-    fn on_tick(&mut self, _input: &TickInput, _output: &TickOutput) -> std::io::Result<()> {
-        Ok(())
-    }
-}
+impl TickObserver for NoObserver {}
 
 /// Options of [`run_loop`].
 #[derive(Clone, Debug, Default)]

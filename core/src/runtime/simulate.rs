@@ -453,10 +453,6 @@ impl SimFigures {
 }
 
 impl TickObserver for SimFigures {
-    fn on_params(&mut self, _tick: u64, _params: &RuntimeParams) -> std::io::Result<()> {
-        Ok(())
-    }
-
     fn on_tick(&mut self, _input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
         self.run_time_s(output);
         self.ticks += 1;
