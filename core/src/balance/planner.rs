@@ -1594,6 +1594,51 @@ mod tests {
         Run { out }
     }
 
+    /// A switch between the delayed and the live reference asked for while the robot stands
+    /// on one foot waits for its next double support; asking for the reference in force
+    /// changes nothing.
+    #[test]
+    fn a_reference_switch_waits_for_the_robots_double_support() {
+        let mut p = planner();
+        assert!(p.delayed_reference());
+        p.request_delayed_reference(true);
+        assert!(!p.reference_switch_pending());
+        let timeline = walk(4, 0.4, 1.0);
+        let (l, r) = feet();
+        let mut requested_at = None;
+        let mut switched = None;
+        for k in 0..800 {
+            let t = k as f64 * DT;
+            let before = p.robot_stance();
+            if requested_at.is_none() && before != Stance::DS {
+                p.request_delayed_reference(false);
+                assert!(p.reference_switch_pending());
+                requested_at = Some(t);
+            }
+            let input = PlannerInput {
+                t_s: t,
+                human_stance: stance_at(&timeline, t),
+                com_target_in_world: pelvis_mid(t),
+                world_from_left_foot: l,
+                world_from_right_foot: r,
+                predicted_changes: &[],
+                footholds: [None; 2],
+                landing_pending: false,
+                capture_point_measured_in_world: None,
+                support_loaded: None,
+            };
+            p.update(&input).unwrap();
+            if switched.is_none() && !p.delayed_reference() {
+                switched = Some((t, before));
+            }
+        }
+        let asked = requested_at.expect("the delayed robot made a step");
+        let (t, stance) = switched.expect("the switch was made");
+        assert!(t > asked, "switched at {t} s, asked at {asked} s");
+        assert_eq!(stance, Stance::DS, "switched in {stance:?}");
+        assert!(!p.reference_switch_pending());
+    }
+
     /// A human walk from standing: `steps` single supports (left first) starting at 1 s,
     /// each `single_s` long, one every `period_s`, double support in between.
     fn walk(steps: usize, single_s: f64, period_s: f64) -> Vec<(f64, Stance)> {
