@@ -978,7 +978,8 @@ pub fn run_scripted(
         pipeline.model().total_mass_kg(),
         robot.nominal_cycle_s(),
         None,
-    );
+    )
+    .reserving_for(duration_s);
     let mut steps = StepFollowing::default();
     let mut observers = ObserverList(vec![&mut reporter, &mut figures, &mut steps]);
     let options = LoopOptions {

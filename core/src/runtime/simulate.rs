@@ -380,6 +380,15 @@ impl SimFigures {
         }
     }
 
+    /// Reserves the per-tick samples of a run of `duration_s`, so that observing it does not
+    /// allocate in the loop.
+    pub fn reserving_for(mut self, duration_s: f64) -> Self {
+        let ticks = (duration_s.max(0.0) / self.dt_s.max(1e-4)).ceil() as usize + 2;
+        self.margins.reserve(ticks);
+        self.cop_margins.reserve(ticks);
+        self
+    }
+
     fn run_time_s(&mut self, output: &TickOutput) -> f64 {
         output.time_s - *self.t0_s.get_or_insert(output.time_s)
     }
@@ -575,7 +584,8 @@ pub fn simulate_observed(
         model.total_mass_kg(),
         options.sim.control_dt_s,
         Some(Arc::clone(&stop)),
-    );
+    )
+    .reserving_for(duration_s);
     let loop_options = LoopOptions {
         duration_s: Some(duration_s),
         stop_at_source_end: false,

@@ -517,12 +517,17 @@ pub fn run(
         pace_to_wall_clock: live && config.backend == "sim",
         stop,
     };
-    // On the simulated robot the run is measured as `mimic simulate` measures it.
-    let mut figures = (config.backend == "sim").then(|| {
-        let changes = match (&source, config.duration_s) {
-            (Source::Clip(c), Some(d)) => c.changes_until(d),
-            (Source::Clip(c), None) => c.changes_until(c.duration_s()),
-            (Source::Mvn(..), _) => Vec::new(),
+    // On the simulated robot the run is measured as `mimic simulate` measures it, when its
+    // length is known (a live stream without a duration would grow the samples forever).
+    let measured_s = match (&source, config.duration_s) {
+        (_, Some(d)) => Some(d),
+        (Source::Clip(c), None) => Some(c.duration_s()),
+        (Source::Mvn(..), None) => None,
+    };
+    let mut figures = measured_s.filter(|_| config.backend == "sim").map(|d| {
+        let changes = match &source {
+            Source::Clip(c) => c.changes_until(d),
+            Source::Mvn(..) => Vec::new(),
         };
         SimFigures::new(
             changes,
@@ -531,6 +536,7 @@ pub fn run(
             robot.nominal_cycle_s(),
             None,
         )
+        .reserving_for(d)
     });
     let src: &mut dyn InputSource = match &mut source {
         Source::Clip(c) => c.as_mut(),
