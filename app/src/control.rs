@@ -975,10 +975,10 @@ pub fn run_scripted(
     let mut figures = mimic_core::runtime::simulate::SimFigures::new(
         Vec::new(),
         &params,
-        pipeline.model().total_mass_kg(),
         robot.nominal_cycle_s(),
         None,
     )
+    .with_limits(pipeline.safety().config().limits.clone())
     .reserving_for(duration_s);
     let mut steps = StepFollowing::default();
     let mut observers = ObserverList(vec![&mut reporter, &mut figures, &mut steps]);

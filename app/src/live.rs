@@ -1,5 +1,6 @@
 //! Live MVN input of the workbench: a [`ReceiverThread`] bound to the address the source
-//! panel names (`mvn://HOST:PORT`, default `0.0.0.0:9763`), the packet statistics the
+//! panel names (`mvn://HOST:PORT[?from=SENDER]`, default `0.0.0.0:9763`, pinned to the
+//! named sender or the first heard), the packet statistics the
 //! panel shows, the sample rate measured over the last second, and the latest frame for the
 //! human view. The control loop reads the same receiver's mailbox through its own
 //! [`MvnSource`] (each reader keeps its own sequence number, so neither consumes the
@@ -17,6 +18,7 @@ use mimic_core::mocap::mvn_stream::{
     LatestSample, ReceiverConfig, ReceiverThread, StreamSample, StreamStats,
 };
 use mimic_core::mocap::skeleton::HumanFrame;
+use mimic_core::net::PeerPolicy;
 use mimic_core::runtime::MvnSource;
 use thiserror::Error;
 
@@ -37,6 +39,8 @@ pub struct LiveStream {
     pub url: String,
     /// The bound local address (the real port when the URL asked for port 0).
     pub addr: SocketAddr,
+    /// Which sender the stream admits (`?from=` of the URL, else the first heard).
+    pub policy: PeerPolicy,
     thread: Option<ReceiverThread>,
     seen_seq: u64,
     sample: StreamSample,
@@ -63,6 +67,7 @@ impl LiveStream {
         Ok(LiveStream {
             url: url.trim().to_owned(),
             addr: thread.local_addr(),
+            policy: config.peer,
             thread: Some(thread),
             seen_seq: 0,
             sample: StreamSample::empty(Instant::now()),

@@ -11,6 +11,7 @@
 //! * [`primitives`]: motion primitives from human features, recognition and prediction;
 //! * [`retarget`]: kinematic mapping of the human onto a robot, CLIK;
 //! * [`balance`]: LIPM, ZMP preview control, stance-phase planner, feedback, whole body;
+//! * [`net`]: the allow-list every network input goes through (one admitted peer);
 //! * [`robot`]: capability traits, LoLA (NAO V6), mock LoLA server, safety layer;
 //! * [`sim`]: physics-simulated NAO behind the same traits;
 //! * [`runtime`]: the per-tick imitation pipeline;
@@ -24,6 +25,7 @@ pub mod hmm;
 pub mod imitation;
 pub mod kinematics;
 pub mod mocap;
+pub mod net;
 pub mod primitives;
 pub mod retarget;
 pub mod robot;

@@ -1,11 +1,13 @@
 //! Source panel: what is loaded (file or session), its format facts, load errors; the
 //! live MVN stream (listen address, start/stop, packet statistics: datagrams, complete
 //! samples and their rate, lost, incomplete, duplicated, reordered, late, truncated and
-//! malformed datagrams, age of the latest sample, the performer); rerun export.
+//! malformed datagrams, age of the latest sample, the performer; the sender the stream is
+//! pinned to and the datagrams dropped from other senders); rerun export.
 
 use super::{row_ui, Panel};
 use crate::state::{Source, WorkbenchState};
 use crate::theme;
+use mimic_core::net::PeerPolicy;
 
 /// Source panel.
 #[derive(Default)]
@@ -15,6 +17,8 @@ pub struct SourcePanel;
 pub const LISTEN_LABEL: &str = "Listen";
 pub const STOP_LISTEN_LABEL: &str = "Stop listening";
 pub const LIVE_ADDRESS_LABEL: &str = "stream address";
+pub const SENDER_LABEL: &str = "sender";
+pub const DROPPED_LABEL: &str = "dropped, other senders";
 
 impl SourcePanel {
     fn live_ui(ui: &mut egui::Ui, state: &mut WorkbenchState) {
@@ -34,7 +38,8 @@ impl SourcePanel {
                         .button(LISTEN_LABEL)
                         .on_hover_text(
                             "receive Xsens MVN network streaming (UDP); the stream becomes \
-                             the human pose and the control loop's input",
+                             the human pose and the control loop's input. Only one sender is \
+                             admitted: the one named by ?from=ADDR, else the first heard",
                         )
                         .clicked()
                     {
@@ -47,6 +52,22 @@ impl SourcePanel {
                 let st = &l.stats;
                 egui::Grid::new("live_grid").num_columns(2).show(ui, |ui| {
                     row_ui(ui, "listening on", l.addr.to_string());
+                    let sender = match (st.sender.peer, l.policy) {
+                        (Some(p), PeerPolicy::Only(_)) => format!("{p} (configured)"),
+                        (Some(p), PeerPolicy::FirstHeard) => format!("{p} (first heard)"),
+                        (None, PeerPolicy::Only(want)) => format!("waiting for {want}"),
+                        (None, PeerPolicy::FirstHeard) => "none yet".to_owned(),
+                    };
+                    row_ui(ui, SENDER_LABEL, sender);
+                    let dropped = match st.sender.last_foreign {
+                        Some(a) if st.sender.dropped_foreign > 0 => egui::RichText::new(format!(
+                            "{} (latest from {a})",
+                            st.sender.dropped_foreign
+                        ))
+                        .color(theme::ERROR),
+                        _ => egui::RichText::new("0"),
+                    };
+                    row_ui(ui, DROPPED_LABEL, dropped);
                     if let Some(c) = l.character.as_ref() {
                         row_ui(ui, "performer", c.as_str());
                     }

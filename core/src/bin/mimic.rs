@@ -61,6 +61,10 @@ enum Command {
         /// Loop the clip until interrupted.
         #[arg(long = "loop")]
         looping: bool,
+        /// Local IP address to send from (a receiver pinned to another sender drops
+        /// these datagrams; on loopback, e.g. 127.0.0.2, plays a second sender).
+        #[arg(long)]
+        from: Option<std::net::IpAddr>,
         #[arg(long)]
         json: bool,
     },
@@ -361,6 +365,12 @@ enum EvalCommand {
         /// Runtime parameter TOML files over the defaults and the simulator's layer.
         #[arg(long)]
         params: Vec<PathBuf>,
+        /// Corrupt the oracle's announced stance changes (a wrong predictor on purpose),
+        /// e.g. `shift_s=0.2`, `wrong_foot_share=0.5`, `missing_share=0.3`,
+        /// `spurious_per_s=0.5`, `jitter_sd_s=0.1`, `phase_loss_at_s=2.0`, `seed=3`
+        /// (comma-separated).
+        #[arg(long)]
+        corrupt: Option<String>,
         #[arg(long)]
         json: bool,
     },
@@ -391,8 +401,9 @@ fn main() -> Result<()> {
             to,
             rate,
             looping,
+            from,
             json,
-        } => stream(&file, &to, rate, looping, json),
+        } => stream(&file, &to, rate, looping, from, json),
         Command::StanceEval {
             files,
             json,
@@ -460,9 +471,17 @@ fn main() -> Result<()> {
                     lead_in,
                     rate,
                     params,
+                    corrupt,
                     json,
                 },
-        } => eval_balance(&files, &model, (lead_in, rate), &params, json),
+        } => {
+            let corruption = match corrupt.as_deref() {
+                Some(text) => toml::from_str(&text.replace(',', "\n"))
+                    .with_context(|| format!("--corrupt {text:?}"))?,
+                None => mimic_core::runtime::corrupt::Corruption::default(),
+            };
+            eval_balance(&files, &model, (lead_in, rate), &params, &corruption, json)
+        }
         Command::Run {
             source,
             robot,
@@ -532,6 +551,24 @@ fn main() -> Result<()> {
                 )?,
             };
             println!("{}", serde_json::to_string_pretty(&report)?);
+            if report.skipped_tail_bytes > 0 {
+                eprintln!(
+                    "note: {} ends in a torn tail of {} bytes (the recorder was stopped while \
+                     writing); the records before it replayed",
+                    session.display(),
+                    report.skipped_tail_bytes
+                );
+            }
+            if let Some(d) = report.damage {
+                if check {
+                    anyhow::bail!(
+                        "{}/records.mpk is damaged: {d}; replayed the {} ticks before it",
+                        session.display(),
+                        report.ticks
+                    );
+                }
+                eprintln!("warning: {}/records.mpk is damaged: {d}", session.display());
+            }
             if check && !report.is_exact() {
                 anyhow::bail!(
                     "replay of {} does not reproduce the recorded commands",
@@ -673,6 +710,7 @@ fn stream(
     to: &str,
     rate: Option<f64>,
     looping: bool,
+    from: Option<std::net::IpAddr>,
     as_json: bool,
 ) -> Result<()> {
     use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
@@ -682,6 +720,7 @@ fn stream(
         SenderConfig {
             rate_hz: rate,
             looping,
+            from,
             ..Default::default()
         },
     )
@@ -1089,6 +1128,7 @@ fn eval_balance(
     models: &[PathBuf],
     (lead_in_s, rate_hz): (f64, Option<f64>),
     params: &[PathBuf],
+    corruption: &mimic_core::runtime::corrupt::Corruption,
     as_json: bool,
 ) -> Result<()> {
     use mimic_core::primitives::PrimitiveDatabase;
@@ -1100,6 +1140,7 @@ fn eval_balance(
     let base = SimulateOptions {
         lead_in_s,
         params: RuntimeParams::load_for_backend("sim", &layers)?,
+        corruption: *corruption,
         ..SimulateOptions::default()
     };
     let model_files = if models.is_empty() {
@@ -1136,14 +1177,17 @@ fn eval_balance(
                 let d = &r.delay_s;
                 println!(
                     "{name:>10} {label:>6}: {}  {}/{} lifts without delay, {} missed, mean \
-                     {:.3} s, true CoP min {:+.1} mm, tilt max {:.1} deg",
+                     {:.3} s, true CoP min {:+.1} mm, tipping {:.2} s, tilt max {:.1} deg, \
+                     limit breaches {}",
                     if r.fell { "FELL" } else { "up  " },
                     d.zero_count,
                     d.count,
                     d.missed,
                     d.mean,
                     r.cop_margin_m.min * 1e3,
-                    r.max_torso_tilt_rad.to_degrees()
+                    r.tipping_s,
+                    r.max_torso_tilt_rad.to_degrees(),
+                    r.joint_limit_breaches
                 );
             }
             rows.push((name.clone(), label, r));
@@ -1173,8 +1217,8 @@ fn eval_balance(
         for (label, p) in &pooled {
             println!(
                 "pooled {label:>6}: falls {} of {} runs, {} of {} followed lifts without delay \
-                 ({:.0} %), {} missed, mean delay {:.3} s, true CoP min {:+.1} mm, tilt max \
-                 {:.1} deg",
+                 ({:.0} %), {} missed, mean delay {:.3} s, true CoP min {:+.1} mm, tipping \
+                 {:.2} s, tilt max {:.1} deg, limit breaches {}",
                 p.falls,
                 p.runs,
                 p.without_delay,
@@ -1183,7 +1227,9 @@ fn eval_balance(
                 p.missed,
                 p.mean_delay_s,
                 p.cop_margin_min_m * 1e3,
-                p.max_torso_tilt_rad.to_degrees()
+                p.tipping_s,
+                p.max_torso_tilt_rad.to_degrees(),
+                p.joint_limit_breaches
             );
         }
     }

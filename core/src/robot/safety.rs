@@ -718,7 +718,11 @@ impl SafetyLayer {
             self.record(event_time_s, SafetyEventKind::TimeInvalid, None, dt);
             0.0
         } else if dt > self.config.max_dt_s {
-            self.record(event_time_s, SafetyEventKind::DtClamped, None, dt);
+            // A state a little late is the clock's jitter; one or more missing cycles is an
+            // event worth logging. Either way the command moves one cycle's worth.
+            if dt > 1.5 * self.config.max_dt_s {
+                self.record(event_time_s, SafetyEventKind::DtClamped, None, dt);
+            }
             self.config.max_dt_s
         } else {
             dt

@@ -25,6 +25,7 @@
 //! Times: `time_s` of robot states (s); the run's clock is `state.time_s` minus the first
 //! state's; mocap ages are measured on the local monotonic clock.
 
+pub mod corrupt;
 pub mod params;
 pub mod pipeline;
 pub mod reproduce;
@@ -51,7 +52,7 @@ use crate::mocap::skeleton::HumanClip;
 use crate::mocap::stance::{estimate_clip, Stance, StanceParams};
 use crate::primitives::PredictedChange;
 use crate::robot::safety::{EventLog, SafetyError, SafetyEvent};
-use crate::robot::{GroundTruth, LinkStats, RobotError, RobotInterface};
+use crate::robot::{GroundTruth, LinkStats, RobotError, RobotInterface, RobotState};
 
 /// Errors of the runtime.
 #[derive(Debug, thiserror::Error)]
@@ -106,6 +107,30 @@ pub enum RuntimeError {
         /// The robot's nominal cycle.
         robot_cycle_s: f64,
     },
+    /// The robot's states stayed unusable (malformed, cut short or missing) for too many
+    /// cycles in a row: the robot was brought to the safe stand and the run ended.
+    #[error(
+        "{cycles} robot cycles in a row without a usable state (last: {last}); the robot was \
+         brought to the safe stand and the run stopped"
+    )]
+    StateStreamFailed {
+        /// Bad cycles in a row.
+        cycles: u64,
+        /// The last error.
+        #[source]
+        last: RobotError,
+    },
+    /// The robot link closed during the run (LoLA stopped, or the robot's socket was closed).
+    #[error(
+        "the robot link closed after {ticks} ticks ({run_time_s:.2} s): the run did not end \
+         as asked"
+    )]
+    LinkLost {
+        /// Ticks run before.
+        ticks: u64,
+        /// Run time before (s).
+        run_time_s: f64,
+    },
     /// The tick observer (session recorder) failed.
     #[error("tick observer failed at tick {tick}: {source}")]
     Observer {
@@ -150,6 +175,9 @@ pub struct ClipSource {
     current: Option<(usize, u64)>,
     /// Stance changes of the clip, times from its first frame (s).
     changes: Vec<(f64, Stance, Stance)>,
+    /// What the oracle announces when it is corrupted on purpose ([`corrupt::Corruption`]);
+    /// `None`: the true changes.
+    announced: Option<Vec<(f64, Stance, Stance)>>,
     hold_end: bool,
     looping: Option<LoopedPlayback>,
 }
@@ -173,9 +201,18 @@ impl ClipSource {
             clip,
             current: None,
             changes,
+            announced: None,
             hold_end: false,
             looping: None,
         }
+    }
+
+    /// The oracle announces the clip's changes corrupted by `corruption` (a wrong predictor
+    /// on purpose); the human's changes ([`ClipSource::stance_changes`]) stay the true ones.
+    pub fn with_corrupted_oracle(mut self, corruption: &corrupt::Corruption) -> Self {
+        self.announced =
+            (!corruption.is_none()).then(|| corruption.apply(&self.changes, self.duration_s()));
+        self
     }
 
     /// After its last frame the performer holds the last pose: the frame stays fresh (age 0)
@@ -257,8 +294,9 @@ impl ClipSource {
             }
             None => 0..1,
         };
+        let announced = self.announced.as_deref().unwrap_or(&self.changes);
         for pass in passes {
-            for &(t_s, from, to) in &self.changes {
+            for &(t_s, from, to) in announced {
                 let Some(play_t_s) = self.play_time_s(t_s, pass) else {
                     continue;
                 };
@@ -511,6 +549,10 @@ pub struct LoopOptions {
     pub stop: Option<Arc<AtomicBool>>,
 }
 
+/// Robot cycles in a row without a usable state after which the loop stops the run
+/// (0.3 s at LoLA's 12 ms): the robot is then answered with the safe stand.
+pub const MAX_BAD_CYCLES: u64 = 25;
+
 /// What a run did.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
@@ -535,6 +577,33 @@ pub struct RunReport {
     pub params_changes: u64,
     /// Whether the source ended.
     pub source_finished: bool,
+}
+
+/// After [`MAX_BAD_CYCLES`] bad states: answers further states (bad ones owe a reply too)
+/// with the safe stand computed from the last good state, one cycle further each, until the
+/// stand is reached or the link gives no more states.
+fn safe_stand_on_bad_states(
+    pipeline: &mut Pipeline,
+    robot: &mut dyn RobotInterface,
+    last_good: &RobotState,
+    output: &mut TickOutput,
+) {
+    let cycle_s = robot.nominal_cycle_s();
+    let p = pipeline.params();
+    let to_stand_s = p.safety.dropout_hold_s + p.safety.dropout_blend_s;
+    let cycles = (to_stand_s / cycle_s).ceil() as u64 + 1;
+    let mut time_s = last_good.time_s;
+    for _ in 0..cycles {
+        match robot.wait_for_state() {
+            Ok(_) | Err(RobotError::TruncatedState { .. } | RobotError::MalformedState { .. }) => {}
+            Err(_) => return,
+        }
+        time_s += cycle_s;
+        pipeline.safe_stand_tick(last_good, time_s, &mut output.command);
+        if robot.send_command(&output.command).is_err() {
+            return;
+        }
+    }
 }
 
 /// With the balance stage in the loop, its period must be the robot's cycle (the preview
@@ -576,6 +645,7 @@ pub fn run_loop(
     let mut run_time_s = 0.0;
     let mut source_finished = false;
     let mut event_seq = pipeline.safety().log().next_seq();
+    let mut bad_in_row: u64 = 0;
     observer
         .on_params(0, pipeline.params())
         .map_err(|source| RuntimeError::Observer { tick: 0, source })?;
@@ -588,16 +658,32 @@ pub fn run_loop(
             break;
         }
         let state = match robot.wait_for_state() {
-            Ok(s) => s,
+            Ok(s) => {
+                bad_in_row = 0;
+                s
+            }
             Err(
-                RobotError::TruncatedState { .. }
+                e @ (RobotError::TruncatedState { .. }
                 | RobotError::MalformedState { .. }
-                | RobotError::Timeout { .. },
+                | RobotError::Timeout { .. }),
             ) => {
                 skipped += 1;
+                bad_in_row += 1;
+                if bad_in_row >= MAX_BAD_CYCLES {
+                    safe_stand_on_bad_states(pipeline, robot, &input.robot, &mut output);
+                    return Err(RuntimeError::StateStreamFailed {
+                        cycles: bad_in_row,
+                        last: e,
+                    });
+                }
                 continue;
             }
-            Err(RobotError::Disconnected { .. }) if tick > 0 => break,
+            Err(RobotError::Disconnected { .. }) => {
+                return Err(RuntimeError::LinkLost {
+                    ticks: tick,
+                    run_time_s,
+                })
+            }
             Err(e) => return Err(e.into()),
         };
         let start = Instant::now();

@@ -400,6 +400,11 @@ pub fn safety_config_for(
 
 fn apply_safety_params(config: &mut SafetyConfig, params: &RuntimeParams) {
     let s = &params.safety;
+    // The robot executes each command over one cycle, however long ago the last good state
+    // came: a joint moves at most its velocity limit times one cycle per command (after
+    // missed or malformed states, a longer step was a catch-up jump faster than the limit).
+    // The balance period is the robot's cycle (checked before the first tick).
+    config.max_dt_s = params.balance.preview.dt_s;
     config.max_stiffness = s.max_stiffness;
     config.stiffness_ramp_up_s = s.stiffness_ramp_up_s;
     config.stiffness_ramp_down_s = s.stiffness_ramp_down_s;
@@ -731,6 +736,22 @@ impl Pipeline {
     /// The safety layer (counters, event log).
     pub fn safety(&self) -> &SafetyLayer {
         &self.safety
+    }
+
+    /// A command for a cycle whose robot state was unusable: the safety layer's response to
+    /// lost input (hold, then blend to the safe stand at the velocity limits) computed from
+    /// `last_good`, the last valid state, with its clock advanced to `time_s`. The run loop
+    /// answers a stream of bad states with it once the stream has stayed bad too long.
+    pub fn safe_stand_tick(
+        &mut self,
+        last_good: &RobotState,
+        time_s: f64,
+        out: &mut crate::robot::RobotCommand,
+    ) {
+        let mut state = last_good.clone();
+        state.time_s = time_s;
+        self.controller.input_fresh = false;
+        self.safety.apply(&state, &self.controller, out);
     }
 
     /// Stand pose of the safety layer (rad, LoLA order).
@@ -1194,6 +1215,49 @@ fn check_mode(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_command_after_missed_states_moves_one_cycle_at_most() {
+        // Regression: after malformed or missing LoLA states the first command moved as far
+        // as the whole gap allowed (2x the velocity limit over the one cycle the robot
+        // executes it in after one bad frame, 4.17x after 50).
+        use crate::robot::safety::{ControllerOutput, SafetyLayer};
+        use crate::robot::{RobotCommand, RobotState};
+        let params = RuntimeParams::for_backend("lola").unwrap();
+        let config = safety_config_for(&RobotModel::nao_v50().unwrap(), &params).unwrap();
+        assert_eq!(config.max_dt_s, 0.012);
+        let limits = config.limits.clone();
+        let stand = config.stand_pose_rad;
+        let mut layer = SafetyLayer::new(config).unwrap();
+        layer.start();
+        let mut state = RobotState::default();
+        state.imu.accelerometer_mps2 = [0.0, 0.0, 9.81];
+        state.joints.position_rad = stand;
+        let mut out = RobotCommand::default();
+        let mut target = ControllerOutput {
+            position_rad: stand,
+            stiffness: [1.0; JOINT_COUNT],
+            input_fresh: true,
+        };
+        for k in 0..200 {
+            state.time_s = k as f64 * 0.012;
+            layer.apply(&state, &target, &mut out);
+        }
+        // The target jumps far, and the next good state comes 50 cycles later.
+        for (j, q) in target.position_rad.iter_mut().enumerate() {
+            *q = limits.max_position_rad[j];
+        }
+        let before = out.position_rad;
+        state.time_s += 50.0 * 0.012;
+        layer.apply(&state, &target, &mut out);
+        for j in 0..JOINT_COUNT {
+            let step = (out.position_rad[j] - before[j]).abs();
+            assert!(
+                step <= limits.max_velocity_radps[j] * 0.012 * (1.0 + 1e-9),
+                "joint {j} moved {step} rad in one command"
+            );
+        }
+    }
 
     #[test]
     fn modes_parse_and_unavailable_modes_are_typed_errors() {

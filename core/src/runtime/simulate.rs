@@ -70,6 +70,9 @@ pub enum SimulateError {
 
 /// A sole carrying at most this is off the ground (N).
 const AIRBORNE_FORCE_N: f64 = 0.5;
+/// A true centre of pressure this close to the edge of the one sole carrying the robot means
+/// that sole rotates about its edge (m).
+pub const TIPPING_MARGIN_M: f64 = 0.001;
 /// A planner lift belongs to the human lift nearest to the time it was made for (observed, or
 /// predicted and not waited for), within this (s).
 const HUMAN_MATCH_S: f64 = 0.25;
@@ -127,6 +130,9 @@ pub struct SimulateOptions {
     /// predictor can follow that first step in time. Times in the report (ticks, delays) are
     /// on the clock that includes it.
     pub lead_in_s: f64,
+    /// With the oracle: its announced changes corrupted on purpose (a wrong predictor), the
+    /// figures still measured against the human's true changes.
+    pub corruption: super::corrupt::Corruption,
 }
 
 impl Default for SimulateOptions {
@@ -137,6 +143,7 @@ impl Default for SimulateOptions {
             prediction: Prediction::Off,
             settle_s: 0.5,
             lead_in_s: 0.5,
+            corruption: super::corrupt::Corruption::default(),
         }
     }
 }
@@ -209,9 +216,20 @@ pub struct SimulateReport {
     /// inset from the sole edges (17.5 mm on NAO) whenever one sole carries the weight.
     pub zmp_margin_m: MarginStats,
     /// Margin of the true centre of pressure (simulator contact forces) to the support
-    /// polygon of the soles really in contact: 0 whenever a sole rocks on an edge.
+    /// polygon of every sole touching the ground (any contact force): never below 0 in
+    /// physics (the pressure centre of forces on a sole lies on it), 0 when the support
+    /// rotates about a sole edge, i.e. the robot tips.
     #[serde(default)]
     pub cop_margin_m: MarginStats,
+    /// Time the robot stood on one sole with the true centre of pressure within
+    /// [`TIPPING_MARGIN_M`] of that sole's edge (s): the sole rotating about its edge, i.e.
+    /// the robot tipping (a flat sole under an interior pressure centre does not rotate).
+    #[serde(default)]
+    pub tipping_s: f64,
+    /// Ticks whose command broke a joint's position limit or moved it faster than its
+    /// velocity limit over the tick (0 when the run's limits were not given).
+    #[serde(default)]
+    pub joint_limit_breaches: usize,
     /// Largest tilt of the true torso's up axis from the vertical (rad).
     #[serde(default)]
     pub max_torso_tilt_rad: f64,
@@ -284,6 +302,12 @@ pub struct PooledFigures {
     pub cop_margin_min_m: f64,
     /// Largest torso tilt over the runs (rad).
     pub max_torso_tilt_rad: f64,
+    /// Time spent tipping over the runs (s): [`SimulateReport::tipping_s`].
+    #[serde(default)]
+    pub tipping_s: f64,
+    /// Ticks that broke a joint limit over the runs.
+    #[serde(default)]
+    pub joint_limit_breaches: usize,
 }
 
 impl PooledFigures {
@@ -303,6 +327,8 @@ impl PooledFigures {
             delay_sum += r.delay_s.mean * r.delay_s.count as f64;
             p.cop_margin_min_m = p.cop_margin_min_m.min(r.cop_margin_m.min);
             p.max_torso_tilt_rad = p.max_torso_tilt_rad.max(r.max_torso_tilt_rad);
+            p.tipping_s += r.tipping_s;
+            p.joint_limit_breaches += r.joint_limit_breaches;
         }
         p.mean_delay_s = if p.followed > 0 {
             delay_sum / p.followed as f64
@@ -328,7 +354,6 @@ pub struct SimFigures {
     human_changes: Vec<(f64, Stance, Stance)>,
     sole: SoleGeometry,
     sole_from_ankle: Iso3,
-    contact_n: f64,
     t0_s: Option<f64>,
     dt_s: f64,
     margins: Vec<f64>,
@@ -337,6 +362,10 @@ pub struct SimFigures {
     left_ground: [Vec<f64>; 2],
     airborne_prev: [bool; 2],
     max_tilt_rad: f64,
+    limits: Option<crate::robot::safety::JointLimits>,
+    last_command: Option<crate::robot::JointArray>,
+    limit_breaches: usize,
+    tipping_ticks: usize,
     balance_ticks: usize,
     ticks: usize,
     fell: bool,
@@ -347,22 +376,19 @@ pub struct SimFigures {
 
 impl SimFigures {
     /// Figures for a clip whose stance changes are `human_changes` (times from the run's
-    /// start), on a robot of total mass `mass_kg` with the run's parameters; `stop`, when
+    /// start), with the run's parameters and control period `dt_s`; `stop`, when
     /// given, is set when the robot falls (else the falls are counted and the run goes on).
     pub fn new(
         human_changes: Vec<(f64, Stance, Stance)>,
         params: &RuntimeParams,
-        mass_kg: f64,
         dt_s: f64,
         stop: Option<Arc<AtomicBool>>,
     ) -> Self {
-        let weight_n = mass_kg * crate::robot::STANDARD_GRAVITY_MPS2;
         Self {
             human_changes,
             sole: params.balance.sole,
             // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
             sole_from_ankle: Iso3::translation(0.0, 0.0, -params.balance.sole.sole_z_in_foot_m),
-            contact_n: params.controller.contact_fraction * weight_n,
             t0_s: None,
             dt_s,
             margins: Vec::with_capacity(4096),
@@ -371,6 +397,10 @@ impl SimFigures {
             left_ground: [Vec::with_capacity(256), Vec::with_capacity(256)],
             airborne_prev: [false, false],
             max_tilt_rad: 0.0,
+            limits: None,
+            last_command: None,
+            limit_breaches: 0,
+            tipping_ticks: 0,
             balance_ticks: 0,
             ticks: 0,
             fell: false,
@@ -387,6 +417,30 @@ impl SimFigures {
         self.margins.reserve(ticks);
         self.cop_margins.reserve(ticks);
         self
+    }
+
+    /// Counts the ticks whose command breaks `limits` (position, or velocity over the tick).
+    pub fn with_limits(mut self, limits: crate::robot::safety::JointLimits) -> Self {
+        self.limits = Some(limits);
+        self
+    }
+
+    /// Whether `command` breaks the limits, after `last` one tick earlier.
+    fn breaks_limits(&self, command: &crate::robot::JointArray) -> bool {
+        let Some(l) = self.limits.as_ref() else {
+            return false;
+        };
+        // Commands travel as float32 to LoLA; allow its rounding.
+        const TOL_RAD: f64 = 1e-6;
+        let position = command.iter().enumerate().any(|(j, &q)| {
+            q < l.min_position_rad[j] - TOL_RAD || q > l.max_position_rad[j] + TOL_RAD
+        });
+        let velocity = self.last_command.is_some_and(|prev| {
+            command.iter().zip(&prev).enumerate().any(|(j, (q, p))| {
+                (q - p).abs() > l.max_velocity_radps[j] * self.dt_s * (1.0 + 1e-6) + TOL_RAD
+            })
+        });
+        position || velocity
     }
 
     fn run_time_s(&mut self, output: &TickOutput) -> f64 {
@@ -416,6 +470,8 @@ impl SimFigures {
             balance_ticks: self.balance_ticks,
             zmp_margin_m: stats(&mut self.margins),
             cop_margin_m: stats(&mut self.cop_margins),
+            joint_limit_breaches: self.limit_breaches,
+            tipping_s: self.tipping_ticks as f64 * self.dt_s,
             max_torso_tilt_rad: self.max_tilt_rad,
             stance_changes: self.human_changes.len(),
             delay_s,
@@ -465,6 +521,11 @@ impl TickObserver for SimFigures {
     fn on_tick(&mut self, _input: &TickInput, output: &TickOutput) -> std::io::Result<()> {
         self.run_time_s(output);
         self.ticks += 1;
+        let command = output.command.position_rad;
+        if self.breaks_limits(&command) {
+            self.limit_breaches += 1;
+        }
+        self.last_command = Some(command);
         let b = &output.balance;
         if b.active {
             self.balance_ticks += 1;
@@ -492,11 +553,17 @@ impl TickObserver for SimFigures {
     ) -> std::io::Result<()> {
         let t = self.run_time_s(output);
         let force = truth.sole_force_n;
-        let in_contact = force.map(|f| f > self.contact_n);
+        // Every sole that carries any force is part of the support (a foot under the
+        // controller's contact threshold still pulls the pressure centre towards it).
+        let in_contact = force.map(|f| f > AIRBORNE_FORCE_N);
         if let (Some(cop), Some(stance)) = (truth.cop_in_world, stance_of(in_contact)) {
             let [l, r] = truth.world_from_sole.map(|w| w * self.sole_from_ankle);
             if let Ok(poly) = SupportPolygon::of_stance(stance, &self.sole, &l, &r) {
-                self.cop_margins.push(poly.signed_distance_m(cop));
+                let margin = poly.signed_distance_m(cop);
+                self.cop_margins.push(margin);
+                if stance != Stance::DS && margin < TIPPING_MARGIN_M {
+                    self.tipping_ticks += 1;
+                }
             }
         }
         for (k, leave) in self.left_ground.iter_mut().enumerate() {
@@ -576,15 +643,17 @@ pub fn simulate_observed(
     let mut pipeline = Pipeline::with_primitives(model.clone(), mapping, params, mode, primitives)?;
     let mut sim = SimulatedNao::new(model, options.sim.clone(), &nao_stand_pose())?;
     let duration_s = clip.duration_s() + options.settle_s;
-    let mut source = ClipSource::with_stance_params(clip, &params.stance).holding_end();
+    let mut source = ClipSource::with_stance_params(clip, &params.stance)
+        .with_corrupted_oracle(&options.corruption)
+        .holding_end();
     let stop = Arc::new(AtomicBool::new(false));
     let mut figures = SimFigures::new(
         source.stance_changes().to_vec(),
         &params,
-        model.total_mass_kg(),
         options.sim.control_dt_s,
         Some(Arc::clone(&stop)),
     )
+    .with_limits(pipeline.safety().config().limits.clone())
     .reserving_for(duration_s);
     let loop_options = LoopOptions {
         duration_s: Some(duration_s),

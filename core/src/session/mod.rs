@@ -47,6 +47,12 @@ use rerun_log::{RerunLogger, RerunSink};
 
 /// Name of the session description file.
 pub const SESSION_FILE: &str = "session.toml";
+/// Format of `session.toml` this build writes and the newest it reads.
+pub const SESSION_FORMAT: u32 = 1;
+
+fn first_format() -> u32 {
+    1
+}
 
 /// Errors of sessions.
 #[derive(Debug, thiserror::Error)]
@@ -93,6 +99,33 @@ pub enum SessionError {
     NotRecorded {
         /// The folder.
         path: PathBuf,
+    },
+    /// Records of a format version this build does not read.
+    #[error(
+        "{}: records of format version {found}; this build reads version {supported} \
+         (re-record the session: `mimic run --source … --record NEW_FOLDER`)",
+        path.display()
+    )]
+    RecordsVersion {
+        /// The records file.
+        path: PathBuf,
+        /// Version found in its header.
+        found: u32,
+        /// [`record::RECORDS_VERSION`].
+        supported: u32,
+    },
+    /// `session.toml` of a newer format than this build reads.
+    #[error(
+        "{}: session format {found}; this build reads formats up to {supported}",
+        path.display()
+    )]
+    SessionFormat {
+        /// The file.
+        path: PathBuf,
+        /// Its `format`.
+        found: u32,
+        /// [`SESSION_FORMAT`].
+        supported: u32,
     },
     /// The records are not a valid session.
     #[error("{}: bad records: {reason}", path.display())]
@@ -142,6 +175,9 @@ pub enum SessionError {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SessionFile {
+    /// Format of this file ([`SESSION_FORMAT`]; files without it are format 1).
+    #[serde(default = "first_format")]
+    pub format: u32,
     /// Session name.
     pub name: String,
     /// Robot model (`nao-v50`).
@@ -180,10 +216,19 @@ impl SessionFile {
             path: path.clone(),
             source,
         })?;
-        toml::from_str(&text).map_err(|e| SessionError::BadSessionFile {
-            path,
-            message: e.to_string(),
-        })
+        let file: SessionFile =
+            toml::from_str(&text).map_err(|e| SessionError::BadSessionFile {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+        if file.format > SESSION_FORMAT {
+            return Err(SessionError::SessionFormat {
+                path,
+                found: file.format,
+                supported: SESSION_FORMAT,
+            });
+        }
+        Ok(file)
     }
 
     /// Parameters: defaults, then the session's `[params]` layer.
@@ -367,6 +412,10 @@ pub struct RunSummary {
     pub recorded: Option<PathBuf>,
     /// Records written.
     pub records: u64,
+    /// A live stream's counters: samples, losses, the sender admitted and the datagrams
+    /// dropped from other senders.
+    #[serde(default)]
+    pub stream: Option<crate::mocap::mvn_stream::StreamStats>,
 }
 
 enum Source {
@@ -486,6 +535,7 @@ pub fn run(
                     .map(|p| p.display().to_string())
             };
             let file = SessionFile {
+                format: SESSION_FORMAT,
                 name: dir
                     .file_name()
                     .map(|n| n.to_string_lossy().into_owned())
@@ -529,14 +579,9 @@ pub fn run(
             Source::Clip(c) => c.changes_until(d),
             Source::Mvn(..) => Vec::new(),
         };
-        SimFigures::new(
-            changes,
-            pipeline.params(),
-            pipeline.model().total_mass_kg(),
-            robot.nominal_cycle_s(),
-            None,
-        )
-        .reserving_for(d)
+        SimFigures::new(changes, pipeline.params(), robot.nominal_cycle_s(), None)
+            .with_limits(pipeline.safety().config().limits.clone())
+            .reserving_for(d)
     });
     let src: &mut dyn InputSource = match &mut source {
         Source::Clip(c) => c.as_mut(),
@@ -583,9 +628,10 @@ pub fn run(
     if let Some(server) = mock {
         let _ = server.stop();
     }
-    if let Source::Mvn(_, thread) = source {
-        let _ = thread.stop();
-    }
+    let stream = match source {
+        Source::Mvn(_, thread) => thread.stop().ok(),
+        Source::Clip(_) => None,
+    };
     let report = result?;
     let simulated = figures.map(|f| {
         f.report(crate::runtime::simulate::TickTimeStats {
@@ -602,6 +648,7 @@ pub fn run(
         report,
         recorded: config.record.clone(),
         records,
+        stream,
     })
 }
 

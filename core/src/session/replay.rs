@@ -12,7 +12,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::record::{read_records, Record, RECORDS_VERSION};
+use super::record::{read_records, Record, RecordDamage, RECORDS_VERSION};
 use super::rerun_log::{RerunLogger, RerunSink};
 use super::{load_primitives, SessionError, SessionFile};
 use crate::robot::RobotCommand;
@@ -42,16 +42,21 @@ pub struct ReplayReport {
     pub first_mismatch: Option<Mismatch>,
     /// Parameter snapshots applied.
     pub params_changes: u64,
-    /// Bytes of a torn tail skipped when reading.
+    /// Bytes of a torn tail skipped when reading (a crash while recording; the records
+    /// before it replay).
     pub skipped_tail_bytes: usize,
+    /// The first damaged or missing record: the replay stopped before it.
+    pub damage: Option<RecordDamage>,
+    /// Whether the recording was closed by its recorder (no crash).
+    pub finished: bool,
     /// Whether the check ran.
     pub checked: bool,
 }
 
 impl ReplayReport {
-    /// Whether a check ran and every command matched.
+    /// Whether a check ran, no record was damaged or missing and every command matched.
     pub fn is_exact(&self) -> bool {
-        self.checked && self.mismatched_ticks == 0 && self.ticks > 0
+        self.checked && self.damage.is_none() && self.mismatched_ticks == 0 && self.ticks > 0
     }
 }
 
@@ -147,7 +152,7 @@ pub fn replay_observed(
         });
     }
     let read = read_records(dir)?;
-    let mut records = read.records.into_iter();
+    let mut records = read.records.into_iter().take(read.before_damage);
     let io = |source| SessionError::Io {
         path: dir.to_path_buf(),
         source,
@@ -176,6 +181,8 @@ pub fn replay_observed(
         first_mismatch: None,
         params_changes: 0,
         skipped_tail_bytes: read.skipped_tail_bytes,
+        damage: read.damage,
+        finished: read.finished,
         checked: check,
     };
     for record in records {
@@ -186,6 +193,8 @@ pub fn replay_observed(
                     reason: "second header",
                 })
             }
+            // The reader keeps the end record out of the list (it sets `finished`).
+            Record::End { .. } => break,
             Record::Params { tick, params } => {
                 let params = *params;
                 match pipeline.as_mut() {

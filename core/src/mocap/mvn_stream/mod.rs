@@ -67,6 +67,11 @@ pub enum StreamError {
     },
     #[error("bad MVN source URL {url:?}: {reason}")]
     BadUrl { url: String, reason: &'static str },
+    #[error("bad MVN source URL {url:?}: {source}")]
+    BadSender {
+        url: String,
+        source: crate::net::FromQueryError,
+    },
     #[error("stream rate {rate_hz} Hz must be positive and finite")]
     BadRate { rate_hz: f64 },
     #[error("fault probability {name} = {probability} is outside 0..=1")]
@@ -437,5 +442,105 @@ mod tests {
             }
         }
         assert_eq!(SEGMENT_COUNT, 23);
+    }
+
+    /// A sender on loopback address `from`.
+    fn sender_from(from: &str, to: SocketAddr) -> MvnSender {
+        let config = SenderConfig {
+            from: Some(from.parse().unwrap()),
+            ..SenderConfig::default()
+        };
+        MvnSender::connect_addr(to, config).unwrap()
+    }
+
+    /// Sends `frames` of `clip` as the sender's next samples.
+    fn send(tx: &mut MvnSender, clip: &HumanClip, frames: std::ops::Range<usize>) {
+        for k in frames {
+            tx.send_frame(&clip.frames[k], (k * 10) as u32).unwrap();
+        }
+    }
+
+    fn drain(rx: &mut MvnReceiver) -> Vec<StreamSample> {
+        let mut got = Vec::new();
+        while let Some(s) = rx.recv_sample(Duration::from_millis(150)).unwrap() {
+            got.push(s.clone());
+        }
+        got
+    }
+
+    #[test]
+    fn the_stream_is_pinned_to_its_first_valid_sender() {
+        let clip = synthetic_clip(100.0, 20);
+        let mut rx = loopback_rx();
+        let to = rx.local_addr();
+        // A stranger's garbage first: invalid, so it does not take the stream.
+        let stranger = std::net::UdpSocket::bind("127.0.0.3:0").unwrap();
+        stranger.send_to(b"MXTP02 not a pose", to).unwrap();
+        let mut a = sender_from("127.0.0.2", to);
+        send(&mut a, &clip, 0..10);
+        let first = drain(&mut rx);
+        assert_eq!(first.len(), 10);
+        // The second sender's samples, newer counters and all, are dropped unread.
+        let mut b = sender_from("127.0.0.3", to);
+        send(&mut b, &clip, 0..20);
+        assert!(drain(&mut rx).is_empty());
+        let st = rx.stats();
+        assert_eq!(
+            st.sender.peer.map(|p| p.ip()),
+            Some("127.0.0.2".parse().unwrap())
+        );
+        assert_eq!(st.sender.dropped_foreign, 20, "{st:?}");
+        assert_eq!(
+            st.sender.last_foreign.map(|p| p.ip()),
+            Some("127.0.0.3".parse().unwrap())
+        );
+        assert_eq!(st.malformed + st.truncated, 1, "{st:?}");
+        // The pinned sender goes on being heard.
+        send(&mut a, &clip, 10..20);
+        assert_eq!(drain(&mut rx).len(), 10);
+    }
+
+    #[test]
+    fn a_configured_sender_is_the_only_one_heard() {
+        let clip = synthetic_clip(100.0, 10);
+        let config = ReceiverConfig::from_url("mvn://127.0.0.1:0?from=127.0.0.3").unwrap();
+        let mut rx = MvnReceiver::bind(&config).unwrap();
+        let to = rx.local_addr();
+        send(&mut sender_from("127.0.0.2", to), &clip, 0..10);
+        assert!(drain(&mut rx).is_empty());
+        send(&mut sender_from("127.0.0.3", to), &clip, 0..10);
+        assert_eq!(drain(&mut rx).len(), 10);
+        let st = rx.stats();
+        assert_eq!((st.sender.dropped_foreign, st.received), (10, 10), "{st:?}");
+    }
+
+    #[test]
+    fn source_urls_carry_the_sender() {
+        use crate::net::{PeerAddr, PeerPolicy};
+        let c = ReceiverConfig::from_url("mvn://0.0.0.0:9763?from=192.168.1.20").unwrap();
+        assert_eq!(c.bind, "0.0.0.0:9763".parse().unwrap());
+        assert_eq!(
+            c.peer,
+            PeerPolicy::Only(PeerAddr::Host("192.168.1.20".parse().unwrap()))
+        );
+        let c = ReceiverConfig::from_url("mvn://[::1]:9000?from=[::1]:7").unwrap();
+        assert_eq!(c.bind, "[::1]:9000".parse().unwrap());
+        assert_eq!(
+            c.peer,
+            PeerPolicy::Only(PeerAddr::Socket("[::1]:7".parse().unwrap()))
+        );
+        assert_eq!(
+            ReceiverConfig::from_url("mvn://").unwrap().peer,
+            PeerPolicy::FirstHeard
+        );
+        for bad in ["mvn://:9763?from=somehost", "mvn://:9763?to=1.2.3.4"] {
+            assert!(
+                matches!(
+                    ReceiverConfig::from_url(bad),
+                    Err(StreamError::BadSender { .. })
+                ),
+                "{bad}"
+            );
+        }
     }
 }

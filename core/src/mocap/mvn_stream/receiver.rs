@@ -5,7 +5,11 @@
 //!   datagram index 0..=127, last one flagged) and keeps the latest complete pose as a
 //!   [`StreamSample`]. It never panics and never allocates after construction
 //!   (meta-data strings reuse their capacity).
-//! * [`MvnReceiver`] owns a UDP socket (default `0.0.0.0:9763`) and a reassembler.
+//! * [`MvnReceiver`] owns a UDP socket (default `0.0.0.0:9763`) and a reassembler, and
+//!   admits one sender only ([`crate::net::PeerPin`]): the configured one
+//!   (`mvn://0.0.0.0:9763?from=192.168.1.20`) or the first whose datagram is valid, kept
+//!   until the receiver stops. Datagrams of other senders are dropped before they are
+//!   parsed and counted in [`StreamStats::sender`].
 //! * [`ReceiverThread`] runs a receiver on its own thread and publishes the latest
 //!   sample in a mutex-protected mailbox with a sequence number, so a control loop can
 //!   copy it out without allocating ([`LatestSample::read_newer`]).
@@ -35,8 +39,9 @@ use super::codec::{
 };
 use super::{StreamError, DEFAULT_PORT};
 use crate::mocap::skeleton::{FootPoints, HumanFrame, Segment, Side, SEGMENT_COUNT};
+use crate::net::{split_from_query, Admission, PeerPin, PeerPolicy, PeerStats};
 use crate::spatial::{Iso3, Vec3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::ErrorKind;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -73,6 +78,8 @@ pub struct ReceiverConfig {
     pub character_id: u8,
     pub pose: PoseFormat,
     pub units: StreamUnits,
+    /// Which sender drives the robot (default: the first one heard).
+    pub peer: PeerPolicy,
 }
 
 impl Default for ReceiverConfig {
@@ -83,13 +90,15 @@ impl Default for ReceiverConfig {
             character_id: 0,
             pose: PoseFormat::Quaternion,
             units: StreamUnits::default(),
+            peer: PeerPolicy::FirstHeard,
         }
     }
 }
 
 impl ReceiverConfig {
-    /// Configuration from a source URL `mvn://HOST:PORT` (`mvn://`, `mvn://HOST` and
-    /// `mvn://:PORT` default to `0.0.0.0` and port 9763).
+    /// Configuration from a source URL `mvn://HOST:PORT[?from=SENDER]` (`mvn://`,
+    /// `mvn://HOST` and `mvn://:PORT` default to `0.0.0.0` and port 9763; `SENDER` is an
+    /// IP address, any port, or `IP:PORT`; without it the first sender heard is pinned).
     pub fn from_url(url: &str) -> Result<ReceiverConfig, StreamError> {
         let bad = |reason: &'static str| StreamError::BadUrl {
             url: url.to_string(),
@@ -98,6 +107,10 @@ impl ReceiverConfig {
         let rest = url
             .strip_prefix("mvn://")
             .ok_or_else(|| bad("expected mvn://HOST:PORT"))?;
+        let (rest, peer) = split_from_query(rest).map_err(|source| StreamError::BadSender {
+            url: url.to_string(),
+            source,
+        })?;
         let rest = rest.trim_end_matches('/');
         let (host, port) = if rest.starts_with('[') {
             // [v6]:port or [v6]
@@ -125,6 +138,7 @@ impl ReceiverConfig {
         };
         Ok(ReceiverConfig {
             bind: SocketAddr::new(ip, port),
+            peer,
             ..ReceiverConfig::default()
         })
     }
@@ -136,7 +150,7 @@ pub fn is_mvn_url(source: &str) -> bool {
 }
 
 /// Counters of a receiver (see the module notes for the exact rules).
-#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StreamStats {
     /// Datagrams received, of every type.
     pub received: u64,
@@ -163,6 +177,9 @@ pub struct StreamStats {
     pub restarts: u64,
     /// Socket read errors other than time-outs (the receiver carries on).
     pub socket_errors: u64,
+    /// The admitted sender and the datagrams dropped from others (not in `received`).
+    #[serde(default)]
+    pub sender: PeerStats,
 }
 
 /// The latest complete pose sample.
@@ -251,6 +268,8 @@ pub enum PushOutcome {
     /// A non-pose message (meta, scale, centre of mass, time code) was taken in.
     Extra,
     Ignored,
+    /// Dropped unread: it came from a sender other than the admitted one.
+    Foreign,
     Truncated(MxtpError),
     Malformed(MxtpError),
 }
@@ -650,6 +669,7 @@ pub struct MvnReceiver {
     nonblocking: bool,
     buf: Vec<u8>,
     core: Reassembler,
+    pin: PeerPin,
 }
 
 impl MvnReceiver {
@@ -679,6 +699,7 @@ impl MvnReceiver {
             nonblocking: false,
             buf: vec![0u8; MAX_UDP_PAYLOAD + HEADER_LEN + 1],
             core: Reassembler::from_config(config),
+            pin: PeerPin::new(config.peer),
         })
     }
 
@@ -689,7 +710,10 @@ impl MvnReceiver {
 
     /// Counters so far.
     pub fn stats(&self) -> StreamStats {
-        self.core.stats()
+        StreamStats {
+            sender: self.pin.stats(),
+            ..self.core.stats()
+        }
     }
 
     /// The latest complete sample.
@@ -720,9 +744,22 @@ impl MvnReceiver {
     fn read_one(&mut self) -> Option<PushOutcome> {
         loop {
             match self.socket.recv_from(&mut self.buf) {
-                Ok((n, _from)) => {
+                Ok((n, from)) => {
+                    let admission = self.pin.check(from);
+                    if admission == Admission::Drop {
+                        return Some(PushOutcome::Foreign);
+                    }
                     let bytes = self.buf.get(..n).unwrap_or_default();
-                    return Some(self.core.push(bytes, Instant::now()));
+                    let outcome = self.core.push(bytes, Instant::now());
+                    if admission == Admission::Unpinned
+                        && !matches!(
+                            outcome,
+                            PushOutcome::Truncated(_) | PushOutcome::Malformed(_)
+                        )
+                    {
+                        self.pin.pin(from);
+                    }
+                    return Some(outcome);
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {

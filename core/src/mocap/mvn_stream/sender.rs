@@ -44,6 +44,9 @@ pub struct SenderConfig {
     /// Unit of the positions on the wire (default metres, as MVN sends type 02).
     pub unit: LengthUnit,
     pub faults: Option<FaultConfig>,
+    /// Local address to send from (default: the unspecified address of the target's
+    /// family); tests play a second sender from another loopback address with it.
+    pub from: Option<IpAddr>,
 }
 
 impl Default for SenderConfig {
@@ -55,6 +58,7 @@ impl Default for SenderConfig {
             character_id: 0,
             unit: LengthUnit::Metres,
             faults: None,
+            from: None,
         }
     }
 }
@@ -282,9 +286,10 @@ impl MvnSender {
                 max_datagram_len: config.max_datagram_len,
             });
         }
-        let local = match target.ip() {
-            IpAddr::V4(_) => SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), 0),
-            IpAddr::V6(_) => SocketAddr::new(IpAddr::V6(Ipv6Addr::UNSPECIFIED), 0),
+        let local = match (config.from, target.ip()) {
+            (Some(ip), _) => SocketAddr::new(ip, 0),
+            (None, IpAddr::V4(_)) => SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), 0),
+            (None, IpAddr::V6(_)) => SocketAddr::new(IpAddr::V6(Ipv6Addr::UNSPECIFIED), 0),
         };
         let socket = UdpSocket::bind(local).map_err(|source| StreamError::Bind {
             addr: local,

@@ -2,10 +2,8 @@
 //! feedback, swing shaping, PSEM whole-body CLIK) does not allocate, checked with a counting
 //! global allocator on this thread while the simulated NAO walks through a CMU clip.
 
-#![allow(unsafe_code)] // a counting GlobalAlloc must implement an unsafe trait; it only forwards to System
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::PathBuf;
 
@@ -15,24 +13,7 @@ use mimic_core::mocap::load::load_clip;
 use mimic_core::robot::RobotInterface;
 use mimic_core::sim::{nao_stand_pose, SimConfig, SimulatedNao};
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use crate::COUNT;
 
 fn allocations() -> usize {
     COUNT.with(Cell::get)

@@ -12,9 +12,7 @@
     reason = "test helpers outside #[test] fns: a failed setup fails the test"
 )]
 
-mod common;
-
-use common::test_state;
+use crate::common::test_state;
 use image::RgbaImage;
 use mimic_workbench::snapshot::HeadlessRenderer;
 use mimic_workbench::state::ViewLayout;
@@ -164,7 +162,7 @@ fn snapshot_binary_writes_a_png_with_content() {
     let _ = std::fs::remove_file(&out);
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_mimic-workbench"))
         .args(["--clip"])
-        .arg(common::clip_path())
+        .arg(crate::common::clip_path())
         .args(["--snapshot"])
         .arg(&out)
         .args([

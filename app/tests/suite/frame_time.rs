@@ -20,9 +20,7 @@
     reason = "test helpers outside #[test] fns: a failed setup fails the test"
 )]
 
-mod common;
-
-use common::test_state;
+use crate::common::test_state;
 use mimic_workbench::snapshot::HeadlessRenderer;
 use mimic_workbench::WorkbenchApp;
 

@@ -2,10 +2,8 @@
 //! (`tests/golden/oracle/hmm_ml.json`), `mimic learn` → `mimic eval prediction` →
 //! `mimic reproduce` → `mimic predict` on the bundled CMU data, and the per-frame predictor
 //! step allocating nothing.
-#![allow(unsafe_code)] // a counting GlobalAlloc must implement an unsafe trait; it only forwards to System
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -14,24 +12,7 @@ use mimic_core::mocap::load::load_clip;
 use mimic_core::primitives::{Predictor, PredictorOptions, PrimitiveDatabase, PrimitiveModel};
 use serde_json::Value;
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use crate::COUNT;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -14,8 +14,9 @@ use mimic_core::robot::lola::{LolaBackend, LolaConfig};
 use mimic_core::robot::mock::{
     MalformedKind, MockConfig, MockFault, MockLolaServer, ScheduledFault,
 };
+use mimic_core::robot::RobotInterface;
 use mimic_core::runtime::{
-    run_loop, ClipSource, LoopOptions, Mode, NoObserver, Pipeline, RuntimeParams,
+    run_loop, ClipSource, LoopOptions, Mode, NoObserver, Pipeline, RuntimeError, RuntimeParams,
 };
 
 #[test]
@@ -69,7 +70,9 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
     lola.state_timeout_s = 0.2;
     let mut backend = LolaBackend::connect(lola).unwrap();
     let mut source = ClipSource::new(clip);
-    let report = run_loop(
+    // The server closes the socket after its last cycle: the run ends with the typed
+    // link-lost error (never as a clean run), after a tick for every good state.
+    let err = run_loop(
         &mut pipeline,
         &mut backend,
         &mut source,
@@ -77,21 +80,23 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
         &mut NoObserver,
         &LoopOptions::default(),
     )
-    .unwrap();
+    .unwrap_err();
+    let link = backend.link_stats();
     drop(backend);
     let mock = server.stop();
-    println!("{report:?}");
+    println!("{err}: {link:?}");
+    let RuntimeError::LinkLost { ticks, .. } = err else {
+        panic!("expected the link-lost error, got {err}");
+    };
 
-    let link = report.link;
     assert_eq!(link.truncated_states, 2);
     assert_eq!(link.malformed_states, 5);
     assert_eq!(link.timeouts, 1);
     assert!(link.late_states >= 3, "late {}", link.late_states);
     assert!(link.max_inter_arrival_s > 0.3);
-    // Skipped: every bad state plus the timeout; every good state got a tick.
-    assert_eq!(report.skipped_cycles, bad.len() as u64 + 1);
-    assert_eq!(report.ticks, n - bad.len() as u64);
-    assert_eq!(link.states_received, report.ticks);
+    // Every good state got a tick.
+    assert_eq!(ticks, n - bad.len() as u64);
+    assert_eq!(link.states_received, ticks);
     // One command per state message, the skipped ones answered by the backend.
     assert_eq!(mock.commands.len() as u64, n);
     assert_eq!(link.auto_replies, bad.len() as u64);
@@ -110,4 +115,86 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
             assert!((a - b).abs() < 1e-6, "command out of limits: {a} vs {b}");
         }
     }
+}
+
+/// Regression: 567 malformed LoLA states in a row (6.8 s) held the last pose at stiffness 0.8
+/// and the run went on, counting only good ticks. Now, after `MAX_BAD_CYCLES` bad cycles the
+/// robot is answered with the safe stand (velocity-limited, from the last good state) and
+/// the run ends with an error that says why.
+#[test]
+fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
+    use mimic_core::runtime::MAX_BAD_CYCLES;
+    let clip = load_clip(&PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/mocap/cmu/subject07/07_05.bvh"
+    )))
+    .unwrap();
+    let mut pipeline =
+        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let limits = pipeline.safety().config().limits.clone();
+    let stand = *pipeline.stand_pose_rad();
+    let path = std::env::temp_dir().join(format!("mimic-rt-bad-{}.sock", std::process::id()));
+    let mut mc = MockConfig::new(&path);
+    mc.max_cycles = Some(400);
+    mc.initial_position_rad = stand;
+    let first_bad = 120u64;
+    mc.faults = (first_bad..400)
+        .map(|cycle| ScheduledFault {
+            cycle,
+            fault: MockFault::Malformed(MalformedKind::Garbage { seed: cycle }),
+        })
+        .collect();
+    let server = MockLolaServer::start(mc).unwrap();
+    let mut backend = LolaBackend::connect(LolaConfig::with_socket_path(&path)).unwrap();
+    let mut source = ClipSource::new(clip);
+    let err = run_loop(
+        &mut pipeline,
+        &mut backend,
+        &mut source,
+        None,
+        &mut NoObserver,
+        &LoopOptions::default(),
+    )
+    .unwrap_err();
+    drop(backend);
+    let mock = server.stop();
+    let RuntimeError::StateStreamFailed { cycles, .. } = err else {
+        panic!("expected the failed-stream error, got {err}");
+    };
+    assert_eq!(cycles, MAX_BAD_CYCLES);
+    let text = err.to_string();
+    assert!(
+        text.contains(&format!("{cycles} robot cycles in a row")),
+        "{text}"
+    );
+    let cmds: Vec<_> = mock
+        .commands
+        .iter()
+        .map(|c| c.command.position_rad)
+        .collect();
+    // The robot ends in the safe stand, reached at the velocity limits over 12 ms cycles.
+    let last = cmds.last().unwrap();
+    for j in 0..25 {
+        assert!(
+            (last[j] - stand[j]).abs() < 1e-6,
+            "joint {j}: {} vs {}",
+            last[j],
+            stand[j]
+        );
+    }
+    for w in cmds.windows(2) {
+        for j in 0..25 {
+            let dq = (w[1][j] - w[0][j]).abs();
+            assert!(
+                dq <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
+                "joint {j} jumps {dq}"
+            );
+        }
+    }
+    // Not a command more than the safe stand needs after the bound.
+    let answered = cmds.len() as u64 - first_bad;
+    assert!(
+        answered > MAX_BAD_CYCLES && answered < MAX_BAD_CYCLES + 110,
+        "{answered}"
+    );
 }

@@ -1,9 +1,11 @@
-//! Balance on real clips (issue 5 "Must show"): CMU subject-07 walks and standing, squatting
-//! and single-leg clips built from the data, run through the full pipeline on the simulated
-//! NAO; each must end without a fall with the measured ZMP (FSR centre of pressure of the feet
-//! in contact) at least 5 mm inside the measured support polygon. The true centre of pressure (simulator contact
-//! forces) is printed beside it: it touches a sole edge on most walks (a landing foot rocks),
-//! so no goal is asserted on it.
+//! Balance on real clips: CMU subject-07 walks and standing, squatting and single-leg clips
+//! built from the data, run through the full pipeline on the simulated NAO; each must end
+//! without a fall, with the measured ZMP (FSR centre of pressure of the feet in contact) at
+//! least 5 mm inside the measured support polygon, the true centre of pressure (simulator
+//! contact forces) not outside the soles touching the ground beyond its physical floor, the
+//! torso within 20° of upright and no command breaking a joint limit. Known falls and
+//! near-falls are listed exactly. `a_known_bad_controller_fails_the_checks` shows the checks
+//! failing for a controller without the ZMP feedback term.
 //!
 //! `every_subject07_clip_balances_without_prediction` runs all 12 CMU walks and the three built
 //! clips with prediction off (switch 3), `every_subject07_clip_balances_with_the_oracle` with
@@ -33,8 +35,24 @@ use mimic_core::runtime::{RuntimeParams, TickInput, TickObserver, TickOutput};
 use mimic_core::sim::SensorNoise;
 use mimic_core::spatial::Vec3;
 
-/// Goal of the issue for the smallest ZMP margin (m).
+/// Smallest measured-ZMP margin (FSR centre of pressure of the feet in contact, m): what the
+/// controller sees. NAO's FSRs sit 17.5 mm inside the sole edges, so this bounds the
+/// controller's own view; the physical checks are the next three.
 const MIN_MARGIN_M: f64 = 0.005;
+
+/// Floor of the true centre-of-pressure margin to the soles touching the ground (m). The
+/// pressure centre of contact forces on rigid soles cannot lie outside them (margin ≥ 0,
+/// exactly 0 when the support rotates about an edge). Below 0 is only the measurement: the
+/// forces are summed over a control tick's ten physics steps while the soles' poses are
+/// those at its end, so a contact point that moves during the tick is placed up to its speed
+/// times the tick away; a swing foot scuffing the ground moves at up to about 1 m/s, 10 mm
+/// over a 10 ms tick (−5.7 mm seen). A margin below this floor means the contact model or
+/// the measurement is broken, not the controller.
+const MIN_TRUE_COP_MARGIN_M: f64 = -0.010;
+
+/// Largest torso tilt of a run that counts as balanced (rad): the fall criterion is 52°, and
+/// a robot that leans 20° has lost its balance and been caught by luck or a late step.
+const MAX_TILT_RAD: f64 = 20.0 * std::f64::consts::PI / 180.0;
 
 fn asset(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
@@ -252,11 +270,32 @@ const KNOWN_FALLS: [(&str, Prediction, bool); 3] = [
     ("07_12", Prediction::Model, false),
 ];
 
+/// Runs that end standing but tilt more than [`MAX_TILT_RAD`] (near-falls), listed exactly
+/// like the falls. Open: the HMM predictor's wrong steps on four walks (from standing and as
+/// recorded) and the other lab's trial, and the oracle on 07_12, whose leg motion is not a
+/// human walk.
+const KNOWN_TILTS: [(&str, Prediction, bool); 7] = [
+    ("07_02", Prediction::Model, true),
+    ("07_03", Prediction::Model, true),
+    ("07_05", Prediction::Model, true),
+    ("07_12", Prediction::Oracle, true),
+    ("HC030A05", Prediction::Model, true),
+    ("07_02", Prediction::Model, false),
+    ("07_03", Prediction::Model, false),
+];
+
 fn known_fall(name: &str, prediction: Prediction, lead_in: bool) -> bool {
     KNOWN_FALLS.contains(&(name, prediction, lead_in))
 }
 
-fn check(name: &str, r: &SimulateReport) -> Option<String> {
+fn known_tilt(name: &str, prediction: Prediction, lead_in: bool) -> bool {
+    KNOWN_TILTS.contains(&(name, prediction, lead_in))
+}
+
+/// Everything a balanced run must show: no fall, the measured ZMP inside its margin, the
+/// true centre of pressure not below its physical floor, the torso within
+/// [`MAX_TILT_RAD`] (unless `tilt_allowed`), no command breaking a joint limit.
+fn check_with(name: &str, r: &SimulateReport, tilt_allowed: bool) -> Option<String> {
     if r.fell {
         Some(format!("{name}: fell after {} ticks", r.ticks))
     } else if r.zmp_margin_m.min < MIN_MARGIN_M {
@@ -264,9 +303,29 @@ fn check(name: &str, r: &SimulateReport) -> Option<String> {
             "{name}: ZMP margin {:.4} m < {MIN_MARGIN_M} m",
             r.zmp_margin_m.min
         ))
+    } else if r.cop_margin_m.min < MIN_TRUE_COP_MARGIN_M {
+        Some(format!(
+            "{name}: true centre of pressure {:.4} m outside the soles in contact",
+            -r.cop_margin_m.min
+        ))
+    } else if !tilt_allowed && r.max_torso_tilt_rad > MAX_TILT_RAD {
+        Some(format!(
+            "{name}: torso tilted {:.1}° (> {:.0}°)",
+            r.max_torso_tilt_rad.to_degrees(),
+            MAX_TILT_RAD.to_degrees()
+        ))
+    } else if r.joint_limit_breaches > 0 {
+        Some(format!(
+            "{name}: {} commands broke a joint limit",
+            r.joint_limit_breaches
+        ))
     } else {
         None
     }
+}
+
+fn check(name: &str, r: &SimulateReport) -> Option<String> {
+    check_with(name, r, false)
 }
 
 fn walks(names: &[&str]) -> Vec<(String, HumanClip)> {
@@ -311,14 +370,20 @@ fn check_known(
         "{name} {prediction:?}{}",
         if lead_in { "" } else { " no lead-in" }
     );
+    let tilt_allowed = known_tilt(name, prediction, lead_in);
     if known_fall(name, prediction, lead_in) {
         if !r.fell {
             failures.push(format!(
                 "{label}: listed as a known fall but stood: update KNOWN_FALLS"
             ));
         }
-    } else if let Some(f) = check(&label, r) {
+    } else if let Some(f) = check_with(&label, r, tilt_allowed) {
         failures.push(f);
+    } else if tilt_allowed && r.max_torso_tilt_rad <= MAX_TILT_RAD {
+        failures.push(format!(
+            "{label}: listed as a known tilt but stayed within {:.0}°: update KNOWN_TILTS",
+            MAX_TILT_RAD.to_degrees()
+        ));
     }
 }
 
@@ -534,4 +599,27 @@ fn compliance_compensation_levels_the_robot_on_one_leg() {
         (comp.1 - 0.02).abs() < (plain.1 - 0.02).abs(),
         "clearance {comp:?} vs {plain:?}"
     );
+}
+
+/// The checks can fail: without the ZMP term of the CoM-ZMP feedback (`K_p = 0` while
+/// walking) the oracle-predicted walks 07_03 and 07_05 each fail them (they fall).
+#[test]
+fn a_known_bad_controller_fails_the_checks() {
+    let mut params = RuntimeParams::for_backend("sim").unwrap();
+    params.balance.feedback.k_p_per_s = 0.0;
+    for (name, clip) in &walks(&["07_03", "07_05"]) {
+        let options = SimulateOptions {
+            prediction: Prediction::Oracle,
+            params,
+            ..SimulateOptions::default()
+        };
+        let robot = RobotModel::nao_v50().unwrap();
+        let r = simulate_observed(&robot, clip, &options, None, None).unwrap();
+        let verdict = check(&format!("{name} K_p = 0"), &r);
+        println!("{name} K_p = 0: {verdict:?}");
+        assert!(
+            verdict.is_some(),
+            "{name}: a controller without K_p passed: {r:?}"
+        );
+    }
 }

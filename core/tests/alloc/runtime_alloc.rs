@@ -3,10 +3,8 @@
 //! change, pipeline tick and the session recorder's append, checked with a counting global
 //! allocator on this thread.
 
-#![allow(unsafe_code)] // a counting GlobalAlloc must implement an unsafe trait; it only forwards to System
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::PathBuf;
 
@@ -18,24 +16,7 @@ use mimic_core::runtime::{
 };
 use mimic_core::session::record::Recorder;
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use crate::COUNT;
 
 fn allocations() -> usize {
     COUNT.with(Cell::get)

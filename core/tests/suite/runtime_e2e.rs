@@ -183,3 +183,63 @@ impl RobotModelHolder {
         mimic_core::kinematics::RobotModel::nao_v50().unwrap()
     }
 }
+
+/// `mimic run` pinned to the first sender: a second `mimic stream` from another loopback
+/// address does not drive the robot, and the JSON report counts its datagrams.
+#[test]
+fn a_second_sender_is_dropped_and_counted_in_the_run_report() {
+    use std::process::{Command, Stdio};
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let clip = asset("assets/mocap/cmu/subject07/07_05.bvh");
+    let run = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--source", &format!("mvn://127.0.0.1:{port}")])
+        .args(["--robot", "mock", "--mode", "direct", "--duration-s", "3"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stream_from = |from: &str| {
+        Command::new(env!("CARGO_BIN_EXE_mimic"))
+            .arg("stream")
+            .arg(&clip)
+            .args(["--to", &format!("127.0.0.1:{port}"), "--from", from])
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    std::thread::sleep(Duration::from_millis(700));
+    let mut first = stream_from("127.0.0.2");
+    std::thread::sleep(Duration::from_millis(500));
+    let mut second = stream_from("127.0.0.3");
+    let out = run.wait_with_output().unwrap();
+    let _ = first.kill();
+    let _ = second.kill();
+    let _ = (first.wait(), second.wait());
+    assert!(out.status.success(), "mimic run failed");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let stream = &report["stream"];
+    let sender = &stream["sender"];
+    assert!(
+        sender["peer"].as_str().unwrap().starts_with("127.0.0.2:"),
+        "{stream}"
+    );
+    let dropped = sender["dropped_foreign"].as_u64().unwrap();
+    // Two seconds of a 120 Hz clip from the second sender, one datagram per sample.
+    assert!(dropped > 100, "{stream}");
+    assert!(
+        sender["last_foreign"]
+            .as_str()
+            .unwrap()
+            .starts_with("127.0.0.3:"),
+        "{stream}"
+    );
+    // The first sender's samples drove the run.
+    assert!(
+        stream["samples_complete"].as_u64().unwrap() > 100,
+        "{stream}"
+    );
+    assert_eq!(stream["late"].as_u64().unwrap(), 0, "{stream}");
+}

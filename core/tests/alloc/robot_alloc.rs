@@ -1,6 +1,5 @@
 //! Allocation and timing checks for the robot module's per-cycle paths (needs a
 //! counting global allocator, hence `unsafe impl GlobalAlloc`).
-#![allow(unsafe_code)]
 
 use mimic_core::robot::lola::{
     decode_state, encode_command, encode_state_frame, BatteryLayout, ChargingFlag, LolaBackend,
@@ -9,32 +8,13 @@ use mimic_core::robot::lola::{
 use mimic_core::robot::mock::{MockConfig, MockLolaServer};
 use mimic_core::robot::safety::{ControllerOutput, JointLimits, SafetyConfig, SafetyLayer};
 use mimic_core::robot::{RobotCommand, RobotInterface, RobotState, JOINT_COUNT};
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::time::Instant;
 
-struct Counting;
-thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use crate::COUNT;
 
 fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
+    COUNT.with(Cell::get) as u64
 }
 
 fn median(v: &mut [f64]) -> f64 {

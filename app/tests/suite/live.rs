@@ -12,13 +12,11 @@
     reason = "test helpers outside #[test] fns: a failed setup fails the test"
 )]
 
-mod common;
-
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use common::{clip_path, harness, test_state};
+use crate::common::{clip_path, harness, test_state};
 use egui_kittest::kittest::Queryable;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
@@ -58,7 +56,7 @@ fn stream_until(addr: std::net::SocketAddr, stop: Arc<AtomicBool>) -> std::threa
     })
 }
 
-/// Like `common::run_until`, stepping frame by frame: a playing clip, a live stream and the
+/// Like `crate::common::run_until`, stepping frame by frame: a playing clip, a live stream and the
 /// running loop keep requesting repaints, so the harness may not settle within `run`'s steps.
 fn step_until(
     h: &mut egui_kittest::Harness<'static, mimic_workbench::WorkbenchApp>,

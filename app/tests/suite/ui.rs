@@ -12,11 +12,9 @@
     reason = "test helpers outside #[test] fns: a failed setup fails the test"
 )]
 
-mod common;
-
 use std::time::Duration;
 
-use common::{harness, run_until, test_state};
+use crate::common::{harness, run_until, test_state};
 use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
@@ -360,7 +358,7 @@ fn save_to_session_writes_the_parameters_file_only_when_asked() {
         dir.join("session.toml"),
         format!(
             "name = \"t\"\nrobot = \"nao-v50\"\nclip = \"{}\"\n",
-            common::clip_path().display()
+            crate::common::clip_path().display()
         ),
     )
     .unwrap();

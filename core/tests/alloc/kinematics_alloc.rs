@@ -1,10 +1,8 @@
 //! The per-tick calls (forward kinematics, CoM, CoM Jacobian, frame Jacobians, one CLIK
 //! step) do not allocate: a counting global allocator checks it on this thread.
 
-#![allow(unsafe_code)] // a counting GlobalAlloc must implement an unsafe trait; it only forwards to System
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failure should panic with its message
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use mimic_core::kinematics::{Base, KinematicsScratch, RobotModel};
@@ -13,24 +11,7 @@ use mimic_core::retarget::clik::{
 };
 use mimic_core::spatial::Iso3;
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use crate::COUNT;
 
 fn allocations<F: FnMut()>(mut f: F) -> usize {
     let before = COUNT.with(Cell::get);

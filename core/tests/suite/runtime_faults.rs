@@ -1,6 +1,7 @@
 //! Fault test on loopback: an MVN stream with 5 % loss, duplicates, reordering and a 2 s
 //! outage → the runtime against the mock LoLA server holds for the dropout time, blends to
-//! the safe stand during the outage, recovers after it; the faulty session replays bit-exact.
+//! the safe stand during the outage (within 1.2 s of robot time after the last frame), recovers
+//! after it, every command inside the velocity limits; the faulty session replays bit-exact.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
@@ -125,6 +126,36 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
         .find(|(_, o)| o.safety.mode == SafetyMode::SafeStand)
         .unwrap();
     assert_eq!(stood.1.command.position_rad, stand);
+    // Robot time from the last frame received before the outage to the safe stand: the
+    // input timeout, the hold and the blend, at most 1.2 s as designed.
+    let last_frame_s = ticks[gap_start.saturating_sub(1)].1.time_s;
+    let to_stand_s = stood.1.time_s - last_frame_s;
+    let designed_s =
+        params.input_timeout_s + params.safety.dropout_hold_s + params.safety.dropout_blend_s;
+    assert!(designed_s <= 1.2 + 1e-9, "designed {designed_s} s");
+    assert!(
+        to_stand_s <= designed_s + 0.03,
+        "safe stand {to_stand_s:.3} s after the last frame (designed {designed_s} s)"
+    );
+    // Every command of the run, through loss, duplicates, reordering and the outage, inside
+    // the velocity limits over its cycle (12 ms at LoLA's rate; commands travel as float32).
+    let limits = mimic_core::runtime::pipeline::safety_config_for(
+        &mimic_core::kinematics::RobotModel::nao_v50().unwrap(),
+        &params,
+    )
+    .unwrap()
+    .limits;
+    for w in ticks.windows(2) {
+        let dt = w[1].0.robot.time_s - w[0].0.robot.time_s;
+        for j in 0..25 {
+            let dq = (w[1].1.command.position_rad[j] - w[0].1.command.position_rad[j]).abs();
+            assert!(
+                dq <= limits.max_velocity_radps[j] * dt.min(0.012 + 2e-3) + 1e-6,
+                "tick {}: joint {j} moved {dq} rad in {dt} s",
+                w[1].0.tick
+            );
+        }
+    }
     // Recovery after the outage.
     let recovered = ticks[gap_end..]
         .iter()
