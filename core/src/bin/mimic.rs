@@ -1218,7 +1218,8 @@ fn eval_balance(
             println!(
                 "pooled {label:>6}: falls {} of {} runs, {} of {} followed lifts without delay \
                  ({:.0} %), {} missed, mean delay {:.3} s, true CoP min {:+.1} mm, tipping \
-                 {:.2} s, tilt max {:.1} deg, limit breaches {}",
+                 {:.2} s, tilt max {:.1} deg, limit breaches {}, prediction set aside {:.0} % of \
+                 the time",
                 p.falls,
                 p.runs,
                 p.without_delay,
@@ -1229,7 +1230,8 @@ fn eval_balance(
                 p.cop_margin_min_m * 1e3,
                 p.tipping_s,
                 p.max_torso_tilt_rad.to_degrees(),
-                p.joint_limit_breaches
+                p.joint_limit_breaches,
+                100.0 * p.fallback_share
             );
         }
     }

@@ -31,6 +31,7 @@ pub mod pipeline;
 pub mod reproduce;
 pub mod simulate;
 pub mod timing;
+pub mod trust;
 
 pub use params::{
     params_channel, ParamsError, ParamsReceiver, ParamsSender, PredictionSource, RuntimeParams,

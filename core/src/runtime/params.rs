@@ -175,6 +175,9 @@ pub struct RuntimeParams {
     /// hanging in a harness, mapping studies). Off by default: every mode runs balanced.
     /// Read when the balance stage would be built (the first mocap frame).
     pub kinematic_only: bool,
+    /// Predict mode checks its predictions against the human's observed lifts and falls
+    /// back to the delayed reference while they are wrong ([`super::trust`]).
+    pub prediction_check: super::trust::PredictionCheckParams,
 }
 
 impl Default for RuntimeParams {
@@ -197,6 +200,7 @@ impl Default for RuntimeParams {
             controller: ControllerParams::default(),
             prediction: PredictionSource::Hmm,
             kinematic_only: false,
+            prediction_check: super::trust::PredictionCheckParams::default(),
         }
     }
 }
@@ -215,6 +219,13 @@ impl RuntimeParams {
                 })
             }
         };
+        let pc = &self.prediction_check;
+        check(
+            "prediction_check.tolerance_s / hold_s",
+            pc.tolerance_s.min(pc.hold_s),
+            pc.is_valid(),
+            "must be finite and >= 0",
+        )?;
         let t = self.input_timeout_s;
         check(
             "input_timeout_s",

@@ -317,6 +317,10 @@ pub struct BalanceStatus {
     pub next_lift: Option<(f64, Foot)>,
     /// Ticks the balance controller failed so far (its targets then fall back to the mapping).
     pub errors: u64,
+    /// Predict mode has set the predictions aside: they contradicted the human's observed
+    /// lifts ([`super::trust`]), so the planner runs on the delayed reference for now.
+    #[serde(default)]
+    pub prediction_fallback: bool,
 }
 
 impl BalanceStatus {
@@ -336,6 +340,7 @@ impl BalanceStatus {
             lift: None,
             next_lift: None,
             errors: 0,
+            prediction_fallback: false,
         }
     }
 }
@@ -479,6 +484,7 @@ pub struct Pipeline {
     balance_failed: bool,
     balance_t0_s: Option<f64>,
     balance_changes: Vec<StanceChange>,
+    prediction_check: super::trust::PredictionCheck,
     balance_status: BalanceStatus,
     /// The latest mocap frame (the balance stage reads it every tick).
     last_frame: HumanFrame,
@@ -593,6 +599,7 @@ impl Pipeline {
             balance_failed: false,
             balance_t0_s: None,
             balance_changes: Vec::with_capacity(TICK_CHANGES),
+            prediction_check: super::trust::PredictionCheck::default(),
             balance_status: BalanceStatus::empty(),
             last_frame: HumanFrame::empty(0.0),
             have_frame: false,
@@ -1106,7 +1113,21 @@ impl Pipeline {
                 });
             }
         }
-        bal.request_delayed_reference(source == PredictionSource::None);
+        // Predictions are hints: while they contradict the human's observed lifts, predict
+        // mode sets them aside and runs on the delayed reference.
+        let fallback = self.mode == Mode::Predict
+            && source != PredictionSource::None
+            && self.prediction_check.update(
+                &self.params.prediction_check,
+                t_s,
+                &self.balance_changes,
+                self.stance.stance(),
+            );
+        if fallback {
+            self.balance_changes.clear();
+            lifts = 0;
+        }
+        bal.request_delayed_reference(source == PredictionSource::None || fallback);
         for (j, index) in self.model_index.iter().enumerate() {
             if let Some(i) = *index {
                 // the model's length was checked when `upper_q` was made
@@ -1144,6 +1165,7 @@ impl Pipeline {
                 b.predicted_lifts = lifts;
                 b.predicted_changes = u32::try_from(self.balance_changes.len()).unwrap_or(u32::MAX);
                 b.delayed_reference = bal.delayed_reference();
+                b.prediction_fallback = fallback;
                 b.lift = t.lift;
                 b.next_lift = t.next_lift;
             }

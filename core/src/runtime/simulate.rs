@@ -211,6 +211,10 @@ pub struct SimulateReport {
     /// Ticks whose joint targets the balance stage produced.
     #[serde(default)]
     pub balance_ticks: usize,
+    /// Ticks predict mode spent on the delayed reference because its predictions
+    /// contradicted the human's lifts.
+    #[serde(default)]
+    pub fallback_ticks: usize,
     /// Margin of the measured ZMP (the FSR centre of pressure, what the controller sees) to
     /// the support polygon of the soles the FSRs find loaded. Bounded below by the FSRs'
     /// inset from the sole edges (17.5 mm on NAO) whenever one sole carries the weight.
@@ -308,6 +312,10 @@ pub struct PooledFigures {
     /// Ticks that broke a joint limit over the runs.
     #[serde(default)]
     pub joint_limit_breaches: usize,
+    /// Share of the ticks predict mode spent on the delayed reference (its predictions set
+    /// aside as wrong).
+    #[serde(default)]
+    pub fallback_share: f64,
 }
 
 impl PooledFigures {
@@ -318,8 +326,11 @@ impl PooledFigures {
             ..PooledFigures::default()
         };
         let mut delay_sum = 0.0;
+        let (mut ticks, mut fallback) = (0usize, 0usize);
         for r in reports {
             p.runs += 1;
+            ticks += r.ticks;
+            fallback += r.fallback_ticks;
             p.falls += usize::from(r.fell);
             p.followed += r.delay_s.count;
             p.without_delay += r.delay_s.zero_count;
@@ -330,6 +341,7 @@ impl PooledFigures {
             p.tipping_s += r.tipping_s;
             p.joint_limit_breaches += r.joint_limit_breaches;
         }
+        p.fallback_share = fallback as f64 / ticks.max(1) as f64;
         p.mean_delay_s = if p.followed > 0 {
             delay_sum / p.followed as f64
         } else {
@@ -366,6 +378,7 @@ pub struct SimFigures {
     last_command: Option<crate::robot::JointArray>,
     limit_breaches: usize,
     tipping_ticks: usize,
+    fallback_ticks: usize,
     balance_ticks: usize,
     ticks: usize,
     fell: bool,
@@ -401,6 +414,7 @@ impl SimFigures {
             last_command: None,
             limit_breaches: 0,
             tipping_ticks: 0,
+            fallback_ticks: 0,
             balance_ticks: 0,
             ticks: 0,
             fell: false,
@@ -468,6 +482,7 @@ impl SimFigures {
             falls: self.falls,
             ticks: self.ticks,
             balance_ticks: self.balance_ticks,
+            fallback_ticks: self.fallback_ticks,
             zmp_margin_m: stats(&mut self.margins),
             cop_margin_m: stats(&mut self.cop_margins),
             joint_limit_breaches: self.limit_breaches,
@@ -530,6 +545,7 @@ impl TickObserver for SimFigures {
         if b.active {
             self.balance_ticks += 1;
         }
+        self.fallback_ticks += usize::from(b.prediction_fallback);
         if let Some(m) = b.zmp_margin_m {
             self.margins.push(m);
         }

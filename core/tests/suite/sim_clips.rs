@@ -262,24 +262,18 @@ fn run_with(
 
 /// Runs that fall in the runtime loop, listed exactly (clip, mode, lead-in): the test fails
 /// when one of them stops falling too, so the list stays true. Open: the built squat (the
-/// mapped arms reach forward as the human's do; the robot rocks onto its toes and tips),
-/// and two walks with the HMM predictor from the recordings as they are.
-const KNOWN_FALLS: [(&str, Prediction, bool); 3] = [
-    ("squatting", Prediction::Off, true),
-    ("07_05", Prediction::Model, false),
-    ("07_12", Prediction::Model, false),
-];
+/// mapped arms reach forward as the human's do; the robot rocks onto its toes and tips).
+/// Regression: 07_05 and 07_12 with the HMM predictor from the recordings as they are fell
+/// while the planner followed predictions the human contradicted; the prediction check
+/// (`runtime::trust`) sets them aside.
+const KNOWN_FALLS: [(&str, Prediction, bool); 1] = [("squatting", Prediction::Off, true)];
 
 /// Runs that end standing but tilt more than [`MAX_TILT_RAD`] (near-falls), listed exactly
-/// like the falls. Open: the HMM predictor's wrong steps on four walks (from standing and as
-/// recorded) and the other lab's trial, and the oracle on 07_12, whose leg motion is not a
-/// human walk.
-const KNOWN_TILTS: [(&str, Prediction, bool); 7] = [
+/// like the falls. Open: the HMM predictor on 07_02 and 07_03, from standing and as recorded
+/// (its steps there are wrong early enough that the prediction check does not catch them).
+const KNOWN_TILTS: [(&str, Prediction, bool); 4] = [
     ("07_02", Prediction::Model, true),
     ("07_03", Prediction::Model, true),
-    ("07_05", Prediction::Model, true),
-    ("07_12", Prediction::Oracle, true),
-    ("HC030A05", Prediction::Model, true),
     ("07_02", Prediction::Model, false),
     ("07_03", Prediction::Model, false),
 ];
@@ -456,15 +450,19 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     // lift conditions (`PlannerParams::lift_capture_point`, `lift_measured_capture_point`)
     // lifting 0.08-0.1 s ahead of the predicted human lift made 07_05, 07_06 or 07_09 fall
     // (the robot rolled over its support sole's outer edge).
-    // The goal is 80 %; the runtime loop (frames at the clip's rate, the mapped arms) reaches
-    // 41 of 53 (77 %, open), so this guards the level reached.
+    // The goal is 80 %. Since predict mode sets aside predictions the human contradicts
+    // (`runtime::trust`: on most walks the HMM announces the first step from standing on the
+    // wrong foot, and the robot then follows on the delayed reference for a while) the loop
+    // follows 22 of 36 lifts in time (61 %, open; 41 of 53 without the check, with falls and
+    // near-falls under wrong predictions), so this guards the level reached.
     assert!(
-        100 * zero >= 75 * lifts,
+        100 * zero >= 60 * lifts,
         "{zero} zero-delay lifts of {lifts}"
     );
-    assert!(lifts >= 45, "only {lifts} lifts followed");
+    assert!(lifts >= 35, "only {lifts} lifts followed");
     let mean_s = sum_s / lifts.max(1) as f64;
-    assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
+    // Goal 0.03 s; 0.051 s with the prediction check (open).
+    assert!(mean_s <= 0.06, "mean delay {mean_s:.3} s");
 }
 
 /// A gait trial of another subject and lab (biomechZoo HC030A05, C3D markers, 9 stance
