@@ -23,7 +23,7 @@ use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
 use mimic_core::mocap::skeleton::Segment;
 use mimic_core::runtime::{Mode, RuntimeParams};
 use mimic_workbench::control::Backend;
-use mimic_workbench::panels::source::STOP_LISTEN_LABEL;
+use mimic_workbench::panels::source::{DROPPED_LABEL, SENDER_LABEL, STOP_LISTEN_LABEL};
 use mimic_workbench::state::robot_params;
 
 const WAIT: Duration = Duration::from_secs(120);
@@ -129,6 +129,55 @@ fn a_live_stream_is_the_human_pose_and_the_loop_input_with_its_statistics_shown(
     h.get_by_label_contains(&format!("{addr}"));
     h.get_by_label_contains(" complete, ");
     h.get_by_label("lost / incomplete");
+
+    // A second sender (another loopback address) is dropped, counted and shown; the stream
+    // stays pinned to the first one heard.
+    let mut intruder = MvnSender::connect_addr(
+        addr,
+        SenderConfig {
+            from: Some("127.0.0.3".parse().unwrap()),
+            ..SenderConfig::default()
+        },
+    )
+    .unwrap();
+    let frame = load_clip(&clip_path()).unwrap().frames[0].clone();
+    for k in 0..20u32 {
+        intruder.send_frame(&frame, k * 8).unwrap();
+    }
+    let t0 = std::time::Instant::now();
+    while h
+        .state()
+        .state
+        .live
+        .as_ref()
+        .unwrap()
+        .stats
+        .sender
+        .dropped_foreign
+        < 20
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "intruder not counted"
+        );
+        h.step();
+    }
+    {
+        let st = h.state().state.live.as_ref().unwrap().stats;
+        assert_eq!(
+            st.sender.peer.unwrap().ip().to_string(),
+            "127.0.0.1",
+            "{st:?}"
+        );
+        assert_eq!(
+            st.sender.last_foreign.unwrap().ip().to_string(),
+            "127.0.0.3"
+        );
+    }
+    h.get_by_label(SENDER_LABEL);
+    h.get_by_label_contains("(first heard)");
+    h.get_by_label(DROPPED_LABEL);
+    h.get_by_label_contains("(latest from 127.0.0.3:");
 
     // Closing the stream gives the loop the clip back.
     h.get_by_label(STOP_LISTEN_LABEL).click();

@@ -1272,8 +1272,8 @@ mod tests {
         let before = out.position_rad;
         state.time_s += 50.0 * 0.012;
         layer.apply(&state, &target, &mut out);
-        for j in 0..JOINT_COUNT {
-            let step = (out.position_rad[j] - before[j]).abs();
+        for (j, (q, q0)) in out.position_rad.iter().zip(&before).enumerate() {
+            let step = (q - q0).abs();
             assert!(
                 step <= limits.max_velocity_radps[j] * 0.012 * (1.0 + 1e-9),
                 "joint {j} moved {step} rad in one command"

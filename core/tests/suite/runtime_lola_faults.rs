@@ -174,17 +174,12 @@ fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
         .collect();
     // The robot ends in the safe stand, reached at the velocity limits over 12 ms cycles.
     let last = cmds.last().unwrap();
-    for j in 0..25 {
-        assert!(
-            (last[j] - stand[j]).abs() < 1e-6,
-            "joint {j}: {} vs {}",
-            last[j],
-            stand[j]
-        );
+    for (j, (q, s)) in last.iter().zip(&stand).enumerate() {
+        assert!((q - s).abs() < 1e-6, "joint {j}: {q} vs {s}");
     }
     for w in cmds.windows(2) {
-        for j in 0..25 {
-            let dq = (w[1][j] - w[0][j]).abs();
+        for (j, (a, b)) in w[0].iter().zip(&w[1]).enumerate() {
+            let dq = (b - a).abs();
             assert!(
                 dq <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
                 "joint {j} jumps {dq}"
