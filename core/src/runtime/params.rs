@@ -340,7 +340,15 @@ impl RuntimeParams {
         let layer: toml::Table = text
             .parse()
             .map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
-        self.with_table(layer, file)
+        self.with_table(layer, file).map_err(|e| match e {
+            // The merged table has no positions: the layer read on its own (over the
+            // defaults) names the line of an unknown key or a mistyped value.
+            ParamsError::Parse { .. } => match toml::from_str::<RuntimeParams>(text) {
+                Err(located) => parse_err(located.to_string()),
+                Ok(_) => e,
+            },
+            other => other,
+        })
     }
 
     /// Apply a TOML table on top of `self`.
