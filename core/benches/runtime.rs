@@ -2,7 +2,7 @@
 //! core: stance estimation → HMM recognition and prediction → CLIK mapping → balance stage
 //! (stance-phase planner with preview control, CoM-ZMP feedback, PSEM whole body) → safety,
 //! driven by CMU 07_01 on the 100 Hz robot clock (the clip loops), the robot state echoing
-//! the last command. Direct mode without the balance stage for comparison. Goal (issue 5):
+//! the last command. Direct mode without the balance stage for comparison. Goal:
 //! the full tick at most 100 µs median.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code: a failure should panic with its message

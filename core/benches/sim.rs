@@ -24,7 +24,7 @@ fn bench_physics_tick(c: &mut Criterion) {
     let cases = [
         ("", SimConfig::default()),
         // What the solver substeps cost (the default is 2): rapier rebuilds and factorises
-        // the multibody mass matrices in each, which dominates the step (issue 5's
+        // the multibody mass matrices in each, which dominates the step (the
         // real-time factor).
         (
             "_solver_iterations_1",

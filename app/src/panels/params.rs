@@ -1,7 +1,7 @@
 //! Parameter panel: the runtime parameter snapshot, edited live. Every change is checked
 //! ([`RuntimeParams::validate`]) and, when valid, applied at once: the observed stance track
 //! is recomputed (stance thresholds) and the snapshot goes to the running control loop,
-//! which uses it from its next tick. Sections: the mode (the seed's three switches:
+//! which uses it from its next tick. Sections: the mode (the source paper's three switches:
 //! direct, predict, reproduce a chosen primitive at a chosen speed; the last two need the
 //! primitive database), stance estimation, balance (preview length, feedback gains K_p and
 //! K_c, ZMP filter cut-off, the balance stage in the loop), retargeting (CLIK damping and

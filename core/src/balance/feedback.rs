@@ -1,4 +1,4 @@
-//! CoM-ZMP balance feedback (the seed's eq. 10, after Choi et al. 2007):
+//! CoM-ZMP balance feedback (the source paper's eq. 10, after Choi et al. 2007):
 //!
 //! ```text
 //! u = c'_d - K_p (p_d - p_r) + K_c (c_d - c_r)

@@ -1,5 +1,5 @@
 //! Balance: LIPM / cart-table model, ZMP preview control, support polygon, stance-phase
-//! ZMP/CoM planning and CoM-ZMP feedback (seed §3.2-3.5, issue 5 items 1, 2 and 4).
+//! ZMP/CoM planning and CoM-ZMP feedback (source paper §3.2-3.5).
 //!
 //! Conventions:
 //! * world frame Z up, X forward, right-handed; ground-plane quantities are world XY

@@ -1,4 +1,4 @@
-//! Timed swing-foot trajectories (issue 5 item 3: the swing foot a robot can step).
+//! Timed swing-foot trajectories (the swing foot a robot can step).
 //!
 //! A swing starts at the lift-off pose and ends on a foothold at the planned touchdown time.
 //! Its progress is a phase `s` in `[0, 1]` that advances each tick by `(1 - s) dt / T_left`,
@@ -39,7 +39,7 @@ pub struct SwingParams {
     /// Exponent `p` of the clearance bump's rise, in `[1, 3]` (2: symmetric, apex at
     /// mid-swing). The position-controlled leg takes a few ticks to take a lifted foot off
     /// the ground; a faster rise lets it leave sooner after the planned lift.
-    /// Default 2 (session 9, measured with the rest of the defaults tuned around it). With 2
+    /// Default 2 (measured with the rest of the defaults tuned around it). With 2
     /// the robot's foot leaves the ground 30-40 ms after the planned lift, with 1.75 mostly
     /// 20-30 ms: over the 12 CMU 07 walks from standing (off / oracle / HMM, no noise and two
     /// NAO-like noise seeds, 108 runs) 1.75 lets the HMM predictor follow 43-45 % of the lifts

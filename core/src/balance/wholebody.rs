@@ -1,5 +1,5 @@
 //! Whole-body coordination: partially specified embedded motion (PSEM, Choi et al. 2007) on
-//! top of the CLIK solver (issue 5 item 3).
+//! top of the CLIK solver.
 //!
 //! PSEM splits the joints into a *specified* part and an *embedded* part. The specified joints
 //! (head, arms, hands: the upper body) take the mapped human motion as given; the embedded

@@ -1,4 +1,4 @@
-//! Gaussian mixture regression (seed eq. 4-6) and the temporal Gaussians of a trained HMM
+//! Gaussian mixture regression (source paper eq. 4-6) and the temporal Gaussians of a trained HMM
 //! (eq. 1-3).
 //!
 //! # GMR
@@ -12,7 +12,7 @@
 //! Two covariance conventions ([`CovarianceConvention`]):
 //! * `Total`: the covariance of the mixture, `sum_k h_k (Sigma_k|x + mu_k|x mu_k|x^T) - mean
 //!   mean^T` (gmr's `condition(...).to_mvn().covariance`);
-//! * `WeightsSquared`: `sum_k h_k^2 Sigma_k|x` (Calinon et al. 2007 and the seed's eq. 6), which
+//! * `WeightsSquared`: `sum_k h_k^2 Sigma_k|x` (Calinon et al. 2007 and the source paper's eq. 6), which
 //!   treats the components as independent estimates; it is smaller and ignores the spread of
 //!   the component means.
 //!

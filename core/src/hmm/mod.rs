@@ -1,5 +1,5 @@
 //! Hidden Markov models with Gaussian emissions, temporal Gaussians and Gaussian mixture
-//! regression (seed §2, equations 1-6), plus an online filter for recognition (eq. 7).
+//! regression (source paper §2, equations 1-6), plus an online filter for recognition (eq. 7).
 //!
 //! Generic over observation vectors (`f64`, nalgebra `DVector`/`DMatrix`); knows nothing of
 //! motion capture. The feature layer builds the vectors; this module learns and decodes them.

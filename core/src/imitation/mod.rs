@@ -177,7 +177,7 @@ pub struct ControllerParams {
     pub com_max_drop_m: f64,
     /// The CoM height target is the stand pose's moved by this much (m; negative: lower), plus
     /// the human's height change (at most `com_max_drop_m` in magnitude). Default −0.01 m
-    /// (session 8): the stand pose's legs are about 2 cm short of straight, and with the CoM
+    ///: the stand pose's legs are about 2 cm short of straight, and with the CoM
     /// over one sole the support leg leans 15-20° sideways; a swing could then straighten the
     /// support knee into its limit (−5.3°), where the whole-body solver loses the leg's DoF
     /// and pitched the torso 40° back (CMU 07_09 with the oracle and `resync_other_support`

@@ -1,4 +1,4 @@
-//! Human foot stance estimation (seed §3.2): per frame double support (DS), left
+//! Human foot stance estimation (source paper §3.2): per frame double support (DS), left
 //! support (LS) or right support (RS), and the stance-change events.
 //!
 //! A foot supports the body when

@@ -1,4 +1,4 @@
-//! Motion primitives (seed §2): learning periodic HMM primitives with temporal Gaussians from
+//! Motion primitives (source paper §2): learning periodic HMM primitives with temporal Gaussians from
 //! recordings, the primitive database, online recognition and prediction (eq. 7), the
 //! stance-timing evaluation of Table 1, and reproduction by GMR.
 //!

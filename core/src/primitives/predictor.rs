@@ -1,4 +1,4 @@
-//! Online recognition and prediction (seed eq. 7), allocation-free per frame.
+//! Online recognition and prediction (source paper eq. 7), allocation-free per frame.
 //!
 //! Per frame, for every primitive of the database:
 //! * an [`OnlineFilter`] adds the frame: the **window log-likelihood** (the sum of

@@ -21,7 +21,7 @@
 //!   mass (the far end of a uniform forearm).
 //! * A joint that other joints mimic and that moves only the end of an arm is a
 //!   **gripper** and is locked (NAO `LHand`/`RHand`).
-//! * **Keypoints** (seed eq. 8 segments): proximal = the last joint point before the middle
+//! * **Keypoints** (source paper eq. 8 segments): proximal = the last joint point before the middle
 //!   one (hip / shoulder centre), middle = the intermediate joint point closest to half
 //!   the chain's length (knee / elbow), distal = the leg end (ankle) or the tracked hand
 //!   point; the head uses its first joint and its end.

@@ -1,4 +1,4 @@
-//! Mapping files: which human segments drive which robot frames (seed §3.1), one TOML file
+//! Mapping files: which human segments drive which robot frames (source paper §3.1), one TOML file
 //! per robot (`assets/mappings/nao.toml`, `assets/mappings/op3.toml`), or inferred from the
 //! URDF alone by [`super::auto`].
 //!
@@ -9,7 +9,7 @@
 //!   hand, the head) with an optional tracked point in it, the human segment whose
 //!   orientation drives the end frame, and *keypoints*: pairs (human segment origin, robot
 //!   point) along the chain, proximal first. Consecutive keypoints define the segments
-//!   whose length ratios rescale the human motion (seed eq. 8, see [`super::normalise`]);
+//!   whose length ratios rescale the human motion (source paper eq. 8, see [`super::normalise`]);
 //! * joints held still (grippers such as NAO's `LHand`/`RHand`);
 //! * robot calibration poses (`npose`: arms hanging down, `tpose`: arms straight out
 //!   sideways), joint values in rad for the joints that differ from zero. They are used

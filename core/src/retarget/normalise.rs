@@ -1,4 +1,4 @@
-//! Normalisation of the human motion to the robot (seed §3.1, eq. 8): motion descriptors
+//! Normalisation of the human motion to the robot (source paper §3.1, eq. 8): motion descriptors
 //! (feet, hands and head poses, torso pose) in the robot's world.
 //!
 //! * **Lengths.** Along every limb the human's relative translations between consecutive

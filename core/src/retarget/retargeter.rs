@@ -5,7 +5,7 @@
 //!    live: the causal `StanceEstimator`). The robot's *base* is the sole of the foot that
 //!    supports alone; in double support the base stays. When the base changes, the new
 //!    sole becomes the base where it is, flattened (yaw only) at the old base height.
-//! 2. Motion descriptors ([`super::normalise`], seed eq. 8) anchored on the base sole.
+//! 2. Motion descriptors ([`super::normalise`], source paper eq. 8) anchored on the base sole.
 //! 3. CLIK tasks, highest priority first: support feet (the base is held by construction;
 //!    the other foot, when it supports too, is held flat where it touched down) >
 //!    centre of mass (level [`PRIORITY_COM`], left free for the balance layer: add it with

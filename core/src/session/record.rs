@@ -135,13 +135,13 @@ impl Recorder {
             .map_err(io)?;
         let sync_file = file.try_clone().map_err(io)?;
         let stop_sync = Arc::new(AtomicBool::new(false));
-        let stop2 = Arc::clone(&stop_sync);
+        let stop_flag = Arc::clone(&stop_sync);
         let sync_thread = std::thread::Builder::new()
             .name("session-fsync".into())
             .spawn(move || {
                 let step = Duration::from_millis(50);
                 let mut since = Duration::ZERO;
-                while !stop2.load(Ordering::Relaxed) {
+                while !stop_flag.load(Ordering::Relaxed) {
                     std::thread::sleep(step);
                     since += step;
                     if since.as_secs_f64() >= FLUSH_PERIOD_S {

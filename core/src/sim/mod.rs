@@ -1,5 +1,5 @@
 //! Physics-simulated NAO (rapier3d): the robot the balance controller is closed on when no real
-//! robot is at hand (issue 5 item 5).
+//! robot is at hand.
 //!
 //! * [`world`]: builds the rapier world from a
 //!   [`RobotModel`](crate::kinematics::RobotModel) (URDF inertials; torso and legs one

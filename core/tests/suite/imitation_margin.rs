@@ -1,6 +1,6 @@
 //! The measured-ZMP margin of the balanced imitation controller is that of the feet in contact.
 //!
-//! Regression (session 10): a lifting foot still carrying a few newtons (under
+//! Regression: a lifting foot still carrying a few newtons (under
 //! `contact_fraction` of the weight, so the measured stance is already single support) pulled
 //! the all-sensor centre of pressure towards it, outside the polygon of the supporting sole:
 //! the runtime loop reported a measured ZMP 1.4 mm outside the support polygon at the first

@@ -43,7 +43,7 @@ fn balance_stage_runs_in_the_loop_and_replays_bit_for_bit() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     // The whole walk (4.3 s, as recorded: its first lift comes 0.36 s in). Regression: before
-    // the planner's capture-point lift conditions (session 10) the robot fell later in this
+    // the planner's capture-point lift conditions the robot fell later in this
     // walk, so only its first 2 s were run.
     let duration_s = 4.3;
     let on_read = read_records(&run_clip(&dir, "on", true, duration_s)).unwrap();

@@ -199,7 +199,7 @@ fn open_loop_push_threshold() {
     assert!(large.fell, "{large:?}");
 }
 
-/// Issue 5 "Must show": a sustained lateral push (12.2 N on the torso for 2 s) that tips the
+/// A sustained lateral push (12.2 N on the torso for 2 s) that tips the
 /// open-loop robot over its sole edge, while the CoM-ZMP feedback with the default standing
 /// gains (`K_p = 0`, `K_c = 5` 1/s, stable by `K_c > K_p >= 0`) leans the robot into it and
 /// it stands (tilt under 0.1 rad). With the walking gains (`K_p = 1`, `K_c = 2.5`) the robot

@@ -75,7 +75,7 @@ fn assert_table1(e: &PredictionEval, what: &str, mean_max: f64, sd_max: f64) {
     );
 }
 
-/// Table 1 of the seed on the test split with the shipped model (learned by `mimic learn` on
+/// Table 1 of the source paper on the test split with the shipped model (learned by `mimic learn` on
 /// the train split), and with a model learned here from the same split (the pipeline).
 #[test]
 fn table1_on_the_test_split_meets_the_goals() {

@@ -912,13 +912,13 @@ impl ReceiverThread {
         let addr = rx.local_addr();
         let stop = Arc::new(AtomicBool::new(false));
         let latest = Arc::new(LatestSample::new());
-        let (stop2, latest2) = (Arc::clone(&stop), Arc::clone(&latest));
+        let (stop_flag, latest2) = (Arc::clone(&stop), Arc::clone(&latest));
         let timeout = config.read_timeout.max(Duration::from_millis(1));
         let handle = std::thread::Builder::new()
             .name(format!("mvn-rx-{}", addr.port()))
             .spawn(move || {
                 let mut last_extras_publish = Instant::now();
-                while !stop2.load(Ordering::Relaxed) {
+                while !stop_flag.load(Ordering::Relaxed) {
                     let got = match rx.recv_sample(timeout) {
                         Ok(s) => s.cloned(),
                         Err(e) => {
