@@ -142,6 +142,10 @@ pub struct MockWorld {
     pub fsr: FsrReading,
     /// Battery reported.
     pub battery: BatteryReading,
+    /// Thermal status of each joint reported (LoLA: 0 normal … 3 critical).
+    pub joint_status: [i32; JOINT_COUNT],
+    /// Touch sensors reported (LoLA order, chest button first; 1.0 pressed).
+    pub touch: [f64; 14],
 }
 
 impl MockWorld {
@@ -163,6 +167,8 @@ impl MockWorld {
                 temperature: 30.0,
                 charging: false,
             },
+            joint_status: [0; JOINT_COUNT],
+            touch: [0.0; 14],
         }
     }
 
@@ -190,8 +196,9 @@ impl MockWorld {
                 0.0
             };
             state.joints.temperature_c[i] = 30.0;
-            state.joints.status[i] = 0;
+            state.joints.status[i] = self.joint_status[i];
         }
+        state.touch = self.touch;
         state.imu.torso_angles_rad = self.torso_angles_rad;
         state.imu.accelerometer_mps2 = self.accelerometer_mps2;
         state.imu.gyroscope_radps = self.gyroscope_radps;

@@ -51,6 +51,7 @@
 
 pub mod lola;
 pub mod mock;
+pub mod preflight;
 pub mod safety;
 
 use serde::{Deserialize, Serialize};

@@ -121,6 +121,9 @@ pub enum RuntimeError {
         #[source]
         last: RobotError,
     },
+    /// The start checklist refused the robot (battery, joint temperature, chest button).
+    #[error("the robot may not start: {0}")]
+    Preflight(#[from] crate::robot::preflight::PreflightError),
     /// The robot link closed during the run (LoLA stopped, or the robot's socket was closed).
     #[error(
         "the robot link closed after {ticks} ticks ({run_time_s:.2} s): the run did not end \
@@ -647,6 +650,7 @@ pub fn run_loop(
     let mut source_finished = false;
     let mut event_seq = pipeline.safety().log().next_seq();
     let mut bad_in_row: u64 = 0;
+    let capabilities = robot.capabilities();
     observer
         .on_params(0, pipeline.params())
         .map_err(|source| RuntimeError::Observer { tick: 0, source })?;
@@ -687,6 +691,9 @@ pub fn run_loop(
             }
             Err(e) => return Err(e.into()),
         };
+        if tick == 0 {
+            crate::robot::preflight::check(&pipeline.params().preflight, capabilities, state)?;
+        }
         let start = Instant::now();
         input.set_robot(state);
         input.tick = tick;

@@ -178,6 +178,9 @@ pub struct RuntimeParams {
     /// Predict mode checks its predictions against the human's observed lifts and falls
     /// back to the delayed reference while they are wrong ([`super::trust`]).
     pub prediction_check: super::trust::PredictionCheckParams,
+    /// The start checklist of a real robot: battery, joint temperatures, chest button
+    /// ([`crate::robot::preflight`]).
+    pub preflight: crate::robot::preflight::PreflightParams,
 }
 
 impl Default for RuntimeParams {
@@ -201,6 +204,7 @@ impl Default for RuntimeParams {
             prediction: PredictionSource::Hmm,
             kinematic_only: false,
             prediction_check: super::trust::PredictionCheckParams::default(),
+            preflight: crate::robot::preflight::PreflightParams::default(),
         }
     }
 }

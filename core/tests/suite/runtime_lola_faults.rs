@@ -193,3 +193,61 @@ fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
         "{answered}"
     );
 }
+
+/// The start checklist against the mock LoLA: a nearly empty battery, a very hot joint or a
+/// held chest button each refuse the start with an error that says why, before any command
+/// moves the robot; a good robot starts.
+#[test]
+fn the_robot_does_not_start_when_its_first_state_says_no() {
+    use mimic_core::robot::mock::MockWorld;
+    use mimic_core::robot::preflight::PreflightError;
+    let clip = load_clip(&PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/mocap/cmu/subject07/07_05.bvh"
+    )))
+    .unwrap();
+    type Edit = fn(&mut MockWorld);
+    let cases: [(&str, Edit); 4] = [
+        ("battery", |w| w.battery.charge_fraction = 0.04),
+        ("hot joint", |w| w.joint_status[14] = 2),
+        ("chest button", |w| w.touch[0] = 1.0),
+        ("good", |_| {}),
+    ];
+    for (k, (label, edit)) in cases.into_iter().enumerate() {
+        let mut pipeline =
+            Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+        let path = std::env::temp_dir().join(format!(
+            "mimic-rt-preflight-{}-{k}.sock",
+            std::process::id()
+        ));
+        let mut mc = MockConfig::new(&path);
+        mc.max_cycles = Some(40);
+        mc.initial_position_rad = *pipeline.stand_pose_rad();
+        let server = MockLolaServer::start(mc).unwrap();
+        server.with_world(edit);
+        let mut backend = LolaBackend::connect(LolaConfig::with_socket_path(&path)).unwrap();
+        let mut source = ClipSource::new(clip.clone());
+        let result = run_loop(
+            &mut pipeline,
+            &mut backend,
+            &mut source,
+            None,
+            &mut NoObserver,
+            &LoopOptions::default(),
+        );
+        drop(backend);
+        let mock = server.stop();
+        let err = result.unwrap_err();
+        println!("{label}: {err}");
+        match (label, &err) {
+            ("battery", RuntimeError::Preflight(PreflightError::BatteryLow { .. }))
+            | ("hot joint", RuntimeError::Preflight(PreflightError::JointHot { status: 2, .. }))
+            | ("chest button", RuntimeError::Preflight(PreflightError::ChestButtonHeld)) => {
+                assert!(mock.commands.is_empty(), "{label}: a command was sent");
+            }
+            // The good robot ran until the mock closed the link.
+            ("good", RuntimeError::LinkLost { ticks, .. }) => assert!(*ticks > 30),
+            _ => panic!("{label}: unexpected {err}"),
+        }
+    }
+}
