@@ -19,13 +19,51 @@ use mimic_core::runtime::{
     run_loop, ClipSource, LoopOptions, Mode, NoObserver, Pipeline, RuntimeError, RuntimeParams,
 };
 
-#[test]
-fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
-    let clip = load_clip(&PathBuf::from(concat!(
+fn clip_07_05() -> mimic_core::mocap::skeleton::HumanClip {
+    load_clip(&PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../assets/mocap/cmu/subject07/07_05.bvh"
     )))
-    .unwrap();
+    .unwrap()
+}
+
+/// Runs `pipeline` on CMU 07_05 against a mock LoLA server started with `mc`, its world
+/// edited by `world` first. A mock ends its run by closing the link, so every run here
+/// ends with an error: it, the backend's link counters and what the mock received.
+fn run_on_mock(
+    pipeline: &mut Pipeline,
+    mc: MockConfig,
+    world: impl FnOnce(&mut mimic_core::robot::mock::MockWorld),
+    state_timeout_s: Option<f64>,
+) -> (
+    RuntimeError,
+    mimic_core::robot::LinkStats,
+    mimic_core::robot::mock::MockReport,
+) {
+    let mut lola = LolaConfig::with_socket_path(&mc.socket_path);
+    if let Some(t) = state_timeout_s {
+        lola.state_timeout_s = t;
+    }
+    let server = MockLolaServer::start(mc).unwrap();
+    server.with_world(world);
+    let mut backend = LolaBackend::connect(lola).unwrap();
+    let mut source = ClipSource::new(clip_07_05());
+    let err = run_loop(
+        pipeline,
+        &mut backend,
+        &mut source,
+        None,
+        &mut NoObserver,
+        &LoopOptions::default(),
+    )
+    .unwrap_err();
+    let link = backend.link_stats();
+    drop(backend);
+    (err, link, server.stop())
+}
+
+#[test]
+fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
     let mut pipeline =
         Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
     let limits = pipeline.safety().config().limits.clone();
@@ -65,25 +103,9 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
             fault: *fault,
         })
         .collect();
-    let server = MockLolaServer::start(mc).unwrap();
-    let mut lola = LolaConfig::with_socket_path(&path);
-    lola.state_timeout_s = 0.2;
-    let mut backend = LolaBackend::connect(lola).unwrap();
-    let mut source = ClipSource::new(clip);
     // The server closes the socket after its last cycle: the run ends with the typed
     // link-lost error (never as a clean run), after a tick for every good state.
-    let err = run_loop(
-        &mut pipeline,
-        &mut backend,
-        &mut source,
-        None,
-        &mut NoObserver,
-        &LoopOptions::default(),
-    )
-    .unwrap_err();
-    let link = backend.link_stats();
-    drop(backend);
-    let mock = server.stop();
+    let (err, link, mock) = run_on_mock(&mut pipeline, mc, |_| {}, Some(0.2));
     println!("{err}: {link:?}");
     let RuntimeError::LinkLost { ticks, .. } = err else {
         panic!("expected the link-lost error, got {err}");
@@ -124,11 +146,6 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
 #[test]
 fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
     use mimic_core::runtime::MAX_BAD_CYCLES;
-    let clip = load_clip(&PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../assets/mocap/cmu/subject07/07_05.bvh"
-    )))
-    .unwrap();
     let mut pipeline =
         Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
     let limits = pipeline.safety().config().limits.clone();
@@ -144,20 +161,7 @@ fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
             fault: MockFault::Malformed(MalformedKind::Garbage { seed: cycle }),
         })
         .collect();
-    let server = MockLolaServer::start(mc).unwrap();
-    let mut backend = LolaBackend::connect(LolaConfig::with_socket_path(&path)).unwrap();
-    let mut source = ClipSource::new(clip);
-    let err = run_loop(
-        &mut pipeline,
-        &mut backend,
-        &mut source,
-        None,
-        &mut NoObserver,
-        &LoopOptions::default(),
-    )
-    .unwrap_err();
-    drop(backend);
-    let mock = server.stop();
+    let (err, _, mock) = run_on_mock(&mut pipeline, mc, |_| {}, None);
     let RuntimeError::StateStreamFailed { cycles, .. } = err else {
         panic!("expected the failed-stream error, got {err}");
     };
@@ -201,11 +205,6 @@ fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
 fn the_robot_does_not_start_when_its_first_state_says_no() {
     use mimic_core::robot::mock::MockWorld;
     use mimic_core::robot::preflight::PreflightError;
-    let clip = load_clip(&PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../assets/mocap/cmu/subject07/07_05.bvh"
-    )))
-    .unwrap();
     type Edit = fn(&mut MockWorld);
     let cases: [(&str, Edit); 4] = [
         ("battery", |w| w.battery.charge_fraction = 0.04),
@@ -223,21 +222,7 @@ fn the_robot_does_not_start_when_its_first_state_says_no() {
         let mut mc = MockConfig::new(&path);
         mc.max_cycles = Some(40);
         mc.initial_position_rad = *pipeline.stand_pose_rad();
-        let server = MockLolaServer::start(mc).unwrap();
-        server.with_world(edit);
-        let mut backend = LolaBackend::connect(LolaConfig::with_socket_path(&path)).unwrap();
-        let mut source = ClipSource::new(clip.clone());
-        let result = run_loop(
-            &mut pipeline,
-            &mut backend,
-            &mut source,
-            None,
-            &mut NoObserver,
-            &LoopOptions::default(),
-        );
-        drop(backend);
-        let mock = server.stop();
-        let err = result.unwrap_err();
+        let (err, _, mock) = run_on_mock(&mut pipeline, mc, edit, None);
         println!("{label}: {err}");
         match (label, &err) {
             ("battery", RuntimeError::Preflight(PreflightError::BatteryLow { .. }))
