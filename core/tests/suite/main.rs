@@ -2,6 +2,7 @@
 //! runtime, session, simulator, file formats); the allocation checks have their own binary.
 
 mod balance_golden;
+mod common;
 mod formats_props;
 mod hmm_golden;
 mod hmm_props;

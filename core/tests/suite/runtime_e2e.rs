@@ -4,14 +4,14 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
+use crate::common::{free_udp_port, standing_mock, stream_later};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
 use mimic_core::mocap::load::load_clip;
-use mimic_core::mocap::mvn_stream::{MvnSender, SenderConfig};
-use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+use mimic_core::mocap::mvn_stream::SenderConfig;
 use mimic_core::runtime::pipeline::safety_config_for;
 use mimic_core::runtime::{params_channel, Mode, Pipeline, RuntimeParams};
 use mimic_core::session::record::{read_records, Record};
@@ -38,24 +38,12 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
         .unwrap()
         .limits;
     let sock = tmp.join("lola.sock");
-    let mut mc = MockConfig::new(&sock);
-    mc.initial_position_rad = stand;
-    let server = MockLolaServer::start(mc).unwrap();
+    let server = standing_mock(&sock, stand);
 
     // A free UDP port for the MVN stream.
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_udp_port();
     let stop = Arc::new(AtomicBool::new(false));
-    let stop_sender = Arc::clone(&stop);
-    let sender = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(300));
-        let mut tx =
-            MvnSender::connect(&format!("127.0.0.1:{port}"), SenderConfig::default()).unwrap();
-        tx.stream_clip(&clip, &stop_sender).unwrap()
-    });
+    let sender = stream_later(port, clip, SenderConfig::default(), Arc::clone(&stop));
 
     // Live parameter change after 2 s: imitation gain 0 (stand still).
     let (params_tx, params_rx) = params_channel();
@@ -189,11 +177,7 @@ impl RobotModelHolder {
 #[test]
 fn a_second_sender_is_dropped_and_counted_in_the_run_report() {
     use std::process::{Command, Stdio};
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_udp_port();
     let clip = asset("assets/mocap/cmu/subject07/07_05.bvh");
     let run = Command::new(env!("CARGO_BIN_EXE_mimic"))
         .args(["run", "--source", &format!("mvn://127.0.0.1:{port}")])

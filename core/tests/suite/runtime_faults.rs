@@ -5,14 +5,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
+use crate::common::{free_udp_port, standing_mock, stream_later};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use std::time::Duration;
 
 use mimic_core::mocap::load::load_clip;
-use mimic_core::mocap::mvn_stream::{FaultConfig, MvnSender, Outage, SenderConfig};
-use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+use mimic_core::mocap::mvn_stream::{FaultConfig, Outage, SenderConfig};
 use mimic_core::robot::safety::SafetyMode;
 use mimic_core::runtime::{Mode, Pipeline, RuntimeParams};
 use mimic_core::session::record::read_records;
@@ -34,35 +33,24 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
         .unwrap()
         .stand_pose_rad();
     let sock = tmp.join("lola.sock");
-    let mut mc = MockConfig::new(&sock);
-    mc.initial_position_rad = stand;
-    let server = MockLolaServer::start(mc).unwrap();
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let server = standing_mock(&sock, stand);
+    let port = free_udp_port();
     let stop = Arc::new(AtomicBool::new(false));
-    let stop_sender = Arc::clone(&stop);
-    let sender = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(300));
-        let config = SenderConfig {
-            looping: true,
-            faults: Some(FaultConfig {
-                seed: 7,
-                loss: 0.05,
-                duplicate: 0.03,
-                reorder: 0.03,
-                outage: Some(Outage {
-                    start_s: 1.5,
-                    duration_s: 2.0,
-                }),
+    let config = SenderConfig {
+        looping: true,
+        faults: Some(FaultConfig {
+            seed: 7,
+            loss: 0.05,
+            duplicate: 0.03,
+            reorder: 0.03,
+            outage: Some(Outage {
+                start_s: 1.5,
+                duration_s: 2.0,
             }),
-            ..SenderConfig::default()
-        };
-        let mut tx = MvnSender::connect(&format!("127.0.0.1:{port}"), config).unwrap();
-        tx.stream_clip(&clip, &stop_sender).unwrap()
-    });
+        }),
+        ..SenderConfig::default()
+    };
+    let sender = stream_later(port, clip, config, Arc::clone(&stop));
     let session = tmp.join("faulty");
     let config = RunConfig {
         source: format!("mvn://127.0.0.1:{port}"),
