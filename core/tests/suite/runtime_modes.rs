@@ -65,7 +65,11 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
         .all(|(_, o)| o.mode == Mode::Predict && limits.contains(&o.command.position_rad)));
     // The balance stage runs in predict mode at LoLA's 12 ms cycle, on the live reference
     // while the predictions hold.
-    assert!(summary.balance_share > 0.9, "balance share {}", summary.balance_share);
+    assert!(
+        summary.balance_share > 0.9,
+        "balance share {}",
+        summary.balance_share
+    );
     let dts: Vec<f64> = ticks
         .windows(2)
         .map(|w| w[1].0.robot.time_s - w[0].0.robot.time_s)
@@ -76,7 +80,11 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
         .iter()
         .filter(|(_, o)| o.balance.active && !o.balance.delayed_reference)
         .count();
-    assert!(live * 2 > ticks.len(), "live reference on {live} of {} ticks", ticks.len());
+    assert!(
+        live * 2 > ticks.len(),
+        "live reference on {live} of {} ticks",
+        ticks.len()
+    );
 
     // Recognition: walking (index 0) once the 0.5 s window has filled.
     let late: Vec<_> = ticks

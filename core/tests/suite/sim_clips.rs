@@ -266,30 +266,45 @@ fn run_with(
 /// Regression: 07_05 and 07_12 with the HMM predictor from the recordings as they are fell
 /// while the planner followed predictions the human contradicted; the prediction check
 /// (`runtime::trust`) sets them aside.
-const KNOWN_FALLS: [(&str, Prediction, bool); 1] = [("squatting", Prediction::Off, true)];
+const KNOWN_FALLS: [(&str, Prediction, bool); 2] = [
+    ("squatting", Prediction::Off, true),
+    // Open: at 240 Hz the stance labels give 07_10 a 0.2 s first single support; the robot
+    // follows the second step 0.33 s late and falls at 3 s.
+    ("07_10@240Hz", Prediction::Oracle, true),
+];
 
-/// Runs that end standing but tilt more than [`MAX_TILT_RAD`] (near-falls), listed exactly
-/// like the falls. Open: the HMM predictor on 07_02 and 07_03, from standing and as recorded
-/// (its steps there are wrong early enough that the prediction check does not catch them).
-const KNOWN_TILTS: [(&str, Prediction, bool); 4] = [
+/// Runs that end standing but fail the tilt or the true centre-of-pressure check
+/// (near-falls: tilts over [`MAX_TILT_RAD`]; a pressure centre measured beyond its floor when
+/// a foot hits the ground fast), listed exactly like the falls. Open: the HMM predictor on
+/// 07_02 and 07_03 (from standing and as recorded, and at 240 Hz), and the walks resampled to
+/// 30 Hz (the robot's feet follow a 30 Hz human in jerks).
+const KNOWN_NEAR_FALLS: [(&str, Prediction, bool); 12] = [
     ("07_02", Prediction::Model, true),
     ("07_03", Prediction::Model, true),
     ("07_02", Prediction::Model, false),
     ("07_03", Prediction::Model, false),
+    ("07_01@30Hz", Prediction::Model, true),
+    ("07_02@30Hz", Prediction::Model, true),
+    ("07_03@30Hz", Prediction::Model, true),
+    ("07_06@30Hz", Prediction::Model, true),
+    ("07_11@30Hz", Prediction::Oracle, true),
+    ("07_11@30Hz", Prediction::Model, true),
+    ("07_02@240Hz", Prediction::Model, true),
+    ("07_03@240Hz", Prediction::Model, true),
 ];
 
 fn known_fall(name: &str, prediction: Prediction, lead_in: bool) -> bool {
     KNOWN_FALLS.contains(&(name, prediction, lead_in))
 }
 
-fn known_tilt(name: &str, prediction: Prediction, lead_in: bool) -> bool {
-    KNOWN_TILTS.contains(&(name, prediction, lead_in))
+fn known_near_fall(name: &str, prediction: Prediction, lead_in: bool) -> bool {
+    KNOWN_NEAR_FALLS.contains(&(name, prediction, lead_in))
 }
 
 /// Everything a balanced run must show: no fall, the measured ZMP inside its margin, the
-/// true centre of pressure not below its physical floor, the torso within
-/// [`MAX_TILT_RAD`] (unless `tilt_allowed`), no command breaking a joint limit.
-fn check_with(name: &str, r: &SimulateReport, tilt_allowed: bool) -> Option<String> {
+/// true centre of pressure not below its physical floor and the torso within
+/// [`MAX_TILT_RAD`] (unless `near_fall_allowed`), no command breaking a joint limit.
+fn check_with(name: &str, r: &SimulateReport, near_fall_allowed: bool) -> Option<String> {
     if r.fell {
         Some(format!("{name}: fell after {} ticks", r.ticks))
     } else if r.zmp_margin_m.min < MIN_MARGIN_M {
@@ -297,12 +312,12 @@ fn check_with(name: &str, r: &SimulateReport, tilt_allowed: bool) -> Option<Stri
             "{name}: ZMP margin {:.4} m < {MIN_MARGIN_M} m",
             r.zmp_margin_m.min
         ))
-    } else if r.cop_margin_m.min < MIN_TRUE_COP_MARGIN_M {
+    } else if !near_fall_allowed && r.cop_margin_m.min < MIN_TRUE_COP_MARGIN_M {
         Some(format!(
             "{name}: true centre of pressure {:.4} m outside the soles in contact",
             -r.cop_margin_m.min
         ))
-    } else if !tilt_allowed && r.max_torso_tilt_rad > MAX_TILT_RAD {
+    } else if !near_fall_allowed && r.max_torso_tilt_rad > MAX_TILT_RAD {
         Some(format!(
             "{name}: torso tilted {:.1}° (> {:.0}°)",
             r.max_torso_tilt_rad.to_degrees(),
@@ -364,19 +379,19 @@ fn check_known(
         "{name} {prediction:?}{}",
         if lead_in { "" } else { " no lead-in" }
     );
-    let tilt_allowed = known_tilt(name, prediction, lead_in);
+    let near_fall = known_near_fall(name, prediction, lead_in);
     if known_fall(name, prediction, lead_in) {
         if !r.fell {
             failures.push(format!(
                 "{label}: listed as a known fall but stood: update KNOWN_FALLS"
             ));
         }
-    } else if let Some(f) = check_with(&label, r, tilt_allowed) {
+    } else if let Some(f) = check_with(&label, r, near_fall) {
         failures.push(f);
-    } else if tilt_allowed && r.max_torso_tilt_rad <= MAX_TILT_RAD {
+    } else if near_fall && check(&label, r).is_none() {
         failures.push(format!(
-            "{label}: listed as a known tilt but stayed within {:.0}°: update KNOWN_TILTS",
-            MAX_TILT_RAD.to_degrees()
+            "{label}: listed as a known near-fall but passed every check: update \
+             KNOWN_NEAR_FALLS"
         ));
     }
 }
@@ -620,4 +635,24 @@ fn a_known_bad_controller_fails_the_checks() {
             "{name}: a controller without K_p passed: {r:?}"
         );
     }
+}
+
+/// Other capture rates: the 12 walks resampled to 30 and 240 Hz balance with the oracle and
+/// with the HMM predictor (the stance estimate, the predictor's input and the mapping all
+/// see the other rate). Known falls and near-falls are listed like the others, by the clip
+/// name with its rate.
+#[test]
+fn walks_balance_at_other_frame_rates() {
+    let mut failures = Vec::new();
+    for rate_hz in [30.0, 240.0] {
+        for (name, clip) in &subject07_walks() {
+            let resampled = clip.resample(rate_hz);
+            let label = format!("{name}@{rate_hz:.0}Hz");
+            for prediction in [Prediction::Oracle, Prediction::Model] {
+                let r = run(&label, &resampled, prediction);
+                check_known(&label, prediction, true, &r, &mut failures);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
