@@ -439,22 +439,18 @@ impl SimFigures {
         self
     }
 
-    /// Whether `command` breaks the limits, after `last` one tick earlier.
+    /// Whether `command` breaks the position limits, or the velocity limits over the tick
+    /// since the last command.
     fn breaks_limits(&self, command: &crate::robot::JointArray) -> bool {
         let Some(l) = self.limits.as_ref() else {
             return false;
         };
-        // Commands travel as float32 to LoLA; allow its rounding.
-        const TOL_RAD: f64 = 1e-6;
-        let position = command.iter().enumerate().any(|(j, &q)| {
-            q < l.min_position_rad[j] - TOL_RAD || q > l.max_position_rad[j] + TOL_RAD
-        });
         let velocity = self.last_command.is_some_and(|prev| {
             command.iter().zip(&prev).enumerate().any(|(j, (q, p))| {
-                (q - p).abs() > l.max_velocity_radps[j] * self.dt_s * (1.0 + 1e-6) + TOL_RAD
+                (q - p).abs() > l.max_velocity_radps[j] * self.dt_s * (1.0 + 1e-6) + 1e-9
             })
         });
-        position || velocity
+        !l.contains(command) || velocity
     }
 
     fn run_time_s(&mut self, output: &TickOutput) -> f64 {

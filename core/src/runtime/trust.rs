@@ -79,7 +79,6 @@ pub struct PredictionCheck {
     in_fallback: bool,
     confirmed_in_row: u32,
     contradictions: u64,
-    fallback_ticks: u64,
 }
 
 impl Default for PredictionCheck {
@@ -92,7 +91,6 @@ impl Default for PredictionCheck {
             in_fallback: false,
             confirmed_in_row: 0,
             contradictions: 0,
-            fallback_ticks: 0,
         }
     }
 }
@@ -177,7 +175,6 @@ impl PredictionCheck {
         {
             self.in_fallback = false;
         }
-        self.fallback_ticks += u64::from(self.in_fallback);
         self.in_fallback
     }
 
@@ -188,19 +185,9 @@ impl PredictionCheck {
         self.fallback_until_s = t_s + params.hold_s;
     }
 
-    /// Whether the predictions are set aside now.
-    pub fn in_fallback(&self) -> bool {
-        self.in_fallback
-    }
-
     /// Contradictions seen.
     pub fn contradictions(&self) -> u64 {
         self.contradictions
-    }
-
-    /// Ticks spent in the fall-back.
-    pub fn fallback_ticks(&self) -> u64 {
-        self.fallback_ticks
     }
 }
 

@@ -377,14 +377,24 @@ enum FrameError {
     Checksum,
 }
 
+/// The little-endian `u32` at `at`, if the bytes reach that far.
+fn le_u32(bytes: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(bytes.get(at..at + 4)?.try_into().ok()?))
+}
+
+/// The little-endian `u64` at `at`, if the bytes reach that far.
+fn le_u64(bytes: &[u8], at: usize) -> Option<u64> {
+    Some(u64::from_le_bytes(bytes.get(at..at + 8)?.try_into().ok()?))
+}
+
 fn frame_at(bytes: &[u8], at: usize) -> Result<Frame<'_>, FrameError> {
-    let head = bytes
-        .get(at..at + FRAME_HEADER_LEN)
-        .ok_or(FrameError::Short)?;
-    let field = |r: std::ops::Range<usize>| head.get(r).unwrap_or_default();
-    let len = u32::from_le_bytes(field(0..4).try_into().map_err(|_| FrameError::Short)?);
-    let seq = u64::from_le_bytes(field(4..12).try_into().map_err(|_| FrameError::Short)?);
-    let crc = u32::from_le_bytes(field(12..16).try_into().map_err(|_| FrameError::Short)?);
+    let (Some(len), Some(seq), Some(crc)) = (
+        le_u32(bytes, at),
+        le_u64(bytes, at + 4),
+        le_u32(bytes, at + 12),
+    ) else {
+        return Err(FrameError::Short);
+    };
     if len as usize > MAX_PAYLOAD_LEN {
         return Err(FrameError::Length);
     }
@@ -401,18 +411,15 @@ fn frame_at(bytes: &[u8], at: usize) -> Result<Frame<'_>, FrameError> {
 /// resynchronisation after damage): its offset.
 fn resync(bytes: &[u8], from: usize, min_seq: u64) -> Option<usize> {
     (from..bytes.len().saturating_sub(FRAME_HEADER_LEN - 1)).find(|&at| {
-        let seq = bytes
-            .get(at + 4..at + 12)
-            .and_then(|b| b.try_into().ok())
-            .map(u64::from_le_bytes);
         // Sequence numbers only grow: check the cheap field before the checksum.
-        seq.is_some_and(|s| s >= min_seq && s - min_seq < 1 << 32) && frame_at(bytes, at).is_ok()
+        le_u64(bytes, at + 4).is_some_and(|s| s >= min_seq && s - min_seq < 1 << 32)
+            && frame_at(bytes, at).is_ok()
     })
 }
 
 /// Whether `bytes` start like a format-2 file (length-prefixed records, a header first).
 fn legacy_version(bytes: &[u8]) -> Option<u32> {
-    let len = u32::from_le_bytes(bytes.get(..4)?.try_into().ok()?) as usize;
+    let len = le_u32(bytes, 0)? as usize;
     match rmp_serde::from_slice::<Record>(bytes.get(4..4 + len)?) {
         Ok(Record::Header { version, .. }) => Some(version),
         _ => None,
