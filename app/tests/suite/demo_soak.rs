@@ -138,6 +138,11 @@ fn drive(jumps: bool) {
         Ok("oracle") => params.prediction = mimic_core::runtime::PredictionSource::Oracle,
         _ => {}
     }
+    // SOAK_PARAMS=FILE: a runtime parameter layer over the session's (exploration).
+    if let Ok(f) = std::env::var("SOAK_PARAMS") {
+        let text = std::fs::read_to_string(&f).unwrap();
+        params = params.with_layer(&text, std::path::Path::new(&f)).unwrap();
+    }
     if let Some(g) = std::env::var("SOAK_GAIN").ok().and_then(|v| v.parse().ok()) {
         params.imitation_gain = g;
     }
