@@ -31,5 +31,6 @@ pub mod retarget;
 pub mod robot;
 pub mod runtime;
 pub mod session;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod spatial;

@@ -431,7 +431,7 @@ mod tests {
     /// the ankle frames.
     fn nao() -> (RobotModel, JointVec, KinematicsScratch, [FrameId; 2]) {
         let model = RobotModel::nao_v50().unwrap();
-        let pose = crate::sim::nao_stand_pose();
+        let pose = crate::robot::nao_stand_pose();
         let mut q = JointVec::zeros(&model);
         for (name, v) in crate::robot::LOLA_JOINT_NAMES.iter().zip(pose) {
             q.set_by_name(&model, name, v).unwrap();

@@ -648,7 +648,7 @@ mod tests {
     use crate::robot::LOLA_JOINT_NAMES;
 
     fn stand(model: &RobotModel) -> JointVec {
-        let pose = crate::sim::nao_stand_pose();
+        let pose = crate::robot::nao_stand_pose();
         let mut q = JointVec::zeros(model);
         for (name, v) in LOLA_JOINT_NAMES.iter().zip(pose) {
             q.set_by_name(model, name, v).unwrap();

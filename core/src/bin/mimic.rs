@@ -480,7 +480,15 @@ fn main() -> Result<()> {
                     .with_context(|| format!("--corrupt {text:?}"))?,
                 None => mimic_core::runtime::corrupt::Corruption::default(),
             };
-            eval_balance(&files, &model, (lead_in, rate), &params, &corruption, json)
+            #[cfg(feature = "sim")]
+            {
+                eval_balance(&files, &model, (lead_in, rate), &params, &corruption, json)
+            }
+            #[cfg(not(feature = "sim"))]
+            {
+                let _ = (files, model, lead_in, rate, params, corruption, json);
+                Err(not_built_in("`mimic eval balance`", "simulator", "sim"))
+            }
         }
         Command::Run {
             source,
@@ -527,14 +535,26 @@ fn main() -> Result<()> {
             json,
             rrd,
             rerun,
-        } => simulate(
-            &file,
-            &model,
-            (prediction, lead_in, rate),
-            (&params, sim.as_deref()),
-            json,
-            (rrd.as_deref(), rerun.as_deref()),
-        ),
+        } => {
+            #[cfg(feature = "sim")]
+            {
+                simulate(
+                    &file,
+                    &model,
+                    (prediction, lead_in, rate),
+                    (&params, sim.as_deref()),
+                    json,
+                    (rrd.as_deref(), rerun.as_deref()),
+                )
+            }
+            #[cfg(not(feature = "sim"))]
+            {
+                let _ = (
+                    file, model, prediction, lead_in, rate, params, sim, json, rrd, rerun,
+                );
+                Err(not_built_in("`mimic simulate`", "simulator", "sim"))
+            }
+        }
         Command::Replay {
             session,
             check,
@@ -543,12 +563,21 @@ fn main() -> Result<()> {
         } => {
             let report = match (&rrd, &rerun) {
                 (None, None) => mimic_core::session::replay::replay(&session, check)?,
+                #[cfg(feature = "rerun")]
                 _ => mimic_core::session::replay::replay_to_rerun(
                     &session,
                     check,
                     rrd.as_deref(),
                     rerun.as_deref(),
                 )?,
+                #[cfg(not(feature = "rerun"))]
+                _ => {
+                    return Err(not_built_in(
+                        "`mimic replay --rrd/--rerun`",
+                        "rerun logging",
+                        "rerun",
+                    ))
+                }
             };
             println!("{}", serde_json::to_string_pretty(&report)?);
             if report.skipped_tail_bytes > 0 {
@@ -1123,6 +1152,16 @@ fn eval_prediction(
     Ok(())
 }
 
+/// The error of a command this build leaves out (the robot build has no simulator).
+#[cfg(not(all(feature = "sim", feature = "rerun")))]
+fn not_built_in(command: &str, what: &str, feature: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{command} needs the {what}, which this build of mimic leaves out (built without the \
+         cargo feature `{feature}`; the robot build has no simulator): run it with the desktop build"
+    )
+}
+
+#[cfg(feature = "sim")]
 fn eval_balance(
     files: &[PathBuf],
     models: &[PathBuf],
@@ -1238,6 +1277,7 @@ fn eval_balance(
     Ok(())
 }
 
+#[cfg(feature = "sim")]
 fn simulate(
     file: &std::path::Path,
     models: &[PathBuf],
@@ -1288,8 +1328,19 @@ fn simulate(
     };
     let robot = mimic_core::kinematics::RobotModel::nao_v50()?;
     let report = if rrd.is_some() || viewer.is_some() {
-        let sink = mimic_core::session::rerun_log::RerunSink::from_options(rrd, viewer);
-        mimic_core::session::simulate_to_rerun(&robot, &clip, &options, primitives, &sink)?
+        #[cfg(feature = "rerun")]
+        {
+            let sink = mimic_core::session::rerun_log::RerunSink::from_options(rrd, viewer);
+            mimic_core::session::simulate_to_rerun(&robot, &clip, &options, primitives, &sink)?
+        }
+        #[cfg(not(feature = "rerun"))]
+        {
+            return Err(not_built_in(
+                "`mimic simulate --rrd/--rerun`",
+                "rerun logging",
+                "rerun",
+            ));
+        }
     } else {
         simulate_observed(&robot, &clip, &options, primitives, None)?
     };

@@ -608,6 +608,28 @@ pub(crate) fn require_positive(field: &'static str, value: f64) -> Result<(), Ro
     }
 }
 
+/// A NAO stand pose in LoLA order (knees bent 0.8 rad, torso upright, arms down at the sides).
+pub fn nao_stand_pose() -> JointArray {
+    let mut q = [0.0; JOINT_COUNT];
+    let set = |q: &mut JointArray, name: &str, v: f64| {
+        if let Some(i) = joint_index(name) {
+            if let Some(x) = q.get_mut(i) {
+                *x = v;
+            }
+        }
+    };
+    for (side, s) in [("L", 1.0), ("R", -1.0)] {
+        set(&mut q, &format!("{side}HipPitch"), -0.4);
+        set(&mut q, &format!("{side}KneePitch"), 0.8);
+        set(&mut q, &format!("{side}AnklePitch"), -0.4);
+        set(&mut q, &format!("{side}ShoulderPitch"), 1.45);
+        set(&mut q, &format!("{side}ShoulderRoll"), 0.2 * s);
+        set(&mut q, &format!("{side}ElbowYaw"), -1.2 * s);
+        set(&mut q, &format!("{side}ElbowRoll"), -0.5 * s);
+    }
+    q
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -29,6 +29,7 @@ pub mod corrupt;
 pub mod params;
 pub mod pipeline;
 pub mod reproduce;
+#[cfg(feature = "sim")]
 pub mod simulate;
 pub mod timing;
 pub mod trust;

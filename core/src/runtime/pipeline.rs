@@ -200,6 +200,9 @@ impl TickInput {
     }
 }
 
+/// A chest button reading at or above this is a press (LoLA reports 0 or 1).
+pub const CHEST_PRESSED: f64 = 0.5;
+
 /// Predicted stance changes kept per tick.
 pub const TICK_CHANGES: usize = 8;
 
@@ -375,7 +378,7 @@ impl TickOutput {
 
 /// Safety configuration for a model: position and velocity limits of each LoLA joint from
 /// the model (a LoLA joint the model lacks is pinned at 0 rad), stand pose from
-/// [`crate::sim::nao_stand_pose`] clamped into the limits (also used as the fallen pose).
+/// [`crate::robot::nao_stand_pose`] clamped into the limits (also used as the fallen pose).
 pub fn safety_config_for(
     model: &RobotModel,
     params: &RuntimeParams,
@@ -393,7 +396,7 @@ pub fn safety_config_for(
         }
     }
     let limits = JointLimits::new(min, max, vel).map_err(RuntimeError::Safety)?;
-    let mut stand = crate::sim::nao_stand_pose();
+    let mut stand = crate::robot::nao_stand_pose();
     for (j, v) in stand.iter_mut().enumerate() {
         *v = limits.clamp_position(j, *v);
     }
@@ -473,6 +476,8 @@ pub struct Pipeline {
     retarget_errors: u64,
     last_retarget_ok: bool,
     emergency_stopped: bool,
+    /// The chest button was held on the last tick (its press latches the emergency stop).
+    chest_pressed: bool,
     primitives: Option<PrimitiveDatabase>,
     predictor: Option<Predictor>,
     predictor_failed: bool,
@@ -589,6 +594,7 @@ impl Pipeline {
             retarget_errors: 0,
             last_retarget_ok: false,
             emergency_stopped: false,
+            chest_pressed: false,
             primitives,
             predictor: None,
             predictor_failed: false,
@@ -951,6 +957,17 @@ impl Pipeline {
 
     /// One tick: see the module docs. Writes every field of `out`.
     pub fn tick(&mut self, input: &TickInput, out: &mut TickOutput) {
+        // The chest button (LoLA's `Touch[0]`) is the robot's own emergency stop: a press
+        // latches it as the workbench's does, from this tick on.
+        let chest = input
+            .robot
+            .touch
+            .first()
+            .is_some_and(|&v| v >= CHEST_PRESSED);
+        if chest && !self.chest_pressed {
+            self.operator_request(OperatorRequest::EmergencyStop);
+        }
+        self.chest_pressed = chest;
         let tick_dt_s = match self.last_tick_time_s {
             Some(prev) if input.robot.time_s > prev => input.robot.time_s - prev,
             _ => 0.0,

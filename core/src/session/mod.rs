@@ -22,6 +22,7 @@
 
 pub mod record;
 pub mod replay;
+#[cfg(feature = "rerun")]
 pub mod rerun_log;
 
 use std::path::{Path, PathBuf};
@@ -37,12 +38,14 @@ use crate::primitives::PrimitiveDatabase;
 use crate::robot::lola::{LolaBackend, LolaConfig};
 use crate::robot::mock::{MockConfig, MockLolaServer};
 use crate::robot::RobotInterface;
+#[cfg(feature = "sim")]
 use crate::runtime::simulate::SimFigures;
 use crate::runtime::{
     run_loop, ClipSource, InputSource, LoopOptions, Mode, MvnSource, ObserverList, ParamsReceiver,
     Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
 };
 use record::{read_records, Record, Recorder};
+#[cfg(feature = "rerun")]
 use rerun_log::{RerunLogger, RerunSink};
 
 /// Name of the session description file.
@@ -162,10 +165,22 @@ pub enum SessionError {
         message: String,
     },
     /// The rerun logger failed.
+    #[cfg(feature = "rerun")]
     #[error(transparent)]
     Rerun(#[from] rerun_log::RerunLogError),
+    #[cfg(feature = "sim")]
     #[error(transparent)]
     Simulate(#[from] crate::runtime::simulate::SimulateError),
+    /// The run asks for something this build leaves out (the robot build has no simulator).
+    #[error(
+        "this build of mimic has no {what}: it was built without the cargo feature `{feature}`"
+    )]
+    NotBuiltIn {
+        /// What was asked for.
+        what: &'static str,
+        /// The cargo feature that brings it.
+        feature: &'static str,
+    },
     /// The runtime failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
@@ -405,6 +420,7 @@ pub struct RunSummary {
     /// On the simulated robot: falls, the true centre-of-pressure margin, the largest torso
     /// tilt, and the human lifts of a clip source with the robot steps that followed them
     /// (the figures of `mimic simulate`).
+    #[cfg(feature = "sim")]
     pub simulated: Option<crate::runtime::simulate::SimulateReport>,
     /// Loop report.
     pub report: RunReport,
@@ -483,6 +499,7 @@ pub fn run(
 
     let mut mock: Option<MockLolaServer> = None;
     let mut robot: Box<dyn RobotInterface> = match config.backend.as_str() {
+        #[cfg(feature = "sim")]
         "sim" => Box::new(
             crate::sim::SimulatedNao::nao_v50(crate::sim::SimConfig::default()).map_err(|e| {
                 RuntimeError::Setup {
@@ -491,6 +508,13 @@ pub fn run(
                 }
             })?,
         ),
+        #[cfg(not(feature = "sim"))]
+        "sim" => {
+            return Err(SessionError::NotBuiltIn {
+                what: "simulated NAO",
+                feature: "sim",
+            })
+        }
         "mock" => {
             let path = mock_socket_path();
             let mut mc = MockConfig::new(&path);
@@ -569,11 +593,13 @@ pub fn run(
     };
     // On the simulated robot the run is measured as `mimic simulate` measures it, when its
     // length is known (a live stream without a duration would grow the samples forever).
+    #[cfg(feature = "sim")]
     let measured_s = match (&source, config.duration_s) {
         (_, Some(d)) => Some(d),
         (Source::Clip(c), None) => Some(c.duration_s()),
         (Source::Mvn(..), None) => None,
     };
+    #[cfg(feature = "sim")]
     let mut figures = measured_s.filter(|_| config.backend == "sim").map(|d| {
         let changes = match &source {
             Source::Clip(c) => c.changes_until(d),
@@ -587,6 +613,7 @@ pub fn run(
         Source::Clip(c) => c.as_mut(),
         Source::Mvn(m, _) => m.as_mut(),
     };
+    #[cfg(feature = "rerun")]
     let mut rerun = match (&config.rrd, &config.rerun_addr) {
         (None, None) => None,
         (rrd, addr) => Some(RerunLogger::new(
@@ -594,16 +621,26 @@ pub fn run(
             "mimic-run",
         )?),
     };
+    #[cfg(feature = "rerun")]
     if let (Some(r), Some(db)) = (rerun.as_mut(), pipeline.primitives()) {
         r.set_primitive_names(db.primitives().iter().map(|p| p.name().to_owned()));
+    }
+    #[cfg(not(feature = "rerun"))]
+    if config.rrd.is_some() || config.rerun_addr.is_some() {
+        return Err(SessionError::NotBuiltIn {
+            what: "rerun logging",
+            feature: "rerun",
+        });
     }
     let mut list: Vec<&mut dyn TickObserver> = Vec::with_capacity(3);
     if let Some(r) = recorder.as_mut() {
         list.push(r);
     }
+    #[cfg(feature = "rerun")]
     if let Some(l) = rerun.as_mut() {
         list.push(l);
     }
+    #[cfg(feature = "sim")]
     if let Some(f) = figures.as_mut() {
         list.push(f);
     }
@@ -621,6 +658,7 @@ pub fn run(
         Some(r) => r.finish()?,
         None => 0,
     };
+    #[cfg(feature = "rerun")]
     if let Some(r) = rerun {
         r.finish()?;
     }
@@ -633,6 +671,7 @@ pub fn run(
         Source::Clip(_) => None,
     };
     let report = result?;
+    #[cfg(feature = "sim")]
     let simulated = figures.map(|f| {
         f.report(crate::runtime::simulate::TickTimeStats {
             median: report.timing.median_s * 1e6,
@@ -644,6 +683,7 @@ pub fn run(
         mode: pipeline.mode(),
         prediction: pipeline.params().prediction,
         balance_share,
+        #[cfg(feature = "sim")]
         simulated,
         report,
         recorded: config.record.clone(),
@@ -702,6 +742,7 @@ fn mock_socket_path() -> PathBuf {
     std::env::temp_dir().join(format!("mimic-mock-{}-{n}.sock", std::process::id()))
 }
 
+#[cfg(all(feature = "sim", feature = "rerun"))]
 /// `mimic simulate --rrd FILE / --rerun ADDR`: the simulated run
 /// ([`crate::runtime::simulate::simulate_observed`], the runtime loop on the simulated NAO)
 /// with every tick logged to rerun by the same logger as `mimic run`: the human frame, the

@@ -13,6 +13,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::record::{read_records, Record, RecordDamage, RECORDS_VERSION};
+#[cfg(feature = "rerun")]
 use super::rerun_log::{RerunLogger, RerunSink};
 use super::{load_primitives, SessionError, SessionFile};
 use crate::robot::RobotCommand;
@@ -118,6 +119,7 @@ pub fn replay(dir: &Path, check: bool) -> Result<ReplayReport, SessionError> {
     replay_observed(dir, check, &mut NoObserver)
 }
 
+#[cfg(feature = "rerun")]
 /// [`replay`] into rerun: every replayed tick is logged to the `.rrd` file `rrd` and/or the
 /// viewer at `viewer` (the `mimic replay --rrd/--rerun` path and the workbench's export), with
 /// the session's primitive names on the HMM log. Blocks until the recording is flushed.

@@ -24,7 +24,8 @@ pub mod nao;
 pub mod sensors;
 pub mod world;
 
-pub use nao::{nao_stand_pose, Push, SimulatedNao};
+pub use crate::robot::nao_stand_pose;
+pub use nao::{Push, SimulatedNao};
 pub use sensors::{NoiseRng, SensorNoise};
 pub use world::RobotWorld;
 

@@ -21,32 +21,11 @@ use super::world::{from_rvec, to_rvec, RobotWorld};
 use super::{SimConfig, SimError};
 use crate::kinematics::{JointVec, RobotModel};
 use crate::robot::{
-    Capabilities, FootFsr, FsrReading, GroundTruth, JointArray, LinkStats, RobotCommand,
-    RobotError, RobotInterface, RobotState, JOINT_COUNT, LOLA_JOINT_NAMES, STANDARD_GRAVITY_MPS2,
+    nao_stand_pose, Capabilities, FootFsr, FsrReading, GroundTruth, JointArray, LinkStats,
+    RobotCommand, RobotError, RobotInterface, RobotState, JOINT_COUNT, LOLA_JOINT_NAMES,
+    STANDARD_GRAVITY_MPS2,
 };
 use crate::spatial::{Iso3, Vec2, Vec3};
-
-/// A NAO stand pose in LoLA order (knees bent 0.8 rad, torso upright, arms down at the sides).
-pub fn nao_stand_pose() -> JointArray {
-    let mut q = [0.0; JOINT_COUNT];
-    let set = |q: &mut JointArray, name: &str, v: f64| {
-        if let Some(i) = crate::robot::joint_index(name) {
-            if let Some(x) = q.get_mut(i) {
-                *x = v;
-            }
-        }
-    };
-    for (side, s) in [("L", 1.0), ("R", -1.0)] {
-        set(&mut q, &format!("{side}HipPitch"), -0.4);
-        set(&mut q, &format!("{side}KneePitch"), 0.8);
-        set(&mut q, &format!("{side}AnklePitch"), -0.4);
-        set(&mut q, &format!("{side}ShoulderPitch"), 1.45);
-        set(&mut q, &format!("{side}ShoulderRoll"), 0.2 * s);
-        set(&mut q, &format!("{side}ElbowYaw"), -1.2 * s);
-        set(&mut q, &format!("{side}ElbowRoll"), -0.5 * s);
-    }
-    q
-}
 
 /// A force applied to the torso origin for a while.
 #[derive(Debug, Clone, Copy, PartialEq)]

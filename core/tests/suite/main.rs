@@ -3,6 +3,7 @@
 
 mod balance_golden;
 mod common;
+mod deploy;
 mod formats_props;
 mod hmm_golden;
 mod hmm_props;

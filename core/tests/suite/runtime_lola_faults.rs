@@ -236,3 +236,81 @@ fn the_robot_does_not_start_when_its_first_state_says_no() {
         }
     }
 }
+
+/// The chest button is the robot's emergency stop during a run: pressed on the mock LoLA
+/// after 120 cycles of walking, the next command ramps stiffness down and none after it
+/// raises it again (the stop is latched while the button is released).
+#[test]
+fn the_chest_button_stops_the_robot_from_the_next_cycle() {
+    let mut pipeline =
+        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let path = std::env::temp_dir().join(format!("mimic-rt-chest-{}.sock", std::process::id()));
+    let mut mc = MockConfig::new(&path);
+    mc.max_cycles = Some(400);
+    mc.initial_position_rad = *pipeline.stand_pose_rad();
+    let server = std::sync::Arc::new(MockLolaServer::start(mc).unwrap());
+    let presser = {
+        let server = std::sync::Arc::clone(&server);
+        std::thread::spawn(move || {
+            while server.states_sent() < 120 {
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            let at = server.with_world(|w| {
+                w.touch[0] = 1.0;
+                server.states_sent()
+            });
+            // Released again 10 cycles later: the stop stays latched.
+            while server.states_sent() < at + 10 {
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            server.with_world(|w| w.touch[0] = 0.0);
+            at
+        })
+    };
+    let mut backend = LolaBackend::connect(LolaConfig::with_socket_path(&path)).unwrap();
+    let mut source = ClipSource::new(clip_07_05());
+    let _ = run_loop(
+        &mut pipeline,
+        &mut backend,
+        &mut source,
+        None,
+        &mut NoObserver,
+        &LoopOptions::default(),
+    );
+    drop(backend);
+    let pressed_at = presser.join().unwrap();
+    assert!(pipeline.is_emergency_stopped());
+    let server = std::sync::Arc::into_inner(server).unwrap();
+    let commands = server.stop().commands;
+    let max_stiffness = |c: &mimic_core::robot::mock::ReceivedCommand| {
+        c.command.stiffness.iter().copied().fold(0.0f64, f64::max)
+    };
+    // Before the press the robot stood and walked with its stiffness up.
+    let before: Vec<f64> = commands
+        .iter()
+        .filter(|c| c.after_state.is_some_and(|s| s + 1 < pressed_at))
+        .map(max_stiffness)
+        .collect();
+    assert!(before.iter().any(|&s| s > 0.7), "{before:?}");
+    let after: Vec<f64> = commands
+        .iter()
+        .filter(|c| c.after_state.is_some_and(|s| s >= pressed_at))
+        .map(max_stiffness)
+        .collect();
+    assert!(
+        after.len() > 100,
+        "{} commands after the press",
+        after.len()
+    );
+    let last_before = before.last().copied().unwrap();
+    // The command answering the first pressed state ramps down (the state in flight when the
+    // button was pressed may still read released: at most one cycle later), and it only goes
+    // down.
+    assert!(
+        after[1] < last_before,
+        "{last_before} then {:?}",
+        &after[..5]
+    );
+    assert!(after.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{after:?}");
+    assert!(*after.last().unwrap() < 0.05, "{after:?}");
+}

@@ -5,4 +5,5 @@ mod mocap_real;
 mod mvn_stream_cmu;
 mod primitives_real;
 mod retarget_real;
+mod robot_build;
 mod stance_forceplate;

@@ -1,0 +1,254 @@
+//! `scripts/deploy` against a real ssh server on the loopback address: Debian's sshd started
+//! by the test with its own host key, user key and configuration; the deploy installs into a
+//! temporary folder, writes the systemd user unit beside it, and starts, reports, logs and
+//! stops the service through `mimicctl` (this machine's PID 1 is not systemd). The deployed
+//! binary is this build's `mimic`, run against the mock LoLA and a live MVN stream address, so
+//! the service stays up until it is stopped.
+
+#![allow(
+    clippy::expect_used,
+    clippy::unwrap_used,
+    reason = "test code: a failed setup fails the test"
+)]
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn tool(path: &str) -> PathBuf {
+    let p = PathBuf::from(path);
+    assert!(
+        p.exists(),
+        "{path} is missing: install Debian's openssh-server and openssh-client (scripts/test does)"
+    );
+    p
+}
+
+fn free_tcp_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// An sshd on 127.0.0.1 that admits the current user with one key, killed on drop.
+struct Sshd {
+    child: Child,
+    port: u16,
+    key: PathBuf,
+    _dir: tempfile_dir::TempDir,
+}
+
+impl Drop for Sshd {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn keygen(path: &Path) {
+    let ok = Command::new(tool("/usr/bin/ssh-keygen"))
+        .args(["-q", "-t", "ed25519", "-N", "", "-f"])
+        .arg(path)
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "ssh-keygen {}", path.display());
+}
+
+fn start_sshd() -> Sshd {
+    let dir = tempfile_dir::TempDir::new("mimic-sshd");
+    let d = dir.path();
+    keygen(&d.join("host_key"));
+    keygen(&d.join("user_key"));
+    std::fs::copy(d.join("user_key.pub"), d.join("authorized_keys")).unwrap();
+    // sshd's privilege separation directory.
+    std::fs::create_dir_all("/run/sshd").unwrap();
+    let port = free_tcp_port();
+    let config = format!(
+        "Port {port}\nListenAddress 127.0.0.1\nHostKey {host}\nAuthorizedKeysFile {keys}\n\
+         PasswordAuthentication no\nKbdInteractiveAuthentication no\nPermitRootLogin yes\n\
+         UsePAM no\nStrictModes no\nPidFile {pid}\n",
+        host = d.join("host_key").display(),
+        keys = d.join("authorized_keys").display(),
+        pid = d.join("sshd.pid").display(),
+    );
+    std::fs::write(d.join("sshd_config"), config).unwrap();
+    let child = Command::new(tool("/usr/sbin/sshd"))
+        .args(["-D", "-e", "-f"])
+        .arg(d.join("sshd_config"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let sshd = Sshd {
+        child,
+        port,
+        key: d.join("user_key"),
+        _dir: dir,
+    };
+    // Wait until it accepts connections.
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "sshd did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    sshd
+}
+
+fn user() -> String {
+    let out = Command::new("id").arg("-un").output().unwrap();
+    String::from_utf8_lossy(&out.stdout).trim().to_owned()
+}
+
+/// `scripts/deploy 127.0.0.1 ARGS…` through `sshd`, installing under `remote`.
+fn deploy(sshd: &Sshd, remote: &Path, args: &[&str]) -> Output {
+    let out = Command::new(repo().join("scripts/deploy"))
+        .arg("127.0.0.1")
+        .args(args)
+        .env("NAO_USER", user())
+        .env("SSH_PORT", sshd.port.to_string())
+        .env(
+            "SSH_OPTS",
+            format!(
+                "-i {} -o StrictHostKeyChecking=no -o UserKnownHostsFile=/dev/null -o LogLevel=ERROR",
+                sshd.key.display()
+            ),
+        )
+        .env("MIMIC_BIN", env!("CARGO_BIN_EXE_mimic"))
+        .env("MIMIC_REMOTE_DIR", remote.join("mimic"))
+        .env("MIMIC_UNIT_DIR", remote.join("units"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success() || args.first() == Some(&"status"),
+        "deploy {args:?}: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Whether process `pid` runs (exists and is not a zombie).
+fn alive(pid: &str) -> bool {
+    std::fs::read_to_string(format!("/proc/{}/stat", pid.trim()))
+        .is_ok_and(|s| s.split_whitespace().nth(2) != Some("Z"))
+}
+
+fn text(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
+    let sshd = start_sshd();
+    let remote = tempfile_dir::TempDir::new("mimic-robot-home");
+    let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = udp.local_addr().unwrap().port();
+    drop(udp);
+    let installed = deploy(
+        &sshd,
+        remote.path(),
+        &[
+            "install",
+            "--robot",
+            "mock",
+            "--port",
+            &port.to_string(),
+            "--from",
+            "127.0.0.2",
+            "--mode",
+            "direct",
+        ],
+    );
+    assert!(text(&installed).contains("installed on 127.0.0.1"));
+    let home = remote.path().join("mimic");
+    // What the robot gets: the binary, the models, the LoLA layer, the NAO model, the unit.
+    for f in [
+        "bin/mimic",
+        "models/walking.json",
+        "models/standing.json",
+        "models/squatting.json",
+        "params/lola.toml",
+        "nao/naoV50.urdf",
+        "run",
+        "mimicctl",
+        "mimic.env",
+    ] {
+        assert!(home.join(f).is_file(), "{f} not installed");
+    }
+    let env = std::fs::read_to_string(home.join("mimic.env")).unwrap();
+    assert!(
+        env.contains(&format!("MIMIC_SOURCE=mvn://0.0.0.0:{port}?from=127.0.0.2")),
+        "{env}"
+    );
+    let unit = std::fs::read_to_string(remote.path().join("units/mimic.service")).unwrap();
+    assert!(
+        unit.contains(&format!("ExecStart={}/run", home.display())),
+        "{unit}"
+    );
+    assert!(unit.contains("KillSignal=SIGINT"), "{unit}");
+
+    // Not running yet; start; it runs and logs.
+    assert!(text(&deploy(&sshd, remote.path(), &["status"])).contains("not running"));
+    assert!(text(&deploy(&sshd, remote.path(), &["start"])).contains("mimic started"));
+    let t0 = Instant::now();
+    loop {
+        let status = text(&deploy(&sshd, remote.path(), &["status"]));
+        assert!(status.contains("is running"), "{status}");
+        if t0.elapsed() > Duration::from_secs(2) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    // A second start does not start a second robot loop.
+    assert!(text(&deploy(&sshd, remote.path(), &["start"])).contains("is running"));
+    let pid = std::fs::read_to_string(home.join("mimic.pid")).unwrap();
+    assert!(alive(&pid), "pid {pid}");
+    // Stop: the process is gone, the log is readable through the deploy command.
+    assert!(text(&deploy(&sshd, remote.path(), &["stop"])).contains("mimic stopped"));
+    assert!(!alive(&pid), "pid {pid}");
+    assert!(text(&deploy(&sshd, remote.path(), &["status"])).contains("not running"));
+    std::fs::write(home.join("mimic.log"), "line one\nline two\n").unwrap();
+    let log = text(&deploy(&sshd, remote.path(), &["log", "1"]));
+    assert_eq!(log.trim(), "line two");
+    // Installing again over a running service stops it first.
+    deploy(&sshd, remote.path(), &["start"]);
+    let pid = std::fs::read_to_string(home.join("mimic.pid")).unwrap();
+    deploy(&sshd, remote.path(), &["install", "--robot", "mock"]);
+    assert!(!alive(&pid), "pid {pid}");
+}
+
+/// A tiny temporary directory (removed on drop) without another dependency.
+mod tempfile_dir {
+    use std::path::{Path, PathBuf};
+
+    pub struct TempDir(PathBuf);
+
+    impl TempDir {
+        pub fn new(prefix: &str) -> Self {
+            static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let p = std::env::temp_dir().join(format!("{prefix}-{}-{n}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&p);
+            std::fs::create_dir_all(&p).unwrap();
+            Self(p)
+        }
+
+        pub fn path(&self) -> &Path {
+            &self.0
+        }
+    }
+
+    impl Drop for TempDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
