@@ -172,7 +172,9 @@ pub struct PlannerParams {
     pub replan_threshold_m: f64,
     /// The single-support ZMP reference lies this far from the sole centre towards the other
     /// foot, along the sole's lateral axis (m; 0 = the source paper's sole centre). A smaller lateral
-    /// CoM sway asks less of the hip and ankle roll servos.
+    /// CoM sway asks less of the hip and ankle roll servos. Default 0.01 m, with the step
+    /// limits' 0.1 rad outward turn: the looped demo walks 337 s instead of 54 s before its
+    /// first fall, the time spent tipping halves on the CMU walks (`docs/tuning.md`).
     pub single_support_zmp_inward_m: f64,
     /// The single-support ZMP reference lies this far ahead of the sole centre (m).
     pub single_support_zmp_forward_m: f64,
@@ -231,7 +233,7 @@ impl Default for PlannerParams {
             com_height_tolerance_m: 0.002,
             com_height_range_m: [0.1, 0.4],
             replan_threshold_m: 0.005,
-            single_support_zmp_inward_m: 0.0,
+            single_support_zmp_inward_m: 0.01,
             single_support_zmp_forward_m: 0.0,
             double_support_inset_m: 0.025,
             lift_capture_point: true,
@@ -1748,9 +1750,12 @@ mod tests {
                 o.zmp_margin_m
             );
         }
-        // At the lift the ZMP is over the left sole centre.
+        // At the lift the ZMP is over the left sole centre, moved towards the right foot by
+        // the single-support inward offset (the feet face +x).
         let at_lift = r.out.iter().find(|o| o.lift.is_some()).unwrap();
-        let centre = SoleGeometry::default().centre_in_world(Foot::Left, &feet().0);
+        let inward = p.params().single_support_zmp_inward_m;
+        let centre = SoleGeometry::default().centre_in_world(Foot::Left, &feet().0)
+            + Vec2::new(0.0, -inward);
         assert!(
             (at_lift.zmp_in_world - centre).norm() < 0.005,
             "{}",

@@ -71,8 +71,10 @@ pub struct StepLimits {
 }
 
 impl Default for StepLimits {
-    /// NAO: 0.04 m forward and back, ankle distance 0.09-0.16 m, turn 0.1 rad in / 0.5 rad
-    /// out, 0.04 m high. NAO can step 0.08 m (the figure) but not at a human's
+    /// NAO: 0.04 m forward and back, ankle distance 0.09-0.16 m, turn 0.1 rad in and out,
+    /// 0.04 m high. NAO's legs share one hip yaw-pitch joint: a swing foot copying a human's
+    /// toe-out (0.2-0.3 rad between the feet; the limit was 0.5 rad out) drove the support
+    /// hip roll into its limit and the whole-body solver tilted the torso (`docs/tuning.md`). NAO can step 0.08 m (the figure) but not at a human's
     /// cadence: its default walk takes at most 0.04 m (NAOqi's `MaxStepX`) in 0.4-0.5 s steps,
     /// while the imitated swing lasts as long as the human's, 0.2-0.35 s. Measured in the
     /// simulator over CMU 07_01-12 without prediction, with the oracle and with the HMM
@@ -86,7 +88,7 @@ impl Default for StepLimits {
             min_width_m: 0.09,
             max_width_m: 0.16,
             max_turn_in_rad: 0.1,
-            max_turn_out_rad: 0.5,
+            max_turn_out_rad: 0.1,
             max_height_m: 0.04,
         }
     }
@@ -671,7 +673,7 @@ mod tests {
         assert!((p.y - (-0.05 + 0.16)).abs() < 1e-12, "{p}");
         assert!((p.z - (0.045 + 0.04)).abs() < 1e-12, "{p}");
         let (r, pi, y) = t.rotation.euler_angles();
-        assert!(r.abs() < 1e-12 && pi.abs() < 1e-12 && (y - 0.5).abs() < 1e-12);
+        assert!(r.abs() < 1e-12 && pi.abs() < 1e-12 && (y - l.max_turn_out_rad).abs() < 1e-12);
         // Crossing the feet is refused: minimum width; below the ground clamps to the ground.
         let cross = Iso3::translation(-0.2, -0.2, 0.0);
         let t = limit_swing_target(Foot::Right, &support, &cross, &l, -0.045);

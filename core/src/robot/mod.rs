@@ -584,6 +584,9 @@ pub struct GroundTruth {
     pub sole_force_n: [f64; 2],
     /// Centre of pressure of the contact forces (world XY, m); `None` without contact.
     pub cop_in_world: Option<crate::spatial::Vec2>,
+    /// Each sole's own centre of pressure `[left, right]` (world XY, m); `None` for a sole
+    /// without contact force.
+    pub sole_cop_in_world: [Option<crate::spatial::Vec2>; 2],
     /// Pose of each sole frame `[left, right]` in the world.
     pub world_from_sole: [crate::spatial::Iso3; 2],
     /// Torso pose in the world.

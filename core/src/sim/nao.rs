@@ -298,6 +298,26 @@ impl SimulatedNao {
         (total > 1e-6).then(|| c / total)
     }
 
+    /// Each sole's true centre of pressure (world XY) over the last tick; `None` for a sole
+    /// without contact.
+    pub fn sole_cop_in_world(&self) -> [Option<Vec2>; 2] {
+        let soles = self.world_from_sole();
+        let mut out = [None; 2];
+        for (k, o) in out.iter_mut().enumerate() {
+            if let (Some(&f), Some(cop), Some(w)) = (
+                self.sole_force_n.get(k),
+                self.cop_in_sole.get(k),
+                soles.get(k),
+            ) {
+                if f > 0.0 {
+                    let p = w * na::Point3::new(cop[0], cop[1], 0.0);
+                    *o = Some(Vec2::new(p.x, p.y));
+                }
+            }
+        }
+        out
+    }
+
     /// True when the torso is lower than [`SimConfig::fall_torso_height_m`] or tilted more than
     /// [`SimConfig::fall_tilt_rad`].
     pub fn has_fallen(&self) -> bool {
@@ -583,6 +603,7 @@ impl RobotInterface for SimulatedNao {
         Some(GroundTruth {
             sole_force_n: self.sole_force_n,
             cop_in_world: self.cop_in_world(),
+            sole_cop_in_world: self.sole_cop_in_world(),
             world_from_sole: self.world_from_sole(),
             world_from_torso: torso,
             com_in_world: self.center_of_mass_in_world(),

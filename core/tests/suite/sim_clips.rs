@@ -42,12 +42,13 @@ const MIN_MARGIN_M: f64 = 0.005;
 
 /// Floor of the true centre-of-pressure margin to the soles touching the ground (m). The
 /// pressure centre of contact forces on rigid soles cannot lie outside them (margin ≥ 0,
-/// exactly 0 when the support rotates about an edge). Below 0 is only the measurement: the
-/// forces are summed over a control tick's ten physics steps while the soles' poses are
-/// those at its end, so a contact point that moves during the tick is placed up to its speed
-/// times the tick away; a swing foot scuffing the ground moves at up to about 1 m/s, 10 mm
-/// over a 10 ms tick (−5.7 mm seen). A margin below this floor means the contact model or
-/// the measurement is broken, not the controller.
+/// exactly 0 when the support rotates about an edge). The margin is measured with each
+/// sole's own pressure centre, in its own frame, weighted over the soles carrying more than
+/// 0.5 N, the same soles as the polygon. (Regression: the pressure centre of every sole with
+/// any force against the polygon of those over 0.5 N put a foot bouncing off the ground at a
+/// few newtons into the centre and not the polygon: −21.5 to −29.5 mm on walks that never
+/// tilted 4°; measured consistently, every CMU walk reads 0.) A margin below this floor
+/// means the contact model or the measurement is broken, not the controller.
 const MIN_TRUE_COP_MARGIN_M: f64 = -0.010;
 
 /// Largest torso tilt of a run that counts as balanced (rad): the fall criterion is 52°, and
@@ -266,19 +267,14 @@ fn run_with(
 /// Regression: 07_05 and 07_12 with the HMM predictor from the recordings as they are fell
 /// while the planner followed predictions the human contradicted; the prediction check
 /// (`runtime::trust`) sets them aside.
-const KNOWN_FALLS: [(&str, Prediction, bool); 2] = [
-    ("squatting", Prediction::Off, true),
-    // Open: at 240 Hz the stance labels give 07_10 a 0.2 s first single support; the robot
-    // follows the second step 0.33 s late and falls at 3 s.
-    ("07_10@240Hz", Prediction::Oracle, true),
-];
+const KNOWN_FALLS: [(&str, Prediction, bool); 1] = [("squatting", Prediction::Off, true)];
 
 /// Runs that end standing but fail the tilt or the true centre-of-pressure check
 /// (near-falls: tilts over [`MAX_TILT_RAD`]; a pressure centre measured beyond its floor when
 /// a foot hits the ground fast), listed exactly like the falls. Open: the HMM predictor on
 /// 07_02 and 07_03 (from standing and as recorded, and at 240 Hz), and the walks resampled to
 /// 30 Hz (the robot's feet follow a 30 Hz human in jerks).
-const KNOWN_NEAR_FALLS: [(&str, Prediction, bool); 12] = [
+const KNOWN_NEAR_FALLS: [(&str, Prediction, bool); 9] = [
     ("07_02", Prediction::Model, true),
     ("07_03", Prediction::Model, true),
     ("07_02", Prediction::Model, false),
@@ -286,9 +282,6 @@ const KNOWN_NEAR_FALLS: [(&str, Prediction, bool); 12] = [
     ("07_01@30Hz", Prediction::Model, true),
     ("07_02@30Hz", Prediction::Model, true),
     ("07_03@30Hz", Prediction::Model, true),
-    ("07_06@30Hz", Prediction::Model, true),
-    ("07_11@30Hz", Prediction::Oracle, true),
-    ("07_11@30Hz", Prediction::Model, true),
     ("07_02@240Hz", Prediction::Model, true),
     ("07_03@240Hz", Prediction::Model, true),
 ];
@@ -615,12 +608,13 @@ fn compliance_compensation_levels_the_robot_on_one_leg() {
 }
 
 /// The checks can fail: without the ZMP term of the CoM-ZMP feedback (`K_p = 0` while
-/// walking) the oracle-predicted walks 07_03 and 07_05 each fail them (they fall).
+/// walking) the oracle-predicted walks 07_03, 07_04 and 07_10 each fail them (they fall; of
+/// the walks 07_01-11, the other eight pass without it).
 #[test]
 fn a_known_bad_controller_fails_the_checks() {
     let mut params = RuntimeParams::for_backend("sim").unwrap();
     params.balance.feedback.k_p_per_s = 0.0;
-    for (name, clip) in &walks(&["07_03", "07_05"]) {
+    for (name, clip) in &walks(&["07_03", "07_04", "07_10"]) {
         let options = SimulateOptions {
             prediction: Prediction::Oracle,
             params,
