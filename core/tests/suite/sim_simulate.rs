@@ -278,3 +278,46 @@ fn trace_feet() {
         );
     }
 }
+
+/// Regression: the true centre of pressure took every sole with any contact force while its
+/// polygon took only the soles over 0.5 N. A robot bouncing on its left sole (1 N on its
+/// inner edge) with the right sole grazing the ground 0.1 m away (0.4 N) was measured 18 mm
+/// outside its support. The margin now weighs the same soles as the polygon: 0 here.
+#[test]
+fn the_true_pressure_centre_margin_weighs_the_same_soles_as_its_polygon() {
+    use mimic_core::balance::Foot;
+    use mimic_core::runtime::simulate::{SimFigures, TickTimeStats};
+    use mimic_core::spatial::{Iso3, Vec2, Vec3};
+    let params = RuntimeParams::for_backend("sim").unwrap();
+    let sole = params.balance.sole;
+    let mut figures = SimFigures::new(Vec::new(), &params, 0.01, None);
+    // Ankles 0.1 m apart facing +x; each sole frame on the ground under its ankle.
+    let ankle = |y: f64| Iso3::translation(0.0, y, -sole.sole_z_in_foot_m);
+    let (left, right) = (ankle(0.05), ankle(-0.05));
+    let on_ground = |a: &Iso3| Iso3::translation(a.translation.x, a.translation.y, 0.0);
+    // The left sole presses on its inner (right) edge, the right one at its centre.
+    let left_inner_edge =
+        sole.centre_in_world(Foot::Left, &left) - Vec2::new(0.0, 0.5 * sole.width_m);
+    let right_centre = sole.centre_in_world(Foot::Right, &right);
+    let force_n = [1.0, 0.4];
+    let all =
+        (left_inner_edge * force_n[0] + right_centre * force_n[1]) / (force_n[0] + force_n[1]);
+    let truth = GroundTruth {
+        sole_force_n: force_n,
+        cop_in_world: Some(all),
+        sole_cop_in_world: [Some(left_inner_edge), Some(right_centre)],
+        world_from_sole: [on_ground(&left), on_ground(&right)],
+        world_from_torso: Iso3::translation(0.0, 0.0, 0.3),
+        com_in_world: Vec3::new(0.0, 0.0, 0.26),
+        torso_tilt_rad: 0.0,
+        fallen: false,
+    };
+    let (input, output) = (TickInput::empty(), TickOutput::empty());
+    figures.on_ground_truth(&input, &output, &truth).unwrap();
+    let r = figures.report(TickTimeStats::default());
+    assert!(
+        r.cop_margin_m.min.abs() < 1e-9,
+        "margin {} m",
+        r.cop_margin_m.min
+    );
+}
