@@ -262,6 +262,35 @@ pub struct RobotState {
     pub identity: RobotIdentity,
 }
 
+/// A touch reading at or above this is a press (LoLA reports 0 or 1).
+pub const TOUCH_PRESSED: f64 = 0.5;
+
+impl RobotState {
+    /// Whether the chest button (`touch[0]`) is pressed.
+    pub fn chest_button_pressed(&self) -> bool {
+        self.touch.first().is_some_and(|&v| v >= TOUCH_PRESSED)
+    }
+}
+
+/// The pressure centre of the soles selected by `include` (`[left, right]`): their own
+/// centres `sole_cop_in_world` weighted by their forces `sole_force_n`; `None` when the
+/// selected soles carry under a micronewton.
+pub fn pressure_centre(
+    sole_force_n: [f64; 2],
+    sole_cop_in_world: [Option<crate::spatial::Vec2>; 2],
+    include: [bool; 2],
+) -> Option<crate::spatial::Vec2> {
+    let mut weighted = crate::spatial::Vec2::zeros();
+    let mut total_n = 0.0;
+    for ((f, c), on) in sole_force_n.iter().zip(sole_cop_in_world).zip(include) {
+        if let (true, Some(c)) = (on, c) {
+            weighted += c * *f;
+            total_n += f;
+        }
+    }
+    (total_n > 1e-6).then(|| weighted / total_n)
+}
+
 /// LED intensities in `[0, 1]`, arrays in the LoLA index order of each key.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Leds {

@@ -82,7 +82,7 @@ pub fn check(
             }
         }
     }
-    if capabilities.touch && state.touch.first().is_some_and(|&v| v >= 0.5) {
+    if capabilities.touch && state.chest_button_pressed() {
         return Err(PreflightError::ChestButtonHeld);
     }
     Ok(())

@@ -200,9 +200,6 @@ impl TickInput {
     }
 }
 
-/// A chest button reading at or above this is a press (LoLA reports 0 or 1).
-pub const CHEST_PRESSED: f64 = 0.5;
-
 /// Predicted stance changes kept per tick.
 pub const TICK_CHANGES: usize = 8;
 
@@ -959,11 +956,7 @@ impl Pipeline {
     pub fn tick(&mut self, input: &TickInput, out: &mut TickOutput) {
         // The chest button (LoLA's `Touch[0]`) is the robot's own emergency stop: a press
         // latches it as the workbench's does, from this tick on.
-        let chest = input
-            .robot
-            .touch
-            .first()
-            .is_some_and(|&v| v >= CHEST_PRESSED);
+        let chest = input.robot.chest_button_pressed();
         if chest && !self.chest_pressed {
             self.operator_request(OperatorRequest::EmergencyStop);
         }

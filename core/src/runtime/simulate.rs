@@ -571,15 +571,7 @@ impl TickObserver for SimFigures {
         // The pressure centre of those same soles (a sole under the threshold, left out of
         // the polygon, is left out of the centre too: with the other sole bouncing off the
         // ground a few newtons of it would pull the centre centimetres outside).
-        let mut weighted = crate::spatial::Vec2::zeros();
-        let mut total_n = 0.0;
-        for ((f, c), on) in force.iter().zip(truth.sole_cop_in_world).zip(in_contact) {
-            if let (true, Some(c)) = (on, c) {
-                weighted += c * *f;
-                total_n += f;
-            }
-        }
-        let cop = (total_n > 0.0).then(|| weighted / total_n);
+        let cop = crate::robot::pressure_centre(force, truth.sole_cop_in_world, in_contact);
         if let (Some(cop), Some(stance)) = (cop, stance_of(in_contact)) {
             let [l, r] = truth.world_from_sole.map(|w| w * self.sole_from_ankle);
             if let Ok(poly) = SupportPolygon::of_stance(stance, &self.sole, &l, &r) {

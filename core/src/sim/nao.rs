@@ -277,25 +277,7 @@ impl SimulatedNao {
 
     /// True centre of pressure (world XY) over the last tick; `None` without contact.
     pub fn cop_in_world(&self) -> Option<Vec2> {
-        let soles = self.world_from_sole();
-        let mut total = 0.0;
-        let mut c = Vec2::zeros();
-        for k in 0..2 {
-            let (Some(f), Some(cop), Some(w)) = (
-                self.sole_force_n.get(k),
-                self.cop_in_sole.get(k),
-                soles.get(k),
-            ) else {
-                continue;
-            };
-            if *f <= 0.0 {
-                continue;
-            }
-            let p = w * na::Point3::new(cop[0], cop[1], 0.0);
-            c += Vec2::new(p.x, p.y) * *f;
-            total += f;
-        }
-        (total > 1e-6).then(|| c / total)
+        crate::robot::pressure_centre(self.sole_force_n, self.sole_cop_in_world(), [true; 2])
     }
 
     /// Each sole's true centre of pressure (world XY) over the last tick; `None` for a sole
