@@ -1,11 +1,24 @@
 //! Simulated NAO benchmarks: one control tick of physics (10 physics steps of 1 ms; the
-//! real-time factor is 10 ms divided by the median; also with 1 and 4 solver substeps instead
-//! of 2, and with the whole robot as one multibody) and one whole-body controller tick (PSEM + CLIK with the measured-CoM estimate).
+//! real-time factor is 10 ms divided by the median) during a walk, and standing (also with 1
+//! and 4 solver substeps instead of 2, and with the whole robot as one multibody); and one
+//! whole-body controller tick (PSEM + CLIK with the measured-CoM estimate).
+//!
+//! The walk: the commands the robot received in a simulated walk (CMU 07_01 from standing,
+//! predict mode with the bundled walking primitive, `mimic simulate`'s loop) replayed on a
+//! fresh simulated NAO, which repeats that walk's physics with its contact changes (feet
+//! lifting, landing, rolling over an edge). A fresh robot (not timed) starts the replay again
+//! when the commands run out.
+//!
+//! Run: `cargo bench -p mimic-core --bench sim`.
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
     reason = "test helpers: a panic is a test failure"
 )]
+
+mod common;
+
+use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mimic_core::balance::wholebody::{WholeBodyController, WholeBodyInput, WholeBodyParams};
@@ -14,6 +27,61 @@ use mimic_core::kinematics::{JointVec, RobotModel};
 use mimic_core::robot::{RobotCommand, RobotInterface, LOLA_JOINT_NAMES};
 use mimic_core::sim::{nao_stand_pose, SimConfig, SimulatedNao};
 use mimic_core::spatial::{Vec2, Vec3};
+
+/// Sole contact force above which a foot counts as on the ground (N).
+const CONTACT_N: f64 = 0.5;
+
+fn bench_physics_walk(c: &mut Criterion) {
+    let walk = common::record_walk(mimic_core::runtime::simulate::Prediction::Model);
+    assert!(!walk.fell, "the recorded walk fell");
+    let commands = walk.commands;
+    let fresh = || SimulatedNao::nao_v50(SimConfig::default()).unwrap();
+    // The replay repeats the walk: count its contact changes and check it stays up.
+    let mut sim = fresh();
+    let mut contact_changes = 0usize;
+    let mut contact = [true, true];
+    for command in &commands {
+        sim.wait_for_state().unwrap();
+        sim.send_command(command).unwrap();
+        let force = sim.sole_force_n();
+        let now = [force[0] > CONTACT_N, force[1] > CONTACT_N];
+        contact_changes += usize::from(now[0] != contact[0]) + usize::from(now[1] != contact[1]);
+        contact = now;
+    }
+    assert!(!sim.has_fallen(), "the replayed walk fell");
+    assert!(
+        contact_changes >= 8,
+        "the replayed walk changed sole contact {contact_changes} times"
+    );
+    eprintln!(
+        "sim_physics_control_tick_10ms_walk: {} ticks of a walk, {contact_changes} sole contact changes",
+        commands.len()
+    );
+    let mut sim = fresh();
+    let mut next = 0usize;
+    c.bench_function("sim_physics_control_tick_10ms_walk", |b| {
+        b.iter_custom(|iters| {
+            let mut elapsed = Duration::ZERO;
+            let mut left = iters;
+            while left > 0 {
+                if next == commands.len() {
+                    sim = fresh();
+                    next = 0;
+                }
+                let run = left.min((commands.len() - next) as u64) as usize;
+                let start = Instant::now();
+                for command in &commands[next..next + run] {
+                    sim.wait_for_state().unwrap();
+                    sim.send_command(command).unwrap();
+                }
+                elapsed += start.elapsed();
+                next += run;
+                left -= run as u64;
+            }
+            elapsed
+        })
+    });
+}
 
 fn bench_physics_tick(c: &mut Criterion) {
     let command = RobotCommand {
@@ -52,12 +120,15 @@ fn bench_physics_tick(c: &mut Criterion) {
     ];
     for (suffix, config) in cases {
         let mut sim = SimulatedNao::nao_v50(config).unwrap();
-        c.bench_function(&format!("sim_physics_control_tick_10ms{suffix}"), |b| {
-            b.iter(|| {
-                sim.wait_for_state().unwrap();
-                sim.send_command(&command).unwrap();
-            })
-        });
+        c.bench_function(
+            &format!("sim_physics_control_tick_10ms_standing{suffix}"),
+            |b| {
+                b.iter(|| {
+                    sim.wait_for_state().unwrap();
+                    sim.send_command(&command).unwrap();
+                })
+            },
+        );
     }
 }
 
@@ -96,5 +167,10 @@ fn bench_wholebody_tick(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_physics_tick, bench_wholebody_tick);
+criterion_group!(
+    benches,
+    bench_physics_walk,
+    bench_physics_tick,
+    bench_wholebody_tick
+);
 criterion_main!(benches);

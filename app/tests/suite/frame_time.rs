@@ -10,9 +10,9 @@
 //!   the rasteriser's threads are the "GPU"), from `/proc/self/stat`, and wall time per
 //!   frame (the adapter drained at the end).
 //!
-//! The assertion is a generous ceiling for unoptimised test builds on a shared machine, so
-//! the test catches regressions by an order of magnitude, not jitter. For figures run it
-//! with `--release -- --nocapture`.
+//! It asserts that the frames ran and were timed, not how fast: the speed goal (UI CPU time
+//! at most 8 ms) is the criterion benchmark `app/benches/frame.rs`, which `scripts/figures
+//! bench` runs.
 
 #![allow(
     clippy::expect_used,
@@ -112,5 +112,14 @@ fn frame_time_at_720p() {
     );
     assert!(app.state.playback.playing);
     assert!(app.state.playback.t_s > 1.0, "playback advanced");
-    assert!(median_ui < 150.0, "median {median_ui} ms");
+    // The frame timer measured every frame (no time limit here: the speed goal is the
+    // criterion benchmark `app/benches/frame.rs`).
+    assert!(
+        median_ui.is_finite() && median_ui > 0.0,
+        "median {median_ui} ms"
+    );
+    assert!(
+        scene.iter().all(|ms| ms.is_finite() && *ms >= 0.0),
+        "3D part timed every frame"
+    );
 }

@@ -615,6 +615,40 @@ pub fn simulate(
     simulate_observed(&model, clip, options, None, None)
 }
 
+/// The pipeline [`simulate_observed`] runs for `options`: the NAO mapping on `model`, the
+/// mode and prediction source of `options.prediction`, and `primitives` when that source is
+/// the HMM (the control-tick benchmark replays a simulated walk through the same one).
+///
+/// # Errors
+/// [`SimulateError::NoPredictor`] for `Prediction::Model` without a database; mapping and
+/// pipeline errors.
+pub fn simulation_pipeline(
+    model: &RobotModel,
+    options: &SimulateOptions,
+    primitives: Option<PrimitiveDatabase>,
+) -> Result<Pipeline, SimulateError> {
+    if options.prediction == Prediction::Model && primitives.is_none() {
+        return Err(SimulateError::NoPredictor);
+    }
+    let (mode, source) = options.prediction.mode();
+    let mut params = options.params;
+    params.prediction = source;
+    params.mode = Some(mode);
+    let primitives = if options.prediction == Prediction::Model {
+        primitives
+    } else {
+        None
+    };
+    let mapping = MappingFile::nao()?.resolve(model)?;
+    Ok(Pipeline::with_primitives(
+        model.clone(),
+        mapping,
+        params,
+        mode,
+        primitives,
+    )?)
+}
+
 /// [`simulate`] with a NAO model (LoLA joint names), the primitive database of
 /// [`Prediction::Model`], and an extra observer that sees every tick (the rerun logger of
 /// `mimic simulate --rrd`, diagnostics).
@@ -646,17 +680,8 @@ pub fn simulate_observed(
     } else {
         clip.clone()
     };
-    let (mode, source) = options.prediction.mode();
-    let mut params = options.params;
-    params.prediction = source;
-    params.mode = Some(mode);
-    let primitives = if options.prediction == Prediction::Model {
-        primitives
-    } else {
-        None
-    };
-    let mapping = MappingFile::nao()?.resolve(model)?;
-    let mut pipeline = Pipeline::with_primitives(model.clone(), mapping, params, mode, primitives)?;
+    let mut pipeline = simulation_pipeline(model, options, primitives)?;
+    let params = *pipeline.params();
     let mut sim = SimulatedNao::new(model, options.sim.clone(), &nao_stand_pose())?;
     let duration_s = clip.duration_s() + options.settle_s;
     let mut source = ClipSource::with_stance_params(clip, &params.stance)
