@@ -13,7 +13,7 @@
 //!
 //! Modules: [`lipm`] (model), [`dare`] (Riccati solver), [`preview`] (gains and the per-tick
 //! controller), [`support`] (soles, support polygon, FSR centre of pressure), [`planner`]
-//! (stance-phase ZMP/CoM planner), [`feedback`] (eq. 10), [`filter`] (low-pass filters),
+//! (stance-phase ZMP/CoM planner), [`feedback`] (source paper eq. 10), [`filter`] (low-pass filters),
 //! [`swing`] (timed swing-foot trajectories), [`wholebody`] (PSEM on CLIK), [`compliance`]
 //! (servo deflection compensation from static joint torques).
 

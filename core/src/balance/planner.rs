@@ -20,10 +20,10 @@
 //!   `lift time - zmp_lead_s` and the support sole centre after it.
 //!
 //! Robot stance timeline (a small fixed-capacity queue of planned robot stance changes):
-//! * without prediction (switch 3), a human lift observed at `T` is planned for the robot at
+//! * in direct mode (no prediction), a human lift observed at `T` is planned for the robot at
 //!   `T + preview_s`: the preview controller then sees the whole ZMP step in its window, and
 //!   the delay equals the preview length;
-//! * with prediction (switch 2), a predicted DS→SS change at `t_s` within the preview horizon is
+//! * in predict mode, a predicted DS→SS change at `t_s` within the preview horizon is
 //!   planned at `t_s - predicted_lift_anticipation_s` as soon as it enters the horizon, so the
 //!   ZMP is over the new support foot when the human lifts and the robot's foot leaves the
 //!   ground with the human's; the prediction is followed while it moves and dropped if it
@@ -95,14 +95,14 @@ pub struct PlannerParams {
     /// and with two noise seeds (216 runs): no fall; 0.3 s also none, but 11 of 63 oracle
     /// lifts skipped instead of 7; 0.28 s: 07_11 with the oracle falls.
     pub min_single_support_s: f64,
-    /// Switch 2: a human lift no prediction announced is followed this long after it (the
+    /// Predict mode: a human lift no prediction announced is followed this long after it (the
     /// ZMP step still goes through the preview window), at most a preview length (s).
     /// Default 0.9 s: a robot that fell behind (a brisk first human step it could not follow
     /// in time) stays behind by this much on the following steps; with the preview length
     /// (1.2 s) 6 of 12 CMU walks balanced with the oracle prediction and 4 with the HMM, with
     /// 0.6-1.0 s 6-8 and 4-6 (0.9 s: 7 and 6), with 0.3 s 2 and 3.
     pub unpredicted_lift_delay_s: f64,
-    /// Switch 2: a robot that fell behind the human (following an unpredicted lift late)
+    /// Predict mode: a robot that fell behind the human (following an unpredicted lift late)
     /// replaces its delayed lift by a predicted lift with the same support foot that comes at
     /// most this much later, skipping the steps in between, and is in step again (s; 0 = never).
     /// Default 0.4 s: CMU 07_02 and 07_08 with the oracle prediction then follow the human
@@ -138,14 +138,14 @@ pub struct PlannerParams {
     /// fast walks can be shorter and always count); an observed lift counts from when it
     /// began (s).
     pub min_human_phase_s: f64,
-    /// Switch 2: the robot lands this long before the predicted human touchdown, so the
+    /// Predict mode: the robot lands this long before the predicted human touchdown, so the
     /// ZMP can move to the next support foot although the human's double support is short
     /// (CMU walks: 40-120 ms) (s). Default 0.12 s (with the capture-point lift
     /// conditions; before them 0.08 s): the robot's double support starts 0.12 s before the
     /// human's, so the lateral CoM transfer is done by its (anticipated) lift. See
     /// `predicted_lift_anticipation_s` for the measurements.
     pub predicted_touchdown_lead_s: f64,
-    /// Switch 2: the robot lifts this long before the predicted human lift, without waiting
+    /// Predict mode: the robot lifts this long before the predicted human lift, without waiting
     /// for the human (the position-controlled foot needs 30-40 ms to leave the ground) (s).
     /// Default 0.10 s (before 0.05 s), with `predicted_touchdown_lead_s` 0.12 s
     /// and both capture-point lift conditions: over the 12 CMU 07 walks (oracle and HMM,
@@ -156,9 +156,9 @@ pub struct PlannerParams {
     /// 0.12 s: one fall. Without the capture-point conditions 0.10 / 0.12 s made one to
     /// three HMM runs of 12 fall.
     pub predicted_lift_anticipation_s: f64,
-    /// Switch 3 (no prediction): the double-support CoM/ZMP target is the human's delayed by
+    /// Direct mode (no prediction): the double-support CoM/ZMP target is the human's delayed by
     /// the preview length, so the preview window holds the robot's true future reference.
-    /// Set false when predicted stance changes drive the plan (switch 2).
+    /// Set false when predicted stance changes drive the plan (predict mode).
     pub delayed_reference: bool,
     /// In direct (double-support) phases the model ZMP is kept within the box of the two
     /// sole centres widened by this much (m): the CoM filter's acceleration is limited so.
@@ -443,7 +443,7 @@ pub struct StancePlanner {
     sole: SoleGeometry,
     preview: PreviewController,
     ring: ZmpRefRing,
-    /// Past double-support targets, newest at `history_head` (delayed reference, switch 3).
+    /// Past double-support targets, newest at `history_head` (delayed reference, direct mode).
     history: Vec<Vec2>,
     history_head: usize,
     phase: PlannerPhase,
@@ -783,7 +783,7 @@ impl StancePlanner {
         )
     }
 
-    /// Robot touchdown for a step of the prediction-driven robot (switch 2): with the human,
+    /// Robot touchdown for a step of the prediction-driven robot (predict mode): with the human,
     /// but not sooner than `min_single_support_s` after the robot's lift.
     fn predicted_touchdown_s(&self, human_t_s: f64) -> f64 {
         (human_t_s - self.params.predicted_touchdown_lead_s)
@@ -855,7 +855,7 @@ impl StancePlanner {
         Ok(())
     }
 
-    /// Switch 2: while the robot is in single support, its touchdown from the predicted human
+    /// Predict mode: while the robot is in single support, its touchdown from the predicted human
     /// touchdown (planned before any later lift, so the ZMP reference steps to a foot only
     /// after it has landed), moved while the prediction moves, until the human lands.
     fn refresh_predicted_touchdown(
@@ -1092,7 +1092,7 @@ impl StancePlanner {
             *h = ds_live;
         }
         let delayed = self.params.delayed_reference;
-        // With the delayed reference (switch 3) the robot runs `preview_s` behind the human:
+        // With the delayed reference (direct mode) the robot runs `preview_s` behind the human:
         // its DS target now is the oldest sample, and the whole preview window is known.
         let ds_target = if delayed {
             self.history
@@ -1179,7 +1179,7 @@ impl StancePlanner {
                     let model = self.model();
                     // The capture-point conditions hold lifts planned from a prediction
                     // (revised within the last few tenths of a second, so the CoM can still
-                    // be in transit); a replayed lift (switch 3) was previewed a preview
+                    // be in transit); a replayed lift (direct mode) was previewed a preview
                     // length ahead.
                     let capture = p.predicted;
                     let zmp = if capture && self.params.lift_capture_point {
@@ -1219,7 +1219,7 @@ impl StancePlanner {
                     self.current_delay_s = delay.max(0.0);
                     self.last_lift_t_s = t;
                     // The replayed touchdown keeps the human's single-support duration
-                    // (switch 3); with prediction the robot lands with the human; either way
+                    // (direct mode); with prediction the robot lands with the human; either way
                     // the swing lasts at least `min_single_support_s` (a human step of the
                     // stance estimate can be shorter than a NAO foot can swing).
                     let delayed_plan = self.params.delayed_reference;
@@ -1997,7 +1997,7 @@ mod tests {
             .collect()
     }
 
-    /// With prediction on (switch 2) a human lift nothing predicted is followed
+    /// In predict mode a human lift nothing predicted is followed
     /// `unpredicted_lift_delay_s` later (0.9 s), not a preview length.
     #[test]
     fn an_unannounced_lift_is_followed_the_unpredicted_delay_later() {

@@ -334,7 +334,7 @@ enum HmmCommand {
 
 #[derive(Subcommand)]
 enum EvalCommand {
-    /// Stance-change timing of the predictor (seed Table 1).
+    /// Stance-change timing of the predictor (the source paper's Table 1).
     Prediction {
         /// Primitive model files (repeat for a database).
         #[arg(long, required = true)]

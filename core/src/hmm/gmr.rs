@@ -1,5 +1,5 @@
 //! Gaussian mixture regression (source paper eq. 4-6) and the temporal Gaussians of a trained HMM
-//! (eq. 1-3).
+//! (source paper eq. 1-3).
 //!
 //! # GMR
 //! For a joint mixture over `[x_I, x_O]` with priors `pi_k`, means `mu_k` and covariances
@@ -24,7 +24,7 @@
 //! default, because with a periodic model they follow the cycle through the wrap-around of the
 //! phase time, where plain GMM weights are ambiguous.
 //!
-//! # Temporal Gaussians (eq. 1-3)
+//! # Temporal Gaussians (source paper eq. 1-3)
 //! After the spatial HMM is trained, every state gets a joint Gaussian over `[t, x]` (time in
 //! seconds first, then the continuous spatial dimensions) from the state posteriors over all
 //! demonstrations: `n_k = sum g_tk`, `mu_k = sum g_tk z_t / n_k`,
@@ -433,7 +433,7 @@ pub fn cycle_times_s(
     out
 }
 
-/// Per-state joint Gaussians over `[time_s, spatial]` of a trained HMM (eq. 1-3), ready for
+/// Per-state joint Gaussians over `[time_s, spatial]` of a trained HMM (source paper eq. 1-3), ready for
 /// reproduction by GMR.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TemporalGaussians {

@@ -33,8 +33,8 @@
 //! * [`train`]: [`SequenceSet`], Baum-Welch ([`Hmm::fit`]), [`FitOptions`].
 //! * [`infer`]: forward-backward, scoring, Viterbi, [`OnlineFilter`] (incremental forward,
 //!   sliding-window log-likelihood and online Viterbi).
-//! * [`gmr`]: [`Gmm`], [`Gmr`] conditioning, [`TemporalGaussians`] (eq. 1-3) and
-//!   reproduction (eq. 4-6).
+//! * [`gmr`]: [`Gmm`], [`Gmr`] conditioning, [`TemporalGaussians`] (source paper eq. 1-3) and
+//!   reproduction (source paper eq. 4-6).
 //! * [`io`]: versioned model files, the CSV / init-JSON formats of `hmm_oracle.py`, and
 //!   [`fit_files`] used by `mimic hmm fit`.
 

@@ -6,7 +6,7 @@
 //! Per tick: measured robot (joint angles, FSR centre of pressure, foot loads, IMU) → human
 //! stance estimation → stance-phase ZMP/CoM planner (preview control; predicted stance changes
 //! from the caller: none, the HMM predictor or the clip's own future) → CoM-ZMP feedback
-//! (eq. 10) → swing-foot target → PSEM whole-body step → command.
+//! (source paper eq. 10) → swing-foot target → PSEM whole-body step → command.
 //!
 //! Motion mapping used here (a plain, documented one; the upper body takes the pipeline's
 //! mapped head and arm joints, [`ImitationController::set_upper_body_rad`], or holds the
@@ -191,7 +191,7 @@ pub struct ControllerParams {
     /// 1 s on one leg) but made CMU 07_01 and 07_03 fall.
     pub unload_lift_m: f64,
     /// Give the planner the footstep plan: the foothold of the coming or current swing
-    /// (switch 3: the delayed human touchdown; with prediction: the human step at lift-off
+    /// (direct mode: the delayed human touchdown; with prediction: the human step at lift-off
     /// mirrored ahead of the support foot), limited to NAO's steps. The timed swing lands
     /// on it, so a landing does not move the previewed ZMP. (Before the timed swing the
     /// speed-limited swing foot landed centimetres short of it and this made every CMU
@@ -652,7 +652,7 @@ impl ImitationController {
     }
 
     /// Where `foot` lands at the end of its coming or current swing, limited to NAO's steps:
-    /// under switch 3 the delayed human touchdown (the history holds it); otherwise, or when
+    /// in direct mode the delayed human touchdown (the history holds it); otherwise, or when
     /// the history has none, the human step at lift-off (or now, before the human lifts)
     /// mirrored ahead of the support foot: a foot that lifts `d` behind lands `d` ahead.
     fn foothold_estimate(
@@ -711,7 +711,7 @@ impl ImitationController {
         ))
     }
 
-    /// The footstep plan under switch 3: for each foot, where it lands at the end of its
+    /// The footstep plan in direct mode: for each foot, where it lands at the end of its
     /// current swing (or its next one within the human history, which is the robot's next
     /// `preview_s`): the human foot at its touchdown mapped relative to the other foot,
     /// limited to NAO's steps (the swing target the robot will follow then). `None` when the
@@ -871,7 +871,7 @@ impl ImitationController {
             }
             None => self.robot_com0,
         };
-        // --- human feet history (the robot's future under switch 3) and footholds ---
+        // --- human feet history (the robot's future in direct mode) and footholds ---
         let n_hist = self.feet_history.len().max(1);
         let mut now_feet = HumanFeet::of(frame);
         now_feet.stance = human_stance;

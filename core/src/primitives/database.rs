@@ -9,7 +9,7 @@
 //! the HMM part, [`PrimitiveError::Metadata`] for the primitive part).
 //!
 //! On loading, a table of the GMR mean of the spatial features over one cycle (one entry per
-//! frame period of the model) is built from the temporal Gaussians (eq. 4-6, HMM-forward
+//! frame period of the model) is built from the temporal Gaussians (source paper eq. 4-6, HMM-forward
 //! weights), so the predictor reads predicted trajectories without running GMR per frame.
 //!
 //! Phases are seconds of the learned cycle (see the module documentation of

@@ -1,4 +1,4 @@
-//! Stance-change timing evaluation of the predictor (seed Table 1, `mimic eval prediction`).
+//! Stance-change timing evaluation of the predictor (the source paper's Table 1, `mimic eval prediction`).
 //!
 //! Definition, per test clip:
 //! * **Ground truth**: the offline stance estimator ([`estimate_clip`], with the database's

@@ -17,7 +17,7 @@
 //!    mean of the phases where paths enter it) and duration (to the next state's entry);
 //!    from the labels: the stance timeline (circular median phase of each kind of stance
 //!    change that occurs in at least half of the cycles);
-//! 5. the temporal Gaussians (eq. 1-3) over `[phase, features]` with the period.
+//! 5. the temporal Gaussians (source paper eq. 1-3) over `[phase, features]` with the period.
 //!
 //! Clip builders (the data has no standing or squatting recordings, so these primitives are
 //! made from real frames, see each function for exactly how): [`standing_clip`],

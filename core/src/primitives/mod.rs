@@ -1,6 +1,6 @@
 //! Motion primitives (source paper §2): learning periodic HMM primitives with temporal Gaussians from
-//! recordings, the primitive database, online recognition and prediction (eq. 7), the
-//! stance-timing evaluation of Table 1, and reproduction by GMR.
+//! recordings, the primitive database, online recognition and prediction (source paper eq. 7), the
+//! stance-timing evaluation of the source paper's Table 1, and reproduction by GMR.
 //!
 //! # Conventions
 //! * Observations are the spatial feature vectors of [`features`] (the `walking` set by
@@ -27,7 +27,7 @@
 //! * [`learn`]: [`learn_primitive`] and the clip builders for the standing and squatting
 //!   primitives.
 //! * [`predictor`]: [`Predictor`], the allocation-free per-frame recogniser/predictor.
-//! * [`eval`]: [`evaluate_prediction`], the stance-change timing evaluation (Table 1).
+//! * [`eval`]: [`evaluate_prediction`], the stance-change timing evaluation (the source paper's Table 1).
 //! * [`reproduce`]: [`reproduce_primitive`], GMR reproduction of a primitive for a duration.
 
 pub mod database;

@@ -1,4 +1,4 @@
-//! Reproduction of a primitive by GMR (source paper eq. 4-6, switch 1 of the source paper): the spatial
+//! Reproduction of a primitive by GMR (source paper eq. 4-6; the paper's reproduce switch): the spatial
 //! feature trajectory and its conditional covariance for any duration, at the learned speed
 //! (phase = time, wrapped around the cycle), with HMM-forward weights; the stance at each
 //! time is the stance mode of the state with the highest temporal responsibility.

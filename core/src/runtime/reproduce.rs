@@ -1,4 +1,4 @@
-//! Reproduce mode (the source paper's switch 1): a learned primitive played on the robot's clock and
+//! Reproduce mode (the source paper's reproduce switch): a learned primitive played on the robot's clock and
 //! turned into a human frame per tick, which the pipeline then maps like a mocap frame.
 //!
 //! Per tick [`PrimitivePlayer::advance`]:

@@ -8,7 +8,7 @@
 //! failing for a controller without the ZMP feedback term.
 //!
 //! `every_subject07_clip_balances_without_prediction` runs all 12 CMU walks and the three built
-//! clips with prediction off (switch 3), `every_subject07_clip_balances_with_the_oracle` with
+//! clips with prediction off (direct mode), `every_subject07_clip_balances_with_the_oracle` with
 //! the oracle prediction, `every_subject07_walk_balances_with_the_hmm_predictor` the 12 walks
 //! with the HMM predictor, `walks_balance_with_nao_like_sensor_noise` three of them with sensor
 //! noise; each run's figures are printed (`--nocapture`). Clips start from standing (their

@@ -1,5 +1,5 @@
 //! Disturbance rejection on the simulated NAO: a lateral push on the torso that the CoM-ZMP
-//! feedback (eq. 10, closed through the simulated FSRs and IMU) rejects and the open-loop
+//! feedback (source paper eq. 10, closed through the simulated FSRs and IMU) rejects and the open-loop
 //! controller (same whole-body controller, feedback off) does not; `push_scan` (ignored)
 //! prints both for any forces, duration and gains (`FORCES=`, `DUR=`, `KP=`, `KC=`, `CLAMP=`).
 #![allow(
