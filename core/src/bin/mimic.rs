@@ -348,6 +348,30 @@ enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Leave-one-subject-out: each subject (the folder a clip lies in) held out once, the
+    /// primitives learned from the others with the bundled models' settings; the held-out
+    /// clips scored for stance-change timing and run on the simulated NAO (off, oracle,
+    /// HMM). Per fold and pooled.
+    Subjects {
+        files: Vec<PathBuf>,
+        /// Seconds each clip's first frame is held first (0: the recordings as they are).
+        #[arg(long, default_value_t = 0.5)]
+        lead_in: f64,
+        /// Resample the clips to this rate first, Hz.
+        #[arg(long)]
+        rate: Option<f64>,
+        #[arg(long, default_value_t = 1.2)]
+        horizon_s: f64,
+        /// The recording whose pelvis sway the built standing and squatting clips carry
+        /// (default: the one the bundled models were built with).
+        #[arg(long)]
+        sway: Option<PathBuf>,
+        /// Stance-change timing only, no balance runs.
+        #[arg(long)]
+        prediction_only: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// The balance table: every clip through the runtime loop on the simulated NAO in
     /// direct mode, with the oracle and with the HMM predictor; a row per clip and mode,
     /// then the modes pooled.
@@ -463,6 +487,34 @@ fn main() -> Result<()> {
                     json,
                 },
         } => eval_prediction(&model, &files, horizon_s, rate, json),
+        Command::Eval {
+            command:
+                EvalCommand::Subjects {
+                    files,
+                    lead_in,
+                    rate,
+                    horizon_s,
+                    sway,
+                    prediction_only,
+                    json,
+                },
+        } => {
+            #[cfg(feature = "sim")]
+            {
+                eval_subjects(
+                    &files,
+                    (lead_in, rate, horizon_s),
+                    sway.as_deref(),
+                    prediction_only,
+                    json,
+                )
+            }
+            #[cfg(not(feature = "sim"))]
+            {
+                let _ = (files, lead_in, rate, horizon_s, sway, prediction_only, json);
+                Err(not_built_in("mimic eval subjects", "simulator", "sim"))
+            }
+        }
         Command::Eval {
             command:
                 EvalCommand::Balance {
@@ -841,28 +893,6 @@ fn primitive_clips(
         .collect()
 }
 
-/// The double-support frame of `clip` whose feet are closest together (the base frame of
-/// built standing/squatting clips).
-fn base_standing_frame(
-    clip: &mimic_core::mocap::skeleton::HumanClip,
-    params: &StanceParams,
-) -> Option<mimic_core::mocap::skeleton::HumanFrame> {
-    use mimic_core::mocap::stance::Stance;
-    let track = estimate_clip(clip, params);
-    clip.frames
-        .iter()
-        .zip(&track.stance)
-        .filter(|(_, s)| **s == Stance::DS)
-        .filter_map(|(f, _)| {
-            let l = f.feet[0]?.centre_in_world();
-            let r = f.feet[1]?.centre_in_world();
-            let d = ((l.x - r.x).powi(2) + (l.y - r.y).powi(2)).sqrt();
-            Some((d, f))
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, f)| f.clone())
-}
-
 fn learn(
     files: &[PathBuf],
     out: &std::path::Path,
@@ -898,7 +928,7 @@ fn learn(
             let period = period_s.unwrap_or(2.0);
             let mut v = Vec::new();
             for (fname, clip) in &source {
-                let base = base_standing_frame(clip, &opts.stance_params)
+                let base = mimic_core::primitives::base_standing_frame(clip, &opts.stance_params)
                     .with_context(|| format!("{fname}: no double-support frame"))?;
                 let built = match kind {
                     "standing" => {
@@ -1254,24 +1284,123 @@ fn eval_balance(
         );
     } else {
         for (label, p) in &pooled {
-            println!(
-                "pooled {label:>6}: falls {} of {} runs, {} of {} followed lifts without delay \
-                 ({:.0} %), {} missed, mean delay {:.3} s, true CoP min {:+.1} mm, tipping \
-                 {:.2} s, tilt max {:.1} deg, limit breaches {}, prediction set aside {:.0} % of \
-                 the time",
-                p.falls,
-                p.runs,
-                p.without_delay,
-                p.followed,
-                100.0 * p.without_delay_share(),
-                p.missed,
-                p.mean_delay_s,
-                p.cop_margin_min_m * 1e3,
-                p.tipping_s,
-                p.max_torso_tilt_rad.to_degrees(),
-                p.joint_limit_breaches,
-                100.0 * p.fallback_share
-            );
+            println!("pooled {}", pooled_line(label, p));
+        }
+    }
+    Ok(())
+}
+
+/// One mode's pooled balance figures as `mimic eval balance` prints them.
+#[cfg(feature = "sim")]
+fn pooled_line(label: &str, p: &mimic_core::runtime::simulate::PooledFigures) -> String {
+    format!(
+        "{label:>6}: falls {} of {} runs, {} of {} followed lifts without delay ({:.0} %), {} \
+         missed, mean delay {:.3} s, true CoP min {:+.1} mm, tipping {:.2} s, tilt max {:.1} \
+         deg, limit breaches {}, prediction set aside {:.0} % of the time",
+        p.falls,
+        p.runs,
+        p.without_delay,
+        p.followed,
+        100.0 * p.without_delay_share(),
+        p.missed,
+        p.mean_delay_s,
+        p.cop_margin_min_m * 1e3,
+        p.tipping_s,
+        p.max_torso_tilt_rad.to_degrees(),
+        p.joint_limit_breaches,
+        100.0 * p.fallback_share
+    )
+}
+
+#[cfg(feature = "sim")]
+fn eval_subjects(
+    files: &[PathBuf],
+    (lead_in_s, rate_hz, horizon_s): (f64, Option<f64>, f64),
+    sway: Option<&std::path::Path>,
+    prediction_only: bool,
+    as_json: bool,
+) -> Result<()> {
+    use mimic_core::primitives::EvalOptions;
+    use mimic_core::runtime::simulate::SimulateOptions;
+    use mimic_core::runtime::subjects::{
+        leave_one_subject_out, SubjectClips, SubjectFold, SubjectsOptions,
+    };
+    let mut subjects: Vec<SubjectClips> = Vec::new();
+    for file in files {
+        let subject = file
+            .parent()
+            .and_then(|p| p.file_name())
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let clip = load_clip(file).with_context(|| format!("loading {}", file.display()))?;
+        let name = file.display().to_string();
+        match subjects.iter_mut().find(|s| s.subject == subject) {
+            Some(s) => s.clips.push((name, clip)),
+            None => subjects.push(SubjectClips {
+                subject,
+                clips: vec![(name, clip)],
+            }),
+        }
+    }
+    let sway_path = sway.map_or_else(mimic_core::primitives::bundled_sway_path, PathBuf::from);
+    let sway = load_clip(&sway_path).with_context(|| format!("loading {}", sway_path.display()))?;
+    let options = SubjectsOptions {
+        eval: EvalOptions {
+            horizon_s,
+            rate_hz,
+            ..EvalOptions::default()
+        },
+        simulate: SimulateOptions {
+            lead_in_s,
+            ..SimulateOptions::default()
+        },
+        sway,
+        prediction_only,
+    };
+    let print_fold = |f: &SubjectFold| {
+        let p = &f.prediction;
+        let s = &p.timing_error_s;
+        println!(
+            "{}: learned from {} clips of the other subjects, {} held out",
+            f.subject,
+            f.training_clips,
+            p.clips.len()
+        );
+        println!(
+            "  stance changes: {} scored ({} skipped), {} missed; timing error mean {:+.3} s, sd {:.3}",
+            p.stance_changes, p.skipped, p.missed, s.mean, s.sd
+        );
+        for (label, pooled) in &f.pooled {
+            if pooled.runs > 0 {
+                println!("  {}", pooled_line(label, pooled));
+            }
+        }
+    };
+    let report = leave_one_subject_out(&subjects, &options, &mut |f| {
+        if !as_json {
+            print_fold(f);
+        }
+    })?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    let p = &report.prediction;
+    let s = &p.timing_error_s;
+    println!(
+        "pooled over {} held-out subjects: stance changes {} scored ({} skipped), {} missed; timing error mean {:+.3} s, sd {:.3}, max {:+.3}, min {:+.3}",
+        report.folds.len(),
+        p.stance_changes,
+        p.skipped,
+        p.missed,
+        s.mean,
+        s.sd,
+        s.max,
+        s.min
+    );
+    for (label, pooled) in &report.pooled {
+        if pooled.runs > 0 {
+            println!("pooled {}", pooled_line(label, pooled));
         }
     }
     Ok(())

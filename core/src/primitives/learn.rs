@@ -806,6 +806,26 @@ fn move_pelvis(base: &HumanFrame, d: &Vec3, t_s: f64) -> Result<HumanFrame> {
     Ok(f)
 }
 
+/// The double-support frame of `clip` whose feet are closest together: the base pose of the
+/// built standing and squatting clips.
+pub fn base_standing_frame(
+    clip: &HumanClip,
+    params: &crate::mocap::stance::StanceParams,
+) -> Option<crate::mocap::skeleton::HumanFrame> {
+    let track = crate::mocap::stance::estimate_clip(clip, params);
+    clip.frames
+        .iter()
+        .zip(&track.stance)
+        .filter(|(_, s)| **s == crate::mocap::stance::Stance::DS)
+        .filter_map(|(f, _)| {
+            let l = f.feet[0]?.centre_in_world();
+            let r = f.feet[1]?.centre_in_world();
+            Some((((l.x - r.x).powi(2) + (l.y - r.y).powi(2)).sqrt(), f))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, f)| f.clone())
+}
+
 /// A standing clip: the frame `base` (a real double-support frame) held for `duration_s` at
 /// `rate_hz`, its upper body (pelvis and above, and the hips) moved by the real pelvis sway of
 /// `sway` (the pelvis positions of that clip minus their mean, played back and forth), the feet

@@ -54,9 +54,16 @@ pub fn bundled_model_paths() -> Vec<std::path::PathBuf> {
     BUNDLED_MODELS.iter().map(|p| root.join(p)).collect()
 }
 
+/// The recording whose pelvis sway the bundled standing and squatting primitives carry (a
+/// quiet 1.85 s Xsens MVNX recording, see `assets/models/README.md`), in this source tree.
+pub fn bundled_sway_path() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mvnx/test_mocap.mvnx")
+}
+
 pub use eval::{evaluate_prediction, EvalOptions, LeadStats, PredictionEval, TimingStats};
 pub use learn::{
-    learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions, LearnReport,
+    base_standing_frame, learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions,
+    LearnReport,
 };
 pub use predictor::{PredictedChange, Prediction, Predictor, PredictorOptions};
 pub use reproduce::{reproduce_primitive, ReproducedTrajectory};

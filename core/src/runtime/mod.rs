@@ -31,6 +31,8 @@ pub mod pipeline;
 pub mod reproduce;
 #[cfg(feature = "sim")]
 pub mod simulate;
+#[cfg(feature = "sim")]
+pub mod subjects;
 pub mod timing;
 pub mod trust;
 

@@ -23,3 +23,4 @@ mod sim_compliance;
 mod sim_push;
 mod sim_simulate;
 mod sim_stand;
+mod subjects_eval;
