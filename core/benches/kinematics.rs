@@ -5,11 +5,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failure should panic with its message
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use mimic_core::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
-use mimic_core::retarget::clik::{
+use mimic_core::kinematics::clik::{
     ClikParams, ClikSolver, Task, PRIORITY_COM, PRIORITY_HANDS, PRIORITY_HEAD, PRIORITY_SWING_FOOT,
     PRIORITY_TORSO,
 };
+use mimic_core::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
 use mimic_core::spatial::{Iso3, Vec3};
 
 fn stand(m: &RobotModel) -> JointVec {

@@ -5,11 +5,13 @@
 //!
 //! Crate map (dependencies point one way, top to bottom):
 //! * [`spatial`]: units, frames and transform naming conventions;
+//! * [`gait`]: the shared gait vocabulary, one left/right [`gait::Side`] and the [`gait::Stance`];
 //! * [`mocap`]: motion input (BVH, MVNX, C3D/TRC, live MVN stream), the canonical human, stance;
 //! * [`hmm`]: generic hidden Markov models, temporal GMR, model files;
-//! * [`kinematics`]: robot model from URDF, forward kinematics, Jacobians, centre of mass;
+//! * [`kinematics`]: robot model from URDF, forward kinematics, Jacobians, centre of mass,
+//!   closed-loop inverse kinematics (CLIK);
 //! * [`primitives`]: motion primitives from human features, recognition and prediction;
-//! * [`retarget`]: kinematic mapping of the human onto a robot, CLIK;
+//! * [`retarget`]: kinematic mapping of the human onto a robot;
 //! * [`balance`]: LIPM, ZMP preview control, stance-phase planner, feedback, whole body;
 //! * [`net`]: the allow-list every network input goes through (one admitted peer);
 //! * [`robot`]: capability traits, LoLA (NAO V6), mock LoLA server, safety layer;
@@ -21,6 +23,7 @@
 //! named `a_from_b`, time in seconds (f64) from the start of a clip or session.
 
 pub mod balance;
+pub mod gait;
 pub mod hmm;
 pub mod imitation;
 pub mod kinematics;

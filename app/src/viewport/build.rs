@@ -8,6 +8,7 @@
 //! Colours come from [`crate::theme`]. Positions are world metres, Z up.
 
 use glam::Vec3;
+use mimic_core::mocap::skeleton::SideSegments;
 use mimic_core::mocap::skeleton::{FootPoints, HumanFrame, Segment, Side};
 
 use super::gpu::linear_from_srgba;

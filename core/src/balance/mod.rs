@@ -28,36 +28,12 @@ pub mod support;
 pub mod swing;
 pub mod wholebody;
 
-/// A foot of the robot (or the human).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-pub enum Foot {
-    /// Left foot.
-    Left,
-    /// Right foot.
-    Right,
-}
-
-impl Foot {
-    /// Index in `[left, right]` arrays.
-    pub fn index(self) -> usize {
-        match self {
-            Foot::Left => 0,
-            Foot::Right => 1,
-        }
-    }
-
-    /// The other foot.
-    pub fn other(self) -> Foot {
-        match self {
-            Foot::Left => Foot::Right,
-            Foot::Right => Foot::Left,
-        }
-    }
-}
+/// A foot of the robot (or the human): the crate's one left/right type, [`crate::gait::Side`].
+pub use crate::gait::Side as Foot;
 
 /// Support phase: the project's shared stance type (`DS`, `LS` = the left foot supports
 /// alone, `RS` = the right foot supports alone).
-pub use crate::mocap::stance::Stance;
+pub use crate::gait::Stance;
 
 /// The foot carrying the weight in single support; `None` in double support.
 pub fn support_foot(stance: Stance) -> Option<Foot> {

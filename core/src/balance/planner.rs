@@ -527,7 +527,7 @@ impl StancePlanner {
         params: &PlannerParams,
         sole: &SoleGeometry,
     ) -> Result<Self, PlannerError> {
-        sole.validate()?;
+        sole.validate().map_err(SupportError::from)?;
         let dt = preview.dt_s;
         let nyquist = 0.5 / dt;
         let checks = [

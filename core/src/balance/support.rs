@@ -15,8 +15,8 @@
 //! (0.02, 0.0034) for the left foot, with the NAO sole size of about 0.16 × 0.088 m.
 
 use super::Foot;
-use crate::spatial::{Iso3, Vec2, Vec3};
-use nalgebra::Point3;
+pub use crate::gait::{FsrLayout, SoleError, SoleGeometry};
+use crate::spatial::{Iso3, Vec2};
 
 /// Largest number of polygon vertices (and of input points to [`SupportPolygon::hull`]).
 pub const MAX_POLYGON_POINTS: usize = 16;
@@ -54,83 +54,25 @@ pub enum SupportError {
     },
 }
 
-/// Sole rectangle of a foot (see the module docs).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SoleGeometry {
-    /// Sole length along foot X (m).
-    pub length_m: f64,
-    /// Sole width along foot Y (m).
-    pub width_m: f64,
-    /// Centre of the left sole in the left foot frame (x, y) (m); the right one is mirrored.
-    pub left_centre_in_foot_m: [f64; 2],
-    /// Height of the sole plane in the foot frame (m).
-    pub sole_z_in_foot_m: f64,
-}
-
-impl Default for SoleGeometry {
-    fn default() -> Self {
-        Self {
-            length_m: 0.16,
-            width_m: 0.088,
-            left_centre_in_foot_m: [0.02, 0.0034],
-            sole_z_in_foot_m: -0.04511,
-        }
-    }
-}
-
-impl SoleGeometry {
-    /// Checks ranges.
-    ///
-    /// # Errors
-    /// [`SupportError::InvalidParameter`].
-    pub fn validate(&self) -> Result<(), SupportError> {
-        for (name, value) in [("length_m", self.length_m), ("width_m", self.width_m)] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(SupportError::InvalidParameter { name, value });
-            }
-        }
-        for (name, value) in [
-            ("left_centre_in_foot_m", self.left_centre_in_foot_m[0]),
-            ("left_centre_in_foot_m", self.left_centre_in_foot_m[1]),
-            ("sole_z_in_foot_m", self.sole_z_in_foot_m),
-        ] {
-            if !value.is_finite() {
-                return Err(SupportError::InvalidParameter { name, value });
-            }
-        }
-        Ok(())
-    }
-
-    /// Sole centre in the foot frame (on the sole plane).
-    pub fn centre_in_foot(&self, foot: Foot) -> Vec3 {
-        let [x, y] = self.left_centre_in_foot_m;
-        let y = match foot {
-            Foot::Left => y,
-            Foot::Right => -y,
-        };
-        Vec3::new(x, y, self.sole_z_in_foot_m)
-    }
-
-    /// Sole centre projected on the world ground plane.
-    pub fn centre_in_world(&self, foot: Foot, world_from_foot: &Iso3) -> Vec2 {
-        let p = world_from_foot * Point3::from(self.centre_in_foot(foot));
-        Vec2::new(p.x, p.y)
-    }
-
-    /// The four sole corners projected on the world ground plane.
-    pub fn corners_in_world(&self, foot: Foot, world_from_foot: &Iso3) -> [Vec2; 4] {
-        let c = self.centre_in_foot(foot);
-        let (hx, hy) = (self.length_m / 2.0, self.width_m / 2.0);
-        [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)].map(|(dx, dy)| {
-            let p = world_from_foot * Point3::new(c.x + dx, c.y + dy, c.z);
-            Vec2::new(p.x, p.y)
-        })
-    }
-}
-
 fn cross(o: Vec2, a: Vec2, b: Vec2) -> f64 {
     (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
+}
+
+impl From<SoleError> for SupportError {
+    fn from(e: SoleError) -> Self {
+        match e {
+            SoleError::InvalidParameter { name, value } => {
+                SupportError::InvalidParameter { name, value }
+            }
+            SoleError::NoContact {
+                total_force_n,
+                min_force_n,
+            } => SupportError::NoContact {
+                total_force_n,
+                min_force_n,
+            },
+        }
+    }
 }
 
 /// A convex polygon in world XY, counter-clockwise, stored inline (no allocation).
@@ -259,80 +201,11 @@ impl SupportPolygon {
     }
 }
 
-/// FSR positions of both feet (foot frame, metres); order FrontLeft, FrontRight, RearLeft,
-/// RearRight, as in the NAO URDF `L/RFoot/FSR/*_sensor` frames.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FsrLayout {
-    /// Left foot sensors in the left foot frame.
-    pub left_in_foot_m: [[f64; 3]; 4],
-    /// Right foot sensors in the right foot frame.
-    pub right_in_foot_m: [[f64; 3]; 4],
-    /// Below this total force there is no centre of pressure (N).
-    pub min_total_force_n: f64,
-}
-
-impl Default for FsrLayout {
-    fn default() -> Self {
-        let z = -0.04511;
-        Self {
-            left_in_foot_m: [
-                [0.07025, 0.0299, z],
-                [0.07025, -0.0231, z],
-                [-0.03025, 0.0299, z],
-                [-0.02965, -0.0191, z],
-            ],
-            right_in_foot_m: [
-                [0.07025, 0.0231, z],
-                [0.07025, -0.0299, z],
-                [-0.03025, 0.0191, z],
-                [-0.02965, -0.0299, z],
-            ],
-            min_total_force_n: 1.0,
-        }
-    }
-}
-
-impl FsrLayout {
-    /// Centre of pressure in world XY from the 8 sensor forces (N, normal to the sole; left
-    /// FL, FR, RL, RR then right FL, FR, RL, RR). Negative readings count as zero.
-    ///
-    /// # Errors
-    /// [`SupportError::NoContact`] when the total force is below `min_total_force_n` (or NaN).
-    pub fn centre_of_pressure_in_world(
-        &self,
-        forces_n: &[f64; 8],
-        world_from_left_foot: &Iso3,
-        world_from_right_foot: &Iso3,
-    ) -> Result<Vec2, SupportError> {
-        let mut total = 0.0;
-        let mut acc = Vec2::zeros();
-        for (i, &f) in forces_n.iter().enumerate() {
-            let f = if f.is_finite() { f.max(0.0) } else { 0.0 };
-            let (pos, tf) = if i < 4 {
-                (self.left_in_foot_m[i], world_from_left_foot)
-            } else {
-                (self.right_in_foot_m[i - 4], world_from_right_foot)
-            };
-            let p = tf * Point3::new(pos[0], pos[1], pos[2]);
-            acc += Vec2::new(p.x, p.y) * f;
-            total += f;
-        }
-        if total.is_nan() || total < self.min_total_force_n {
-            return Err(SupportError::NoContact {
-                total_force_n: total,
-                min_force_n: self.min_total_force_n,
-            });
-        }
-        Ok(acc / total)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::balance::Stance;
-    use crate::spatial::Quat;
+    use crate::spatial::{Quat, Vec3};
 
     fn square() -> SupportPolygon {
         SupportPolygon::hull(&[
@@ -443,7 +316,7 @@ mod tests {
         assert!((cop - Vec2::new(mean_x, 0.0)).norm() < 1e-12, "{cop}");
         assert!(matches!(
             fsr.centre_of_pressure_in_world(&[0.1; 8], &l, &r),
-            Err(SupportError::NoContact { .. })
+            Err(SoleError::NoContact { .. })
         ));
     }
 }

@@ -23,11 +23,11 @@
 
 use crate::balance::support::SoleGeometry;
 use crate::balance::{support_foot, swing_foot, Foot, Stance};
-use crate::kinematics::{Base, FrameId, JointVec, KinematicsError, KinematicsScratch, RobotModel};
-use crate::retarget::clik::{
+use crate::kinematics::clik::{
     ClikError, ClikParams, ClikSolver, FrameTarget, Task, TaskId, PRIORITY_COM,
     PRIORITY_SUPPORT_FOOT, PRIORITY_SWING_FOOT, PRIORITY_TORSO,
 };
+use crate::kinematics::{Base, FrameId, JointVec, KinematicsError, KinematicsScratch, RobotModel};
 use crate::spatial::{Iso3, Quat, Vec2, Vec3};
 use nalgebra as na;
 

@@ -24,10 +24,14 @@
 //! [`RobotModel::center_of_mass`], [`RobotModel::com_jacobian`]) write into a
 //! [`KinematicsScratch`] and caller-owned matrices and never allocate.
 //!
-//! `urdf` is the only module that sees `urdf-rs`; its types never leave it.
+//! `urdf` is the only module that sees `urdf-rs`; its types never leave it. [`clik`] is the
+//! closed-loop inverse kinematics over these models (prioritised tasks within joint and
+//! velocity limits), used by the retargeter and the balance stage alike.
 
+pub mod clik;
 pub mod com;
 pub mod fk;
+mod hierarchy;
 pub mod jacobian;
 pub mod joints;
 pub mod model;

@@ -25,6 +25,7 @@ use std::path::Path;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use thiserror::Error;
 
+use super::skeleton::SideSegments;
 use super::skeleton::{
     ClipMeta, FootPoints, HumanClip, HumanFrame, LengthUnit, NormaliseOptions, Segment, Side,
     SEGMENT_COUNT,

@@ -29,6 +29,7 @@
 //! the feet to the pelvis. Ground: [`HumanClip::normalise`] from the foot points (the foot
 //! markers are some 20-40 mm above the floor, so the ground is the lowest marker level).
 
+use crate::mocap::skeleton::SideSegments;
 use crate::mocap::skeleton::{
     ClipMeta, FootPoints, HumanClip, HumanFrame, LengthUnit, NormaliseOptions, Segment, Side,
 };

@@ -26,6 +26,7 @@
 //!
 //! Errors name the file, the line and the byte offset ([`MvnxError`]).
 
+use crate::mocap::skeleton::SideSegments;
 use crate::mocap::skeleton::{
     ClipMeta, FootContact, FootPoints, HumanClip, HumanFrame, LengthUnit, NormaliseOptions,
     Segment, Side, SEGMENT_COUNT,

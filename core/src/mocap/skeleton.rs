@@ -176,35 +176,25 @@ impl Segment {
     }
 }
 
-/// Body side.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Side {
-    Left,
-    Right,
+pub use crate::gait::Side;
+
+/// The human segments of a body side.
+pub trait SideSegments {
+    /// The foot segment of this side.
+    fn foot(self) -> Segment;
+    /// The toe segment of this side.
+    fn toe(self) -> Segment;
 }
 
-impl Side {
-    /// Both sides, left first (index 0 = left, 1 = right everywhere in Mimic).
-    pub const BOTH: [Side; 2] = [Side::Left, Side::Right];
-
-    /// 0 for left, 1 for right.
-    pub fn index(self) -> usize {
-        match self {
-            Side::Left => 0,
-            Side::Right => 1,
-        }
-    }
-
-    /// The foot segment of this side.
-    pub fn foot(self) -> Segment {
+impl SideSegments for Side {
+    fn foot(self) -> Segment {
         match self {
             Side::Left => Segment::LeftFoot,
             Side::Right => Segment::RightFoot,
         }
     }
 
-    /// The toe segment of this side.
-    pub fn toe(self) -> Segment {
+    fn toe(self) -> Segment {
         match self {
             Side::Left => Segment::LeftToe,
             Side::Right => Segment::RightToe,

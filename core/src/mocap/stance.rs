@@ -23,66 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::skeleton::{FootPoints, HumanClip, HumanFrame};
 
-/// Foot stance of the human (or the robot).
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-pub enum Stance {
-    /// Double support.
-    #[default]
-    DS,
-    /// Left foot supports alone.
-    LS,
-    /// Right foot supports alone.
-    RS,
-}
-
-impl Stance {
-    /// Integer code used as the discrete element of HMM feature vectors (DS 0, LS 1, RS 2).
-    pub fn code(self) -> u8 {
-        match self {
-            Stance::DS => 0,
-            Stance::LS => 1,
-            Stance::RS => 2,
-        }
-    }
-
-    /// Stance from its code.
-    pub fn from_code(c: u8) -> Option<Stance> {
-        match c {
-            0 => Some(Stance::DS),
-            1 => Some(Stance::LS),
-            2 => Some(Stance::RS),
-            _ => None,
-        }
-    }
-
-    /// Stance from per-foot support (index 0 left, 1 right); `None` when neither supports.
-    pub fn from_support(support: [bool; 2]) -> Option<Stance> {
-        match support {
-            [true, true] => Some(Stance::DS),
-            [true, false] => Some(Stance::LS),
-            [false, true] => Some(Stance::RS),
-            [false, false] => None,
-        }
-    }
-
-    /// Which feet support in this stance.
-    pub fn support(self) -> [bool; 2] {
-        match self {
-            Stance::DS => [true, true],
-            Stance::LS => [true, false],
-            Stance::RS => [false, true],
-        }
-    }
-
-    /// Short name (`DS`, `LS`, `RS`).
-    pub fn name(self) -> &'static str {
-        match self {
-            Stance::DS => "DS",
-            Stance::LS => "LS",
-            Stance::RS => "RS",
-        }
-    }
-}
+pub use crate::gait::Stance;
 
 /// Parameters of the stance estimator. Defaults chosen on the CMU and force-plate data
 /// (see the README's stance section for the figures).

@@ -687,6 +687,7 @@ NumberOfSamples=2\r\n#Sample\tFX1\tFY1\tFZ1\tX1\tY1\tZ1\tMZ1\tFX2\tFY2\tFZ2\tX2\
         }
     }
 
+    use crate::mocap::skeleton::SideSegments;
     use crate::mocap::skeleton::{Segment, Side};
 
     proptest! {

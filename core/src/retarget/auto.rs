@@ -33,10 +33,10 @@ use std::collections::BTreeMap;
 use crate::kinematics::{Base, FrameId, JointCoupling, JointVec, KinematicsScratch, RobotModel};
 use crate::spatial::{Iso3, Quat, Vec3};
 
-use super::clik::{ClikError, ClikParams, ClikSolver, Task};
 use super::mapping::{
     chain, CalibrationSpec, KeypointSpec, LimbKind, LimbSide, LimbSpec, MappingFile,
 };
+use crate::kinematics::clik::{ClikError, ClikParams, ClikSolver, Task};
 
 /// Errors of automatic mapping.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -12,8 +12,6 @@
 //!   (joint trajectories CSV and a report).
 
 pub mod auto;
-pub mod clik;
-mod hierarchy;
 pub mod mapping;
 pub mod normalise;
 pub mod retargeter;

@@ -41,14 +41,14 @@ use crate::mocap::{HumanClip, HumanFrame, Side};
 use crate::spatial::{heading_rad, Iso3, Quat, Vec3};
 
 use super::auto::{auto_mapping, AutoMapError};
-use super::clik::{
+use super::mapping::{Mapping, MappingError, MappingFile};
+use super::normalise::{CalibrationSource, Descriptors, NormaliseError, Normaliser};
+use crate::kinematics::clik::{
     ClikError, ClikParams, ClikSolver, FrameTarget, StepReport, Task, TaskId, PRIORITY_HANDS,
     PRIORITY_HEAD, PRIORITY_SUPPORT_FOOT, PRIORITY_SWING_FOOT, PRIORITY_TORSO,
 };
-use super::mapping::{Mapping, MappingError, MappingFile};
-use super::normalise::{CalibrationSource, Descriptors, NormaliseError, Normaliser};
 
-pub use super::clik::PRIORITY_COM;
+pub use crate::kinematics::clik::PRIORITY_COM;
 
 /// Priority of the hand-orientation tasks (below the head).
 pub const PRIORITY_HAND_ORIENTATION: u32 = PRIORITY_HEAD + 1;

@@ -662,6 +662,22 @@ pub fn nao_stand_pose() -> JointArray {
     q
 }
 
+/// A NAO crouch in LoLA order: hips −1.0, knees 2.0, ankles −1.0 rad (thigh and tibia are
+/// nearly equally long, so the hip stays over the ankle with the torso upright and the soles
+/// flat; the hips 7.6 cm lower than in [`nao_stand_pose`]), arms as in the stand. The safe
+/// pose of the real robot when its motion input is lost.
+pub fn nao_crouch_pose() -> JointArray {
+    let mut q = nao_stand_pose();
+    for (name, v) in [("HipPitch", -1.0), ("KneePitch", 2.0), ("AnklePitch", -1.0)] {
+        for side in ["L", "R"] {
+            if let Some(x) = joint_index(&format!("{side}{name}")).and_then(|i| q.get_mut(i)) {
+                *x = v;
+            }
+        }
+    }
+    q
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,9 +1,11 @@
 //! The real robot's start checklist: before the first command, the first state must say the
 //! robot may move.
 //!
-//! [`check`] refuses a start when the battery is nearly empty, when a joint reports itself
-//! very hot or critically hot (LoLA's thermal status 2 or 3: the motor board has already
-//! cut its stiffness), or when the chest button is held (the operator's "no"). Each check
+//! [`check`] refuses a start when the battery is nearly empty or too hot, when a joint
+//! reports itself very hot or critically hot (LoLA's thermal status 2 or 3: the motor board
+//! has already cut its stiffness) or measures a temperature above the start limit (a motor
+//! that hot reaches its thermal cut-off soon after the robot starts walking), or when the
+//! chest button is held (the operator's "no"). Each check
 //! runs only where the backend reports that sensor ([`Capabilities`]): the simulator has no
 //! battery or thermal model. The safety layer then ramps the stiffness up from the measured
 //! pose.
@@ -23,6 +25,11 @@ pub struct PreflightParams {
     /// Highest joint thermal status to start with (LoLA: 0 normal, 1 hot, 2 very hot,
     /// 3 critical).
     pub max_joint_status: i32,
+    /// Highest joint motor temperature to start with (°C); a reading that is not finite
+    /// (no sensor) is not checked.
+    pub max_joint_temperature_c: f64,
+    /// Highest battery temperature to start with (°C); not checked when not finite.
+    pub max_battery_temperature_c: f64,
 }
 
 impl Default for PreflightParams {
@@ -31,6 +38,8 @@ impl Default for PreflightParams {
             enabled: true,
             min_battery_fraction: 0.1,
             max_joint_status: 1,
+            max_joint_temperature_c: 75.0,
+            max_battery_temperature_c: 60.0,
         }
     }
 }
@@ -49,6 +58,20 @@ pub enum PreflightError {
         status: i32,
         max: i32,
     },
+    #[error(
+        "joint {joint} is at {temperature_c:.0} °C, above the {max_c:.0} °C allowed to start: \
+         let it cool down"
+    )]
+    JointTemperature {
+        joint: &'static str,
+        temperature_c: f64,
+        max_c: f64,
+    },
+    #[error(
+        "the battery is at {temperature_c:.0} °C, above the {max_c:.0} °C allowed to start: let \
+         it cool down"
+    )]
+    BatteryTemperature { temperature_c: f64, max_c: f64 },
     #[error("the chest button is held: release it to start")]
     ChestButtonHeld,
 }
@@ -70,6 +93,13 @@ pub fn check(
                 min_percent: 100.0 * params.min_battery_fraction,
             });
         }
+        let t = state.battery.temperature;
+        if t.is_finite() && t > params.max_battery_temperature_c {
+            return Err(PreflightError::BatteryTemperature {
+                temperature_c: t,
+                max_c: params.max_battery_temperature_c,
+            });
+        }
     }
     if capabilities.joints {
         for (j, &status) in state.joints.status.iter().enumerate().take(JOINT_COUNT) {
@@ -78,6 +108,21 @@ pub fn check(
                     joint: LOLA_JOINT_NAMES.get(j).copied().unwrap_or("?"),
                     status,
                     max: params.max_joint_status,
+                });
+            }
+        }
+        for (j, &t) in state
+            .joints
+            .temperature_c
+            .iter()
+            .enumerate()
+            .take(JOINT_COUNT)
+        {
+            if t.is_finite() && t > params.max_joint_temperature_c {
+                return Err(PreflightError::JointTemperature {
+                    joint: LOLA_JOINT_NAMES.get(j).copied().unwrap_or("?"),
+                    temperature_c: t,
+                    max_c: params.max_joint_temperature_c,
                 });
             }
         }
@@ -119,6 +164,29 @@ mod tests {
                 status: 2,
                 max: 1
             }
+        );
+        let mut s = ok_state();
+        s.joints.temperature_c[7] = 81.0;
+        assert_eq!(
+            check(&p, all, &s),
+            Err(PreflightError::JointTemperature {
+                joint: LOLA_JOINT_NAMES[7],
+                temperature_c: 81.0,
+                max_c: 75.0
+            })
+        );
+        // A missing temperature reading (NaN) is not a reason to refuse.
+        let mut s = ok_state();
+        s.joints.temperature_c[7] = f64::NAN;
+        assert_eq!(check(&p, all, &s), Ok(()));
+        let mut s = ok_state();
+        s.battery.temperature = 65.0;
+        assert_eq!(
+            check(&p, all, &s),
+            Err(PreflightError::BatteryTemperature {
+                temperature_c: 65.0,
+                max_c: 60.0
+            })
         );
         let mut s = ok_state();
         s.touch[0] = 1.0;

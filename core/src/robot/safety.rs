@@ -150,8 +150,11 @@ pub struct SafetyConfig {
     pub dropout_blend_s: f64,
     /// Blend duration from the current pose back to the controller after recovery (s).
     pub recovery_blend_s: f64,
-    /// Safe stand pose (rad), inside the limits.
+    /// Safe stand pose (rad), inside the limits: the pose without a measured one.
     pub stand_pose_rad: JointArray,
+    /// The pose blended to and held while the input is lost (rad), inside the limits: the
+    /// stand pose unless set otherwise (the real robot crouches).
+    pub dropout_pose_rad: JointArray,
     /// Stiffness used in the stand pose.
     pub stand_stiffness: f64,
     /// Torso angle beyond which the robot is falling (rad).
@@ -194,6 +197,7 @@ impl SafetyConfig {
             dropout_blend_s: 1.0,
             recovery_blend_s: 0.5,
             stand_pose_rad,
+            dropout_pose_rad: stand_pose_rad,
             stand_stiffness: 0.8,
             fall_angle_threshold_rad: 0.7,
             fallen_pose_rad,
@@ -259,6 +263,7 @@ impl SafetyConfig {
         }
         for (field, pose) in [
             ("stand_pose_rad", &self.stand_pose_rad),
+            ("dropout_pose_rad", &self.dropout_pose_rad),
             ("fallen_pose_rad", &self.fallen_pose_rad),
         ] {
             for (j, &p) in pose.iter().enumerate() {
@@ -925,7 +930,7 @@ impl SafetyLayer {
                 );
             }
             SafetyMode::BlendToStand if elapsed >= self.config.dropout_blend_s => {
-                let stand = self.config.stand_pose_rad;
+                let stand = self.config.dropout_pose_rad;
                 self.set_mode(
                     SafetyMode::SafeStand,
                     &stand,
@@ -991,15 +996,15 @@ impl SafetyLayer {
                     let from = self.blend_from_rad[j];
                     let k = self.last_stiffness[j];
                     if s >= 1.0 {
-                        (cfg.stand_pose_rad[j], cfg.stand_stiffness)
+                        (cfg.dropout_pose_rad[j], cfg.stand_stiffness)
                     } else {
                         (
-                            from + (cfg.stand_pose_rad[j] - from) * s,
+                            from + (cfg.dropout_pose_rad[j] - from) * s,
                             k + (cfg.stand_stiffness - k) * s,
                         )
                     }
                 }
-                SafetyMode::SafeStand => (cfg.stand_pose_rad[j], cfg.stand_stiffness),
+                SafetyMode::SafeStand => (cfg.dropout_pose_rad[j], cfg.stand_stiffness),
                 SafetyMode::Recovering => {
                     let s = if cfg.recovery_blend_s > 0.0 {
                         smoothstep(elapsed / cfg.recovery_blend_s)

@@ -79,6 +79,21 @@ pub struct SafetyParams {
     pub fall_angle_threshold_rad: f64,
     /// Stiffness once fallen.
     pub fallen_stiffness: f64,
+    /// The pose the robot goes to when the motion input is lost (after the hold and the
+    /// blend): `stand` (knees bent 0.8 rad) or `crouch` (knees bent 2 rad, the hips 7.6 cm
+    /// lower, the centre of mass over the soles; the real robot's layer).
+    pub dropout_pose: SafePose,
+}
+
+/// The safe pose of the safety layer (see [`SafetyParams::dropout_pose`]).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SafePose {
+    /// [`crate::robot::nao_stand_pose`].
+    #[default]
+    Stand,
+    /// [`crate::robot::nao_crouch_pose`].
+    Crouch,
 }
 
 impl Default for SafetyParams {
@@ -93,6 +108,7 @@ impl Default for SafetyParams {
             stand_stiffness: 0.8,
             fall_angle_threshold_rad: 0.7,
             fallen_stiffness: 0.1,
+            dropout_pose: SafePose::Stand,
         }
     }
 }

@@ -393,11 +393,21 @@ pub fn safety_config_for(
         }
     }
     let limits = JointLimits::new(min, max, vel).map_err(RuntimeError::Safety)?;
-    let mut stand = crate::robot::nao_stand_pose();
-    for (j, v) in stand.iter_mut().enumerate() {
-        *v = limits.clamp_position(j, *v);
-    }
+    let clamped = |mut pose: JointArray| {
+        for (j, v) in pose.iter_mut().enumerate() {
+            *v = limits.clamp_position(j, *v);
+        }
+        pose
+    };
+    let stand = clamped(crate::robot::nao_stand_pose());
+    // The pose the layer blends to when the input is lost: the stand, or the real robot's
+    // crouch.
+    let dropout = match params.safety.dropout_pose {
+        super::params::SafePose::Stand => stand,
+        super::params::SafePose::Crouch => clamped(crate::robot::nao_crouch_pose()),
+    };
     let mut config = SafetyConfig::new(limits, stand, stand);
+    config.dropout_pose_rad = dropout;
     apply_safety_params(&mut config, params);
     config.validate().map_err(RuntimeError::Safety)?;
     Ok(config)

@@ -29,7 +29,7 @@ pub use nao::{Push, SimulatedNao};
 pub use sensors::{NoiseRng, SensorNoise};
 pub use world::RobotWorld;
 
-use crate::balance::support::{FsrLayout, SoleGeometry};
+use crate::gait::{FsrLayout, SoleGeometry};
 use crate::kinematics::KinematicsError;
 
 /// Longest physics step [`SimConfig::validate`] accepts (s).

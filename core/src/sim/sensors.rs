@@ -14,7 +14,7 @@
 //! * noise: independent zero-mean Gaussian samples from a SplitMix64 stream seeded by
 //!   [`SensorNoise::seed`]: the same seed gives the same samples (bit for bit).
 
-use crate::balance::support::FsrLayout;
+use crate::gait::FsrLayout;
 use crate::spatial::{Quat, Vec3};
 
 /// Standard deviations of the simulated sensor noise (zero: no noise).

@@ -17,7 +17,7 @@
 //!   and has no motor of its own (one motor drives both, as on the robot);
 //! * motors are rapier `ForceBased` implicit spring-dampers: `tau = kp (q_d - q) + kd (v_d - v)`
 //!   clamped to the effort limit times the stiffness fraction (N m, rad, rad/s);
-//! * collision shapes: soles are boxes ([`SoleGeometry`](crate::balance::support::SoleGeometry) size, `sole_thickness_m` thick, bottom
+//! * collision shapes: soles are boxes ([`SoleGeometry`](crate::gait::SoleGeometry) size, `sole_thickness_m` thick, bottom
 //!   on the sole plane); other links get a capsule from their origin to their child joint, a
 //!   box around several child joints (torso), or a ball at the centre of mass (head, hands).
 //!   Robot shapes touch only the ground (no self-collision);
@@ -33,7 +33,7 @@ use rapier3d::prelude::{
 };
 
 use super::{SimConfig, SimError};
-use crate::balance::Foot;
+use crate::gait::Side as Foot;
 use crate::kinematics::{Base, FrameId, JointCoupling, JointKind, JointVec, KinematicsScratch};
 use crate::kinematics::{Inertial, RobotModel};
 use crate::spatial::{Iso3, Quat, Vec3};

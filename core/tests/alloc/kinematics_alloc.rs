@@ -5,10 +5,10 @@
 
 use std::cell::Cell;
 
-use mimic_core::kinematics::{Base, KinematicsScratch, RobotModel};
-use mimic_core::retarget::clik::{
+use mimic_core::kinematics::clik::{
     ClikParams, ClikSolver, Task, PRIORITY_COM, PRIORITY_HANDS, PRIORITY_SWING_FOOT, PRIORITY_TORSO,
 };
+use mimic_core::kinematics::{Base, KinematicsScratch, RobotModel};
 use mimic_core::spatial::Iso3;
 
 use crate::COUNT;

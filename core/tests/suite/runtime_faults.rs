@@ -1,6 +1,7 @@
 //! Fault test on loopback: an MVN stream with 5 % loss, duplicates, reordering and a 2 s
 //! outage → the runtime against the mock LoLA server holds for the dropout time, blends to
-//! the safe stand during the outage (within 1.2 s of robot time after the last frame), recovers
+//! the real robot's safe crouch during the outage (within 1.2 s of robot time after the last
+//! frame), recovers
 //! after it, every command inside the velocity limits; the faulty session replays bit-exact.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
@@ -108,12 +109,21 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
             .contains(&blend_s),
         "blend after {blend_s} s"
     );
-    // The safe stand is reached inside the outage, exactly the stand pose.
+    // The safe pose is reached inside the outage: exactly the LoLA layer's crouch (knees
+    // bent 2 rad, not the 0.8 rad of the stand the robot started in).
+    let lola = RuntimeParams::load_for_backend("lola", &[]).unwrap();
+    let model = mimic_core::kinematics::RobotModel::nao_v50().unwrap();
+    let crouch = mimic_core::runtime::pipeline::safety_config_for(&model, &lola)
+        .unwrap()
+        .dropout_pose_rad;
+    let knee = mimic_core::robot::joint_index("LKneePitch").unwrap();
+    assert!((crouch[knee] - 2.0).abs() < 1e-9, "{}", crouch[knee]);
+    assert!((stand[knee] - 0.8).abs() < 1e-9, "{}", stand[knee]);
     let stood = ticks[gap_start..gap_end]
         .iter()
         .find(|(_, o)| o.safety.mode == SafetyMode::SafeStand)
         .unwrap();
-    assert_eq!(stood.1.command.position_rad, stand);
+    assert_eq!(stood.1.command.position_rad, crouch);
     // Robot time from the last frame received before the outage to the safe stand: the
     // input timeout, the hold and the blend, at most 1.2 s as designed.
     let last_frame_s = ticks[gap_start.saturating_sub(1)].1.time_s;

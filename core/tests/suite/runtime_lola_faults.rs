@@ -141,8 +141,8 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
 
 /// Regression: 567 malformed LoLA states in a row (6.8 s) held the last pose at stiffness 0.8
 /// and the run went on, counting only good ticks. Now, after `MAX_BAD_CYCLES` bad cycles the
-/// robot is answered with the safe stand (velocity-limited, from the last good state) and
-/// the run ends with an error that says why.
+/// robot is answered with its safe pose (the LoLA layer's crouch; velocity-limited, from the
+/// last good state) and the run ends with an error that says why.
 #[test]
 fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
     use mimic_core::runtime::MAX_BAD_CYCLES;
@@ -150,6 +150,10 @@ fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
         Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
     let limits = pipeline.safety().config().limits.clone();
     let stand = *pipeline.stand_pose_rad();
+    // The real robot's safe pose is the crouch of its parameter layer.
+    let safe = pipeline.safety().config().dropout_pose_rad;
+    let knee = mimic_core::robot::joint_index("LKneePitch").unwrap();
+    assert!((safe[knee] - 2.0).abs() < 1e-9, "{}", safe[knee]);
     let path = std::env::temp_dir().join(format!("mimic-rt-bad-{}.sock", std::process::id()));
     let mut mc = MockConfig::new(&path);
     mc.max_cycles = Some(400);
@@ -176,9 +180,9 @@ fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
         .iter()
         .map(|c| c.command.position_rad)
         .collect();
-    // The robot ends in the safe stand, reached at the velocity limits over 12 ms cycles.
+    // The robot ends in the safe crouch, reached at the velocity limits over 12 ms cycles.
     let last = cmds.last().unwrap();
-    for (j, (q, s)) in last.iter().zip(&stand).enumerate() {
+    for (j, (q, s)) in last.iter().zip(&safe).enumerate() {
         assert!((q - s).abs() < 1e-6, "joint {j}: {q} vs {s}");
     }
     for w in cmds.windows(2) {
@@ -313,4 +317,55 @@ fn the_chest_button_stops_the_robot_from_the_next_cycle() {
     );
     assert!(after.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{after:?}");
     assert!(*after.last().unwrap() < 0.05, "{after:?}");
+}
+
+/// The start on the real robot: the robot stands wherever it is (here crouched, 1.2 rad away
+/// from the stand at the knees) and the first command holds that measured pose with its
+/// stiffness still near zero; stiffness then rises over the 1 s ramp, and no command moves
+/// a joint faster than its limit on the way to the imitation.
+#[test]
+fn the_start_ramps_stiffness_up_from_the_measured_pose() {
+    let mut pipeline =
+        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let limits = pipeline.safety().config().limits.clone();
+    let ramp_s = pipeline.params().safety.stiffness_ramp_up_s;
+    let measured = mimic_core::robot::nao_crouch_pose();
+    let path = std::env::temp_dir().join(format!("mimic-rt-start-{}.sock", std::process::id()));
+    let mut mc = MockConfig::new(&path);
+    mc.max_cycles = Some(150);
+    mc.initial_position_rad = measured;
+    let (_, _, mock) = run_on_mock(&mut pipeline, mc, |_| {}, None);
+    let cmds: Vec<_> = mock.commands.iter().map(|c| c.command).collect();
+    assert!(cmds.len() >= 140, "{} commands", cmds.len());
+    // The first command is the measured pose, moved at most one cycle's velocity limit.
+    for (j, (q, m)) in cmds[0].position_rad.iter().zip(&measured).enumerate() {
+        assert!(
+            (q - m).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
+            "joint {j}: first command {q} vs measured {m}"
+        );
+    }
+    let stiffness = |k: usize| cmds[k].stiffness.iter().copied().fold(0.0f64, f64::max);
+    assert!(stiffness(0) < 0.05, "first stiffness {}", stiffness(0));
+    // Up over the ramp (83 cycles of 12 ms per second), never down during it.
+    let ramp_cycles = (ramp_s / 0.012) as usize;
+    assert!((0..ramp_cycles).all(|k| stiffness(k + 1) >= stiffness(k) - 1e-9));
+    assert!(
+        stiffness(ramp_cycles / 2) < 0.7,
+        "{}",
+        stiffness(ramp_cycles / 2)
+    );
+    assert!(
+        stiffness(ramp_cycles + 5) > 0.75,
+        "{}",
+        stiffness(ramp_cycles + 5)
+    );
+    for w in cmds.windows(2) {
+        for (j, (a, b)) in w[0].position_rad.iter().zip(&w[1].position_rad).enumerate() {
+            assert!(
+                (b - a).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
+                "joint {j} jumps {}",
+                (b - a).abs()
+            );
+        }
+    }
 }

@@ -96,6 +96,7 @@ pub enum StreamError {
 mod tests {
     use super::codec::{encode_euler_datagram, euler_item_from_pose, Header, MessageType};
     use super::*;
+    use crate::mocap::skeleton::SideSegments;
     use crate::mocap::skeleton::{
         ClipMeta, FootPoints, HumanClip, HumanFrame, LengthUnit, Segment, Side, SEGMENT_COUNT,
     };

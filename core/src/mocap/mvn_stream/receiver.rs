@@ -38,6 +38,7 @@ use super::codec::{
     MessageType, MxtpError, QuaternionItems, StreamUnits, TimeCode, HEADER_LEN, MAX_UDP_PAYLOAD,
 };
 use super::{StreamError, DEFAULT_PORT};
+use crate::mocap::skeleton::SideSegments;
 use crate::mocap::skeleton::{FootPoints, HumanFrame, Segment, Side, SEGMENT_COUNT};
 use crate::net::{split_from_query, Admission, PeerPin, PeerPolicy, PeerStats};
 use crate::spatial::{Iso3, Vec3};
