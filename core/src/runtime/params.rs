@@ -550,7 +550,16 @@ mod tests {
             let lola = RuntimeParams::load_for_backend(backend, &[]).unwrap();
             assert_eq!(lola.balance.preview.dt_s, 0.012, "{backend}");
             assert_eq!(lola.balance.feedback, d.balance.feedback);
-            assert_eq!(lola.safety, d.safety);
+            // The real robot crouches when its input is lost; the rest of safety is the
+            // defaults.
+            assert_eq!(
+                lola.safety,
+                SafetyParams {
+                    dropout_pose: SafePose::Crouch,
+                    ..d.safety
+                },
+                "{backend}"
+            );
             lola.validate().unwrap();
             let mut at_10_hz = lola;
             at_10_hz.balance.zmp_filter = d.balance.zmp_filter;
