@@ -36,43 +36,13 @@ pub enum SupportError {
         /// Number of input points.
         points: usize,
     },
-    /// The feet carry (almost) no load, so there is no centre of pressure.
-    #[error("no contact: total FSR force {total_force_n} N below {min_force_n} N")]
-    NoContact {
-        /// Sum of the sensor forces.
-        total_force_n: f64,
-        /// Threshold.
-        min_force_n: f64,
-    },
-    /// A sole parameter is out of range.
-    #[error("sole parameter {name} = {value} is out of range")]
-    InvalidParameter {
-        /// Field name.
-        name: &'static str,
-        /// Value.
-        value: f64,
-    },
+    /// The sole or sensor geometry: a parameter out of range, or no contact.
+    #[error(transparent)]
+    Sole(#[from] SoleError),
 }
 
 fn cross(o: Vec2, a: Vec2, b: Vec2) -> f64 {
     (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
-}
-
-impl From<SoleError> for SupportError {
-    fn from(e: SoleError) -> Self {
-        match e {
-            SoleError::InvalidParameter { name, value } => {
-                SupportError::InvalidParameter { name, value }
-            }
-            SoleError::NoContact {
-                total_force_n,
-                min_force_n,
-            } => SupportError::NoContact {
-                total_force_n,
-                min_force_n,
-            },
-        }
-    }
 }
 
 /// A convex polygon in world XY, counter-clockwise, stored inline (no allocation).
