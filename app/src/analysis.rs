@@ -23,7 +23,7 @@ use mimic_core::mocap::skeleton::HumanClip;
 use mimic_core::mocap::stance::{Stance, StanceChange, StanceParams, StanceTrack};
 use mimic_core::primitives::{
     reproduce_primitive, PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase,
-    PrimitiveModel, ReproducedTrajectory,
+    PrimitiveModel, Recognition, ReproducedTrajectory,
 };
 use mimic_core::retarget::mapping::MappingFile;
 use mimic_core::retarget::retargeter::{retarget_clip, RetargetOptions};
@@ -77,6 +77,8 @@ pub struct FramePrediction {
     pub stance: Stance,
     /// Window log-likelihood per primitive (database order).
     pub log_likelihoods: Vec<f64>,
+    /// How well the recognised primitive explains the window (its recognition margin).
+    pub recognition: Recognition,
     /// Predicted stance changes, in time order.
     pub changes: Vec<PredictedChange>,
 }
@@ -203,6 +205,7 @@ pub fn predict_clip(db: &Arc<PrimitiveDatabase>, clip: &HumanClip) -> Result<Hmm
                     velocity_factor: p.velocity_factor,
                     stance: p.stance,
                     log_likelihoods: p.log_likelihoods.clone(),
+                    recognition: p.recognition,
                     changes: p.changes.clone(),
                 });
             }
@@ -223,6 +226,7 @@ pub fn predict_clip(db: &Arc<PrimitiveDatabase>, clip: &HumanClip) -> Result<Hmm
                         velocity_factor: 1.0,
                         stance: Stance::DS,
                         log_likelihoods: vec![f64::NEG_INFINITY; db.len()],
+                        recognition: Recognition::Filling,
                         changes: Vec::new(),
                     },
                 });
@@ -371,6 +375,7 @@ mod tests {
             velocity_factor: 1.0,
             stance,
             log_likelihoods: vec![0.0],
+            recognition: Recognition::Filling,
             changes: changes
                 .iter()
                 .map(|(tc, from, to)| PredictedChange {

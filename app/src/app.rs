@@ -388,7 +388,9 @@ impl WorkbenchApp {
                 && (self.state.live.is_some() || t.mode == mimic_core::runtime::Mode::Predict)
         });
         if let Some(t) = from_loop {
-            let next = if t.primitive.valid {
+            let next = if t.prediction_unrecognised {
+                "motion not recognised: following with delay".to_owned()
+            } else if t.primitive.valid {
                 step(t.primitive.changes())
             } else if t.mode == mimic_core::runtime::Mode::Predict {
                 "recognising...".to_owned()

@@ -137,6 +137,11 @@ pub struct Telemetry {
     /// recognised primitive, its state and the predicted stance changes).
     pub mode: Mode,
     pub primitive: PrimitiveStatus,
+    /// Predict mode has set its predictions aside (they contradicted the human's lifts, or
+    /// no primitive explains the motion) and runs on the delayed reference; and whether the
+    /// reason is that no primitive explains the motion.
+    pub prediction_fallback: bool,
+    pub prediction_unrecognised: bool,
     /// The parameter snapshot this tick ran with, and the tick it came into force.
     pub params: RuntimeParams,
     pub params_since_tick: u64,
@@ -474,6 +479,8 @@ impl TickObserver for Reporter {
             safety: output.safety,
             mode: output.mode,
             primitive: output.primitive,
+            prediction_fallback: output.balance.prediction_fallback,
+            prediction_unrecognised: output.balance.prediction_unrecognised,
             params: self.params,
             params_since_tick: self.params_since_tick,
             emergency_stopped: self.emergency_stopped,

@@ -255,8 +255,14 @@ impl HmmPanel {
         if self.gmr_cache.as_ref().map(|c| c.0) != Some(primitive) {
             let rep = h.reproductions.get(primitive)?.as_ref()?;
             let names = &rep.feature_names;
-            let li = names.iter().position(|n| n == "lfoot_z_m")?;
-            let ri = names.iter().position(|n| n == "rfoot_z_m")?;
+            // Metres (`walking`) or leg lengths (`walking-normalised`), as the model has them.
+            let at = |base: &str| {
+                names
+                    .iter()
+                    .position(|n| n == &format!("{base}_m") || n == &format!("{base}_leg"))
+            };
+            let li = at("lfoot_z")?;
+            let ri = at("rfoot_z")?;
             let mut series: [Vec<PlotPoint>; 6] = Default::default();
             for (idx, (mean_s, band_s)) in [(li, (0usize, 2usize)), (ri, (1, 4))] {
                 let means: Vec<PlotPoint> = rep
@@ -349,6 +355,26 @@ impl Panel for HmmPanel {
                 "velocity factor",
                 format!("{:.2}", frame.velocity_factor),
             );
+            let recognition = match frame.recognition {
+                mimic_core::primitives::Recognition::Margin(m) => {
+                    let floor = state
+                        .params
+                        .applied
+                        .prediction_check
+                        .min_recognition_margin_nats;
+                    let verdict = if m >= floor {
+                        "explained"
+                    } else {
+                        "not explained: predictions set aside"
+                    };
+                    format!("margin {m:+.1} nats/frame (floor {floor:+.1}), {verdict}")
+                }
+                mimic_core::primitives::Recognition::Filling => "window filling".to_owned(),
+                mimic_core::primitives::Recognition::Uncalibrated => {
+                    "no calibration in the model".to_owned()
+                }
+            };
+            super::row_ui(ui, "recognition", recognition);
             let next = frame
                 .changes
                 .first()

@@ -24,6 +24,8 @@ pub struct ParamsPanel;
 /// Accessibility labels of the sliders tests drive.
 pub const K_P_LABEL: &str = "K_p (ZMP gain)";
 pub const K_C_LABEL: &str = "K_c (CoM gain)";
+/// Label of the recognition-floor slider.
+pub const RECOGNITION_FLOOR_LABEL: &str = "recognition floor";
 /// Label of the standing ZMP-gain slider.
 pub const K_P_STANDING_LABEL: &str = "K_p standing";
 /// Label of the standing CoM-gain slider.
@@ -274,6 +276,32 @@ impl ParamsPanel {
                     &mut p.command_stiffness,
                     0.0..=1.0,
                     "",
+                );
+            });
+        section_ui(ui, "Prediction check");
+        egui::Grid::new("prediction_check_params")
+            .num_columns(2)
+            .show(ui, |ui| {
+                let c = &mut p.prediction_check;
+                changed |= ui
+                    .checkbox(&mut c.enabled, "set wrong predictions aside")
+                    .changed();
+                ui.end_row();
+                changed |= param_ui(ui, "lift tolerance", &mut c.tolerance_s, 0.0..=1.0, "s");
+                changed |= param_ui(ui, "fall-back hold", &mut c.hold_s, 0.0..=5.0, "s");
+                changed |= param_ui(
+                    ui,
+                    RECOGNITION_FLOOR_LABEL,
+                    &mut c.min_recognition_margin_nats,
+                    -30.0..=5.0,
+                    "nats/frame",
+                );
+                changed |= param_ui(
+                    ui,
+                    "recognition hold",
+                    &mut c.recognition_hold_s,
+                    0.0..=3.0,
+                    "s",
                 );
             });
         changed

@@ -150,6 +150,9 @@ impl RobotPanel {
                             t.mode.name().to_owned()
                         };
                         row_ui(ui, "mode", primitive);
+                        if t.mode == mimic_core::runtime::Mode::Predict {
+                            row_ui(ui, "recognition", recognition_text(t));
+                        }
                         row_ui(ui, "human stance", t.stance.name());
                         if t.emergency_stopped {
                             ui.colored_label(theme::ERROR, "EMERGENCY STOP");
@@ -214,5 +217,23 @@ impl Panel for RobotPanel {
                         }
                     });
             });
+    }
+}
+
+/// The recognition line of predict mode: the recognised primitive's margin and whether the
+/// predictions are set aside.
+fn recognition_text(t: &crate::control::Telemetry) -> String {
+    use mimic_core::primitives::Recognition;
+    let margin = match t.primitive.recognition {
+        Recognition::Margin(m) => format!("margin {m:+.1} nats/frame"),
+        Recognition::Filling => "window filling".to_owned(),
+        Recognition::Uncalibrated => "no calibration in the model".to_owned(),
+    };
+    if t.prediction_unrecognised {
+        format!("{margin}: no primitive explains the motion, direct reference")
+    } else if t.prediction_fallback {
+        format!("{margin}: predictions contradicted, direct reference")
+    } else {
+        margin
     }
 }

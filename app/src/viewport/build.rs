@@ -394,18 +394,39 @@ fn feature(names: &[String], name: &str) -> Option<usize> {
     names.iter().position(|n| n == name)
 }
 
-/// Feet (left, right) and pelvis in the world from a `walking` feature vector, placed at
-/// the human's pelvis `origin` (x, y) with heading `yaw`; `advance_m` moves the pelvis
-/// along the heading.
+/// Feature `base` in metres: `base_m` of the `walking` sets, or `base_leg` of
+/// `walking-normalised` times the human's leg length `leg_m`.
+fn feature_m(
+    names: &[String],
+    x: &dyn Fn(usize) -> Option<f64>,
+    base: &str,
+    leg_m: f64,
+) -> Option<f32> {
+    let metres = |suffix: &str| {
+        names
+            .iter()
+            .position(|n| n.strip_suffix(suffix) == Some(base))
+    };
+    let v = match metres("_m") {
+        Some(i) => x(i)?,
+        None => x(metres("_leg")?)? * leg_m,
+    };
+    Some(v as f32)
+}
+
+/// Feet (left, right) and pelvis in the world from a walking feature vector (for
+/// `walking-normalised`, scaled by the human's leg length `leg_m`), placed at the human's
+/// pelvis `origin` (x, y) with heading `yaw`; `advance_m` moves the pelvis along the
+/// heading.
 fn pose_from_features(
     names: &[String],
     x: &dyn Fn(usize) -> Option<f64>,
     origin: Vec3,
-    yaw: f32,
+    (yaw, leg_m): (f32, f64),
     advance_m: f32,
 ) -> Option<[Vec3; 3]> {
-    let get = |n: &str| feature(names, n).and_then(x).map(|v| v as f32);
-    let pz = get("pelvis_z_m")?;
+    let get = |n: &str| feature_m(names, x, n, leg_m);
+    let pz = get("pelvis_z")?;
     let (s, c) = yaw.sin_cos();
     let pelvis = Vec3::new(origin.x + c * advance_m, origin.y + s * advance_m, pz);
     let foot = |px: &str, py: &str, pz: &str| -> Option<Vec3> {
@@ -413,8 +434,8 @@ fn pose_from_features(
         Some(pelvis + Vec3::new(c * fx - s * fy, s * fx + c * fy, fz))
     };
     Some([
-        foot("lfoot_x_m", "lfoot_y_m", "lfoot_z_m")?,
-        foot("rfoot_x_m", "rfoot_y_m", "rfoot_z_m")?,
+        foot("lfoot_x", "lfoot_y", "lfoot_z")?,
+        foot("rfoot_x", "rfoot_y", "rfoot_z")?,
         pelvis,
     ])
 }
@@ -437,6 +458,8 @@ pub fn add_hmm_overlay(scene: &mut ViewScene, state: &WorkbenchState, offset: Ve
     let Some(i) = h.frame_at(t) else { return };
     let Some(fp) = h.frames.get(i) else { return };
     let yaw = mimic_core::spatial::heading_rad(&pelvis.rotation) as f32;
+    let leg_m = mimic_core::primitives::features::leg_length_m(frame)
+        .unwrap_or(mimic_core::primitives::features::DEFAULT_LEG_LENGTH_M);
     let origin = v3(&pelvis.translation.vector) + offset;
     let primitive = state.hmm_primitive.unwrap_or(fp.primitive);
     let Some(p) = h.db.primitives().get(primitive) else {
@@ -447,7 +470,7 @@ pub fn add_hmm_overlay(scene: &mut ViewScene, state: &WorkbenchState, offset: Ve
     let k = state.hmm_state.unwrap_or(fp.state);
     if let Some(mean) = p.hmm().means().get(k) {
         let x = |j: usize| mean.get(j).copied();
-        if let Some([l, r, pz]) = pose_from_features(names, &x, origin, yaw, 0.0) {
+        if let Some([l, r, pz]) = pose_from_features(names, &x, origin, (yaw, leg_m), 0.0) {
             let c = linear_from_srgba(theme::GHOST);
             scene.sphere(pz, 0.06, c);
             scene.bone(pz, l, 0.022, c);
@@ -463,7 +486,10 @@ pub fn add_hmm_overlay(scene: &mut ViewScene, state: &WorkbenchState, offset: Ve
     let Some(traj) = h.trajectory(i) else { return };
     let dim = h.dim;
     let dt = h.trajectory_dt_s as f32;
-    let speed_i = feature(names, "pelvis_speed_m_s");
+    // Speed in m/s (`walking`) or leg lengths per second (`walking-normalised`).
+    let speed = feature(names, "pelvis_speed_m_s")
+        .map(|i| (i, 1.0))
+        .or_else(|| feature(names, "pelvis_speed_leg_per_s").map(|i| (i, leg_m as f32)));
     let mut advance = 0.0f32;
     let path = linear_from_srgba(theme::GMR_PATH);
     let mut feet_at: Vec<[Vec3; 2]> = Vec::with_capacity(h.steps);
@@ -471,10 +497,12 @@ pub fn add_hmm_overlay(scene: &mut ViewScene, state: &WorkbenchState, offset: Ve
         let Some(row) = traj.get(j * dim..(j + 1) * dim) else {
             break;
         };
-        let v = speed_i.and_then(|s| row.get(s)).copied().unwrap_or(0.0);
+        let v = speed
+            .and_then(|(s, k)| row.get(s).map(|v| v * k))
+            .unwrap_or(0.0);
         advance += v.max(0.0) * dt;
         let x = |f: usize| row.get(f).map(|v| f64::from(*v));
-        let Some([l, r, _]) = pose_from_features(names, &x, origin, yaw, advance) else {
+        let Some([l, r, _]) = pose_from_features(names, &x, origin, (yaw, leg_m), advance) else {
             break;
         };
         feet_at.push([l, r]);

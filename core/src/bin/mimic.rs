@@ -101,8 +101,9 @@ enum Command {
         /// EM iterations.
         #[arg(long, default_value_t = 30)]
         iters: usize,
-        /// Feature set: walking or walking-no-stance.
-        #[arg(long, default_value = "walking")]
+        /// Feature set: walking-normalised (leg lengths, independent of body size),
+        /// walking (metres) or walking-no-stance.
+        #[arg(long, default_value = "walking-normalised")]
         features: String,
         /// Primitive name.
         #[arg(long, default_value = "walking")]
@@ -369,6 +370,9 @@ enum EvalCommand {
         /// Stance-change timing only, no balance runs.
         #[arg(long)]
         prediction_only: bool,
+        /// Feature set of the learned primitives (default: the one `mimic learn` uses).
+        #[arg(long)]
+        features: Option<String>,
         #[arg(long)]
         json: bool,
     },
@@ -496,22 +500,37 @@ fn main() -> Result<()> {
                     horizon_s,
                     sway,
                     prediction_only,
+                    features,
                     json,
                 },
         } => {
+            let features = match features.as_deref() {
+                Some(name) => mimic_core::primitives::features::FeatureSet::parse(name)
+                    .with_context(|| format!("unknown feature set `{name}`"))?,
+                None => mimic_core::primitives::LearnOptions::default().feature_set,
+            };
             #[cfg(feature = "sim")]
             {
                 eval_subjects(
                     &files,
                     (lead_in, rate, horizon_s),
                     sway.as_deref(),
-                    prediction_only,
+                    (prediction_only, features),
                     json,
                 )
             }
             #[cfg(not(feature = "sim"))]
             {
-                let _ = (files, lead_in, rate, horizon_s, sway, prediction_only, json);
+                let _ = (
+                    files,
+                    lead_in,
+                    rate,
+                    horizon_s,
+                    sway,
+                    prediction_only,
+                    features,
+                    json,
+                );
                 Err(not_built_in("mimic eval subjects", "simulator", "sim"))
             }
         }
@@ -907,7 +926,9 @@ fn learn(
     };
     let feature_set =
         mimic_core::primitives::features::FeatureSet::parse(features).with_context(|| {
-            format!("unknown feature set `{features}` (walking, walking-no-stance)")
+            format!(
+                "unknown feature set `{features}` (walking, walking-no-stance, walking-normalised)"
+            )
         })?;
     let mut opts = LearnOptions {
         name: name.to_string(),
@@ -1178,6 +1199,17 @@ fn eval_prediction(
                 l.lead_s, l.matched, l.missed, l.timing_error_s.mean, l.timing_error_s.sd
             );
         }
+        let r = &e.recognition;
+        println!(
+            "recognition margin over {} frames: p01 {:+.1}, p05 {:+.1}, median {:+.1} nats/frame; \
+             {:.1} % of them below the floor {:+.1} (predictions set aside)",
+            r.frames,
+            r.p01_nats,
+            r.p05_nats,
+            r.median_nats,
+            100.0 * r.below_floor_share,
+            opts.recognition_floor_nats
+        );
     }
     Ok(())
 }
@@ -1290,13 +1322,27 @@ fn eval_balance(
     Ok(())
 }
 
+/// The recognition margins of evaluated frames, one line.
+fn recognition_line(r: &mimic_core::primitives::eval::RecognitionStats) -> String {
+    format!(
+        "recognition margin over {} frames: p01 {:+.1}, p05 {:+.1}, median {:+.1} nats/frame; \
+         {:.1} % of them below the floor",
+        r.frames,
+        r.p01_nats,
+        r.p05_nats,
+        r.median_nats,
+        100.0 * r.below_floor_share
+    )
+}
+
 /// One mode's pooled balance figures as `mimic eval balance` prints them.
 #[cfg(feature = "sim")]
 fn pooled_line(label: &str, p: &mimic_core::runtime::simulate::PooledFigures) -> String {
     format!(
         "{label:>6}: falls {} of {} runs, {} of {} followed lifts without delay ({:.0} %), {} \
          missed, mean delay {:.3} s, true CoP min {:+.1} mm, tipping {:.2} s, tilt max {:.1} \
-         deg, limit breaches {}, prediction set aside {:.0} % of the time",
+         deg, limit breaches {}, prediction set aside {:.0} % of the time ({:.0} % no primitive \
+         explained the motion)",
         p.falls,
         p.runs,
         p.without_delay,
@@ -1308,7 +1354,8 @@ fn pooled_line(label: &str, p: &mimic_core::runtime::simulate::PooledFigures) ->
         p.tipping_s,
         p.max_torso_tilt_rad.to_degrees(),
         p.joint_limit_breaches,
-        100.0 * p.fallback_share
+        100.0 * p.fallback_share,
+        100.0 * p.unrecognised_share
     )
 }
 
@@ -1317,7 +1364,7 @@ fn eval_subjects(
     files: &[PathBuf],
     (lead_in_s, rate_hz, horizon_s): (f64, Option<f64>, f64),
     sway: Option<&std::path::Path>,
-    prediction_only: bool,
+    (prediction_only, features): (bool, mimic_core::primitives::features::FeatureSet),
     as_json: bool,
 ) -> Result<()> {
     use mimic_core::primitives::EvalOptions;
@@ -1356,6 +1403,7 @@ fn eval_subjects(
         },
         sway,
         prediction_only,
+        features,
     };
     let print_fold = |f: &SubjectFold| {
         let p = &f.prediction;
@@ -1370,6 +1418,7 @@ fn eval_subjects(
             "  stance changes: {} scored ({} skipped), {} missed; timing error mean {:+.3} s, sd {:.3}",
             p.stance_changes, p.skipped, p.missed, s.mean, s.sd
         );
+        println!("  {}", recognition_line(&p.recognition));
         for (label, pooled) in &f.pooled {
             if pooled.runs > 0 {
                 println!("  {}", pooled_line(label, pooled));
@@ -1397,6 +1446,11 @@ fn eval_subjects(
         s.sd,
         s.max,
         s.min
+    );
+    println!(
+        "pooled recognition: {:.1} % of {} held-out frames below the floor",
+        100.0 * p.below_recognition_floor_share,
+        p.recognition_frames
     );
     for (label, pooled) in &report.pooled {
         if pooled.runs > 0 {

@@ -68,6 +68,26 @@ pub struct TrainingInfo {
     pub n_cycles: usize,
 }
 
+/// How well a primitive explains its own training data, for the online recognition
+/// confidence: the mean log-likelihood per frame over a window (`ln P(x_t | x_<t)`, the online
+/// filter's one-step predictive density, uniform start, as the predictor runs it) at every
+/// training frame whose window is full. A window of live motion far below these is motion the
+/// primitive does not explain.
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecognitionCalibration {
+    /// Window the figures were taken over, seconds.
+    pub window_s: f64,
+    /// Median over the training windows of the mean log-likelihood per frame, nats.
+    pub median_nats: f64,
+    /// Its 5th percentile, nats.
+    pub p05_nats: f64,
+    /// Its 1st percentile, nats.
+    pub p01_nats: f64,
+    /// Training windows measured.
+    pub windows: usize,
+}
+
 /// Primitive metadata stored in `metadata.primitive` of the model file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -98,6 +118,10 @@ pub struct PrimitiveMeta {
     pub mean_speed_m_s: f64,
     /// Training summary.
     pub training: TrainingInfo,
+    /// The recognition calibration (absent in models learned before it existed: the
+    /// predictor then reports no confidence for the primitive).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recognition: Option<RecognitionCalibration>,
 }
 
 /// A learned primitive: the model file, its metadata and derived tables.
@@ -240,6 +264,19 @@ fn check_meta(meta: &PrimitiveMeta, hmm: &Hmm, file: &Path) -> Result<()> {
             &format!("{f}.mean_speed_m_s"),
             "must be finite",
         ));
+    }
+    if let Some(r) = &meta.recognition {
+        let ordered = r.p01_nats <= r.p05_nats && r.p05_nats <= r.median_nats;
+        let finite = [r.median_nats, r.p05_nats, r.p01_nats]
+            .iter()
+            .all(|v| v.is_finite());
+        if !(pos(r.window_s) && finite && ordered && r.windows > 0) {
+            return Err(meta_err(
+                file,
+                &format!("{f}.recognition"),
+                "needs window_s > 0, finite p01 <= p05 <= median and windows > 0",
+            ));
+        }
     }
     Ok(())
 }

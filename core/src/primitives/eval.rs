@@ -19,11 +19,16 @@
 //!
 //! Statistics pool all scored changes of all clips: mean, sample standard deviation, max and
 //! min of the timing errors (seconds).
+//!
+//! **Recognition**: the recognised primitive's recognition margin ([`Recognition`]) at every
+//! frame whose window is full, per clip and pooled: its 1st and 5th percentiles, median, and
+//! the share of those frames below [`EvalOptions::recognition_floor_nats`] (the frames on
+//! which predict mode would set the predictions aside as motion no primitive explains).
 
 use serde::{Deserialize, Serialize};
 
 use super::database::PrimitiveDatabase;
-use super::predictor::{Predictor, PredictorOptions};
+use super::predictor::{Predictor, PredictorOptions, Recognition, DEFAULT_RECOGNITION_FLOOR_NATS};
 use super::Result;
 use crate::mocap::skeleton::HumanClip;
 use crate::mocap::stance::{estimate_clip, Stance};
@@ -37,6 +42,8 @@ pub struct EvalOptions {
     pub leads_s: Vec<f64>,
     /// Resample test clips to this rate first (None: their own rate).
     pub rate_hz: Option<f64>,
+    /// The recognition margin below which a frame counts as not explained, nats per frame.
+    pub recognition_floor_nats: f64,
 }
 
 impl Default for EvalOptions {
@@ -45,6 +52,49 @@ impl Default for EvalOptions {
             horizon_s: 1.2,
             leads_s: vec![0.2, 0.4, 0.6, 0.8, 1.0, 1.2],
             rate_hz: None,
+            recognition_floor_nats: DEFAULT_RECOGNITION_FLOOR_NATS,
+        }
+    }
+}
+
+/// The recognition margins of a set of frames (nats per frame; NaN when no frame had a full
+/// window of a calibrated primitive).
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RecognitionStats {
+    /// Frames with a margin.
+    pub frames: usize,
+    /// 1st percentile.
+    pub p01_nats: f64,
+    /// 5th percentile.
+    pub p05_nats: f64,
+    /// Median.
+    pub median_nats: f64,
+    /// Share of the frames below the floor.
+    pub below_floor_share: f64,
+}
+
+impl RecognitionStats {
+    /// Statistics of `margins` against `floor_nats`.
+    pub fn of(margins: &[f64], floor_nats: f64) -> Self {
+        let mut m: Vec<f64> = margins.iter().copied().filter(|v| v.is_finite()).collect();
+        m.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let last = m.len().saturating_sub(1);
+            m.get(((p * last as f64).round() as usize).min(last))
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        let below = m.iter().filter(|v| **v < floor_nats).count();
+        Self {
+            frames: m.len(),
+            p01_nats: q(0.01),
+            p05_nats: q(0.05),
+            median_nats: q(0.5),
+            below_floor_share: if m.is_empty() {
+                f64::NAN
+            } else {
+                below as f64 / m.len() as f64
+            },
         }
     }
 }
@@ -127,6 +177,8 @@ pub struct ClipEval {
     pub changes: Vec<ScoredChange>,
     /// Fraction of frames on which each primitive was recognised, by database order.
     pub recognised_fraction: Vec<f64>,
+    /// The recognised primitive's recognition margins.
+    pub recognition: RecognitionStats,
 }
 
 /// Result of [`evaluate_prediction`].
@@ -146,6 +198,8 @@ pub struct PredictionEval {
     pub horizon_s: f64,
     /// Recognition window, seconds.
     pub window_s: f64,
+    /// The recognised primitive's recognition margins over all clips.
+    pub recognition: RecognitionStats,
     /// Per clip.
     pub clips: Vec<ClipEval>,
 }
@@ -185,6 +239,7 @@ pub fn evaluate_prediction(
     let mut errors = Vec::new();
     let (mut scored, mut missed, mut skipped) = (0usize, 0usize, 0usize);
     let mut out_clips = Vec::with_capacity(clips.len());
+    let mut all_margins = Vec::new();
     for (name, clip0) in clips {
         let resampled;
         let clip = match opts.rate_hz {
@@ -197,11 +252,15 @@ pub fn evaluate_prediction(
         let mut pred = Predictor::new(db.clone(), clip.rate_hz, popts)?;
         let mut frames: Vec<(f64, FramePrediction)> = Vec::with_capacity(clip.frames.len());
         let mut recognised = vec![0usize; db.len()];
+        let mut margins = Vec::with_capacity(clip.frames.len());
         for f in &clip.frames {
             match pred.step(f) {
                 Ok(p) => {
                     if let Some(c) = recognised.get_mut(p.primitive) {
                         *c += 1;
+                    }
+                    if let Recognition::Margin(m) = p.recognition {
+                        margins.push(m);
                     }
                     frames.push((
                         f.t_s,
@@ -262,7 +321,9 @@ pub fn evaluate_prediction(
             rate_hz: clip.rate_hz,
             changes,
             recognised_fraction: recognised.iter().map(|c| *c as f64 / total).collect(),
+            recognition: RecognitionStats::of(&margins, opts.recognition_floor_nats),
         });
+        all_margins.extend(margins);
     }
     Ok(PredictionEval {
         stance_changes: scored,
@@ -281,6 +342,7 @@ pub fn evaluate_prediction(
             .collect(),
         horizon_s: h,
         window_s: popts.window_s,
+        recognition: RecognitionStats::of(&all_margins, opts.recognition_floor_nats),
         clips: out_clips,
     })
 }
@@ -301,5 +363,18 @@ mod tests {
         assert_eq!(match_change(&pred, 2.0, Stance::LS, 0.6), Some(-0.5));
         assert_eq!(match_change(&pred, 2.0, Stance::RS, 0.6), None);
         assert!((match_change(&pred, 1.1, Stance::RS, 0.6).unwrap() + 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn recognition_stats_count_the_frames_below_the_floor() {
+        let margins: Vec<f64> = (0..100).map(|i| f64::from(i) - 10.0).collect();
+        let s = RecognitionStats::of(&margins, -4.0);
+        assert_eq!(s.frames, 100);
+        assert!((s.below_floor_share - 0.06).abs() < 1e-12);
+        assert_eq!(s.median_nats, 40.0);
+        assert_eq!(s.p01_nats, -9.0);
+        let none = RecognitionStats::of(&[f64::NAN], -4.0);
+        assert_eq!(none.frames, 0);
+        assert!(none.below_floor_share.is_nan() && none.median_nats.is_nan());
     }
 }

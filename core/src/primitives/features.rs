@@ -10,6 +10,15 @@
 //!   pelvis in the heading-aligned frame (x forward, y left, z up; metres), pelvis height
 //!   (m), pelvis horizontal speed (m/s), stance code (DS 0, LS 1, RS 2; the discrete element).
 //! * `walking-no-stance` (8 values): the same without the stance element.
+//! * `walking-normalised` (9 values, the default of [`crate::primitives::LearnOptions`] and
+//!   of the bundled models): the `walking` values made independent of body size, so a model
+//!   learned on some people fits people of another size: foot centres relative to the pelvis
+//!   and the pelvis height in leg lengths, the pelvis speed in leg lengths per second, stance.
+//!   The leg length is the mean over both legs of hip–knee plus knee–ankle (segment origins),
+//!   averaged causally over the frames seen since the last reset ([`DEFAULT_LEG_LENGTH_M`]
+//!   until a frame has a leg's segments). (Measuring the pelvis height from the lower foot
+//!   instead, against captures whose feet drift up over a walk, was tried: leave one subject
+//!   out on the CMU walks, its stance-change timing sd was 0.147 s against 0.127 s.)
 //! * `whole-body`: robot joint angles after kinematic mapping plus stance; built by the
 //!   retargeting layer through [`whole_body_features`].
 //!
@@ -30,6 +39,8 @@ pub enum FeatureSet {
     Walking,
     /// As `Walking` without the stance element.
     WalkingNoStance,
+    /// As `Walking` in leg lengths (independent of body size).
+    WalkingNormalised,
     /// Robot joint angles after kinematic mapping, plus stance.
     WholeBody,
 }
@@ -40,6 +51,7 @@ impl FeatureSet {
         match s {
             "walking" => Some(FeatureSet::Walking),
             "walking-no-stance" => Some(FeatureSet::WalkingNoStance),
+            "walking-normalised" => Some(FeatureSet::WalkingNormalised),
             "whole-body" => Some(FeatureSet::WholeBody),
             _ => None,
         }
@@ -49,7 +61,7 @@ impl FeatureSet {
     /// depends on the robot).
     pub fn dim(self) -> Option<usize> {
         match self {
-            FeatureSet::Walking => Some(WALKING_DIM),
+            FeatureSet::Walking | FeatureSet::WalkingNormalised => Some(WALKING_DIM),
             FeatureSet::WalkingNoStance => Some(WALKING_DIM - 1),
             FeatureSet::WholeBody => None,
         }
@@ -58,13 +70,31 @@ impl FeatureSet {
     /// Index of the discrete stance element, if the set has one.
     pub fn stance_index(self, dim: usize) -> Option<usize> {
         match self {
-            FeatureSet::Walking | FeatureSet::WholeBody => dim.checked_sub(1),
+            FeatureSet::Walking | FeatureSet::WalkingNormalised | FeatureSet::WholeBody => {
+                dim.checked_sub(1)
+            }
             FeatureSet::WalkingNoStance => None,
         }
     }
 
     /// Names of the values, for files and the HMM inspector.
     pub fn names(self) -> Vec<String> {
+        if self == FeatureSet::WalkingNormalised {
+            return [
+                "lfoot_x_leg",
+                "lfoot_y_leg",
+                "lfoot_z_leg",
+                "rfoot_x_leg",
+                "rfoot_y_leg",
+                "rfoot_z_leg",
+                "pelvis_z_leg",
+                "pelvis_speed_leg_per_s",
+                "stance",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        }
         let mut v: Vec<String> = [
             "lfoot_x_m",
             "lfoot_y_m",
@@ -79,7 +109,7 @@ impl FeatureSet {
         .map(|s| s.to_string())
         .collect();
         match self {
-            FeatureSet::Walking => v.push("stance".into()),
+            FeatureSet::Walking | FeatureSet::WalkingNormalised => v.push("stance".into()),
             FeatureSet::WalkingNoStance => {}
             FeatureSet::WholeBody => v = vec!["stance".into()],
         }
@@ -89,6 +119,38 @@ impl FeatureSet {
 
 /// Number of values of the `walking` set.
 pub const WALKING_DIM: usize = 9;
+
+/// Leg length assumed by `walking-normalised` until a frame shows both legs (m; an adult's
+/// hip–ankle length).
+pub const DEFAULT_LEG_LENGTH_M: f64 = 0.85;
+
+/// Hip–knee plus knee–ankle, averaged over the legs the frame has (m).
+pub fn leg_length_m(frame: &HumanFrame) -> Option<f64> {
+    let legs = [
+        (
+            Segment::LeftUpperLeg,
+            Segment::LeftLowerLeg,
+            Segment::LeftFoot,
+        ),
+        (
+            Segment::RightUpperLeg,
+            Segment::RightLowerLeg,
+            Segment::RightFoot,
+        ),
+    ];
+    let (mut sum, mut n) = (0.0, 0u32);
+    for (hip, knee, ankle) in legs {
+        if let (Some(h), Some(k), Some(a)) = (
+            frame.position(hip),
+            frame.position(knee),
+            frame.position(ankle),
+        ) {
+            sum += (k - h).norm() + (a - k).norm();
+            n += 1;
+        }
+    }
+    (n > 0 && sum > 0.0).then(|| sum / f64::from(n))
+}
 
 /// Parameters of feature extraction.
 #[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -117,6 +179,9 @@ pub struct FeatureExtractor {
     times: [f64; RING],
     head: usize,
     len: usize,
+    /// Sum and count of the leg lengths seen since the last reset (`walking-normalised`).
+    leg_sum_m: f64,
+    leg_frames: u64,
 }
 
 impl FeatureExtractor {
@@ -129,6 +194,17 @@ impl FeatureExtractor {
             times: [0.0; RING],
             head: 0,
             len: 0,
+            leg_sum_m: 0.0,
+            leg_frames: 0,
+        }
+    }
+
+    /// The leg length in use (m): the mean of the frames seen, or the default before any.
+    pub fn leg_length_m(&self) -> f64 {
+        if self.leg_frames == 0 {
+            DEFAULT_LEG_LENGTH_M
+        } else {
+            self.leg_sum_m / self.leg_frames as f64
         }
     }
 
@@ -137,9 +213,11 @@ impl FeatureExtractor {
         self.set
     }
 
-    /// Forgets the speed history.
+    /// Forgets the speed history and the leg length.
     pub fn reset(&mut self) {
         self.len = 0;
+        self.leg_sum_m = 0.0;
+        self.leg_frames = 0;
     }
 
     /// Writes the features of `frame` (with its estimated `stance`) into `out`; returns
@@ -185,11 +263,32 @@ impl FeatureExtractor {
         } else {
             0.0
         };
-        let vals = [l.x, l.y, l.z, r.x, r.y, r.z, p.z, speed];
+        let vals = if self.set == FeatureSet::WalkingNormalised {
+            if let Some(leg) = leg_length_m(frame) {
+                self.leg_sum_m += leg;
+                self.leg_frames += 1;
+            }
+            let k = 1.0 / self.leg_length_m();
+            [
+                k * l.x,
+                k * l.y,
+                k * l.z,
+                k * r.x,
+                k * r.y,
+                k * r.z,
+                k * p.z,
+                k * speed,
+            ]
+        } else {
+            [l.x, l.y, l.z, r.x, r.y, r.z, p.z, speed]
+        };
         for (o, v) in out.iter_mut().zip(vals.iter()) {
             *o = *v;
         }
-        if self.set == FeatureSet::Walking {
+        if matches!(
+            self.set,
+            FeatureSet::Walking | FeatureSet::WalkingNormalised
+        ) {
             if let Some(last) = out.last_mut() {
                 *last = f64::from(stance.code());
             }
@@ -246,6 +345,65 @@ mod tests {
             assert!((out[7] - 1.2).abs() < 1e-9, "speed {}", out[7]);
             assert_eq!(out[8], 1.0);
         }
+    }
+
+    #[test]
+    fn normalised_features_do_not_depend_on_body_size() {
+        // The same walk by a person 1.3 times as large.
+        let scaled = |f: &HumanFrame, k: f64| {
+            let mut g = f.clone();
+            for s in g.segments.iter_mut().flatten() {
+                s.translation.vector *= k;
+            }
+            for foot in g.feet.iter_mut().flatten() {
+                foot.heel_in_world *= k;
+                foot.toe_in_world *= k;
+            }
+            g
+        };
+        let with_legs = |t: f64| {
+            let mut f = frame(t, 1.2 * t, 0.4);
+            for (hip, knee, ankle, y) in [
+                (
+                    Segment::LeftUpperLeg,
+                    Segment::LeftLowerLeg,
+                    Segment::LeftFoot,
+                    0.1,
+                ),
+                (
+                    Segment::RightUpperLeg,
+                    Segment::RightLowerLeg,
+                    Segment::RightFoot,
+                    -0.1,
+                ),
+            ] {
+                let x = 1.2 * t;
+                f.segments[hip.index()] = Some(Iso3::translation(x, y, 0.85));
+                f.segments[knee.index()] = Some(Iso3::translation(x + 0.1, y, 0.45));
+                f.segments[ankle.index()] = Some(Iso3::translation(x, y, 0.05));
+            }
+            f
+        };
+        let mut a = FeatureExtractor::new(FeatureSet::WalkingNormalised, FeatureParams::default());
+        let mut b = a.clone();
+        let (mut fa, mut fb) = ([0.0; WALKING_DIM], [0.0; WALKING_DIM]);
+        for k in 0..30 {
+            let f = with_legs(k as f64 * 0.01);
+            assert!(a.extract(&f, Stance::RS, &mut fa));
+            assert!(b.extract(&scaled(&f, 1.3), Stance::RS, &mut fb));
+        }
+        let leg = 2.0 * (0.1f64.powi(2) + 0.4f64.powi(2)).sqrt();
+        assert!((a.leg_length_m() - leg).abs() < 1e-9);
+        assert!((b.leg_length_m() - 1.3 * leg).abs() < 1e-9);
+        for (x, y) in fa.iter().zip(&fb) {
+            assert!((x - y).abs() < 1e-9, "{fa:?} vs {fb:?}");
+        }
+        // Pelvis 0.9 m high, in leg lengths; speed 1.2 m/s likewise.
+        assert!((fa[6] - 0.9 / leg).abs() < 1e-9, "{fa:?}");
+        assert!((fa[7] - 1.2 / leg).abs() < 1e-9, "{fa:?}");
+        assert_eq!(fa[8], 2.0);
+        a.reset();
+        assert_eq!(a.leg_length_m(), DEFAULT_LEG_LENGTH_M);
     }
 
     #[test]

@@ -17,7 +17,10 @@
 //!    mean of the phases where paths enter it) and duration (to the next state's entry);
 //!    from the labels: the stance timeline (circular median phase of each kind of stance
 //!    change that occurs in at least half of the cycles);
-//! 5. the temporal Gaussians (source paper eq. 1-3) over `[phase, features]` with the period.
+//! 5. the temporal Gaussians (source paper eq. 1-3) over `[phase, features]` with the period;
+//! 6. the recognition calibration ([`RecognitionCalibration`]): the training sequences run
+//!    through the online filter with the predictor's default window, and the quantiles of
+//!    the mean log-likelihood per frame over it.
 //!
 //! Clip builders (the data has no standing or squatting recordings, so these primitives are
 //! made from real frames, see each function for exactly how): [`standing_clip`],
@@ -26,9 +29,11 @@
 use serde::{Deserialize, Serialize};
 
 use super::database::{
-    PhaseEvent, PrimitiveMeta, PrimitiveModel, TrainingInfo, PRIMITIVE_FORMAT_VERSION,
+    PhaseEvent, PrimitiveMeta, PrimitiveModel, RecognitionCalibration, TrainingInfo,
+    PRIMITIVE_FORMAT_VERSION,
 };
 use super::features::{FeatureExtractor, FeatureParams, FeatureSet};
+use super::predictor::PredictorOptions;
 use super::{PrimitiveError, Result};
 use crate::hmm::{
     CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, OnlineFilter,
@@ -91,7 +96,7 @@ impl Default for LearnOptions {
     fn default() -> Self {
         Self {
             name: "walking".into(),
-            feature_set: FeatureSet::Walking,
+            feature_set: FeatureSet::WalkingNormalised,
             feature_params: FeatureParams::default(),
             stance_params: StanceParams::default(),
             n_states: 20,
@@ -223,13 +228,9 @@ fn phases_from_events(
 
 /// The online Viterbi end state per frame of every kept sequence, with the causal stance in
 /// the stance element and uniform start probabilities: what the predictor will see.
-fn online_paths(
-    hmm: &Hmm,
-    data: &SequenceSet,
-    kept: &[(usize, Vec<f64>)],
-    seqs: &[Sequence],
-    stance_dim: Option<usize>,
-) -> Result<Vec<Vec<usize>>> {
+/// The HMM as the predictor runs it online: the same transitions and emissions, start
+/// probabilities uniform (a person may be met anywhere in the cycle).
+fn with_uniform_start(hmm: &Hmm) -> Result<Hmm> {
     let n = hmm.n_states();
     let start = DVector::from_element(n, 1.0 / n as f64);
     let online = match hmm.discrete() {
@@ -247,12 +248,37 @@ fn online_paths(
             hmm.covariances().to_vec(),
         )?,
     };
-    let mut filter = OnlineFilter::new(&online, 1, 1)?;
+    Ok(online)
+}
+
+/// The training sequences run through the online filter as the predictor runs them (uniform
+/// start, the stance element from the online estimator): the online Viterbi state of every
+/// frame, and the mean log-likelihood per frame over the last `window` frames at every frame
+/// whose window is full.
+struct OnlinePass {
+    paths: Vec<Vec<usize>>,
+    window_means_nats: Vec<f64>,
+}
+
+fn online_pass(
+    hmm: &Hmm,
+    data: &SequenceSet,
+    kept: &[(usize, Vec<f64>)],
+    seqs: &[Sequence],
+    stance_dim: Option<usize>,
+    window: usize,
+) -> Result<OnlinePass> {
+    let online = with_uniform_start(hmm)?;
+    let window = window.max(1);
+    let mut filter = OnlineFilter::new(&online, window, 1)?;
     let mut x = vec![0.0; data.dim()];
-    let mut out = Vec::with_capacity(kept.len());
+    let mut paths = Vec::with_capacity(kept.len());
+    let mut window_means_nats = Vec::with_capacity(data.n_frames());
     for (si, (seq_index, _)) in kept.iter().enumerate() {
         filter.reset();
-        let seq = &seqs[*seq_index];
+        let Some(seq) = seqs.get(*seq_index) else {
+            continue;
+        };
         let mut path = Vec::with_capacity(data.len_of(si));
         for t in 0..data.len_of(si) {
             x.copy_from_slice(data.frame(si, t));
@@ -262,12 +288,42 @@ fn online_paths(
             if filter.step(&x).is_err() {
                 filter.reset();
                 let _ = filter.step(&x);
+            } else if filter.window_frames() >= window {
+                window_means_nats.push(filter.window_log_likelihood() / window as f64);
             }
             path.push(filter.viterbi_state());
         }
-        out.push(path);
+        paths.push(path);
     }
-    Ok(out)
+    Ok(OnlinePass {
+        paths,
+        window_means_nats,
+    })
+}
+
+/// The recognition calibration from the window means of the training data (`None` when no
+/// window was full).
+fn recognition_calibration(
+    mut window_means_nats: Vec<f64>,
+    window_s: f64,
+) -> Option<RecognitionCalibration> {
+    window_means_nats.retain(|v| v.is_finite());
+    if window_means_nats.is_empty() {
+        return None;
+    }
+    window_means_nats.sort_by(f64::total_cmp);
+    let m = window_means_nats.len();
+    let quantile = |q: f64| {
+        let i = ((q * (m - 1) as f64).round() as usize).min(m - 1);
+        window_means_nats.get(i).copied().unwrap_or(f64::NAN)
+    };
+    Some(RecognitionCalibration {
+        window_s,
+        median_nats: quantile(0.5),
+        p05_nats: quantile(0.05),
+        p01_nats: quantile(0.01),
+        windows: m,
+    })
 }
 
 /// Learns a primitive from `(name, clip)` pairs (names go into the model's training info).
@@ -530,8 +586,12 @@ pub fn learn_primitive(
     };
     let report = hmm.fit(&data, &fit, on_iteration)?;
     // 4. entry phases, durations, stance timeline
+    let window_s = PredictorOptions::default().window_s;
+    let window = ((window_s * rate_hz).round() as usize).max(1);
+    let pass = online_pass(&hmm, &data, &kept, &seqs, stance_dim, window)?;
+    let recognition = recognition_calibration(pass.window_means_nats, window_s);
     let paths: Vec<Vec<usize>> = if opts.online_entry_phases {
-        online_paths(&hmm, &data, &kept, &seqs, stance_dim)?
+        pass.paths
     } else {
         hmm.viterbi_all(&data)?
             .into_iter()
@@ -658,6 +718,7 @@ pub fn learn_primitive(
             n_sequences: data.n_sequences(),
             n_cycles,
         },
+        recognition,
     };
     let file = ModelFile {
         hmm,

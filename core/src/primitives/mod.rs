@@ -39,7 +39,10 @@ pub mod reproduce;
 
 use std::path::PathBuf;
 
-pub use database::{PhaseEvent, PrimitiveDatabase, PrimitiveMeta, PrimitiveModel, TrainingInfo};
+pub use database::{
+    PhaseEvent, PrimitiveDatabase, PrimitiveMeta, PrimitiveModel, RecognitionCalibration,
+    TrainingInfo,
+};
 
 /// The bundled primitive models (relative to the repository root), in database order.
 pub const BUNDLED_MODELS: [&str; 3] = [
@@ -65,7 +68,7 @@ pub use learn::{
     base_standing_frame, learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions,
     LearnReport,
 };
-pub use predictor::{PredictedChange, Prediction, Predictor, PredictorOptions};
+pub use predictor::{PredictedChange, Prediction, Predictor, PredictorOptions, Recognition};
 pub use reproduce::{reproduce_primitive, ReproducedTrajectory};
 
 use crate::hmm::HmmError;

@@ -14,7 +14,11 @@
 //!   entries span at least a quarter cycle, kept between `velocity_range`, and held when the
 //!   path jumps backwards (that restarts its history).
 //!
-//! The primitive with the largest window log-likelihood is reported as recognised, and its
+//! The primitive with the largest window log-likelihood is reported as recognised, with its
+//! **recognition margin**: the window's mean log-likelihood per frame minus the 5th percentile
+//! that the primitive's own training windows gave ([`RecognitionCalibration`] of the model);
+//! below zero the motion is explained worse than 95 % of the primitive's training, and far
+//! below it no primitive explains the motion (the pipeline then sets predictions aside). Its
 //! phase and `v` give the prediction for the next `horizon_s`: the feature trajectory (GMR
 //! mean of the temporal Gaussians at phase `phase + v tau`, from the table of
 //! [`PrimitiveModel`]) every `trajectory_dt_s`, and the stance changes of the learned stance
@@ -32,7 +36,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::database::{PrimitiveDatabase, PrimitiveModel};
+use super::database::{PrimitiveDatabase, PrimitiveModel, RecognitionCalibration};
 use super::features::FeatureExtractor;
 use super::{PrimitiveError, Result};
 use crate::hmm::{Hmm, OnlineFilter};
@@ -113,6 +117,8 @@ pub struct Prediction {
     /// Window log-likelihood of every primitive (`-inf` while a primitive cannot explain
     /// the data).
     pub log_likelihoods: Vec<f64>,
+    /// How well the recognised primitive explains the motion.
+    pub recognition: Recognition,
     /// Predicted stance changes, in time order.
     pub changes: Vec<PredictedChange>,
     /// Predicted features, `trajectory_steps x dim` row-major; row `j` is at
@@ -124,6 +130,38 @@ pub struct Prediction {
     pub trajectory_steps: usize,
     /// Frames processed.
     pub frames: u64,
+}
+
+/// The default floor of the recognition margin (nats per frame): below it predict mode sets
+/// the HMM's predictions aside as motion no primitive explains
+/// (`prediction_check.min_recognition_margin_nats` of the runtime parameters). Leaving each
+/// CMU subject out, the walks of the held-out people had 1st percentiles between −6 and +3
+/// and the motions no primitive was learned on (walking on uneven terrain, walks played
+/// backwards) medians below −19: the floor lies between the two.
+pub const DEFAULT_RECOGNITION_FLOOR_NATS: f64 = -8.0;
+
+/// How well the recognised primitive explains the latest window of motion.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Recognition {
+    /// The model file has no recognition calibration (learned before it existed).
+    Uncalibrated,
+    /// The window is not full yet (the first `window_s` after a start or reset).
+    #[default]
+    Filling,
+    /// The window's mean log-likelihood per frame minus the 5th percentile of the
+    /// primitive's training windows, nats (≥ 0: as well explained as 95 % of its training).
+    Margin(f64),
+}
+
+impl Recognition {
+    /// The margin, when there is one.
+    pub fn margin_nats(self) -> Option<f64> {
+        match self {
+            Recognition::Margin(m) => Some(m),
+            _ => None,
+        }
+    }
 }
 
 /// Maximum number of predicted stance changes per frame.
@@ -145,6 +183,7 @@ struct Track {
     len: usize,
     v: f64,
     alive: bool,
+    recognition: Option<RecognitionCalibration>,
 }
 
 impl Track {
@@ -345,6 +384,7 @@ impl Predictor {
                 len: 0,
                 v: 1.0,
                 alive: true,
+                recognition: p.meta().recognition,
             });
         }
         let dim = db.primitives().first().map(|p| p.dim()).unwrap_or(0);
@@ -357,6 +397,7 @@ impl Predictor {
             velocity_factor: 1.0,
             stance: Stance::DS,
             log_likelihoods: vec![f64::NEG_INFINITY; db.len()],
+            recognition: Recognition::Filling,
             changes: Vec::with_capacity(MAX_CHANGES),
             trajectory: vec![0.0; steps * dim],
             trajectory_dt_s: opts.trajectory_dt_s,
@@ -406,6 +447,7 @@ impl Predictor {
         self.stance_est.reset();
         self.out.frames = 0;
         self.out.changes.clear();
+        self.out.recognition = Recognition::Filling;
     }
 
     /// Adds a motion frame: estimates its stance online, extracts the features and calls
@@ -473,6 +515,14 @@ impl Predictor {
         self.out.frames += 1;
         let (Some(tr), Some(p)) = (self.tracks.get(bi), self.db.primitives().get(bi)) else {
             return Ok(&self.out);
+        };
+        let window = ((self.opts.window_s * self.rate_hz).round() as usize).max(1);
+        self.out.recognition = match tr.recognition {
+            None => Recognition::Uncalibrated,
+            Some(r) if tr.filter.window_frames() >= window => {
+                Recognition::Margin(tr.filter.window_log_likelihood() / window as f64 - r.p05_nats)
+            }
+            Some(_) => Recognition::Filling,
         };
         let phase = tr.phase(t_s);
         let v = tr.v;

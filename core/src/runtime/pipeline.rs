@@ -59,7 +59,9 @@ use crate::imitation::ImitationController;
 use crate::kinematics::{Base, JointVec, KinematicsScratch, RobotModel};
 use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame};
 use crate::mocap::stance::{Stance, StanceEstimator};
-use crate::primitives::{PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase};
+use crate::primitives::{
+    PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase, Recognition,
+};
 use crate::retarget::mapping::{Mapping, MappingFile};
 use crate::retarget::normalise::Normaliser;
 use crate::retarget::retargeter::{RetargetOptions, Retargeter};
@@ -227,6 +229,10 @@ pub struct PrimitiveStatus {
     pub changes: [PredictedChange; TICK_CHANGES],
     /// Frames the predictor rejected so far (no pelvis or foot, or no primitive fits).
     pub rejected_frames: u64,
+    /// Predict: how well the recognised primitive explains the motion (reproduce: not
+    /// measured, `uncalibrated`).
+    #[serde(default)]
+    pub recognition: Recognition,
 }
 
 impl PrimitiveStatus {
@@ -247,6 +253,7 @@ impl PrimitiveStatus {
                 to: Stance::DS,
             }; TICK_CHANGES],
             rejected_frames: 0,
+            recognition: Recognition::Filling,
         }
     }
 
@@ -318,9 +325,14 @@ pub struct BalanceStatus {
     /// Ticks the balance controller failed so far (its targets then fall back to the mapping).
     pub errors: u64,
     /// Predict mode has set the predictions aside: they contradicted the human's observed
-    /// lifts ([`super::trust`]), so the planner runs on the delayed reference for now.
+    /// lifts, or no primitive explains the motion ([`super::trust`]), so the planner runs on
+    /// the delayed reference for now.
     #[serde(default)]
     pub prediction_fallback: bool,
+    /// Of that fall-back: no primitive explains the motion (the recognised one's recognition
+    /// margin is below its floor, or its window is still filling).
+    #[serde(default)]
+    pub prediction_unrecognised: bool,
 }
 
 impl BalanceStatus {
@@ -341,6 +353,7 @@ impl BalanceStatus {
             next_lift: None,
             errors: 0,
             prediction_fallback: false,
+            prediction_unrecognised: false,
         }
     }
 }
@@ -868,6 +881,7 @@ impl Pipeline {
                 s.phase_s = p.phase_s;
                 s.velocity_factor = p.velocity_factor;
                 s.stance = p.stance;
+                s.recognition = p.recognition;
                 s.change_count = 0;
                 for (slot, c) in s.changes.iter_mut().zip(&p.changes) {
                     *slot = *c;
@@ -931,6 +945,7 @@ impl Pipeline {
         s.phase_s = phase;
         s.velocity_factor = speed;
         s.stance = stance;
+        s.recognition = Recognition::Uncalibrated;
         s.change_count = upcoming_changes(
             &primitive.meta().stance_events,
             primitive.period_s(),
@@ -1133,16 +1148,25 @@ impl Pipeline {
                 });
             }
         }
-        // Predictions are hints: while they contradict the human's observed lifts, predict
-        // mode sets them aside and runs on the delayed reference.
-        let fallback = self.mode == Mode::Predict
-            && source != PredictionSource::None
+        // Predictions are hints: while they contradict the human's observed lifts, or while
+        // no primitive explains the motion, predict mode sets them aside and runs on the
+        // delayed reference.
+        let checked = self.mode == Mode::Predict && source != PredictionSource::None;
+        let contradicted = checked
             && self.prediction_check.update(
                 &self.params.prediction_check,
                 t_s,
                 &self.balance_changes,
                 self.stance.stance(),
             );
+        let unrecognised = checked
+            && source == PredictionSource::Hmm
+            && self.prediction_check.update_recognition(
+                &self.params.prediction_check,
+                t_s,
+                self.status.recognition,
+            );
+        let fallback = contradicted || unrecognised;
         if fallback {
             self.balance_changes.clear();
             lifts = 0;
@@ -1186,6 +1210,7 @@ impl Pipeline {
                 b.predicted_changes = u32::try_from(self.balance_changes.len()).unwrap_or(u32::MAX);
                 b.delayed_reference = bal.delayed_reference();
                 b.prediction_fallback = fallback;
+                b.prediction_unrecognised = unrecognised;
                 b.lift = t.lift;
                 b.next_lift = t.next_lift;
             }

@@ -17,8 +17,9 @@
 //!   foot centre, and each leg is re-solved as a two-link chain (thigh and shin lengths of the
 //!   template) with the knee bending forward.
 //!
-//! Only the `walking` and `walking-no-stance` feature sets (feet relative to the pelvis, pelvis
-//! height) can be reproduced this way. Nothing allocates after [`PrimitivePlayer::new`].
+//! Only the walking feature sets (feet relative to the pelvis, pelvis height) can be
+//! reproduced this way; for `walking-normalised` (in leg lengths, the height above the lower
+//! foot) the same `k` turns leg lengths into the template's metres. Nothing allocates after [`PrimitivePlayer::new`].
 //!
 //! Units: metres, seconds; phase in seconds of the learned cycle (see [`crate::primitives`]).
 

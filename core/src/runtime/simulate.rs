@@ -212,9 +212,12 @@ pub struct SimulateReport {
     #[serde(default)]
     pub balance_ticks: usize,
     /// Ticks predict mode spent on the delayed reference because its predictions
-    /// contradicted the human's lifts.
+    /// contradicted the human's lifts or no primitive explained the motion.
     #[serde(default)]
     pub fallback_ticks: usize,
+    /// Of those, the ticks no primitive explained the motion (the recognition fall-back).
+    #[serde(default)]
+    pub unrecognised_ticks: usize,
     /// Margin of the measured ZMP (the FSR centre of pressure, what the controller sees) to
     /// the support polygon of the soles the FSRs find loaded. Bounded below by the FSRs'
     /// inset from the sole edges (17.5 mm on NAO) whenever one sole carries the weight.
@@ -313,9 +316,12 @@ pub struct PooledFigures {
     #[serde(default)]
     pub joint_limit_breaches: usize,
     /// Share of the ticks predict mode spent on the delayed reference (its predictions set
-    /// aside as wrong).
+    /// aside as wrong, or because no primitive explained the motion).
     #[serde(default)]
     pub fallback_share: f64,
+    /// Share of the ticks no primitive explained the motion (the recognition fall-back).
+    #[serde(default)]
+    pub unrecognised_share: f64,
 }
 
 impl PooledFigures {
@@ -326,11 +332,12 @@ impl PooledFigures {
             ..PooledFigures::default()
         };
         let mut delay_sum = 0.0;
-        let (mut ticks, mut fallback) = (0usize, 0usize);
+        let (mut ticks, mut fallback, mut unrecognised) = (0usize, 0usize, 0usize);
         for r in reports {
             p.runs += 1;
             ticks += r.ticks;
             fallback += r.fallback_ticks;
+            unrecognised += r.unrecognised_ticks;
             p.falls += usize::from(r.fell);
             p.followed += r.delay_s.count;
             p.without_delay += r.delay_s.zero_count;
@@ -342,6 +349,7 @@ impl PooledFigures {
             p.joint_limit_breaches += r.joint_limit_breaches;
         }
         p.fallback_share = fallback as f64 / ticks.max(1) as f64;
+        p.unrecognised_share = unrecognised as f64 / ticks.max(1) as f64;
         p.mean_delay_s = if p.followed > 0 {
             delay_sum / p.followed as f64
         } else {
@@ -379,6 +387,7 @@ pub struct SimFigures {
     limit_breaches: usize,
     tipping_ticks: usize,
     fallback_ticks: usize,
+    unrecognised_ticks: usize,
     balance_ticks: usize,
     ticks: usize,
     fell: bool,
@@ -415,6 +424,7 @@ impl SimFigures {
             limit_breaches: 0,
             tipping_ticks: 0,
             fallback_ticks: 0,
+            unrecognised_ticks: 0,
             balance_ticks: 0,
             ticks: 0,
             fell: false,
@@ -479,6 +489,7 @@ impl SimFigures {
             ticks: self.ticks,
             balance_ticks: self.balance_ticks,
             fallback_ticks: self.fallback_ticks,
+            unrecognised_ticks: self.unrecognised_ticks,
             zmp_margin_m: stats(&mut self.margins),
             cop_margin_m: stats(&mut self.cop_margins),
             joint_limit_breaches: self.limit_breaches,
@@ -542,6 +553,7 @@ impl TickObserver for SimFigures {
             self.balance_ticks += 1;
         }
         self.fallback_ticks += usize::from(b.prediction_fallback);
+        self.unrecognised_ticks += usize::from(b.prediction_unrecognised);
         if let Some(m) = b.zmp_margin_m {
             self.margins.push(m);
         }

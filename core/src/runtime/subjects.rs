@@ -13,6 +13,7 @@
 
 use crate::mocap::skeleton::HumanClip;
 use crate::primitives::eval::{ClipEval, TimingStats};
+use crate::primitives::features::FeatureSet;
 use crate::primitives::{
     base_standing_frame, evaluate_prediction, learn_primitive, squat_clip, standing_clip,
     CycleSource, EvalOptions, LearnOptions, PredictionEval, PredictorOptions, PrimitiveDatabase,
@@ -83,6 +84,8 @@ pub struct SubjectsOptions {
     pub sway: HumanClip,
     /// Skip the balance runs (prediction timing only).
     pub prediction_only: bool,
+    /// Feature set the fold's primitives are learned with.
+    pub features: FeatureSet,
 }
 
 /// The modes every held-out clip runs in.
@@ -141,13 +144,26 @@ pub struct PooledPrediction {
     pub skipped: usize,
     /// Timing error of the matched changes at the horizon (s).
     pub timing_error_s: TimingStats,
+    /// Held-out frames with a recognition margin (a full window of a calibrated primitive).
+    pub recognition_frames: usize,
+    /// Share of those below the recognition floor (predictions set aside as motion no
+    /// primitive explains).
+    pub below_recognition_floor_share: f64,
 }
 
 impl PooledPrediction {
     fn of<'a>(clips: impl IntoIterator<Item = &'a ClipEval>) -> Self {
         let (mut scored, mut missed, mut skipped) = (0, 0, 0);
         let mut errors = Vec::new();
-        for change in clips.into_iter().flat_map(|c| &c.changes) {
+        let (mut frames, mut below) = (0usize, 0.0f64);
+        let clips: Vec<&ClipEval> = clips.into_iter().collect();
+        for r in clips.iter().map(|c| c.recognition) {
+            if r.frames > 0 {
+                frames += r.frames;
+                below += r.below_floor_share * r.frames as f64;
+            }
+        }
+        for change in clips.iter().flat_map(|c| &c.changes) {
             if change.skipped {
                 skipped += 1;
                 continue;
@@ -163,6 +179,12 @@ impl PooledPrediction {
             missed,
             skipped,
             timing_error_s: TimingStats::of(&errors),
+            recognition_frames: frames,
+            below_recognition_floor_share: if frames > 0 {
+                below / frames as f64
+            } else {
+                f64::NAN
+            },
         }
     }
 }
@@ -179,6 +201,7 @@ impl PooledPrediction {
 pub fn learn_database(
     clips: &[(String, HumanClip)],
     sway: &HumanClip,
+    features: FeatureSet,
     subject: &str,
 ) -> Result<PrimitiveDatabase, SubjectsError> {
     let primitive = |source| SubjectsError::Primitive {
@@ -187,6 +210,7 @@ pub fn learn_database(
     };
     let walking_opts = LearnOptions {
         name: "walking".into(),
+        feature_set: features,
         ..LearnOptions::default()
     };
     let (walking, _) = learn_primitive(clips, &walking_opts, &mut |_, _| {}).map_err(primitive)?;
@@ -211,6 +235,7 @@ pub fn learn_database(
         n_iter: 20,
         ridge: 4e-3,
         cycle: CycleSource::Fixed { period_s },
+        feature_set: features,
         ..LearnOptions::default()
     };
     let (standing, _) = learn_primitive(&standing_clips, &built("standing", 4), &mut |_, _| {})
@@ -278,7 +303,7 @@ fn evaluate_fold(
     options: &SubjectsOptions,
 ) -> Result<SubjectFold, SubjectsError> {
     let subject = held_out.subject.clone();
-    let db = learn_database(training, &options.sway, &subject)?;
+    let db = learn_database(training, &options.sway, options.features, &subject)?;
     let prediction = evaluate_prediction(
         &db,
         &held_out.clips,

@@ -11,10 +11,16 @@
 //! reference (direct mode, switched at the robot's next double support), for at least
 //! [`PredictionCheckParams::hold_s`] and until [`PredictionCheckParams::confirmations`]
 //! predicted lifts in a row were confirmed again. A wrong prediction so costs delay (up to
-//! the preview length), never a step the human does not make. Allocation-free.
+//! the preview length), never a step the human does not make.
+//!
+//! The same fall-back holds while no primitive explains the motion
+//! ([`PredictionCheck::update_recognition`]): while the recognised primitive's recognition
+//! margin ([`Recognition`]) is below [`PredictionCheckParams::min_recognition_margin_nats`]
+//! and for [`PredictionCheckParams::recognition_hold_s`] after the margin is back. Allocation-free.
 
 use crate::balance::planner::StanceChange;
 use crate::mocap::stance::Stance;
+use crate::primitives::Recognition;
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the prediction check (live-tunable).
@@ -32,6 +38,12 @@ pub struct PredictionCheckParams {
     /// A human single support shorter than this is a flicker of the stance estimate, no lift
     /// (s; as the planner's `min_human_phase_s`). A lift counts from when it began.
     pub min_phase_s: f64,
+    /// HMM predictions are set aside while the recognised primitive's recognition margin
+    /// (its window's mean log-likelihood per frame minus the 5th percentile of its own
+    /// training windows, nats) is below this: the motion is one no primitive explains.
+    pub min_recognition_margin_nats: f64,
+    /// ... and for this long after the margin is back above it (s).
+    pub recognition_hold_s: f64,
 }
 
 impl Default for PredictionCheckParams {
@@ -42,14 +54,20 @@ impl Default for PredictionCheckParams {
             hold_s: 1.0,
             confirmations: 1,
             min_phase_s: 0.08,
+            min_recognition_margin_nats:
+                crate::primitives::predictor::DEFAULT_RECOGNITION_FLOOR_NATS,
+            recognition_hold_s: 0.25,
         }
     }
 }
 
 impl PredictionCheckParams {
-    /// Ranges: tolerance and hold finite and ≥ 0.
+    /// Ranges: tolerance and holds finite and ≥ 0, the margin floor not NaN.
     pub fn is_valid(&self) -> bool {
-        self.tolerance_s.is_finite()
+        !self.min_recognition_margin_nats.is_nan()
+            && self.recognition_hold_s.is_finite()
+            && self.recognition_hold_s >= 0.0
+            && self.tolerance_s.is_finite()
             && self.tolerance_s >= 0.0
             && self.hold_s.is_finite()
             && self.hold_s >= 0.0
@@ -79,6 +97,8 @@ pub struct PredictionCheck {
     in_fallback: bool,
     confirmed_in_row: u32,
     contradictions: u64,
+    /// Until when predictions stay set aside for a motion no primitive explained.
+    unrecognised_until_s: f64,
 }
 
 impl Default for PredictionCheck {
@@ -91,6 +111,7 @@ impl Default for PredictionCheck {
             in_fallback: false,
             confirmed_in_row: 0,
             contradictions: 0,
+            unrecognised_until_s: f64::NEG_INFINITY,
         }
     }
 }
@@ -185,6 +206,33 @@ impl PredictionCheck {
         self.fallback_until_s = t_s + params.hold_s;
     }
 
+    /// Takes the recognised primitive's recognition this tick; returns whether its
+    /// predictions are set aside because no primitive explains the motion (always false
+    /// when the check is disabled or the model has no calibration).
+    pub fn update_recognition(
+        &mut self,
+        params: &PredictionCheckParams,
+        t_s: f64,
+        recognition: Recognition,
+    ) -> bool {
+        if !params.enabled {
+            return false;
+        }
+        match recognition {
+            // A model without calibration, or a window not yet full (after a start or a
+            // reset): no evidence against the primitive. (Setting the first window's
+            // predictions aside starts every walk on the delayed reference and switches to
+            // the live one a few steps in; leaving one subject out, that switch made a CMU
+            // walk fall that runs without it.)
+            Recognition::Uncalibrated | Recognition::Filling => t_s < self.unrecognised_until_s,
+            Recognition::Margin(m) if m < params.min_recognition_margin_nats => {
+                self.unrecognised_until_s = t_s + params.recognition_hold_s;
+                true
+            }
+            Recognition::Margin(_) => t_s < self.unrecognised_until_s,
+        }
+    }
+
     /// Contradictions seen.
     pub fn contradictions(&self) -> u64 {
         self.contradictions
@@ -249,6 +297,33 @@ mod tests {
         assert!(c.update(&p, 3.6, &[], Stance::LS));
         assert!(!c.update(&p, 3.7, &[], Stance::LS));
         assert_eq!(c.contradictions(), 1);
+    }
+
+    #[test]
+    fn predictions_are_set_aside_while_the_margin_is_below_its_floor_and_held_after() {
+        let p = PredictionCheckParams {
+            min_recognition_margin_nats: -2.0,
+            recognition_hold_s: 0.25,
+            ..PredictionCheckParams::default()
+        };
+        let mut c = PredictionCheck::default();
+        assert!(!c.update_recognition(&p, 0.0, Recognition::Filling));
+        assert!(!c.update_recognition(&p, 0.4, Recognition::Margin(-1.0)));
+        assert!(c.update_recognition(&p, 1.0, Recognition::Margin(-2.5)));
+        assert!(
+            c.update_recognition(&p, 1.1, Recognition::Margin(-1.0)),
+            "held"
+        );
+        assert!(c.update_recognition(&p, 1.2, Recognition::Margin(0.3)));
+        assert!(!c.update_recognition(&p, 1.6, Recognition::Margin(0.3)));
+        // A model without calibration is never set aside; nor is anything when disabled.
+        let mut c = PredictionCheck::default();
+        assert!(!c.update_recognition(&p, 0.0, Recognition::Uncalibrated));
+        let off = PredictionCheckParams {
+            enabled: false,
+            ..p
+        };
+        assert!(!c.update_recognition(&off, 0.1, Recognition::Margin(-100.0)));
     }
 
     #[test]

@@ -10,6 +10,7 @@ mod hmm_props;
 mod imitation_margin;
 mod kinematics_golden;
 mod prediction_faults;
+mod recognition;
 mod runtime_balance;
 mod runtime_crash;
 mod runtime_e2e;

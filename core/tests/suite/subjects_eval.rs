@@ -9,7 +9,7 @@
 use std::path::PathBuf;
 
 use mimic_core::mocap::load::load_clip;
-use mimic_core::primitives::{bundled_sway_path, EvalOptions};
+use mimic_core::primitives::{bundled_sway_path, EvalOptions, LearnOptions};
 use mimic_core::runtime::simulate::SimulateOptions;
 use mimic_core::runtime::subjects::{
     leave_one_subject_out, SubjectClips, SubjectsError, SubjectsOptions, MODES,
@@ -30,6 +30,7 @@ fn options(prediction_only: bool) -> SubjectsOptions {
         simulate: SimulateOptions::default(),
         sway: load_clip(&bundled_sway_path()).unwrap(),
         prediction_only,
+        features: LearnOptions::default().feature_set,
     }
 }
 

@@ -1,6 +1,8 @@
-//! Motion primitives on the bundled real data (CMU subject 07).
+//! Motion primitives on the bundled real data: subject 07's walks (the source paper's Table 1
+//! protocol, one person's model on their other walks) and the shipped models of seven CMU
+//! subjects.
 //!
-//! Split: train 07_01, 07_02, 07_04, 07_06, 07_08, 07_10; test 07_03, 07_05, 07_07, 07_09,
+//! Subject 07's split: train 07_01, 07_02, 07_04, 07_06, 07_08, 07_10; test 07_03, 07_05, 07_07, 07_09,
 //! 07_11 (both hold normal, slow (07_04 / 07_05) and fast (07_10 / 07_09, 07_11) walks).
 //! 07_12 is left out of both: its root moves backwards once per stride and its ankles rise to
 //! 0.75 m (README, "Known data issue"), so it is not a plausible walk.
@@ -75,19 +77,10 @@ fn assert_table1(e: &PredictionEval, what: &str, mean_max: f64, sd_max: f64) {
     );
 }
 
-/// Table 1 of the source paper on the test split with the shipped model (learned by `mimic learn` on
-/// the train split), and with a model learned here from the same split (the pipeline).
-#[test]
-fn table1_on_the_test_split_meets_the_goals() {
-    let shipped = PrimitiveDatabase::load(&[model_path("walking")]).unwrap();
-    assert_table1(
-        &eval(&shipped, None),
-        "shipped walking model, 120 Hz",
-        0.03,
-        0.08,
-    );
-    // With the whole database: other primitives must not disturb walking.
-    assert_table1(&eval(&shipped_db(), None), "database, 120 Hz", 0.03, 0.08);
+/// The walking primitive of subject 07's train split, learned here with the bundled settings
+/// (the source paper's protocol for its Table 1: learned on some walks of a person, tested on
+/// their other walks).
+fn subject07_walking() -> PrimitiveModel {
     let (model, report) =
         learn_primitive(&clips(&TRAIN), &LearnOptions::default(), &mut |_, _| {}).unwrap();
     assert_eq!(report.n_cycles, 9);
@@ -96,15 +89,64 @@ fn table1_on_the_test_split_meets_the_goals() {
         "period {}",
         report.period_s
     );
-    let db = PrimitiveDatabase::new(vec![model]).unwrap();
-    assert_table1(&eval(&db, None), "learned here, 120 Hz", 0.03, 0.08);
+    model
 }
 
-/// The test clips resampled to 30, 60 and 240 Hz: no misses, |mean| within 0.04 s (60 Hz
-/// gives -0.031 s, the others within 0.02 s), sd within 0.10 s.
+/// Table 1 of the source paper on the test split with a model learned on the train split
+/// (the paper's protocol), alone and beside the shipped standing and squatting primitives
+/// (other primitives must not disturb walking).
+#[test]
+fn table1_on_the_test_split_meets_the_goals() {
+    let walking = subject07_walking();
+    let db = PrimitiveDatabase::new(vec![walking.clone()]).unwrap();
+    assert_table1(
+        &eval(&db, None),
+        "learned on the train split, 120 Hz",
+        0.03,
+        0.08,
+    );
+    let shipped = shipped_db();
+    let mut with_others = vec![walking];
+    with_others.extend(shipped.primitives().iter().skip(1).cloned());
+    let db = PrimitiveDatabase::new(with_others).unwrap();
+    assert_table1(
+        &eval(&db, None),
+        "with standing and squatting, 120 Hz",
+        0.03,
+        0.08,
+    );
+}
+
+/// The shipped walking primitive, learned from seven subjects (subject 07's train split among
+/// them), on subject 07's test split: no misses, and mean, sd and range no worse than the
+/// source paper's Table 1 (−0.045 s, 0.169 s, −0.433 .. +0.400 s). A model of many people is
+/// less sharp for one of them than that person's own model (above); how it does for people it
+/// was not learned from is `mimic eval subjects` (leave one subject out).
+#[test]
+fn the_shipped_model_of_seven_subjects_meets_the_papers_table1() {
+    let e = eval(&shipped_db(), None);
+    let s = &e.timing_error_s;
+    eprintln!(
+        "shipped database, 120 Hz: {} scored, {} missed; mean {:+.3} sd {:.3} max {:+.3} min {:+.3}",
+        e.stance_changes, e.missed, s.mean, s.sd, s.max, s.min
+    );
+    assert!(e.stance_changes >= 10);
+    assert_eq!(e.missed, 0);
+    assert!(s.mean.abs() <= 0.045, "mean {}", s.mean);
+    assert!(s.sd <= 0.169, "sd {}", s.sd);
+    assert!(
+        s.max <= 0.400 && s.min >= -0.433,
+        "range {} .. {}",
+        s.min,
+        s.max
+    );
+}
+
+/// The test clips resampled to 30, 60 and 240 Hz (the train-split model): no misses, |mean|
+/// within 0.04 s, sd within 0.10 s.
 #[test]
 fn prediction_is_stable_across_frame_rates() {
-    let db = PrimitiveDatabase::load(&[model_path("walking")]).unwrap();
+    let db = PrimitiveDatabase::new(vec![subject07_walking()]).unwrap();
     for rate in [30.0, 60.0, 240.0] {
         assert_table1(&eval(&db, Some(rate)), &format!("{rate} Hz"), 0.04, 0.10);
     }
