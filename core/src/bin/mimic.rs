@@ -373,6 +373,11 @@ enum EvalCommand {
         /// Feature set of the learned primitives (default: the one `mimic learn` uses).
         #[arg(long)]
         features: Option<String>,
+        /// Clips scored when their subject is held out but never learned from (repeatable;
+        /// also listed among FILES or not: they are added), e.g. walks on uneven terrain,
+        /// which the bundled walking primitive leaves out.
+        #[arg(long = "eval-only")]
+        eval_only: Vec<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -501,6 +506,7 @@ fn main() -> Result<()> {
                     sway,
                     prediction_only,
                     features,
+                    eval_only,
                     json,
                 },
         } => {
@@ -512,7 +518,7 @@ fn main() -> Result<()> {
             #[cfg(feature = "sim")]
             {
                 eval_subjects(
-                    &files,
+                    (&files, &eval_only),
                     (lead_in, rate, horizon_s),
                     sway.as_deref(),
                     (prediction_only, features),
@@ -1361,7 +1367,7 @@ fn pooled_line(label: &str, p: &mimic_core::runtime::simulate::PooledFigures) ->
 
 #[cfg(feature = "sim")]
 fn eval_subjects(
-    files: &[PathBuf],
+    (files, eval_only): (&[PathBuf], &[PathBuf]),
     (lead_in_s, rate_hz, horizon_s): (f64, Option<f64>, f64),
     sway: Option<&std::path::Path>,
     (prediction_only, features): (bool, mimic_core::primitives::features::FeatureSet),
@@ -1373,7 +1379,9 @@ fn eval_subjects(
         leave_one_subject_out, SubjectClips, SubjectFold, SubjectsOptions,
     };
     let mut subjects: Vec<SubjectClips> = Vec::new();
-    for file in files {
+    let mut all: Vec<&PathBuf> = files.iter().collect();
+    all.extend(eval_only.iter().filter(|f| !files.contains(f)));
+    for file in all {
         let subject = file
             .parent()
             .and_then(|p| p.file_name())
@@ -1404,6 +1412,7 @@ fn eval_subjects(
         sway,
         prediction_only,
         features,
+        eval_only: eval_only.iter().map(|f| f.display().to_string()).collect(),
     };
     let print_fold = |f: &SubjectFold| {
         let p = &f.prediction;

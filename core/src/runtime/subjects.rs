@@ -3,7 +3,8 @@
 //!
 //! The clips are grouped by subject (a clip's subject is the name of the folder it lies in,
 //! e.g. `subject07`). Each subject is held out once: the primitive database is learned from
-//! every other subject's clips with the bundled models' settings
+//! every other subject's clips (less those marked evaluation-only) with the bundled models'
+//! settings
 //! ([`learn_database`]: the walking primitive, and the standing and squatting primitives
 //! built from the same clips), and nothing is tuned on the held-out fold. The held-out clips
 //! are then scored for stance-change timing at the prediction horizon (the source paper's
@@ -86,6 +87,9 @@ pub struct SubjectsOptions {
     pub prediction_only: bool,
     /// Feature set the fold's primitives are learned with.
     pub features: FeatureSet,
+    /// Clips (by name) scored when their subject is held out but never learned from (as the
+    /// bundled walking primitive leaves out walks on uneven terrain).
+    pub eval_only: Vec<String>,
 }
 
 /// The modes every held-out clip runs in.
@@ -272,6 +276,7 @@ pub fn leave_one_subject_out(
             .iter()
             .filter(|s| s.subject != held_out.subject)
             .flat_map(|s| s.clips.iter().cloned())
+            .filter(|(name, _)| !options.eval_only.contains(name))
             .collect();
         let fold = evaluate_fold(held_out, &training, &robot, options)?;
         on_fold(&fold);

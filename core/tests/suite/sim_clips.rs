@@ -272,18 +272,15 @@ const KNOWN_FALLS: [(&str, Prediction, bool); 1] = [("squatting", Prediction::Of
 /// Runs that end standing but fail the tilt or the true centre-of-pressure check
 /// (near-falls: tilts over [`MAX_TILT_RAD`]; a pressure centre measured beyond its floor when
 /// a foot hits the ground fast), listed exactly like the falls. Open: the HMM predictor on
-/// 07_02 and 07_03 (from standing and as recorded, and at 240 Hz; 07_09 too at 240 Hz), and
-/// the walks resampled to 30 Hz (the robot's feet follow a 30 Hz human in jerks).
-const KNOWN_NEAR_FALLS: [(&str, Prediction, bool); 9] = [
+/// 07_02 and 07_03 (from standing and as recorded), and 07_02 resampled to 30 and 240 Hz (the
+/// robot's feet follow a 30 Hz human in jerks).
+const KNOWN_NEAR_FALLS: [(&str, Prediction, bool); 6] = [
     ("07_02", Prediction::Model, true),
     ("07_03", Prediction::Model, true),
     ("07_02", Prediction::Model, false),
     ("07_03", Prediction::Model, false),
     ("07_02@30Hz", Prediction::Model, true),
-    ("07_03@30Hz", Prediction::Model, true),
     ("07_02@240Hz", Prediction::Model, true),
-    ("07_03@240Hz", Prediction::Model, true),
-    ("07_09@240Hz", Prediction::Model, true),
 ];
 
 fn known_fall(name: &str, prediction: Prediction, lead_in: bool) -> bool {

@@ -31,6 +31,7 @@ fn options(prediction_only: bool) -> SubjectsOptions {
         sway: load_clip(&bundled_sway_path()).unwrap(),
         prediction_only,
         features: LearnOptions::default().feature_set,
+        eval_only: Vec::new(),
     }
 }
 
