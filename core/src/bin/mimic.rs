@@ -527,16 +527,8 @@ fn main() -> Result<()> {
             }
             #[cfg(not(feature = "sim"))]
             {
-                let _ = (
-                    files,
-                    lead_in,
-                    rate,
-                    horizon_s,
-                    sway,
-                    prediction_only,
-                    features,
-                    json,
-                );
+                let _ = (files, eval_only, lead_in, rate, horizon_s, sway);
+                let _ = (prediction_only, features, json);
                 Err(not_built_in("mimic eval subjects", "simulator", "sim"))
             }
         }
@@ -1329,6 +1321,7 @@ fn eval_balance(
 }
 
 /// The recognition margins of evaluated frames, one line.
+#[cfg(feature = "sim")]
 fn recognition_line(r: &mimic_core::primitives::eval::RecognitionStats) -> String {
     format!(
         "recognition margin over {} frames: p01 {:+.1}, p05 {:+.1}, median {:+.1} nats/frame; \

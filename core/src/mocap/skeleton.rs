@@ -16,6 +16,21 @@ use serde::{Deserialize, Serialize};
 /// Number of canonical segments.
 pub const SEGMENT_COUNT: usize = 23;
 
+/// The legs as `(hip, knee, ankle)` segments (the upper leg, lower leg and foot origins),
+/// left first.
+pub const LEG_CHAINS: [(Segment, Segment, Segment); 2] = [
+    (
+        Segment::LeftUpperLeg,
+        Segment::LeftLowerLeg,
+        Segment::LeftFoot,
+    ),
+    (
+        Segment::RightUpperLeg,
+        Segment::RightLowerLeg,
+        Segment::RightFoot,
+    ),
+];
+
 /// The 23 Xsens MVN body segments, in MVN order (MVN segment id = index + 1).
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 pub enum Segment {

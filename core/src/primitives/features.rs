@@ -26,7 +26,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::mocap::skeleton::{HumanFrame, Segment, Side};
+use crate::mocap::skeleton::{HumanFrame, Segment, Side, LEG_CHAINS};
 use crate::mocap::stance::Stance;
 use crate::spatial::{heading_rad, Quat, Vec3};
 
@@ -126,20 +126,8 @@ pub const DEFAULT_LEG_LENGTH_M: f64 = 0.85;
 
 /// Hip–knee plus knee–ankle, averaged over the legs the frame has (m).
 pub fn leg_length_m(frame: &HumanFrame) -> Option<f64> {
-    let legs = [
-        (
-            Segment::LeftUpperLeg,
-            Segment::LeftLowerLeg,
-            Segment::LeftFoot,
-        ),
-        (
-            Segment::RightUpperLeg,
-            Segment::RightLowerLeg,
-            Segment::RightFoot,
-        ),
-    ];
     let (mut sum, mut n) = (0.0, 0u32);
-    for (hip, knee, ankle) in legs {
+    for (hip, knee, ankle) in LEG_CHAINS {
         if let (Some(h), Some(k), Some(a)) = (
             frame.position(hip),
             frame.position(knee),

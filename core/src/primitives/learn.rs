@@ -39,7 +39,7 @@ use crate::hmm::{
     CovarianceRegularisation, DiscreteEmission, FitOptions, Hmm, ModelFile, OnlineFilter,
     ScatterPrior, SequenceSet, TemporalGaussians, Topology, UpdateMask,
 };
-use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, Segment};
+use crate::mocap::skeleton::{ClipMeta, HumanClip, HumanFrame, Segment, LEG_CHAINS};
 use crate::mocap::stance::{estimate_clip, Stance, StanceEstimator, StanceParams};
 use crate::spatial::{heading_rad, Quat, Vec3};
 use nalgebra::{DMatrix, DVector};
@@ -810,18 +810,7 @@ fn move_pelvis(base: &HumanFrame, d: &Vec3, t_s: f64) -> Result<HumanFrame> {
         .ok_or_else(|| PrimitiveError::NoData("base frame has no pelvis".into()))?;
     let yaw = heading_rad(&pelvis.rotation);
     let forward = Vec3::new(yaw.cos(), yaw.sin(), 0.0);
-    for (hip_s, knee_s, ankle_s) in [
-        (
-            Segment::LeftUpperLeg,
-            Segment::LeftLowerLeg,
-            Segment::LeftFoot,
-        ),
-        (
-            Segment::RightUpperLeg,
-            Segment::RightLowerLeg,
-            Segment::RightFoot,
-        ),
-    ] {
+    for (hip_s, knee_s, ankle_s) in LEG_CHAINS {
         let (Some(hip0), Some(knee0), Some(ankle)) = (
             base.pose(hip_s).copied(),
             base.pose(knee_s).copied(),
