@@ -9,6 +9,18 @@ use mimic_core::mocap::load::load_clip;
 use mimic_core::mocap::stance::{estimate_clip, StanceParams};
 use serde_json::json;
 
+/// `println!` that ends the program when its standard output is gone (a pipe into `head`
+/// closed early: exit status 141, as a shell reports SIGPIPE; any other write error: 1),
+/// where `println!` would panic.
+macro_rules! println {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout().lock(), $($arg)*) {
+            std::process::exit(if e.kind() == std::io::ErrorKind::BrokenPipe { 141 } else { 1 });
+        }
+    }};
+}
+
 #[derive(Parser)]
 #[command(
     name = "mimic",

@@ -2,6 +2,7 @@
 //! runtime, session, simulator, file formats); the allocation checks have their own binary.
 
 mod balance_golden;
+mod cli_output;
 mod common;
 mod deploy;
 mod formats_props;
