@@ -355,25 +355,20 @@ impl Panel for HmmPanel {
                 "velocity factor",
                 format!("{:.2}", frame.velocity_factor),
             );
-            let recognition = match frame.recognition {
-                mimic_core::primitives::Recognition::Margin(m) => {
-                    let floor = state
-                        .params
-                        .applied
-                        .prediction_check
-                        .min_recognition_margin_nats;
-                    let verdict = if m >= floor {
-                        "explained"
-                    } else {
-                        "not explained: predictions set aside"
-                    };
-                    format!("margin {m:+.1} nats/frame (floor {floor:+.1}), {verdict}")
-                }
-                mimic_core::primitives::Recognition::Filling => "window filling".to_owned(),
-                mimic_core::primitives::Recognition::Uncalibrated => {
-                    "no calibration in the model".to_owned()
-                }
-            };
+            let mut recognition = super::recognition_text(frame.recognition);
+            if let mimic_core::primitives::Recognition::Margin(m) = frame.recognition {
+                let floor = state
+                    .params
+                    .applied
+                    .prediction_check
+                    .min_recognition_margin_nats;
+                let verdict = if m >= floor {
+                    "explained"
+                } else {
+                    "not explained: predictions set aside"
+                };
+                recognition.push_str(&format!(" (floor {floor:+.1}), {verdict}"));
+            }
             super::row_ui(ui, "recognition", recognition);
             let next = frame
                 .changes

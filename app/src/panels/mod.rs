@@ -31,6 +31,17 @@ pub fn collapsing_ui(
         .show(ui, |ui| panel.panel_ui(ui, state));
 }
 
+/// The recognised primitive's recognition as the panels write it: its margin, or why there
+/// is none.
+pub(crate) fn recognition_text(r: mimic_core::primitives::Recognition) -> String {
+    use mimic_core::primitives::Recognition;
+    match r {
+        Recognition::Margin(m) => format!("margin {m:+.1} nats/frame"),
+        Recognition::Filling => "window filling".to_owned(),
+        Recognition::Uncalibrated => "no calibration in the model".to_owned(),
+    }
+}
+
 /// A grid row: dim label and value.
 pub(crate) fn row_ui(ui: &mut egui::Ui, label: &str, value: impl Into<egui::WidgetText>) {
     ui.label(egui::RichText::new(label).color(crate::theme::TEXT_DIM));

@@ -223,12 +223,7 @@ impl Panel for RobotPanel {
 /// The recognition line of predict mode: the recognised primitive's margin and whether the
 /// predictions are set aside.
 fn recognition_text(t: &crate::control::Telemetry) -> String {
-    use mimic_core::primitives::Recognition;
-    let margin = match t.primitive.recognition {
-        Recognition::Margin(m) => format!("margin {m:+.1} nats/frame"),
-        Recognition::Filling => "window filling".to_owned(),
-        Recognition::Uncalibrated => "no calibration in the model".to_owned(),
-    };
+    let margin = super::recognition_text(t.primitive.recognition);
     if t.prediction_unrecognised {
         format!("{margin}: no primitive explains the motion, direct reference")
     } else if t.prediction_fallback {

@@ -1209,15 +1209,9 @@ fn eval_prediction(
                 l.lead_s, l.matched, l.missed, l.timing_error_s.mean, l.timing_error_s.sd
             );
         }
-        let r = &e.recognition;
         println!(
-            "recognition margin over {} frames: p01 {:+.1}, p05 {:+.1}, median {:+.1} nats/frame; \
-             {:.1} % of them below the floor {:+.1} (predictions set aside)",
-            r.frames,
-            r.p01_nats,
-            r.p05_nats,
-            r.median_nats,
-            100.0 * r.below_floor_share,
+            "{} {:+.1} (predictions set aside)",
+            recognition_line(&e.recognition),
             opts.recognition_floor_nats
         );
     }
@@ -1333,7 +1327,6 @@ fn eval_balance(
 }
 
 /// The recognition margins of evaluated frames, one line.
-#[cfg(feature = "sim")]
 fn recognition_line(r: &mimic_core::primitives::eval::RecognitionStats) -> String {
     format!(
         "recognition margin over {} frames: p01 {:+.1}, p05 {:+.1}, median {:+.1} nats/frame; \

@@ -736,6 +736,10 @@ impl OnlineFilter {
     pub fn window_frames(&self) -> usize {
         self.ring_len
     }
+    /// Length of the window, frames (as given to [`OnlineFilter::new`]).
+    pub fn window_len(&self) -> usize {
+        self.window
+    }
     /// End state of the best (Viterbi) path up to the current frame.
     pub fn viterbi_state(&self) -> usize {
         argmax(&self.delta).0

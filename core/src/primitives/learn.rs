@@ -32,6 +32,7 @@ use super::database::{
     PhaseEvent, PrimitiveMeta, PrimitiveModel, RecognitionCalibration, TrainingInfo,
     PRIMITIVE_FORMAT_VERSION,
 };
+use super::eval::RecognitionStats;
 use super::features::{FeatureExtractor, FeatureParams, FeatureSet};
 use super::predictor::PredictorOptions;
 use super::{PrimitiveError, Result};
@@ -269,8 +270,8 @@ fn online_pass(
     window: usize,
 ) -> Result<OnlinePass> {
     let online = with_uniform_start(hmm)?;
-    let window = window.max(1);
-    let mut filter = OnlineFilter::new(&online, window, 1)?;
+    let mut filter = OnlineFilter::new(&online, window.max(1), 1)?;
+    let window = filter.window_len();
     let mut x = vec![0.0; data.dim()];
     let mut paths = Vec::with_capacity(kept.len());
     let mut window_means_nats = Vec::with_capacity(data.n_frames());
@@ -302,27 +303,18 @@ fn online_pass(
 }
 
 /// The recognition calibration from the window means of the training data (`None` when no
-/// window was full).
+/// window was full): the same quantiles as the evaluation reports ([`RecognitionStats`]).
 fn recognition_calibration(
-    mut window_means_nats: Vec<f64>,
+    window_means_nats: &[f64],
     window_s: f64,
 ) -> Option<RecognitionCalibration> {
-    window_means_nats.retain(|v| v.is_finite());
-    if window_means_nats.is_empty() {
-        return None;
-    }
-    window_means_nats.sort_by(f64::total_cmp);
-    let m = window_means_nats.len();
-    let quantile = |q: f64| {
-        let i = ((q * (m - 1) as f64).round() as usize).min(m - 1);
-        window_means_nats.get(i).copied().unwrap_or(f64::NAN)
-    };
-    Some(RecognitionCalibration {
+    let stats = RecognitionStats::of(window_means_nats, f64::NEG_INFINITY);
+    (stats.frames > 0).then_some(RecognitionCalibration {
         window_s,
-        median_nats: quantile(0.5),
-        p05_nats: quantile(0.05),
-        p01_nats: quantile(0.01),
-        windows: m,
+        median_nats: stats.median_nats,
+        p05_nats: stats.p05_nats,
+        p01_nats: stats.p01_nats,
+        windows: stats.frames,
     })
 }
 
@@ -589,7 +581,7 @@ pub fn learn_primitive(
     let window_s = PredictorOptions::default().window_s;
     let window = ((window_s * rate_hz).round() as usize).max(1);
     let pass = online_pass(&hmm, &data, &kept, &seqs, stance_dim, window)?;
-    let recognition = recognition_calibration(pass.window_means_nats, window_s);
+    let recognition = recognition_calibration(&pass.window_means_nats, window_s);
     let paths: Vec<Vec<usize>> = if opts.online_entry_phases {
         pass.paths
     } else {

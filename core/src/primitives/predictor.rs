@@ -36,7 +36,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::database::{PrimitiveDatabase, PrimitiveModel, RecognitionCalibration};
+use super::database::{PrimitiveDatabase, PrimitiveModel};
 use super::features::FeatureExtractor;
 use super::{PrimitiveError, Result};
 use crate::hmm::{Hmm, OnlineFilter};
@@ -183,7 +183,6 @@ struct Track {
     len: usize,
     v: f64,
     alive: bool,
-    recognition: Option<RecognitionCalibration>,
 }
 
 impl Track {
@@ -384,7 +383,6 @@ impl Predictor {
                 len: 0,
                 v: 1.0,
                 alive: true,
-                recognition: p.meta().recognition,
             });
         }
         let dim = db.primitives().first().map(|p| p.dim()).unwrap_or(0);
@@ -516,8 +514,8 @@ impl Predictor {
         let (Some(tr), Some(p)) = (self.tracks.get(bi), self.db.primitives().get(bi)) else {
             return Ok(&self.out);
         };
-        let window = ((self.opts.window_s * self.rate_hz).round() as usize).max(1);
-        self.out.recognition = match tr.recognition {
+        let window = tr.filter.window_len();
+        self.out.recognition = match p.meta().recognition {
             None => Recognition::Uncalibrated,
             Some(r) if tr.filter.window_frames() >= window => {
                 Recognition::Margin(tr.filter.window_log_likelihood() / window as f64 - r.p05_nats)
