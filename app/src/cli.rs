@@ -58,11 +58,28 @@ pub struct Args {
     pub view: SnapshotView,
     /// Robot backend of the control loop the window starts: sim, lola, lola:PATH, mock or
     /// none.
-    #[arg(long, default_value = "sim")]
-    pub robot: String,
+    #[arg(long, default_value = "sim", value_parser = parse_robot)]
+    pub robot: RobotChoice,
     /// Snapshot: run the simulated control loop over the clip up to --time first.
     #[arg(long)]
     pub simulate: bool,
+}
+
+/// What `--robot` asks for.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RobotChoice {
+    /// No control loop (the human only).
+    None,
+    /// The control loop on this backend.
+    Loop(crate::control::Backend),
+}
+
+/// Parses `--robot`: a backend name, or `none`.
+pub fn parse_robot(s: &str) -> Result<RobotChoice, mimic_core::runtime::BackendError> {
+    match s {
+        "none" => Ok(RobotChoice::None),
+        name => name.parse().map(RobotChoice::Loop),
+    }
 }
 
 /// Parses `WxH`.
@@ -145,8 +162,7 @@ pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
 /// Opens the window.
 pub fn run_window(args: &Args) -> anyhow::Result<()> {
     let mut state = WorkbenchState::open(args.source());
-    if args.robot != "none" {
-        let backend = crate::control::Backend::parse(&args.robot)?;
+    if let RobotChoice::Loop(backend) = args.robot.clone() {
         if let Err(e) = state.start_loop(backend) {
             // The window opens anyway; the robot panel shows why.
             state.loop_view.error = Some(e.to_string());
@@ -202,6 +218,15 @@ mod tests {
         assert_eq!(a.source(), Source::Clip(PathBuf::from("x.bvh")));
         assert_eq!(a.size, [640, 360]);
         assert_eq!(a.view, SnapshotView::Overlay);
+        assert_eq!(a.robot, RobotChoice::Loop(crate::control::Backend::Sim));
+        let none = Args::parse_from(["m", "--robot", "none"]);
+        assert_eq!(none.robot, RobotChoice::None);
+        let mock = Args::parse_from(["m", "--robot", "mock"]);
+        assert_eq!(
+            mock.robot,
+            RobotChoice::Loop(crate::control::Backend::MockLola)
+        );
+        assert!(Args::try_parse_from(["m", "--robot", "fly"]).is_err());
         assert!(Args::try_parse_from(["m", "--clip", "a", "--session", "b"]).is_err());
     }
 }

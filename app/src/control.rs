@@ -24,7 +24,6 @@
 //! the LoLA order, radians; world Z up; seconds of the robot clock.
 
 use std::cell::Cell;
-use std::path::PathBuf;
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TrySendError};
@@ -37,19 +36,20 @@ use mimic_core::mocap::mvn_stream::{LatestSample, StreamSample};
 use mimic_core::mocap::skeleton::HumanClip;
 use mimic_core::mocap::stance::Stance;
 use mimic_core::primitives::PrimitiveDatabase;
-use mimic_core::robot::lola::{LolaBackend, LolaConfig};
-use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+use mimic_core::robot::mock::MockLolaServer;
 use mimic_core::robot::safety::{EventLog, SafetyEvent, SafetyStatus};
 use mimic_core::robot::{
     Capabilities, JointArray, LinkStats, RobotCommand, RobotError, RobotInterface, RobotState,
     JOINT_COUNT,
 };
+use mimic_core::runtime::backend::OpenedRobot;
+pub use mimic_core::runtime::Backend;
 use mimic_core::runtime::{
-    params_channel, run_loop, InputSource, LoopOptions, Mode, MvnSource, ObserverList,
-    OperatorRequest, ParamsSender, Pipeline, PrimitiveStatus, RunReport, RuntimeParams,
-    SourceStatus, TickInput, TickObserver, TickOutput,
+    params_channel, run_loop, BackendError, InputSource, LoopOptions, Mode, MvnSource,
+    ObserverList, OperatorRequest, ParamsError, ParamsSender, Pipeline, PrimitiveStatus, RunReport,
+    RuntimeError, RuntimeParams, SourceStatus, TickInput, TickObserver, TickOutput,
 };
-use mimic_core::sim::{SimConfig, SimulatedNao};
+use mimic_core::sim::SimulatedNao;
 use mimic_core::spatial::{Iso3, Vec2};
 use thiserror::Error;
 
@@ -61,55 +61,21 @@ pub const CONTACT_FORCE_N: f64 = 2.5;
 /// Events the channel holds before new ones are dropped.
 pub const EVENT_CAPACITY: usize = 256;
 
-/// Errors of starting the loop.
+/// Errors of starting or running the loop.
 #[derive(Debug, Error)]
 pub enum ControlError {
-    #[error("cannot start the {backend} backend: {message}")]
-    Backend {
-        backend: &'static str,
-        message: String,
-    },
-    #[error("cannot build the pipeline: {0}")]
-    Pipeline(String),
-    #[error("cannot start the control thread: {0}")]
-    Thread(String),
-    #[error("unknown robot backend {0:?} (expected sim, lola, lola:PATH or mock)")]
-    UnknownBackend(String),
-}
-
-/// Which robot the loop drives.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Backend {
-    /// The rapier-simulated NAO, paced to the wall clock.
-    Sim,
-    /// A NAO through LoLA (`None`: the default socket path).
-    Lola(Option<PathBuf>),
-    /// The in-process mock LoLA server behind the real LoLA backend (no robot needed).
-    MockLola,
-}
-
-impl Backend {
-    /// Parses `sim`, `lola`, `lola:PATH` or `mock`.
-    pub fn parse(text: &str) -> Result<Backend, ControlError> {
-        match text {
-            "sim" => Ok(Backend::Sim),
-            "lola" => Ok(Backend::Lola(None)),
-            "mock" => Ok(Backend::MockLola),
-            other => match other.strip_prefix("lola:") {
-                Some(p) if !p.is_empty() => Ok(Backend::Lola(Some(PathBuf::from(p)))),
-                _ => Err(ControlError::UnknownBackend(other.to_owned())),
-            },
-        }
-    }
-
-    /// Short name for the UI.
-    pub fn label(&self) -> &'static str {
-        match self {
-            Backend::Sim => "simulated NAO",
-            Backend::Lola(_) => "LoLA",
-            Backend::MockLola => "mock LoLA",
-        }
-    }
+    /// The robot backend could not be opened.
+    #[error(transparent)]
+    Backend(#[from] BackendError),
+    /// The parameters are invalid.
+    #[error("invalid parameters")]
+    Params(#[from] ParamsError),
+    /// The pipeline could not be built, or the loop failed.
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+    /// The control thread could not be spawned.
+    #[error("cannot start the control thread")]
+    Thread(#[source] std::io::Error),
 }
 
 /// What one tick did, as the UI sees it.
@@ -562,41 +528,13 @@ fn open_robot(
     backend: &Backend,
     stand_rad: &JointArray,
 ) -> Result<(LoopRobot, Option<MockLolaServer>), ControlError> {
-    let err = |b: &'static str, e: String| ControlError::Backend {
-        backend: b,
-        message: e,
+    let opened = backend.open(stand_rad)?;
+    let robot = match opened.robot {
+        OpenedRobot::Sim(sim) => LoopRobot::Sim(sim),
+        other => LoopRobot::Other(other.into_interface()),
     };
-    match backend {
-        Backend::Sim => {
-            let sim = SimulatedNao::nao_v50(SimConfig::default())
-                .map_err(|e| err("sim", e.to_string()))?;
-            Ok((LoopRobot::Sim(Box::new(sim)), None))
-        }
-        Backend::Lola(path) => {
-            let config = match path {
-                Some(p) => LolaConfig::with_socket_path(p),
-                None => LolaConfig::default(),
-            };
-            let lola = LolaBackend::connect(config).map_err(|e| err("LoLA", e.to_string()))?;
-            Ok((LoopRobot::Other(Box::new(lola)), None))
-        }
-        Backend::MockLola => {
-            let path = std::env::temp_dir().join(format!(
-                "mimic-wb-mock-{}-{}.sock",
-                std::process::id(),
-                MOCK_COUNTER.fetch_add(1, Ordering::Relaxed)
-            ));
-            let mut mc = MockConfig::new(&path);
-            mc.initial_position_rad = *stand_rad;
-            let server = MockLolaServer::start(mc).map_err(|e| err("mock", e.to_string()))?;
-            let lola = LolaBackend::connect(LolaConfig::with_socket_path(&path))
-                .map_err(|e| err("mock", e.to_string()))?;
-            Ok((LoopRobot::Other(Box::new(lola)), Some(server)))
-        }
-    }
+    Ok((robot, opened.mock))
 }
-
-static MOCK_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl ControlLoop {
     /// Starts the loop on its own thread, imitating `input` (none: the robot stands until
@@ -610,9 +548,7 @@ impl ControlLoop {
         playhead_s: f64,
         database: Option<Arc<PrimitiveDatabase>>,
     ) -> Result<ControlLoop, ControlError> {
-        params
-            .validate()
-            .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+        params.validate()?;
         let (params_tx, params_rx) = params_channel();
         let (requests_tx, requests_rx) = mpsc::channel();
         let (inputs_tx, inputs_rx) = mpsc::channel();
@@ -680,7 +616,7 @@ impl ControlLoop {
                 let options = LoopOptions {
                     duration_s: None,
                     stop_at_source_end: false,
-                    pace_to_wall_clock: matches!(thread_backend, Backend::Sim),
+                    pace_to_wall_clock: thread_backend.is_sim(),
                     stop: Some(Arc::clone(&thread_shared.stop)),
                 };
                 let result = run_loop(
@@ -700,7 +636,7 @@ impl ControlLoop {
                     Err(e) => finish(None, Some(e.to_string())),
                 }
             })
-            .map_err(|e| ControlError::Thread(e.to_string()))?;
+            .map_err(ControlError::Thread)?;
         Ok(ControlLoop {
             backend,
             params_tx,
@@ -805,8 +741,7 @@ pub fn simulate_to(
     duration_s: f64,
     database: Option<&PrimitiveDatabase>,
 ) -> Result<Vec<Telemetry>, ControlError> {
-    let mut pipeline = Pipeline::nao_v50_with(params, Mode::Direct, database.cloned())
-        .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    let mut pipeline = Pipeline::nao_v50_with(params, Mode::Direct, database.cloned())?;
     let (robot, _) = open_robot(&Backend::Sim, pipeline.stand_pose_rad())?;
     let extras = Rc::new(Cell::new(Extras::default()));
     let mut robot = Instrumented {
@@ -842,8 +777,7 @@ pub fn simulate_to(
         None,
         &mut reporter,
         &options,
-    )
-    .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    )?;
     let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
     let mut out = match reporter.telemetry {
         TelemetrySink::Vec(v) => v,
@@ -917,8 +851,7 @@ pub fn run_scripted(
     duration_s: f64,
 ) -> Result<ScriptedReport, ControlError> {
     let db = database.map(|d| PrimitiveDatabase::clone(&d));
-    let mut pipeline = Pipeline::nao_v50_with(params, Mode::Direct, db)
-        .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    let mut pipeline = Pipeline::nao_v50_with(params, Mode::Direct, db)?;
     let (robot, _) = open_robot(&Backend::Sim, pipeline.stand_pose_rad())?;
     let extras = Rc::new(Cell::new(Extras::default()));
     let mut robot = Instrumented {
@@ -1002,8 +935,7 @@ pub fn run_scripted(
         Some(&params_rx),
         &mut observers,
         &options,
-    )
-    .map_err(|e| ControlError::Pipeline(e.to_string()))?;
+    )?;
     drop(observers);
     let (human_lifts, followed_lifts) = steps.followed();
     Ok(ScriptedReport {
@@ -1188,21 +1120,3 @@ impl TickObserver for StepFollowing {
 
 /// Joint count of the LoLA order (re-exported for the panels).
 pub const JOINTS: usize = JOINT_COUNT;
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn backend_names_parse() {
-        assert_eq!(Backend::parse("sim").ok(), Some(Backend::Sim));
-        assert_eq!(Backend::parse("lola").ok(), Some(Backend::Lola(None)));
-        assert_eq!(
-            Backend::parse("lola:/tmp/x").ok(),
-            Some(Backend::Lola(Some(PathBuf::from("/tmp/x"))))
-        );
-        assert_eq!(Backend::parse("mock").ok(), Some(Backend::MockLola));
-        assert!(Backend::parse("lola:").is_err());
-        assert!(Backend::parse("fly").is_err());
-    }
-}

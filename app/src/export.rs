@@ -52,7 +52,7 @@ pub fn export_rrd(source: &Source, out: &Path) -> Result<(), String> {
             };
             let config = RunConfig {
                 source: dir.display().to_string(),
-                backend: "sim".into(),
+                backend: mimic_core::runtime::Backend::Sim,
                 mode: if models.is_empty() {
                     Mode::Direct
                 } else {

@@ -59,22 +59,21 @@ pub enum StateError {
     SaveParams { path: String, message: String },
     #[error(transparent)]
     Control(#[from] ControlError),
-    #[error("robot parameter layer for {backend}: {message}")]
-    RobotLayer { backend: String, message: String },
+    #[error("robot parameter layer for {backend}")]
+    RobotLayer {
+        backend: Backend,
+        #[source]
+        source: mimic_core::runtime::ParamsError,
+    },
     #[error(transparent)]
     Live(#[from] crate::live::LiveError),
 }
 
 /// Defaults with the robot layer of `backend` ([`RuntimeParams::for_backend`]).
 pub fn robot_params(backend: &Backend) -> Result<RuntimeParams, StateError> {
-    let name = match backend {
-        Backend::Sim => "sim",
-        Backend::Lola(_) => "lola",
-        Backend::MockLola => "mock",
-    };
-    RuntimeParams::for_backend(name).map_err(|e| StateError::RobotLayer {
-        backend: name.to_owned(),
-        message: e.to_string(),
+    RuntimeParams::for_backend(backend).map_err(|source| StateError::RobotLayer {
+        backend: backend.clone(),
+        source,
     })
 }
 
@@ -812,9 +811,9 @@ impl WorkbenchState {
         }
         let from = robot_params(&self.params_backend)?;
         let onto = robot_params(backend)?;
-        let err = |e: mimic_core::runtime::ParamsError| StateError::RobotLayer {
-            backend: backend.label().to_owned(),
-            message: e.to_string(),
+        let err = |source| StateError::RobotLayer {
+            backend: backend.clone(),
+            source,
         };
         let applied = self.params.applied.rebased(&from, &onto).map_err(err)?;
         let edit = self.params.edit.rebased(&from, &onto).unwrap_or(applied);

@@ -26,6 +26,18 @@ pub enum LoadError {
     UnknownFormat { path: String, extension: String },
 }
 
+/// Loads motion files, each named by its path as given (the name the evaluations and the
+/// learned models report), stopping at the first that fails.
+pub fn load_clips<P: AsRef<Path>>(paths: &[P]) -> Result<Vec<(String, HumanClip)>, LoadError> {
+    paths
+        .iter()
+        .map(|p| {
+            let p = p.as_ref();
+            Ok((p.display().to_string(), load_clip(p)?))
+        })
+        .collect()
+}
+
 /// Loads a motion file (BVH, MVNX, C3D, TRC) as a normalised clip.
 pub fn load_clip(path: &Path) -> Result<HumanClip, LoadError> {
     let ext = path

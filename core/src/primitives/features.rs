@@ -31,7 +31,7 @@ use crate::mocap::stance::Stance;
 use crate::spatial::{heading_rad, Quat, Vec3};
 
 /// Which features to build.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum FeatureSet {
     /// Feet relative to the pelvis (heading frame), pelvis height and speed, stance.
@@ -46,17 +46,6 @@ pub enum FeatureSet {
 }
 
 impl FeatureSet {
-    /// Parses the CLI name.
-    pub fn parse(s: &str) -> Option<FeatureSet> {
-        match s {
-            "walking" => Some(FeatureSet::Walking),
-            "walking-no-stance" => Some(FeatureSet::WalkingNoStance),
-            "walking-normalised" => Some(FeatureSet::WalkingNormalised),
-            "whole-body" => Some(FeatureSet::WholeBody),
-            _ => None,
-        }
-    }
-
     /// Number of values of the human-model feature sets (`None` for whole-body, whose size
     /// depends on the robot).
     pub fn dim(self) -> Option<usize> {
@@ -401,7 +390,17 @@ mod tests {
         assert!(!ex.extract(&frame(0.0, 0.0, 0.0), Stance::DS, &mut short));
         let mut out = [0.0; WALKING_DIM];
         assert!(!ex.extract(&HumanFrame::empty(0.0), Stance::DS, &mut out));
-        assert_eq!(FeatureSet::parse("walking"), Some(FeatureSet::Walking));
+        use clap::ValueEnum as _;
+        for (name, set) in [
+            ("walking", FeatureSet::Walking),
+            ("walking-no-stance", FeatureSet::WalkingNoStance),
+            ("walking-normalised", FeatureSet::WalkingNormalised),
+            ("whole-body", FeatureSet::WholeBody),
+        ] {
+            assert_eq!(FeatureSet::from_str(name, false), Ok(set));
+            // The CLI name is the model file's name.
+            assert_eq!(serde_json::to_value(set).unwrap(), name);
+        }
         assert_eq!(FeatureSet::Walking.names().len(), WALKING_DIM);
     }
 }

@@ -848,6 +848,66 @@ fn move_pelvis(base: &HumanFrame, d: &Vec3, t_s: f64) -> Result<HumanFrame> {
     Ok(f)
 }
 
+/// The motions the data has no recordings of, built from a real frame of each walk
+/// (`mimic learn --build`): see [`standing_clip`] and [`squat_clip`].
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum BuildKind {
+    /// The base frame held for three periods, moved by the real pelvis sway.
+    Standing,
+    /// The pelvis lowered by 0.25 m and raised again once a period, three times.
+    Squatting,
+}
+
+impl BuildKind {
+    /// The lower-case name (`standing`, `squatting`).
+    pub fn name(self) -> &'static str {
+        match self {
+            BuildKind::Standing => "standing",
+            BuildKind::Squatting => "squatting",
+        }
+    }
+
+    /// The clip built on `base` (a real double-support frame) with the pelvis sway of `sway`,
+    /// one cycle every `period_s`, at `rate_hz`.
+    pub fn build(
+        self,
+        base: &HumanFrame,
+        sway: &HumanClip,
+        period_s: f64,
+        rate_hz: f64,
+    ) -> Result<HumanClip> {
+        match self {
+            BuildKind::Standing => standing_clip(base, sway, 1.0, 3.0 * period_s, rate_hz),
+            BuildKind::Squatting => squat_clip(base, sway, 0.25, period_s, 3, rate_hz),
+        }
+    }
+}
+
+/// The training clips of a built primitive: one clip of `kind` from each of `clips` (on its
+/// [`base_standing_frame`]), named `"{kind} built from {name} (sway {sway_name})"`.
+pub fn build_training_clips(
+    clips: &[(String, HumanClip)],
+    kind: BuildKind,
+    (sway, sway_name): (&HumanClip, &str),
+    period_s: f64,
+    stance: &StanceParams,
+) -> Result<Vec<(String, HumanClip)>> {
+    clips
+        .iter()
+        .map(|(name, clip)| {
+            let base = base_standing_frame(clip, stance).ok_or_else(|| {
+                PrimitiveError::NoData(format!("{name}: no double-support frame"))
+            })?;
+            let built = kind.build(&base, sway, period_s, clip.rate_hz)?;
+            Ok((
+                format!("{} built from {name} (sway {sway_name})", kind.name()),
+                built,
+            ))
+        })
+        .collect()
+}
+
 /// The double-support frame of `clip` whose feet are closest together: the base pose of the
 /// built standing and squatting clips.
 pub fn base_standing_frame(

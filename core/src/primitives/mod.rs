@@ -57,6 +57,15 @@ pub fn bundled_model_paths() -> Vec<std::path::PathBuf> {
     BUNDLED_MODELS.iter().map(|p| root.join(p)).collect()
 }
 
+/// `models`, or the bundled models when it is empty.
+pub fn models_or_bundled(models: &[std::path::PathBuf]) -> Vec<std::path::PathBuf> {
+    if models.is_empty() {
+        bundled_model_paths()
+    } else {
+        models.to_vec()
+    }
+}
+
 /// The recording whose pelvis sway the bundled standing and squatting primitives carry (a
 /// quiet 1.85 s Xsens MVNX recording, see `assets/models/README.md`), in this source tree.
 pub fn bundled_sway_path() -> std::path::PathBuf {
@@ -65,8 +74,8 @@ pub fn bundled_sway_path() -> std::path::PathBuf {
 
 pub use eval::{evaluate_prediction, EvalOptions, LeadStats, PredictionEval, TimingStats};
 pub use learn::{
-    base_standing_frame, learn_primitive, squat_clip, standing_clip, CycleSource, LearnOptions,
-    LearnReport,
+    base_standing_frame, build_training_clips, learn_primitive, squat_clip, standing_clip,
+    BuildKind, CycleSource, LearnOptions, LearnReport,
 };
 pub use predictor::{PredictedChange, Prediction, Predictor, PredictorOptions, Recognition};
 pub use reproduce::{reproduce_primitive, ReproducedTrajectory};

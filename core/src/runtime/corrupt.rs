@@ -50,6 +50,30 @@ impl Default for Corruption {
     }
 }
 
+/// A corruption given as text (`mimic eval balance --corrupt`) that does not parse.
+#[derive(Debug, thiserror::Error)]
+#[error("corruption {text:?}: {source}")]
+pub struct CorruptionParseError {
+    /// The text given.
+    pub text: String,
+    /// What is wrong (the field and why).
+    #[source]
+    pub source: toml::de::Error,
+}
+
+impl std::str::FromStr for Corruption {
+    type Err = CorruptionParseError;
+
+    /// Parses comma-separated `field=value` pairs, e.g. `shift_s=0.2,seed=3`; fields not given
+    /// keep their defaults, unknown fields are refused.
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        toml::from_str(&text.replace(',', "\n")).map_err(|source| CorruptionParseError {
+            text: text.to_owned(),
+            source,
+        })
+    }
+}
+
 /// A step: lift at `lift_s` onto `support`, touchdown at `touchdown_s`.
 #[derive(Copy, Clone, Debug)]
 struct Step {
@@ -173,6 +197,23 @@ impl Corruption {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn corruptions_parse_from_the_command_line_text() {
+        let c: Corruption = "shift_s=0.2,wrong_foot_share=0.5,seed=3".parse().unwrap();
+        assert_eq!(
+            c,
+            Corruption {
+                shift_s: 0.2,
+                wrong_foot_share: 0.5,
+                seed: 3,
+                ..Corruption::default()
+            }
+        );
+        let e = "shift=0.2".parse::<Corruption>().unwrap_err();
+        assert!(e.to_string().contains("shift"), "{e}");
+        assert!("shift_s=fast".parse::<Corruption>().is_err());
+    }
 
     fn walk() -> Vec<(f64, Stance, Stance)> {
         let mut v = Vec::new();

@@ -25,6 +25,7 @@
 //! Times: `time_s` of robot states (s); the run's clock is `state.time_s` minus the first
 //! state's; mocap ages are measured on the local monotonic clock.
 
+pub mod backend;
 pub mod corrupt;
 pub mod params;
 pub mod pipeline;
@@ -36,6 +37,7 @@ pub mod subjects;
 pub mod timing;
 pub mod trust;
 
+pub use backend::{Backend, BackendError};
 pub use params::{
     params_channel, ParamsError, ParamsReceiver, ParamsSender, PredictionSource, RuntimeParams,
 };
@@ -790,8 +792,8 @@ mod tests {
 
     #[test]
     fn the_balance_period_must_be_the_robot_cycle() {
-        let sim_on = RuntimeParams::for_backend("sim").unwrap();
-        let lola_on = RuntimeParams::for_backend("lola").unwrap();
+        let sim_on = RuntimeParams::for_backend(&crate::runtime::Backend::Sim).unwrap();
+        let lola_on = RuntimeParams::for_backend(&crate::runtime::Backend::Lola(None)).unwrap();
         // Kinematic-only copying has no balance stage: any period goes.
         let mut kinematic = sim_on;
         kinematic.kinematic_only = true;

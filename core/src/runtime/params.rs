@@ -17,6 +17,7 @@ use std::sync::mpsc;
 
 use serde::{Deserialize, Serialize};
 
+use super::backend::Backend;
 use super::pipeline::Mode;
 use crate::balance::feedback::check_feedback_stability;
 use crate::balance::filter::LowPass;
@@ -114,7 +115,7 @@ impl Default for SafetyParams {
 }
 
 /// Where predict mode's stance changes come from.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum PredictionSource {
     /// The primitives' online predictor (recognition, phase, the recognised primitive's
@@ -386,33 +387,17 @@ impl RuntimeParams {
         Ok(out)
     }
 
-    /// The robot layer for a backend name, as `(name, TOML text)`: the shipped
-    /// `assets/params/sim.toml` for `sim`, `assets/params/lola.toml` for `lola`,
-    /// `lola:PATH` and `mock` (the mock LoLA server runs LoLA's 12 ms cycle).
-    pub fn robot_layer(backend: &str) -> Option<(&'static str, &'static str)> {
-        match backend {
-            "sim" => Some((
-                "assets/params/sim.toml",
-                include_str!("../../../assets/params/sim.toml"),
-            )),
-            "lola" | "mock" => Some(LOLA_LAYER),
-            b if b.starts_with("lola:") => Some(LOLA_LAYER),
-            _ => None,
-        }
-    }
-
-    /// Defaults, then the robot layer of `backend` ([`RuntimeParams::robot_layer`]), then each
+    /// Defaults, then the robot layer of `backend` ([`Backend::robot_layer`]), then each
     /// file in order (session file, `--params` files, ...).
-    pub fn load_for_backend(backend: &str, files: &[&Path]) -> Result<Self, ParamsError> {
-        let mut p = RuntimeParams::default();
-        if let Some((name, text)) = Self::robot_layer(backend) {
-            p = p.with_layer(text, Path::new(name))?;
-        }
-        p.apply_files(files)
+    pub fn load_for_backend(backend: &Backend, files: &[&Path]) -> Result<Self, ParamsError> {
+        let (name, text) = backend.robot_layer();
+        RuntimeParams::default()
+            .with_layer(text, Path::new(name))?
+            .apply_files(files)
     }
 
-    /// Defaults with the robot layer of `backend` ([`RuntimeParams::robot_layer`]) applied.
-    pub fn for_backend(backend: &str) -> Result<Self, ParamsError> {
+    /// Defaults with the robot layer of `backend` ([`Backend::robot_layer`]) applied.
+    pub fn for_backend(backend: &Backend) -> Result<Self, ParamsError> {
         Self::load_for_backend(backend, &[])
     }
 
@@ -477,11 +462,6 @@ fn table_diff(table: toml::Table, base: &toml::Table) -> toml::Table {
     out
 }
 
-const LOLA_LAYER: (&str, &str) = (
-    "assets/params/lola.toml",
-    include_str!("../../../assets/params/lola.toml"),
-);
-
 fn merge(mut base: toml::Table, layer: toml::Table) -> toml::Table {
     for (k, v) in layer {
         let merged = match (base.remove(&k), v) {
@@ -538,7 +518,7 @@ mod tests {
     #[test]
     fn the_sim_layer_shortens_the_start_ramp_and_files_still_override_it() {
         let d = RuntimeParams::default();
-        let sim = RuntimeParams::load_for_backend("sim", &[]).unwrap();
+        let sim = RuntimeParams::load_for_backend(&Backend::Sim, &[]).unwrap();
         assert!(sim.safety.stiffness_ramp_up_s < 0.1 * d.safety.stiffness_ramp_up_s);
         assert_eq!(
             sim.safety.stiffness_ramp_down_s,
@@ -546,8 +526,9 @@ mod tests {
         );
         // LoLA and the mock run the 12 ms cycle; the default gains stay, and pass the
         // sampled stability check thanks to the layer's filter cut-off.
-        for backend in ["lola", "lola:/tmp/x", "mock"] {
-            let lola = RuntimeParams::load_for_backend(backend, &[]).unwrap();
+        for name in ["lola", "lola:/tmp/x", "mock"] {
+            let backend: Backend = name.parse().unwrap();
+            let lola = RuntimeParams::load_for_backend(&backend, &[]).unwrap();
             assert_eq!(lola.balance.preview.dt_s, 0.012, "{backend}");
             assert_eq!(lola.balance.feedback, d.balance.feedback);
             // The real robot crouches when its input is lost; the rest of safety is the
@@ -565,12 +546,11 @@ mod tests {
             at_10_hz.balance.zmp_filter = d.balance.zmp_filter;
             assert!(at_10_hz.validate().is_err(), "10 Hz at 12 ms is unstable");
         }
-        assert_eq!(RuntimeParams::load_for_backend("other", &[]).unwrap(), d);
         let dir = std::env::temp_dir().join(format!("mimic-layer-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("session.toml");
         std::fs::write(&file, "[safety]\nstiffness_ramp_up_s = 0.5\n").unwrap();
-        let layered = RuntimeParams::load_for_backend("sim", &[file.as_path()]).unwrap();
+        let layered = RuntimeParams::load_for_backend(&Backend::Sim, &[file.as_path()]).unwrap();
         assert_eq!(layered.safety.stiffness_ramp_up_s, 0.5);
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -578,7 +558,7 @@ mod tests {
     #[test]
     fn rebase_moves_edits_onto_another_robot_layer() {
         let d = RuntimeParams::default();
-        let sim = RuntimeParams::for_backend("sim").unwrap();
+        let sim = RuntimeParams::for_backend(&Backend::Sim).unwrap();
         // A session/user layer over the sim robot: K_p and the mode changed.
         let mut edited = sim;
         edited.balance.feedback.k_p_per_s = 0.5;
@@ -595,7 +575,7 @@ mod tests {
         let back = plain.rebased(&d, &sim).unwrap();
         assert_eq!(back, edited);
         // Onto the LoLA layer: its 12 ms period and filter come in, the edits stay.
-        let lola = RuntimeParams::for_backend("lola").unwrap();
+        let lola = RuntimeParams::for_backend(&Backend::Lola(None)).unwrap();
         let on_lola = edited.rebased(&sim, &lola).unwrap();
         assert_eq!(on_lola.balance.preview.dt_s, 0.012);
         assert_eq!(on_lola.balance.zmp_filter, lola.balance.zmp_filter);

@@ -74,7 +74,7 @@ use crate::robot::{
 use crate::spatial::Iso3;
 
 /// The source paper's three switches, all balanced (see the module docs).
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// The retargeted human pose, balanced on the reference delayed by the preview length.
@@ -1290,7 +1290,7 @@ mod tests {
         // executes it in after one bad frame, 4.17x after 50).
         use crate::robot::safety::{ControllerOutput, SafetyLayer};
         use crate::robot::{RobotCommand, RobotState};
-        let params = RuntimeParams::for_backend("lola").unwrap();
+        let params = RuntimeParams::for_backend(&crate::runtime::Backend::Lola(None)).unwrap();
         let config = safety_config_for(&RobotModel::nao_v50().unwrap(), &params).unwrap();
         assert_eq!(config.max_dt_s, 0.012);
         let limits = config.limits.clone();

@@ -89,13 +89,14 @@ fn stance_of(contact: [bool; 2]) -> Option<Stance> {
 }
 
 /// Where the planner's predicted stance changes come from, as the mode of the run.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Prediction {
     /// Direct mode: no prediction, the reference delayed by the preview length.
     Off,
     /// Predict mode with the clip's own future stance changes (perfect predictor).
     Oracle,
     /// Predict mode with the HMM predictor of the primitive database given.
+    #[value(name = "hmm", alias = "on")]
     Model,
 }
 
@@ -139,7 +140,7 @@ impl Default for SimulateOptions {
     fn default() -> Self {
         Self {
             sim: SimConfig::default(),
-            params: RuntimeParams::for_backend("sim").unwrap_or_default(),
+            params: RuntimeParams::for_backend(&crate::runtime::Backend::Sim).unwrap_or_default(),
             prediction: Prediction::Off,
             settle_s: 0.5,
             lead_in_s: 0.5,
@@ -365,6 +366,91 @@ impl PooledFigures {
     pub fn without_delay_share(&self) -> f64 {
         self.without_delay as f64 / self.followed.max(1) as f64
     }
+}
+
+/// The modes of the balance table, by the names it reports them under: direct mode (`off`),
+/// predict mode with the oracle, predict mode with the HMM predictor.
+pub const BALANCE_MODES: [(&str, Prediction); 3] = [
+    ("off", Prediction::Off),
+    ("oracle", Prediction::Oracle),
+    ("hmm", Prediction::Model),
+];
+
+/// One row of the balance table: a clip run in one mode.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BalanceRun {
+    /// The clip's name.
+    pub clip: String,
+    /// The mode's name in [`BALANCE_MODES`].
+    pub mode: String,
+    /// The run's figures.
+    pub report: SimulateReport,
+}
+
+/// The balance table (`mimic eval balance`): every clip in each of [`BALANCE_MODES`], a row
+/// per clip and mode, and each mode's runs pooled (by mode name).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BalanceTable {
+    /// The rows, clip by clip, each clip in the order of [`BALANCE_MODES`].
+    pub runs: Vec<BalanceRun>,
+    /// Each mode's runs taken together.
+    pub pooled: std::collections::BTreeMap<String, PooledFigures>,
+}
+
+/// A run of the balance table failed.
+#[derive(Debug, thiserror::Error)]
+#[error("simulating {clip} ({mode})")]
+pub struct BalanceRunError {
+    /// The clip's name.
+    pub clip: String,
+    /// The mode's name.
+    pub mode: &'static str,
+    /// What failed.
+    #[source]
+    pub source: SimulateError,
+}
+
+/// Runs every clip of `clips` (`(name, clip)`) in each of [`BALANCE_MODES`] with `base`'s
+/// options, the HMM runs predicting with `primitives`; `on_run` sees each row when it is done.
+pub fn balance_table(
+    model: &RobotModel,
+    clips: &[(String, HumanClip)],
+    base: &SimulateOptions,
+    primitives: &PrimitiveDatabase,
+    on_run: &mut dyn FnMut(&BalanceRun),
+) -> Result<BalanceTable, BalanceRunError> {
+    let mut runs = Vec::with_capacity(clips.len() * BALANCE_MODES.len());
+    for (name, clip) in clips {
+        for (mode, prediction) in BALANCE_MODES {
+            let options = SimulateOptions {
+                prediction,
+                ..base.clone()
+            };
+            let db = (prediction == Prediction::Model).then(|| primitives.clone());
+            let report = simulate_observed(model, clip, &options, db, None).map_err(|source| {
+                BalanceRunError {
+                    clip: name.clone(),
+                    mode,
+                    source,
+                }
+            })?;
+            let run = BalanceRun {
+                clip: name.clone(),
+                mode: mode.to_owned(),
+                report,
+            };
+            on_run(&run);
+            runs.push(run);
+        }
+    }
+    let pooled = BALANCE_MODES
+        .iter()
+        .map(|(mode, _)| {
+            let of_mode = runs.iter().filter(|r| r.mode == *mode).map(|r| &r.report);
+            ((*mode).to_owned(), PooledFigures::of(of_mode))
+        })
+        .collect();
+    Ok(BalanceTable { runs, pooled })
 }
 
 /// The observer of a simulated run: collects the figures of [`SimulateReport`] from the

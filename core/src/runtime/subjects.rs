@@ -16,9 +16,8 @@ use crate::mocap::skeleton::HumanClip;
 use crate::primitives::eval::{ClipEval, TimingStats};
 use crate::primitives::features::FeatureSet;
 use crate::primitives::{
-    base_standing_frame, evaluate_prediction, learn_primitive, squat_clip, standing_clip,
-    CycleSource, EvalOptions, LearnOptions, PredictionEval, PredictorOptions, PrimitiveDatabase,
-    PrimitiveError,
+    base_standing_frame, evaluate_prediction, learn_primitive, BuildKind, CycleSource, EvalOptions,
+    LearnOptions, PredictionEval, PredictorOptions, PrimitiveDatabase, PrimitiveError,
 };
 
 use super::simulate::{
@@ -72,6 +71,35 @@ pub struct SubjectClips {
     pub subject: String,
     /// `(name, clip)` pairs.
     pub clips: Vec<(String, HumanClip)>,
+}
+
+impl SubjectClips {
+    /// Loads motion files grouped by subject, a file's subject being the folder it lies in
+    /// (`assets/mocap/cmu/subject07/07_01.bvh` belongs to `subject07`); subjects and their
+    /// clips in the order first met, each clip named by its path as given.
+    pub fn by_folder<P: AsRef<std::path::Path>>(
+        files: &[P],
+    ) -> Result<Vec<SubjectClips>, crate::mocap::load::LoadError> {
+        let mut subjects: Vec<SubjectClips> = Vec::new();
+        for file in files {
+            let file = file.as_ref();
+            let subject = file
+                .parent()
+                .and_then(|p| p.file_name())
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let clip = crate::mocap::load::load_clip(file)?;
+            let name = file.display().to_string();
+            match subjects.iter_mut().find(|s| s.subject == subject) {
+                Some(s) => s.clips.push((name, clip)),
+                None => subjects.push(SubjectClips {
+                    subject,
+                    clips: vec![(name, clip)],
+                }),
+            }
+        }
+        Ok(subjects)
+    }
 }
 
 /// Options of the evaluation.
@@ -224,14 +252,16 @@ pub fn learn_database(
     for (name, clip) in clips {
         let base = base_standing_frame(clip, &walking_opts.stance_params)
             .ok_or_else(|| SubjectsError::NoStandingFrame { clip: name.clone() })?;
-        standing_clips.push((
-            format!("standing built from {name}"),
-            standing_clip(&base, sway, 1.0, 3.0 * period_s, clip.rate_hz).map_err(primitive)?,
-        ));
-        squat_clips.push((
-            format!("squatting built from {name}"),
-            squat_clip(&base, sway, 0.25, period_s, 3, clip.rate_hz).map_err(primitive)?,
-        ));
+        for (kind, list) in [
+            (BuildKind::Standing, &mut standing_clips),
+            (BuildKind::Squatting, &mut squat_clips),
+        ] {
+            list.push((
+                format!("{} built from {name}", kind.name()),
+                kind.build(&base, sway, period_s, clip.rate_hz)
+                    .map_err(primitive)?,
+            ));
+        }
     }
     let built = |name: &str, n_states| LearnOptions {
         name: name.into(),

@@ -35,14 +35,13 @@ use crate::mocap::load::load_clip;
 use crate::mocap::mvn_stream::{is_mvn_url, ReceiverConfig, ReceiverThread};
 use crate::mocap::skeleton::{ClipMeta, HumanClip, LengthUnit};
 use crate::primitives::PrimitiveDatabase;
-use crate::robot::lola::{LolaBackend, LolaConfig};
-use crate::robot::mock::{MockConfig, MockLolaServer};
+#[cfg(feature = "sim")]
 use crate::robot::RobotInterface;
 #[cfg(feature = "sim")]
 use crate::runtime::simulate::SimFigures;
 use crate::runtime::{
-    run_loop, ClipSource, InputSource, LoopOptions, Mode, MvnSource, ObserverList, ParamsReceiver,
-    Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
+    run_loop, Backend, ClipSource, InputSource, LoopOptions, Mode, MvnSource, ObserverList,
+    ParamsReceiver, Pipeline, RunReport, RuntimeError, RuntimeParams, TickObserver,
 };
 use record::{read_records, Record, Recorder};
 #[cfg(feature = "rerun")]
@@ -144,12 +143,9 @@ pub enum SessionError {
         /// The name.
         robot: String,
     },
-    /// A bad `--robot` backend.
-    #[error("bad robot backend {backend:?}: expected sim, mock, lola or lola:PATH")]
-    BadBackend {
-        /// The text.
-        backend: String,
-    },
+    /// The robot backend could not be opened.
+    #[error(transparent)]
+    Backend(#[from] crate::runtime::BackendError),
     /// The input source failed.
     #[error("input source {source_name}: {message}")]
     Source {
@@ -203,9 +199,9 @@ pub struct SessionFile {
     /// What the recorded run read (file path, `mvn://…`, session folder).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
-    /// Robot backend of the recorded run.
+    /// Robot backend of the recorded run (`sim`, `mock`, `lola`, `lola:PATH`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub backend: Option<String>,
+    pub backend: Option<Backend>,
     /// Mode (`direct`, `predict`, `reproduce`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mode: Option<Mode>,
@@ -329,6 +325,16 @@ pub fn is_session_dir(path: &Path) -> bool {
     path.join(SESSION_FILE).is_file()
 }
 
+/// The mode the session folder `source` names (`None`: not a session folder, or it names
+/// none).
+pub fn source_mode(source: &str) -> Result<Option<Mode>, SessionError> {
+    let path = Path::new(source);
+    if !is_session_dir(path) {
+        return Ok(None);
+    }
+    Ok(SessionFile::load(path)?.mode)
+}
+
 /// The mocap input of a session: its recorded frames (as consumed by the ticks) if it has
 /// records, else its `clip`.
 pub fn session_clip(dir: &Path) -> Result<HumanClip, SessionError> {
@@ -383,8 +389,8 @@ pub fn session_clip(dir: &Path) -> Result<HumanClip, SessionError> {
 pub struct RunConfig {
     /// `mvn://HOST:PORT`, a motion file, or a session folder.
     pub source: String,
-    /// `sim`, `mock`, `lola` or `lola:PATH`.
-    pub backend: String,
+    /// The robot.
+    pub backend: Backend,
     /// Mode.
     pub mode: Mode,
     /// Record into this new session folder.
@@ -477,154 +483,27 @@ pub fn run(
     if let Some(p) = config.prediction {
         params.prediction = p;
     }
-    let model_paths: Vec<PathBuf> = if config.models.is_empty() {
-        let src = Path::new(&config.source);
-        let session_models = if is_session_dir(src) {
-            SessionFile::load(src)?.model_paths(src)
-        } else {
-            Vec::new()
-        };
-        if session_models.is_empty() {
-            crate::primitives::bundled_model_paths()
-        } else {
-            session_models
-        }
-    } else {
-        config.models.clone()
-    };
+    let model_paths = run_model_paths(config)?;
     let primitives = load_primitives(&model_paths)?;
     let mut pipeline = Pipeline::nao_v50_with(params, config.mode, primitives)?;
     let mut source = open_source(&config.source, config.looping)?;
     let live = matches!(source, Source::Mvn(..));
-
-    let mut mock: Option<MockLolaServer> = None;
-    let mut robot: Box<dyn RobotInterface> = match config.backend.as_str() {
-        #[cfg(feature = "sim")]
-        "sim" => Box::new(
-            crate::sim::SimulatedNao::nao_v50(crate::sim::SimConfig::default()).map_err(|e| {
-                RuntimeError::Setup {
-                    what: "simulated NAO",
-                    message: e.to_string(),
-                }
-            })?,
-        ),
-        #[cfg(not(feature = "sim"))]
-        "sim" => {
-            return Err(SessionError::NotBuiltIn {
-                what: "simulated NAO",
-                feature: "sim",
-            })
-        }
-        "mock" => {
-            let path = mock_socket_path();
-            let mut mc = MockConfig::new(&path);
-            mc.initial_position_rad = *pipeline.stand_pose_rad();
-            let server = MockLolaServer::start(mc).map_err(RuntimeError::from)?;
-            mock = Some(server);
-            Box::new(
-                LolaBackend::connect(LolaConfig::with_socket_path(&path))
-                    .map_err(RuntimeError::from)?,
-            )
-        }
-        "lola" => {
-            Box::new(LolaBackend::connect(LolaConfig::default()).map_err(RuntimeError::from)?)
-        }
-        other => match other.strip_prefix("lola:") {
-            Some(path) if !path.is_empty() => Box::new(
-                LolaBackend::connect(LolaConfig::with_socket_path(path))
-                    .map_err(RuntimeError::from)?,
-            ),
-            _ => {
-                return Err(SessionError::BadBackend {
-                    backend: other.to_owned(),
-                })
-            }
-        },
-    };
-
-    // Written relative to the new session folder where they can be (a committed recording
-    // must not name this machine's paths), else absolute.
-    let record_dir = config.record.as_deref();
-    let absolute_paths: Vec<String> = model_paths
-        .iter()
-        .map(|p| path_for_session(p, record_dir))
-        .collect();
-    let mut recorder = match &config.record {
-        Some(dir) => {
-            let clip = if is_mvn_url(&config.source) || is_session_dir(Path::new(&config.source)) {
-                None
-            } else {
-                std::path::absolute(&config.source)
-                    .ok()
-                    .map(|p| p.display().to_string())
-            };
-            let file = SessionFile {
-                format: SESSION_FORMAT,
-                name: dir
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                robot: "nao-v50".to_owned(),
-                clip,
-                source: Some(config.source.clone()),
-                backend: Some(config.backend.clone()),
-                mode: Some(config.mode),
-                mapping: None,
-                model: absolute_paths.first().cloned(),
-                models: absolute_paths
-                    .get(1..)
-                    .map(<[String]>::to_vec)
-                    .unwrap_or_default(),
-                params: None,
-            };
-            create_session_dir(dir, &file)?;
-            Some(Recorder::create(dir, config.mode)?)
-        }
-        None => None,
-    };
+    let opened = config.backend.open(pipeline.stand_pose_rad())?;
+    let mut robot = opened.robot.into_interface();
+    let mut recorder = start_recording(config, &model_paths)?;
     let options = LoopOptions {
         duration_s: config.duration_s,
         // A reproduction needs the source for its first frame only: with a duration it runs
         // on after a file source's end.
         stop_at_source_end: !(live
             || (pipeline.mode() == Mode::Reproduce && config.duration_s.is_some())),
-        pace_to_wall_clock: live && config.backend == "sim",
+        pace_to_wall_clock: live && config.backend.is_sim(),
         stop,
     };
-    // On the simulated robot the run is measured as `mimic simulate` measures it, when its
-    // length is known (a live stream without a duration would grow the samples forever).
     #[cfg(feature = "sim")]
-    let measured_s = match (&source, config.duration_s) {
-        (_, Some(d)) => Some(d),
-        (Source::Clip(c), None) => Some(c.duration_s()),
-        (Source::Mvn(..), None) => None,
-    };
-    #[cfg(feature = "sim")]
-    let mut figures = measured_s.filter(|_| config.backend == "sim").map(|d| {
-        let changes = match &source {
-            Source::Clip(c) => c.changes_until(d),
-            Source::Mvn(..) => Vec::new(),
-        };
-        SimFigures::new(changes, pipeline.params(), robot.nominal_cycle_s(), None)
-            .with_limits(pipeline.safety().config().limits.clone())
-            .reserving_for(d)
-    });
-    let src: &mut dyn InputSource = match &mut source {
-        Source::Clip(c) => c.as_mut(),
-        Source::Mvn(m, _) => m.as_mut(),
-    };
+    let mut figures = sim_figures(config, &source, &pipeline, robot.as_ref());
     #[cfg(feature = "rerun")]
-    let mut rerun = match (&config.rrd, &config.rerun_addr) {
-        (None, None) => None,
-        (rrd, addr) => Some(RerunLogger::new(
-            &RerunSink::from_options(rrd.as_deref(), addr.as_deref()),
-            "mimic-run",
-        )?),
-    };
-    #[cfg(feature = "rerun")]
-    if let (Some(r), Some(db)) = (rerun.as_mut(), pipeline.primitives()) {
-        r.set_primitive_names(db.primitives().iter().map(|p| p.name().to_owned()));
-    }
+    let mut rerun = start_rerun(config, &pipeline)?;
     #[cfg(not(feature = "rerun"))]
     if config.rrd.is_some() || config.rerun_addr.is_some() {
         return Err(SessionError::NotBuiltIn {
@@ -632,28 +511,33 @@ pub fn run(
             feature: "rerun",
         });
     }
-    let mut list: Vec<&mut dyn TickObserver> = Vec::with_capacity(3);
-    if let Some(r) = recorder.as_mut() {
-        list.push(r);
-    }
-    #[cfg(feature = "rerun")]
-    if let Some(l) = rerun.as_mut() {
-        list.push(l);
-    }
-    #[cfg(feature = "sim")]
-    if let Some(f) = figures.as_mut() {
-        list.push(f);
-    }
-    let mut observers = ObserverList(list);
-    let observer: &mut dyn TickObserver = &mut observers;
-    let result = run_loop(
-        &mut pipeline,
-        robot.as_mut(),
-        src,
-        params_rx,
-        observer,
-        &options,
-    );
+    let result = {
+        let mut list: Vec<&mut dyn TickObserver> = Vec::with_capacity(3);
+        if let Some(r) = recorder.as_mut() {
+            list.push(r);
+        }
+        #[cfg(feature = "rerun")]
+        if let Some(l) = rerun.as_mut() {
+            list.push(l);
+        }
+        #[cfg(feature = "sim")]
+        if let Some(f) = figures.as_mut() {
+            list.push(f);
+        }
+        let mut observers = ObserverList(list);
+        let src: &mut dyn InputSource = match &mut source {
+            Source::Clip(c) => c.as_mut(),
+            Source::Mvn(m, _) => m.as_mut(),
+        };
+        run_loop(
+            &mut pipeline,
+            robot.as_mut(),
+            src,
+            params_rx,
+            &mut observers,
+            &options,
+        )
+    };
     let records = match recorder {
         Some(r) => r.finish()?,
         None => 0,
@@ -663,7 +547,7 @@ pub fn run(
         r.finish()?;
     }
     drop(robot);
-    if let Some(server) = mock {
+    if let Some(server) = opened.mock {
         let _ = server.stop();
     }
     let stream = match source {
@@ -690,6 +574,116 @@ pub fn run(
         records,
         stream,
     })
+}
+
+/// The primitive model files of a run: the configured ones, else the source session's, else
+/// the bundled ones.
+fn run_model_paths(config: &RunConfig) -> Result<Vec<PathBuf>, SessionError> {
+    if !config.models.is_empty() {
+        return Ok(config.models.clone());
+    }
+    let src = Path::new(&config.source);
+    let session_models = if is_session_dir(src) {
+        SessionFile::load(src)?.model_paths(src)
+    } else {
+        Vec::new()
+    };
+    Ok(if session_models.is_empty() {
+        crate::primitives::bundled_model_paths()
+    } else {
+        session_models
+    })
+}
+
+/// Creates the session folder of `config.record` and its recorder (`None` without one).
+fn start_recording(
+    config: &RunConfig,
+    model_paths: &[PathBuf],
+) -> Result<Option<Recorder>, SessionError> {
+    let Some(dir) = &config.record else {
+        return Ok(None);
+    };
+    // Written relative to the new session folder where they can be (a committed recording
+    // must not name this machine's paths), else absolute.
+    let session_paths: Vec<String> = model_paths
+        .iter()
+        .map(|p| path_for_session(p, Some(dir.as_path())))
+        .collect();
+    let clip = if is_mvn_url(&config.source) || is_session_dir(Path::new(&config.source)) {
+        None
+    } else {
+        std::path::absolute(&config.source)
+            .ok()
+            .map(|p| p.display().to_string())
+    };
+    let file = SessionFile {
+        format: SESSION_FORMAT,
+        name: dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        robot: "nao-v50".to_owned(),
+        clip,
+        source: Some(config.source.clone()),
+        backend: Some(config.backend.clone()),
+        mode: Some(config.mode),
+        mapping: None,
+        model: session_paths.first().cloned(),
+        models: session_paths
+            .get(1..)
+            .map(<[String]>::to_vec)
+            .unwrap_or_default(),
+        params: None,
+    };
+    create_session_dir(dir, &file)?;
+    Ok(Some(Recorder::create(dir, config.mode)?))
+}
+
+/// On the simulated robot the run is measured as `mimic simulate` measures it, when its
+/// length is known (a live stream without a duration would grow the samples forever).
+#[cfg(feature = "sim")]
+fn sim_figures(
+    config: &RunConfig,
+    source: &Source,
+    pipeline: &Pipeline,
+    robot: &dyn RobotInterface,
+) -> Option<SimFigures> {
+    if !config.backend.is_sim() {
+        return None;
+    }
+    let measured_s = match (source, config.duration_s) {
+        (_, Some(d)) => d,
+        (Source::Clip(c), None) => c.duration_s(),
+        (Source::Mvn(..), None) => return None,
+    };
+    let changes = match source {
+        Source::Clip(c) => c.changes_until(measured_s),
+        Source::Mvn(..) => Vec::new(),
+    };
+    Some(
+        SimFigures::new(changes, pipeline.params(), robot.nominal_cycle_s(), None)
+            .with_limits(pipeline.safety().config().limits.clone())
+            .reserving_for(measured_s),
+    )
+}
+
+/// The rerun logger of `--rrd` / `--rerun` (`None` without either).
+#[cfg(feature = "rerun")]
+fn start_rerun(
+    config: &RunConfig,
+    pipeline: &Pipeline,
+) -> Result<Option<RerunLogger>, SessionError> {
+    if config.rrd.is_none() && config.rerun_addr.is_none() {
+        return Ok(None);
+    }
+    let mut logger = RerunLogger::new(
+        &RerunSink::from_options(config.rrd.as_deref(), config.rerun_addr.as_deref()),
+        "mimic-run",
+    )?;
+    if let Some(db) = pipeline.primitives() {
+        logger.set_primitive_names(db.primitives().iter().map(|p| p.name().to_owned()));
+    }
+    Ok(Some(logger))
 }
 
 /// `path` as a session file names it: relative to the session folder `dir` when both lie
@@ -734,14 +728,6 @@ fn lexical(path: &Path) -> PathBuf {
     out
 }
 
-/// A fresh socket path for the in-process mock LoLA server: process id and a per-process
-/// counter, so concurrent runs in one process (tests, the workbench) never share a socket.
-fn mock_socket_path() -> PathBuf {
-    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    std::env::temp_dir().join(format!("mimic-mock-{}-{n}.sock", std::process::id()))
-}
-
 #[cfg(all(feature = "sim", feature = "rerun"))]
 /// `mimic simulate --rrd FILE / --rerun ADDR`: the simulated run
 /// ([`crate::runtime::simulate::simulate_observed`], the runtime loop on the simulated NAO)
@@ -768,21 +754,4 @@ pub fn simulate_to_rerun(
     )?;
     logger.finish()?;
     Ok(report)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn mock_socket_paths_are_unique_within_a_process() {
-        // Regression: two `--robot mock` runs in one process (the parallel tests of
-        // runtime_modes) shared `mimic-mock-PID.sock`, and the second failed with AddrInUse.
-        let a = mock_socket_path();
-        let b = mock_socket_path();
-        assert_ne!(a, b);
-        assert!(a
-            .to_string_lossy()
-            .contains(&format!("mimic-mock-{}-", std::process::id())));
-    }
 }

@@ -25,7 +25,7 @@ fn run_clip(dir: &Path, name: &str, balance: bool, duration_s: f64) -> PathBuf {
         source: asset("assets/mocap/cmu/subject07/07_05.bvh")
             .display()
             .to_string(),
-        backend: "sim".into(),
+        backend: mimic_core::runtime::Backend::Sim,
         mode: Mode::Predict,
         record: Some(session.clone()),
         duration_s: Some(duration_s),

@@ -51,7 +51,7 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
         std::thread::sleep(Duration::from_millis(2000));
         let p = RuntimeParams {
             imitation_gain: 0.0,
-            ..RuntimeParams::for_backend("lola").unwrap()
+            ..RuntimeParams::for_backend(&mimic_core::runtime::Backend::Lola(None)).unwrap()
         };
         assert!(params_tx.send(p).unwrap());
     });
@@ -59,7 +59,7 @@ fn stream_to_mock_lola_records_and_replays_bit_exact() {
     let session = tmp.join("sessions").join("e2e");
     let config = RunConfig {
         source: format!("mvn://127.0.0.1:{port}"),
-        backend: format!("lola:{}", sock.display()),
+        backend: mimic_core::runtime::Backend::Lola(Some(sock.clone())),
         mode: Mode::Direct,
         record: Some(session.clone()),
         duration_s: Some(3.5),

@@ -55,7 +55,7 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
     let session = tmp.join("faulty");
     let config = RunConfig {
         source: format!("mvn://127.0.0.1:{port}"),
-        backend: format!("lola:{}", sock.display()),
+        backend: mimic_core::runtime::Backend::Lola(Some(sock.clone())),
         mode: Mode::Direct,
         record: Some(session.clone()),
         duration_s: Some(5.5),
@@ -111,7 +111,8 @@ fn lossy_stream_with_outage_reaches_safe_stand_and_recovers() {
     );
     // The safe pose is reached inside the outage: exactly the LoLA layer's crouch (knees
     // bent 2 rad, not the 0.8 rad of the stand the robot started in).
-    let lola = RuntimeParams::load_for_backend("lola", &[]).unwrap();
+    let lola =
+        RuntimeParams::load_for_backend(&mimic_core::runtime::Backend::Lola(None), &[]).unwrap();
     let model = mimic_core::kinematics::RobotModel::nao_v50().unwrap();
     let crouch = mimic_core::runtime::pipeline::safety_config_for(&model, &lola)
         .unwrap()

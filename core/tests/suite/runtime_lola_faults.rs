@@ -64,8 +64,11 @@ fn run_on_mock(
 
 #[test]
 fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
-    let mut pipeline =
-        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let mut pipeline = Pipeline::nao_v50(
+        RuntimeParams::for_backend(&mimic_core::runtime::Backend::Lola(None)).unwrap(),
+        Mode::Direct,
+    )
+    .unwrap();
     let limits = pipeline.safety().config().limits.clone();
     let path = std::env::temp_dir().join(format!("mimic-rt-faults-{}.sock", std::process::id()));
     let n = 300u64;
@@ -146,8 +149,11 @@ fn bad_and_late_lola_states_are_skipped_and_counted_by_the_runtime() {
 #[test]
 fn a_state_stream_that_stays_bad_ends_the_run_in_the_safe_stand() {
     use mimic_core::runtime::MAX_BAD_CYCLES;
-    let mut pipeline =
-        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let mut pipeline = Pipeline::nao_v50(
+        RuntimeParams::for_backend(&mimic_core::runtime::Backend::Lola(None)).unwrap(),
+        Mode::Direct,
+    )
+    .unwrap();
     let limits = pipeline.safety().config().limits.clone();
     let stand = *pipeline.stand_pose_rad();
     // The real robot's safe pose is the crouch of its parameter layer.
@@ -217,8 +223,11 @@ fn the_robot_does_not_start_when_its_first_state_says_no() {
         ("good", |_| {}),
     ];
     for (k, (label, edit)) in cases.into_iter().enumerate() {
-        let mut pipeline =
-            Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+        let mut pipeline = Pipeline::nao_v50(
+            RuntimeParams::for_backend(&mimic_core::runtime::Backend::Lola(None)).unwrap(),
+            Mode::Direct,
+        )
+        .unwrap();
         let path = std::env::temp_dir().join(format!(
             "mimic-rt-preflight-{}-{k}.sock",
             std::process::id()
@@ -246,8 +255,11 @@ fn the_robot_does_not_start_when_its_first_state_says_no() {
 /// raises it again (the stop is latched while the button is released).
 #[test]
 fn the_chest_button_stops_the_robot_from_the_next_cycle() {
-    let mut pipeline =
-        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let mut pipeline = Pipeline::nao_v50(
+        RuntimeParams::for_backend(&mimic_core::runtime::Backend::Lola(None)).unwrap(),
+        Mode::Direct,
+    )
+    .unwrap();
     let path = std::env::temp_dir().join(format!("mimic-rt-chest-{}.sock", std::process::id()));
     let mut mc = MockConfig::new(&path);
     mc.max_cycles = Some(400);
@@ -325,8 +337,11 @@ fn the_chest_button_stops_the_robot_from_the_next_cycle() {
 /// a joint faster than its limit on the way to the imitation.
 #[test]
 fn the_start_ramps_stiffness_up_from_the_measured_pose() {
-    let mut pipeline =
-        Pipeline::nao_v50(RuntimeParams::for_backend("lola").unwrap(), Mode::Direct).unwrap();
+    let mut pipeline = Pipeline::nao_v50(
+        RuntimeParams::for_backend(&mimic_core::runtime::Backend::Lola(None)).unwrap(),
+        Mode::Direct,
+    )
+    .unwrap();
     let limits = pipeline.safety().config().limits.clone();
     let ramp_s = pipeline.params().safety.stiffness_ramp_up_s;
     let measured = mimic_core::robot::nao_crouch_pose();

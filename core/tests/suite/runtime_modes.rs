@@ -48,7 +48,7 @@ fn predict_mode_on_mock_lola_recognises_walking_and_predicts_stance_changes() {
         source: asset("assets/mocap/cmu/subject07/07_05.bvh")
             .display()
             .to_string(),
-        backend: "mock".into(),
+        backend: mimic_core::runtime::Backend::MockLola,
         mode: Mode::Predict,
         record: Some(session.clone()),
         models,
@@ -161,7 +161,7 @@ fn reproduce_mode_plays_the_walking_primitive_past_the_clip() {
         source: asset("assets/mocap/cmu/subject07/07_01.bvh")
             .display()
             .to_string(),
-        backend: "mock".into(),
+        backend: mimic_core::runtime::Backend::MockLola,
         mode: Mode::Reproduce,
         record: Some(session.clone()),
         duration_s: Some(3.0 * period + 1.0),
@@ -266,13 +266,13 @@ fn modes_switch_live_through_parameter_snapshots() {
         std::thread::sleep(Duration::from_millis(1200));
         let predict = RuntimeParams {
             mode: Some(Mode::Predict),
-            ..RuntimeParams::for_backend("mock").unwrap()
+            ..RuntimeParams::for_backend(&mimic_core::runtime::Backend::MockLola).unwrap()
         };
         assert!(tx.send(predict).unwrap());
         std::thread::sleep(Duration::from_millis(1500));
         let reproduce = RuntimeParams {
             mode: Some(Mode::Reproduce),
-            ..RuntimeParams::for_backend("mock").unwrap()
+            ..RuntimeParams::for_backend(&mimic_core::runtime::Backend::MockLola).unwrap()
         };
         assert!(tx.send(reproduce).unwrap());
     });
@@ -280,7 +280,7 @@ fn modes_switch_live_through_parameter_snapshots() {
         source: asset("assets/mocap/cmu/subject07/07_05.bvh")
             .display()
             .to_string(),
-        backend: "mock".into(),
+        backend: mimic_core::runtime::Backend::MockLola,
         mode: Mode::Direct,
         record: Some(session.clone()),
         models: vec![asset("assets/models/walking.json")],

@@ -43,7 +43,7 @@ fn run_and_replay_write_rrd_files() {
         source: asset("assets/mocap/cmu/subject07/07_05.bvh")
             .display()
             .to_string(),
-        backend: "sim".into(),
+        backend: mimic_core::runtime::Backend::Sim,
         mode: Mode::Predict,
         record,
         duration_s: Some(duration_s),

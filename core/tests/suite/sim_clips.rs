@@ -224,7 +224,11 @@ fn run_with(
     options.sim.noise = noise;
     // PARAMS=file.toml: runtime parameters over the simulator's robot layer (exploration).
     if let Ok(path) = std::env::var("PARAMS") {
-        options.params = RuntimeParams::load_for_backend("sim", &[Path::new(&path)]).unwrap();
+        options.params = RuntimeParams::load_for_backend(
+            &mimic_core::runtime::Backend::Sim,
+            &[Path::new(&path)],
+        )
+        .unwrap();
     }
     // SIM=file.toml: simulator parameters (exploration).
     if let Ok(path) = std::env::var("SIM") {
@@ -612,7 +616,7 @@ fn compliance_compensation_levels_the_robot_on_one_leg() {
 /// the walks 07_01-11, the other eight pass without it).
 #[test]
 fn a_known_bad_controller_fails_the_checks() {
-    let mut params = RuntimeParams::for_backend("sim").unwrap();
+    let mut params = RuntimeParams::for_backend(&mimic_core::runtime::Backend::Sim).unwrap();
     params.balance.feedback.k_p_per_s = 0.0;
     for (name, clip) in &walks(&["07_03", "07_04", "07_10"]) {
         let options = SimulateOptions {

@@ -167,7 +167,11 @@ fn trace_clip() {
         ..SimulateOptions::default()
     };
     if let Ok(path) = std::env::var("PARAMS") {
-        options.params = RuntimeParams::load_for_backend("sim", &[Path::new(&path)]).unwrap();
+        options.params = RuntimeParams::load_for_backend(
+            &mimic_core::runtime::Backend::Sim,
+            &[Path::new(&path)],
+        )
+        .unwrap();
     }
     if let Ok(path) = std::env::var("SIMCFG") {
         options.sim = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
@@ -288,7 +292,7 @@ fn the_true_pressure_centre_margin_weighs_the_same_soles_as_its_polygon() {
     use mimic_core::balance::Foot;
     use mimic_core::runtime::simulate::{SimFigures, TickTimeStats};
     use mimic_core::spatial::{Iso3, Vec2, Vec3};
-    let params = RuntimeParams::for_backend("sim").unwrap();
+    let params = RuntimeParams::for_backend(&mimic_core::runtime::Backend::Sim).unwrap();
     let sole = params.balance.sole;
     let mut figures = SimFigures::new(Vec::new(), &params, 0.01, None);
     // Ankles 0.1 m apart facing +x; each sole frame on the ground under its ankle.
