@@ -369,6 +369,25 @@ struct Mapping {
     pelvis_z0: f64,
 }
 
+/// What a tick measured of the robot ([`ImitationController::measure`]).
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    /// Each foot's total force (N).
+    foot_n: [f64; 2],
+    /// The measured foot poses.
+    feet: [Iso3; 2],
+    /// IMU torso roll and pitch (rad).
+    torso_angles: [f64; 2],
+    /// Measured centre of pressure (world XY, m).
+    zmp: Option<Vec2>,
+    /// Which feet carry load.
+    loaded: [bool; 2],
+    /// Stance from the foot loads (none: no foot loaded).
+    stance: Option<Stance>,
+    /// The margin of the loaded feet's own centre of pressure in their polygon (m).
+    zmp_margin_m: Option<f64>,
+}
+
 /// The per-tick balanced imitation controller (see the module docs).
 #[derive(Debug)]
 pub struct ImitationController {
@@ -770,7 +789,92 @@ impl ImitationController {
     ) -> Result<&RobotCommand, ImitationError> {
         let dt = self.params.dt_s;
         let b = self.params.balance;
-        // --- measured robot ---
+        let m = self.measure(state)?;
+        let feet = m.feet;
+        // --- human ---
+        let human_stance = self.estimator.update(frame).stance;
+        let map = self.human_mapping(frame);
+        let com_target = self.com_target(frame, &map, human_stance, &feet);
+        let now_feet = self.track_human_feet(frame, human_stance, t_s);
+        let footholds = self.planned_footholds(&map, &feet, &now_feet);
+        let landing_pending = self.swing.is_some_and(|sw| !sw.landed());
+        let delayed_before = self.planner.delayed_reference();
+        let plan: PlannerOutput = self.planner.update(&PlannerInput {
+            t_s,
+            human_stance,
+            com_target_in_world: com_target,
+            world_from_left_foot: feet[0],
+            world_from_right_foot: feet[1],
+            predicted_changes: predicted,
+            footholds,
+            landing_pending,
+            capture_point_measured_in_world: self.capture_point_meas,
+            support_loaded: Some(m.loaded),
+        })?;
+        if self.planner.delayed_reference() != delayed_before {
+            // The reference switched: the delayed footholds start from the feet now.
+            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
+        }
+        let (cmd, c_meas) = self.feedback_step(model, &plan, &m)?;
+        self.start_swing(&plan, &map, &feet, &now_feet, t_s);
+        let (wb_stance, swing_target) = self.swing_step(&plan, &m, predicted, t_s);
+        let com_command = Vec3::new(cmd.x, cmd.y, plan.com_in_world.z);
+        let out = self.wb.step(
+            model,
+            &WholeBodyInput {
+                stance: wb_stance,
+                com_in_world: com_command,
+                swing_target,
+                swing_target_planned: true,
+                torso_orientation: None,
+                specified_rad: self.upper_body_set.then_some(&self.upper_body_rad),
+            },
+            dt,
+        )?;
+        // Off by default (see `ComplianceParams::enabled`): then no torques are computed.
+        if self.compliance.params().enabled {
+            self.compliance.update(
+                model,
+                self.wb.last_kinematics(),
+                planned_load_share(&plan, &b.sole, &out.world_from_foot),
+                plan.com_acc_m_s2,
+                dt,
+            )?;
+        }
+        let q = self.wb.q();
+        for (k, &i) in self.index.iter().enumerate() {
+            if let (Some(c), Some(v)) = (self.command.position_rad.get_mut(k), q.get(i)) {
+                *c = v + self.compliance.offset_of(i);
+            }
+        }
+        self.telemetry = ImitationTelemetry {
+            t_s,
+            human_stance,
+            robot_stance: plan.robot_stance,
+            measured_stance: m.stance,
+            foot_force_n: m.foot_n,
+            zmp_desired_in_world: plan.zmp_in_world,
+            zmp_reference_in_world: plan.zmp_ref_in_world,
+            zmp_measured_in_world: m.zmp,
+            com_desired_in_world: plan.com_in_world,
+            com_command_in_world: com_command,
+            com_measured_in_world: c_meas,
+            swing_target: out.swing_target,
+            world_from_foot: out.world_from_foot,
+            zmp_margin_m: m.zmp_margin_m,
+            next_lift: plan.next_lift,
+            com_solved_in_world: out.com_in_world,
+            world_from_torso_solved: out.world_from_torso,
+            swing_solved: out.swing_reached,
+            lift: plan.lift,
+        };
+        Ok(&self.command)
+    }
+
+    /// The measured robot of a tick: joints into the whole-body model, foot loads, the
+    /// measured stance, centre of pressure and its margin.
+    fn measure(&mut self, state: &RobotState) -> Result<Measured, ImitationError> {
+        let b = self.params.balance;
         for (k, &i) in self.index.iter().enumerate() {
             self.q_meas
                 .set(i, state.joints.position_rad.get(k).copied().unwrap_or(0.0))?;
@@ -817,9 +921,21 @@ impl ImitationController {
                 .map(|poly| poly.signed_distance_m(p)),
             _ => None,
         };
-        // --- human ---
-        let human_stance = self.estimator.update(frame).stance;
-        let map = match self.mapping {
+        Ok(Measured {
+            foot_n,
+            feet,
+            torso_angles,
+            zmp,
+            loaded,
+            stance: measured_stance,
+            zmp_margin_m,
+        })
+    }
+
+    /// The human-to-robot mapping, fixed at the first frame with a pelvis (scale from the
+    /// pelvis height, heading of the first pose).
+    fn human_mapping(&mut self, frame: &HumanFrame) -> Mapping {
+        match self.mapping {
             Some(m) => m,
             None => {
                 let m = match (frame.position(Segment::Pelvis), frame.pose(Segment::Pelvis)) {
@@ -842,7 +958,18 @@ impl ImitationController {
                 }
                 m
             }
-        };
+        }
+    }
+
+    /// The CoM target of the robot: the human pelvis relative to the support foot (or the
+    /// feet's middle), turned and scaled onto the robot's feet, its height from the pelvis's.
+    fn com_target(
+        &self,
+        frame: &HumanFrame,
+        map: &Mapping,
+        human_stance: Stance,
+        feet: &[Iso3; 2],
+    ) -> Vec3 {
         let lf = foot_centre(frame, Side::Left);
         let rf = foot_centre(frame, Side::Right);
         let pelvis = frame.position(Segment::Pelvis);
@@ -855,7 +982,7 @@ impl ImitationController {
             ),
             _ => (pelvis.unwrap_or_else(Vec3::zeros), self.robot_com0),
         };
-        let com_target = match pelvis {
+        match pelvis {
             Some(p) => {
                 let d = (map.heading_inv * (p - human_ref)) * map.scale;
                 Vec3::new(
@@ -870,8 +997,18 @@ impl ImitationController {
                 )
             }
             None => self.robot_com0,
-        };
-        // --- human feet history (the robot's future in direct mode) and footholds ---
+        }
+    }
+
+    /// The human feet now, into the delayed history (the robot's future in direct mode), and
+    /// at each human lift (the step the robot mirrors ahead with prediction).
+    fn track_human_feet(
+        &mut self,
+        frame: &HumanFrame,
+        human_stance: Stance,
+        t_s: f64,
+    ) -> HumanFeet {
+        let dt = self.params.dt_s;
         let n_hist = self.feet_history.len().max(1);
         let mut now_feet = HumanFeet::of(frame);
         now_feet.stance = human_stance;
@@ -894,7 +1031,17 @@ impl ImitationController {
             }
             self.last_human_stance = human_stance;
         }
-        // --- footholds: the current swing's, or the coming one's ---
+        now_feet
+    }
+
+    /// The footholds the planner plans the ZMP with: the current swing's goal, or the coming
+    /// step's estimate.
+    fn planned_footholds(
+        &self,
+        map: &Mapping,
+        feet: &[Iso3; 2],
+        now_feet: &HumanFeet,
+    ) -> [Option<Iso3>; 2] {
         let mut footholds = [None; 2];
         if self.params.controller.plan_footholds {
             let swinging = self.swing.filter(|sw| {
@@ -915,30 +1062,25 @@ impl ImitationController {
                 (None, None) => {}
             }
         }
-        let landing_pending = self.swing.is_some_and(|sw| !sw.landed());
-        let delayed_before = self.planner.delayed_reference();
-        let plan: PlannerOutput = self.planner.update(&PlannerInput {
-            t_s,
-            human_stance,
-            com_target_in_world: com_target,
-            world_from_left_foot: feet[0],
-            world_from_right_foot: feet[1],
-            predicted_changes: predicted,
-            footholds,
-            landing_pending,
-            capture_point_measured_in_world: self.capture_point_meas,
-            support_loaded: Some(loaded),
-        })?;
-        if self.planner.delayed_reference() != delayed_before {
-            // The reference switched: the delayed footholds start from the feet now.
-            self.feet_history.iter_mut().for_each(|h| *h = now_feet);
-        }
-        // --- feedback ---
+        footholds
+    }
+
+    /// The CoM-ZMP feedback: the measured CoM (and the capture point for the next tick's
+    /// lift condition) and the integrated CoM command; returns the command and the measured
+    /// CoM.
+    fn feedback_step(
+        &mut self,
+        model: &RobotModel,
+        plan: &PlannerOutput,
+        m: &Measured,
+    ) -> Result<(Vec2, Vec3), ImitationError> {
+        let dt = self.params.dt_s;
+        let b = self.params.balance;
         let c_d = Vec2::new(plan.com_in_world.x, plan.com_in_world.y);
-        let pivot = zmp.unwrap_or(c_d);
+        let pivot = m.zmp.unwrap_or(c_d);
         let c_meas = self
             .wb
-            .measured_com_in_world(model, &self.q_meas, torso_angles, pivot)?;
+            .measured_com_in_world(model, &self.q_meas, m.torso_angles, pivot)?;
         // Measured capture point for the next tick's lift condition.
         let c_meas_xy = Vec2::new(c_meas.x, c_meas.y);
         if let Some(last) = self.com_meas_last {
@@ -955,14 +1097,25 @@ impl ImitationController {
             com_desired_in_world: c_d,
             zmp_desired_in_world: plan.zmp_in_world,
             com_measured_in_world: Vec2::new(c_meas.x, c_meas.y),
-            zmp_measured_in_world: zmp,
+            zmp_measured_in_world: m.zmp,
             standing: plan.robot_stance == Stance::DS
                 && plan.next_lift.is_none()
                 && plan.com_vel_m_s.xy().norm() < STANDING_MAX_COM_SPEED_M_S,
         });
         let cmd = self.feedback.integrate_command(self.c_cmd, &fb, c_d);
         self.c_cmd = Some(cmd);
-        // --- the timed swing ---
+        Ok((cmd, c_meas))
+    }
+
+    /// A lift of this tick starts the timed swing of the other foot towards its foothold.
+    fn start_swing(
+        &mut self,
+        plan: &PlannerOutput,
+        map: &Mapping,
+        feet: &[Iso3; 2],
+        now_feet: &HumanFeet,
+        t_s: f64,
+    ) {
         let sp = self.params.controller.swing;
         if let Some(lift) = plan.lift {
             let foot = lift.support.other();
@@ -981,6 +1134,19 @@ impl ImitationController {
             self.unload_wait_since_s = Some(t_s);
             self.landing_deadline_s = None;
         }
+    }
+
+    /// The swing in progress: unloading, early touchdown, or advanced towards its touchdown;
+    /// returns the stance the whole-body solver holds and the swing foot's target.
+    fn swing_step(
+        &mut self,
+        plan: &PlannerOutput,
+        m: &Measured,
+        predicted: &[StanceChange],
+        t_s: f64,
+    ) -> (Stance, Option<Iso3>) {
+        let dt = self.params.dt_s;
+        let sp = self.params.controller.swing;
         let mut wb_stance = plan.robot_stance;
         let mut swing_target = None;
         let active = self
@@ -991,12 +1157,12 @@ impl ImitationController {
                 let foot = sw.foot();
                 let kw = foot.index();
                 wb_stance = single_support(foot.other());
-                let loaded = foot_n.get(kw).copied().unwrap_or(0.0)
+                let loaded = m.foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.controller.lift_max_load_fraction * self.weight_n;
                 let may_wait = self
                     .unload_wait_since_s
                     .is_some_and(|t0| t_s - t0 < self.params.controller.lift_wait_max_s);
-                let touching = foot_n.get(kw).copied().unwrap_or(0.0)
+                let touching = m.foot_n.get(kw).copied().unwrap_or(0.0)
                     > self.params.controller.touchdown_load_fraction * self.weight_n;
                 if sw.landed() {
                     // Down on its foothold (or early, on the ground): both feet support.
@@ -1009,7 +1175,7 @@ impl ImitationController {
                 } else if sw.phase() <= 0.0 && loaded && may_wait {
                     // Still carrying weight: hold it down (raised by `unload_lift_m`) and start
                     // the swing from here once it has unloaded.
-                    let start = feet.get(kw).copied().unwrap_or_else(Iso3::identity);
+                    let start = m.feet.get(kw).copied().unwrap_or_else(Iso3::identity);
                     *sw = Swing::new(foot, t_s, &start, sw.goal(), sp.height_m)
                         .with_lift_off_exponent(sp.lift_off_exponent);
                     let mut hold = start;
@@ -1045,56 +1211,6 @@ impl ImitationController {
                 self.landing_deadline_s = None;
             }
         }
-        let com_command = Vec3::new(cmd.x, cmd.y, plan.com_in_world.z);
-        let out = self.wb.step(
-            model,
-            &WholeBodyInput {
-                stance: wb_stance,
-                com_in_world: com_command,
-                swing_target,
-                swing_target_planned: true,
-                torso_orientation: None,
-                specified_rad: self.upper_body_set.then_some(&self.upper_body_rad),
-            },
-            dt,
-        )?;
-        // Off by default (see `ComplianceParams::enabled`): then no torques are computed.
-        if self.compliance.params().enabled {
-            self.compliance.update(
-                model,
-                self.wb.last_kinematics(),
-                planned_load_share(&plan, &b.sole, &out.world_from_foot),
-                plan.com_acc_m_s2,
-                dt,
-            )?;
-        }
-        let q = self.wb.q();
-        for (k, &i) in self.index.iter().enumerate() {
-            if let (Some(c), Some(v)) = (self.command.position_rad.get_mut(k), q.get(i)) {
-                *c = v + self.compliance.offset_of(i);
-            }
-        }
-        self.telemetry = ImitationTelemetry {
-            t_s,
-            human_stance,
-            robot_stance: plan.robot_stance,
-            measured_stance,
-            foot_force_n: foot_n,
-            zmp_desired_in_world: plan.zmp_in_world,
-            zmp_reference_in_world: plan.zmp_ref_in_world,
-            zmp_measured_in_world: zmp,
-            com_desired_in_world: plan.com_in_world,
-            com_command_in_world: com_command,
-            com_measured_in_world: c_meas,
-            swing_target: out.swing_target,
-            world_from_foot: out.world_from_foot,
-            zmp_margin_m,
-            next_lift: plan.next_lift,
-            com_solved_in_world: out.com_in_world,
-            world_from_torso_solved: out.world_from_torso,
-            swing_solved: out.swing_reached,
-            lift: plan.lift,
-        };
-        Ok(&self.command)
+        (wb_stance, swing_target)
     }
 }

@@ -59,6 +59,11 @@
 //! Times are seconds on the caller's clock (monotone, one call per `dt_s`). Deterministic and
 //! allocation-free per tick.
 
+mod direct_phase;
+mod human;
+mod preview_phase;
+mod stepping;
+
 use super::lipm::{CartState, CartTable};
 use super::preview::{Axis, PreviewController, PreviewError, PreviewParams, ZmpRefRing};
 use super::support::{SoleGeometry, SupportError, SupportPolygon};
@@ -474,6 +479,36 @@ pub struct StancePlanner {
     requested_delayed: Option<bool>,
 }
 
+/// What a tick knows of the feet and the double-support target
+/// ([`StancePlanner::begin_tick`]).
+#[derive(Debug, Clone, Copy)]
+struct Footing {
+    /// Sole centres `[left, right]` (world XY, m).
+    centre: [Vec2; 2],
+    /// The double-support target of the live CoM target (world XY, m).
+    ds_live: Vec2,
+    /// The double-support target the robot follows now: the live one, or on the delayed
+    /// reference the one of a preview length ago (world XY, m).
+    ds_target: Vec2,
+    /// Sole heights `[left, right]` (world z, m).
+    ground: [f64; 2],
+    /// Whether the plan runs on the delayed reference this tick.
+    delayed: bool,
+}
+
+/// The CoM of a tick's phase.
+#[derive(Debug, Clone, Copy)]
+struct PhaseCom {
+    /// CoM state per axis (x, y).
+    com: [CartState; 2],
+    /// The model's ZMP (world XY, m).
+    zmp_xy: Vec2,
+    /// The ZMP reference now (world XY, m).
+    zmp_ref_in_world: Vec2,
+    /// Whether the preview gains were recomputed (a new cart-table height).
+    gains_recomputed: bool,
+}
+
 fn third_order_jerk(s: &CartState, target: f64, w: f64) -> f64 {
     w * w * w * (target - s.pos_m) - 3.0 * w * w * s.vel_m_s - 3.0 * w * s.acc_m_s2
 }
@@ -744,269 +779,6 @@ impl StancePlanner {
             .rposition(|p| p.stance != Stance::DS)
     }
 
-    fn on_human_lift(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
-        let stance = single_support(foot);
-        // A step of the gait cycle a resynchronisation skipped.
-        if t + EPS_S < self.resync_skip_until_s {
-            return Ok(());
-        }
-        // The robot already made this step on the prediction: the human confirms it.
-        if self.step_unconfirmed && self.robot_stance == stance {
-            self.step_unconfirmed = false;
-            return Ok(());
-        }
-        if let Some(i) = self.pending_lift() {
-            let p = self.queue.as_slice()[i];
-            if p.human_t_s.is_none() {
-                if p.stance == stance {
-                    self.queue.as_mut_slice()[i].human_t_s = Some(t);
-                    return Ok(());
-                }
-                // A prediction for the other foot: drop it and what follows.
-                self.queue.truncate(i);
-            }
-        }
-        let delay = if self.params.delayed_reference {
-            self.preview_s()
-        } else {
-            self.params.unpredicted_lift_delay_s.min(self.preview_s())
-        };
-        let t_plan = (t + delay).max(self.earliest_next(t, stance));
-        self.push(
-            Planned {
-                t_s: t_plan,
-                stance,
-                predicted: false,
-                human_t_s: Some(t),
-            },
-            t,
-        )
-    }
-
-    /// Robot touchdown for a step of the prediction-driven robot (predict mode): with the human,
-    /// but not sooner than `min_single_support_s` after the robot's lift.
-    fn predicted_touchdown_s(&self, human_t_s: f64) -> f64 {
-        (human_t_s - self.params.predicted_touchdown_lead_s)
-            .max(self.last_lift_t_s + self.params.min_single_support_s)
-    }
-
-    fn on_human_touchdown(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
-        let stance = single_support(foot);
-        // The robot is in this step and its touchdown was planned from a prediction: the
-        // human has now landed, so it is fixed (robot lands with the human).
-        if self.robot_stance == stance {
-            if let Some(i) = self
-                .queue
-                .as_slice()
-                .iter()
-                .position(|p| p.stance == Stance::DS && p.human_t_s.is_none())
-            {
-                let t_plan = self.predicted_touchdown_s(t).max(t);
-                if let Some(p) = self.queue.as_mut_slice().get_mut(i) {
-                    p.t_s = t_plan;
-                    p.human_t_s = Some(t);
-                }
-                self.respace_from(i + 1);
-                return Ok(());
-            }
-        }
-        // The step in progress: a planned lift of this foot the human has made, or the robot's
-        // current single support on it.
-        let planned_step = self
-            .queue
-            .as_slice()
-            .iter()
-            .rposition(|p| p.stance == stance && p.human_t_s.is_some());
-        let delay = match planned_step {
-            Some(i) => self.queue.as_slice()[i]
-                .human_t_s
-                .map(|h| self.queue.as_slice()[i].t_s - h),
-            None if self.robot_stance == stance && !self.params.delayed_reference => {
-                Some((self.predicted_touchdown_s(t) - t).max(0.0))
-            }
-            None if self.robot_stance == stance => Some(self.current_delay_s),
-            None => None,
-        };
-        let Some(d) = delay else {
-            return Ok(());
-        };
-        // Insert before predicted lifts the human has not made yet (they follow this step).
-        let at = planned_step.map_or(0, |i| i + 1);
-        let floor = if at == 0 {
-            t
-        } else {
-            let prev = self.queue.as_slice()[at - 1];
-            prev.t_s + self.min_gap_s(prev.stance, Stance::DS)
-        };
-        let mut t_plan = (t + d.max(0.0)).max(floor);
-        if at == 0 && self.robot_stance == stance {
-            t_plan = t_plan.max(self.last_lift_t_s + self.params.min_single_support_s);
-        }
-        let entry = Planned {
-            t_s: t_plan,
-            stance: Stance::DS,
-            predicted: false,
-            human_t_s: Some(t),
-        };
-        if !self.queue.insert(at, entry) {
-            return Err(PlannerError::QueueFull { t_s: t });
-        }
-        self.respace_from(at + 1);
-        Ok(())
-    }
-
-    /// Predict mode: while the robot is in single support, its touchdown from the predicted human
-    /// touchdown (planned before any later lift, so the ZMP reference steps to a foot only
-    /// after it has landed), moved while the prediction moves, until the human lands.
-    fn refresh_predicted_touchdown(
-        &mut self,
-        t: f64,
-        predicted: &[StanceChange],
-    ) -> Result<(), PlannerError> {
-        if self.robot_stance == Stance::DS || self.last_human == Stance::DS {
-            return Ok(());
-        }
-        let horizon = t + self.preview_s();
-        let next_ds = steady_changes(predicted, self.params.min_human_phase_s)
-            .find(|c| c.stance == Stance::DS && c.t_s > t + EPS_S && c.t_s.is_finite());
-        let planned = self
-            .queue
-            .as_slice()
-            .iter()
-            .position(|p| p.stance == Stance::DS);
-        match (planned, next_ds) {
-            (None, Some(c)) if c.t_s <= horizon + EPS_S => {
-                let entry = Planned {
-                    t_s: self.predicted_touchdown_s(c.t_s),
-                    stance: Stance::DS,
-                    predicted: true,
-                    human_t_s: None,
-                };
-                if !self.queue.insert(0, entry) {
-                    return Err(PlannerError::QueueFull { t_s: t });
-                }
-                self.respace_from(1);
-            }
-            (Some(i), Some(c)) => {
-                let t_plan = self.predicted_touchdown_s(c.t_s).max(t + EPS_S);
-                if let Some(p) = self.queue.as_mut_slice().get_mut(i) {
-                    if p.predicted && p.human_t_s.is_none() && p.t_s > t + EPS_S {
-                        p.t_s = t_plan;
-                    }
-                }
-                self.respace_from(i + 1);
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-
-    fn refresh_prediction(
-        &mut self,
-        t: f64,
-        predicted: &[StanceChange],
-    ) -> Result<(), PlannerError> {
-        self.refresh_predicted_touchdown(t, predicted)?;
-        // In single support a lift is planned only after the robot's touchdown.
-        if self.robot_stance != Stance::DS
-            && !self.queue.as_slice().iter().any(|p| p.stance == Stance::DS)
-        {
-            return Ok(());
-        }
-        let horizon = t + self.preview_s();
-        // The next predicted lift; while the human is in single support, the one after the
-        // predicted touchdown, or a predicted single support on the other foot right after the
-        // human's current one (a step whose short double support the human estimate missed).
-        let mut seen_ds = self.last_human == Stance::DS;
-        let next = steady_changes(predicted, self.params.min_human_phase_s)
-            .filter(|c| c.t_s > t + EPS_S && c.t_s.is_finite())
-            .find(|c| {
-                if c.stance == Stance::DS {
-                    seen_ds = true;
-                    false
-                } else {
-                    seen_ds || c.stance != self.last_human
-                }
-            });
-        if let Some(i) = self.pending_lift() {
-            let p = self.queue.as_slice()[i];
-            if !p.predicted {
-                // A robot that fell behind (it follows a human lift it could not anticipate,
-                // `unpredicted_lift_delay_s` late) catches up: when the prediction has a lift
-                // with the same support foot soon after the delayed one, the robot makes that
-                // one instead and skips the steps in between (a gait cycle), back in step.
-                let resync = self.params.resync_max_wait_s;
-                let committed = t + EPS_S >= self.switch_time(&p);
-                if let Some(c) = next {
-                    let t_c = c.t_s - self.params.predicted_lift_anticipation_s;
-                    if resync > 0.0
-                        && !committed
-                        && c.t_s <= horizon + EPS_S
-                        && if c.stance == p.stance {
-                            t_c + EPS_S >= p.t_s
-                        } else {
-                            self.params.resync_other_support
-                        }
-                        && t_c - p.t_s <= resync + EPS_S
-                    {
-                        self.queue.truncate(i);
-                        self.resync_skip_until_s = c.t_s - self.params.min_human_phase_s;
-                        let floor = self.earliest_next(t, c.stance);
-                        self.push(
-                            Planned {
-                                t_s: t_c.max(floor),
-                                stance: c.stance,
-                                predicted: true,
-                                human_t_s: None,
-                            },
-                            t,
-                        )?;
-                    }
-                }
-                return Ok(());
-            }
-            if p.human_t_s.is_some() {
-                return Ok(());
-            }
-            let committed = t + EPS_S >= self.switch_time(&p);
-            match next {
-                Some(c) if c.stance == p.stance && c.t_s <= horizon + EPS_S && !committed => {
-                    let floor = if i == 0 {
-                        self.earliest_first(t, p.stance)
-                    } else {
-                        let prev = self.queue.as_slice()[i - 1];
-                        prev.t_s + self.min_gap_s(prev.stance, p.stance)
-                    };
-                    self.queue.as_mut_slice()[i].t_s =
-                        (c.t_s - self.params.predicted_lift_anticipation_s).max(floor);
-                }
-                Some(c) if c.stance == p.stance && c.t_s <= horizon + EPS_S => {}
-                _ if !committed => self.queue.truncate(i),
-                _ => {}
-            }
-            if committed && t > p.t_s + self.params.ready_timeout_s {
-                self.queue.truncate(i);
-            }
-            return Ok(());
-        }
-        if let Some(c) = next {
-            if c.t_s <= horizon + EPS_S {
-                let t_plan = (c.t_s - self.params.predicted_lift_anticipation_s)
-                    .max(self.earliest_next(t, c.stance));
-                self.push(
-                    Planned {
-                        t_s: t_plan,
-                        stance: c.stance,
-                        predicted: true,
-                        human_t_s: None,
-                    },
-                    t,
-                )?;
-            }
-        }
-        Ok(())
-    }
-
     fn current_com(&self) -> [CartState; 2] {
         match self.phase {
             PlannerPhase::Direct => self.direct,
@@ -1050,6 +822,26 @@ impl StancePlanner {
     /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
     pub fn update(&mut self, input: &PlannerInput<'_>) -> Result<PlannerOutput, PlannerError> {
         self.switch_reference_if_due(input.landing_pending);
+        let footing = self.begin_tick(input)?;
+        let t = input.t_s;
+        // 1. Human stance changes.
+        self.accept_human_stance(input.human_stance, t)?;
+        // 2. Predictions.
+        self.refresh_prediction(t, input.predicted_changes)?;
+        // 3. Due robot stance changes.
+        let (lift, new_height) = self.make_due_changes(input, &footing)?;
+        // 4. Phase, reference window and CoM.
+        let phase = if self.needs_preview(t) {
+            self.preview_phase(input, &footing, new_height)?
+        } else {
+            self.direct_phase(&footing, new_height)?
+        };
+        self.output(input, lift, phase)
+    }
+
+    /// Checks the inputs, advances the double-support target history and the CoM height
+    /// filter, and returns what the tick knows of the feet and the double-support target.
+    fn begin_tick(&mut self, input: &PlannerInput<'_>) -> Result<Footing, PlannerError> {
         let t = input.t_s;
         let target = input.com_target_in_world;
         if !t.is_finite() {
@@ -1105,7 +897,7 @@ impl StancePlanner {
         let sole_z =
             |w: &Iso3, f: Foot| (w * nalgebra::Point3::from(self.sole.centre_in_foot(f))).z;
         let ground = [sole_z(wl, Foot::Left), sole_z(wr, Foot::Right)];
-        let w_direct = 2.0 * std::f64::consts::PI * self.params.direct_bandwidth_hz;
+        let w_direct = self.direct_bandwidth_rad_s();
 
         if !self.started {
             self.started = true;
@@ -1120,313 +912,46 @@ impl StancePlanner {
             self.com_z = self.model().step(&self.com_z, j);
         }
 
-        // 1. Human stance changes.
-        // A new human stance counts once it has lasted `min_human_phase_s`, from its start.
-        let seen = input.human_stance;
-        let mut accepted = None;
-        if seen == self.last_human {
-            self.pending_human = None;
-        } else if seen == Stance::DS {
-            // Touchdowns count at once.
-            accepted = Some((seen, t));
-            self.pending_human = None;
-        } else {
-            let since = match self.pending_human {
-                Some((st, since)) if st == seen => since,
-                _ => t,
-            };
-            self.pending_human = Some((seen, since));
-            if t - since + EPS_S >= self.params.min_human_phase_s {
-                accepted = Some((seen, since));
-                self.pending_human = None;
-            }
-        }
-        if let Some((h, t_h)) = accepted {
-            match (support_foot(self.last_human), support_foot(h)) {
-                (None, Some(f)) => self.on_human_lift(f, t_h)?,
-                (Some(f), None) => self.on_human_touchdown(f, t_h)?,
-                (Some(f), Some(g)) => {
-                    self.on_human_touchdown(f, t_h)?;
-                    self.on_human_lift(g, t_h)?;
-                }
-                (None, None) => {}
-            }
-            self.last_human = h;
-        }
-        // 2. Predictions.
-        self.refresh_prediction(t, input.predicted_changes)?;
-        // 3. Due robot stance changes.
-        let mut lift = None;
-        let mut new_height = None;
-        while let Some(&p) = self.queue.as_slice().first() {
-            if p.t_s > t + EPS_S {
-                break;
-            }
-            match support_foot(p.stance) {
-                Some(f) => {
-                    if self.robot_stance != Stance::DS || input.landing_pending {
-                        break;
-                    }
-                    // A predicted lift goes ahead on its time (the prediction is trusted:
-                    // the human lifts `predicted_lift_anticipation_s` later).
-                    let unconfirmed = p.human_t_s.is_none();
-                    let human_t = match (p.human_t_s, p.predicted) {
-                        (Some(h), _) => h,
-                        (None, true) => p.t_s + self.params.predicted_lift_anticipation_s,
-                        (None, false) => break,
-                    };
-                    let com = self.current_com();
-                    let model = self.model();
-                    // The capture-point conditions hold lifts planned from a prediction
-                    // (revised within the last few tenths of a second, so the CoM can still
-                    // be in transit); a replayed lift (direct mode) was previewed a preview
-                    // length ahead.
-                    let capture = p.predicted;
-                    let zmp = if capture && self.params.lift_capture_point {
-                        let w = model.omega_rad_s();
-                        Vec2::new(
-                            com[0].pos_m + com[0].vel_m_s / w,
-                            com[1].pos_m + com[1].vel_m_s / w,
-                        )
-                    } else {
-                        Vec2::new(model.zmp_m(&com[0]), model.zmp_m(&com[1]))
-                    };
-                    let w = match f {
-                        Foot::Left => wl,
-                        Foot::Right => wr,
-                    };
-                    if let (true, Some(loaded)) = (
-                        self.params.lift_requires_loaded_support,
-                        input.support_loaded,
-                    ) {
-                        if !loaded.get(f.index()).copied().unwrap_or(false) {
-                            break;
-                        }
-                    }
-                    let sole = SupportPolygon::hull(&self.sole.corners_in_world(f, w))?;
-                    if sole.signed_distance_m(zmp) < self.params.lift_margin_m {
-                        break;
-                    }
-                    if let (true, Some(cp)) = (
-                        capture && self.params.lift_measured_capture_point,
-                        input.capture_point_measured_in_world,
-                    ) {
-                        if sole.signed_distance_m(cp) < self.params.lift_measured_capture_margin_m {
-                            break;
-                        }
-                    }
-                    let delay = t - human_t;
-                    self.current_delay_s = delay.max(0.0);
-                    self.last_lift_t_s = t;
-                    // The replayed touchdown keeps the human's single-support duration
-                    // (direct mode); with prediction the robot lands with the human; either way
-                    // the swing lasts at least `min_single_support_s` (a human step of the
-                    // stance estimate can be shorter than a NAO foot can swing).
-                    let delayed_plan = self.params.delayed_reference;
-                    let min_ss = self.params.min_single_support_s;
-                    if let Some(next) = self.queue.as_mut_slice().get_mut(1) {
-                        if next.stance == Stance::DS {
-                            next.t_s = match next.human_t_s {
-                                Some(h_td) if delayed_plan => next.t_s.max(h_td + delay),
-                                _ => next.t_s,
-                            }
-                            .max(t + min_ss);
-                        }
-                    }
-                    self.respace_from(2);
-                    lift = Some(LiftEvent {
-                        support: f,
-                        human_t_s: human_t,
-                        robot_t_s: t,
-                        delay_s: delay,
-                        predicted: p.predicted,
-                    });
-                    self.robot_stance = p.stance;
-                    self.step_unconfirmed = unconfirmed;
-                    self.last_support = Some(f);
-                    let g = match f {
-                        Foot::Left => ground[0],
-                        Foot::Right => ground[1],
-                    };
-                    new_height = self.new_com_height(g);
-                }
-                None => {
-                    self.robot_stance = Stance::DS;
-                    self.last_touchdown_t_s = t;
-                    new_height = self.new_com_height(0.5 * (ground[0] + ground[1]));
-                }
-            }
-            self.queue.pop_front();
-            self.respace_from(0);
-        }
+        Ok(Footing {
+            centre: [centre_l, centre_r],
+            ds_live,
+            ds_target,
+            ground,
+            delayed,
+        })
+    }
 
-        // 4. Phase, reference window and CoM.
+    /// The direct filter's bandwidth (rad/s).
+    fn direct_bandwidth_rad_s(&self) -> f64 {
+        2.0 * std::f64::consts::PI * self.params.direct_bandwidth_hz
+    }
+
+    /// Whether the CoM goes through the preview controller this tick: the robot stands on one
+    /// foot, or a lift is planned within the preview window.
+    fn needs_preview(&self, t: f64) -> bool {
         let horizon = t + self.preview_s();
-        let needs_preview = self.robot_stance != Stance::DS
+        self.robot_stance != Stance::DS
             || self
                 .queue
                 .as_slice()
                 .iter()
-                .any(|p| p.stance != Stance::DS && self.switch_time(p) <= horizon + EPS_S);
-        // In double support after a single support the ZMP stays on the last support sole
-        // until the next step (any point of the polygon will do, and the plan then does not
-        // change at a touchdown); otherwise it is the DS target.
-        let last_support = self.last_support;
-        let history = &self.history;
-        let head = self.history_head;
-        // The DS target at future sample `k` of the preview window.
-        let ds_at = |k: usize| -> Vec2 {
-            if delayed {
-                let back = hist_len.saturating_sub(1).saturating_sub(k);
-                history
-                    .get((head + hist_len - back) % hist_len)
-                    .copied()
-                    .unwrap_or(ds_live)
-            } else {
-                ds_live
-            }
-        };
-        // Single-support ZMP point of a foot at `w`: the sole centre moved inwards/forwards.
-        let (inward, forward) = (
-            self.params.single_support_zmp_inward_m,
-            self.params.single_support_zmp_forward_m,
-        );
-        let sole = self.sole;
-        let ss_point = move |f: Foot, w: &Iso3| {
-            let side = match f {
-                Foot::Left => -1.0,
-                Foot::Right => 1.0,
-            };
-            let d = w.rotation * Vec3::new(forward, side * inward, 0.0);
-            sole.centre_in_world(f, w) + Vec2::new(d.x, d.y)
-        };
-        let (ss_l, ss_r) = (ss_point(Foot::Left, wl), ss_point(Foot::Right, wr));
-        let hold = [
-            input.footholds[0].map_or(ss_l, |w| ss_point(Foot::Left, &w)),
-            input.footholds[1].map_or(ss_r, |w| ss_point(Foot::Right, &w)),
-        ];
-        // `landed[f]`: foot f has finished a swing earlier in the window (it stands at its
-        // foothold from then on).
-        let value_of = |s: Stance, after: Option<Foot>, k: usize, landed: [bool; 2]| {
-            let centre = |f: Foot| match f {
-                Foot::Left if landed[0] => hold[0],
-                Foot::Left => ss_l,
-                Foot::Right if landed[1] => hold[1],
-                Foot::Right => ss_r,
-            };
-            match s {
-                Stance::DS => match after {
-                    Some(f) => centre(f),
-                    None => ds_at(k),
-                },
-                Stance::LS => centre(Foot::Left),
-                Stance::RS => centre(Foot::Right),
-            }
-        };
-        let zmp_ref_in_world;
-        let mut gains_recomputed = false;
-        let (com, zmp_xy) = if needs_preview {
-            let dt = self.dt_s();
-            let mut stance = self.robot_stance;
-            let mut after = last_support;
-            let mut next = 0usize;
-            let plan = self.queue.as_slice();
-            let len = self.ring.len();
-            let mut replanned = false;
-            let mut landed = [false; 2];
-            for k in 0..len {
-                let tau = t + k as f64 * dt;
-                while let Some(p) = plan.get(next) {
-                    if self.switch_time(p) <= tau + EPS_S {
-                        if let Some(f) = super::swing_foot(stance) {
-                            let i = f.index();
-                            if let Some(l) = landed.get_mut(i) {
-                                *l = true;
-                            }
-                        }
-                        stance = p.stance;
-                        after = support_foot(p.stance).or(after);
-                        next += 1;
-                    } else {
-                        break;
-                    }
-                }
-                let v = value_of(stance, after, k, landed);
-                // The previous tick's window, one sample on, is still intact at k + 1.
-                if let Some(old) = self.ring.get((k + 1).min(len - 1)) {
-                    replanned |= (old - v).amax() > self.params.replan_threshold_m;
-                }
-                self.ring.set(k, v);
-            }
-            if let Some(z) = new_height {
-                let mut p = *self.preview.params();
-                p.com_height_m = z;
-                gains_recomputed = self.preview.set_params(&p)?;
-            }
-            // Bumpless start of preview control, and after a gain change.
-            if self.phase == PlannerPhase::Direct {
-                self.preview
-                    .reset_from_ring(self.direct[0], self.direct[1], &self.ring);
-                self.phase = PlannerPhase::Preview;
-            } else if gains_recomputed || replanned {
-                let (x, y) = (
-                    self.preview.state(Axis::X).com,
-                    self.preview.state(Axis::Y).com,
-                );
-                self.preview.reset_from_ring(x, y, &self.ring);
-            }
-            zmp_ref_in_world = self.ring.get(0).unwrap_or(ds_target);
-            let [sx, sy] = self.preview.step_ring(&self.ring)?;
-            ([sx.com, sy.com], Vec2::new(sx.zmp_m, sy.zmp_m))
-        } else {
-            self.last_support = None;
-            if self.phase == PlannerPhase::Preview {
-                self.direct = [
-                    self.preview.state(Axis::X).com,
-                    self.preview.state(Axis::Y).com,
-                ];
-                self.phase = PlannerPhase::Direct;
-            }
-            zmp_ref_in_world = ds_target;
-            if let Some(z) = new_height {
-                let mut p = *self.preview.params();
-                p.com_height_m = z;
-                gains_recomputed = self.preview.set_params(&p)?;
-            }
-            let model = *self.model();
-            // The direct filter may not ask for a ZMP outside the double-support region: its
-            // acceleration is limited so that `c - (z_c/g) c''` stays within the box spanned
-            // by the two sole centres, widened by `direct_zmp_extent_m`.
-            let w = self.params.direct_zmp_extent_m;
-            let bounds = [
-                (
-                    centre_l.x.min(centre_r.x) - w,
-                    centre_l.x.max(centre_r.x) + w,
-                ),
-                (
-                    centre_l.y.min(centre_r.y) - w,
-                    centre_l.y.max(centre_r.y) + w,
-                ),
-            ];
-            let k = model.zc_over_g_s2();
-            for ((axis, goal), (lo, hi)) in self
-                .direct
-                .iter_mut()
-                .zip([ds_target.x, ds_target.y])
-                .zip(bounds)
-            {
-                let j = third_order_jerk(axis, goal, w_direct);
-                let mut next = model.step(axis, j);
-                let zmp = next.pos_m - k * next.acc_m_s2;
-                let limited = zmp.clamp(lo, hi);
-                if limited != zmp && k > 0.0 {
-                    next.acc_m_s2 = (next.pos_m - limited) / k;
-                }
-                *axis = next;
-            }
-            let c = self.direct;
-            (c, Vec2::new(model.zmp_m(&c[0]), model.zmp_m(&c[1])))
-        };
+                .any(|p| p.stance != Stance::DS && self.switch_time(p) <= horizon + EPS_S)
+    }
+
+    /// The tick's output from its lift and its phase's CoM.
+    fn output(
+        &self,
+        input: &PlannerInput<'_>,
+        lift: Option<LiftEvent>,
+        phase: PhaseCom,
+    ) -> Result<PlannerOutput, PlannerError> {
+        let (wl, wr) = (&input.world_from_left_foot, &input.world_from_right_foot);
+        let PhaseCom {
+            com,
+            zmp_xy,
+            zmp_ref_in_world,
+            gains_recomputed,
+        } = phase;
         let polygon = SupportPolygon::of_stance(self.robot_stance, &self.sole, wl, wr)?;
         let next_lift = self
             .queue
@@ -1443,7 +968,7 @@ impl StancePlanner {
                 .map(|p| p.t_s)
         };
         Ok(PlannerOutput {
-            t_s: t,
+            t_s: input.t_s,
             phase: self.phase,
             robot_stance: self.robot_stance,
             zmp_ref_in_world,
@@ -1459,21 +984,6 @@ impl StancePlanner {
             gains_recomputed,
         })
     }
-}
-
-/// The predicted changes without single supports shorter than `min_phase_s` (until the next
-/// change; the last one always counts): such a flicker of the estimate is no step.
-fn steady_changes(
-    predicted: &[StanceChange],
-    min_phase_s: f64,
-) -> impl Iterator<Item = &StanceChange> {
-    predicted.iter().enumerate().filter_map(move |(i, c)| {
-        let lasts = c.stance == Stance::DS
-            || predicted
-                .get(i + 1)
-                .is_none_or(|n| n.t_s - c.t_s + EPS_S >= min_phase_s);
-        lasts.then_some(c)
-    })
 }
 
 /// `p` projected onto the segment `a`-`b`, clamped to its ends.
