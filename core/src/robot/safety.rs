@@ -583,6 +583,27 @@ fn smoothstep(x: f64) -> f64 {
     x * x * (3.0 - 2.0 * x)
 }
 
+/// The sensor checks of a tick ([`SafetyLayer::check_sensors`]).
+#[derive(Debug, Clone, Copy)]
+struct SensorCheck {
+    fsr_valid: bool,
+    imu_valid: bool,
+    /// The IMU has been invalid for longer than `imu_invalid_timeout_s`.
+    imu_timed_out: bool,
+}
+
+/// The limited command of a tick per joint, and what was clamped
+/// ([`SafetyLayer::limit_joints`]).
+#[derive(Debug, Clone, Copy)]
+struct JointPlan {
+    position_rad: JointArray,
+    stiffness: JointArray,
+    position_clamped: [bool; JOINT_COUNT],
+    velocity_clamped: [bool; JOINT_COUNT],
+    non_finite: [bool; JOINT_COUNT],
+    stiffness_clamped: [bool; JOINT_COUNT],
+}
+
 impl SafetyLayer {
     /// A layer with the default event capacity; power off until [`start`](Self::start).
     pub fn new(config: SafetyConfig) -> Result<Self, SafetyError> {
@@ -779,8 +800,48 @@ impl SafetyLayer {
         self.clock_s += dt;
         let now = self.clock_s;
 
-        // Initial reference: measured pose clamped into the limits, else the stand pose.
-        let reference = match self.last_output_rad {
+        let reference = self.reference_rad(state);
+        self.update_power(now, t_event);
+        let scale = self.power_scale(now);
+        let sensors = self.check_sensors(state, now, t_event);
+        self.detect_fall(state, sensors.imu_valid, &reference, now, t_event);
+        let input_ok = controller.input_fresh && !sensors.imu_timed_out;
+        self.update_dropout(input_ok, &reference, now, t_event);
+        let elapsed = now - self.mode_since_s;
+        let mut plan = self.limit_joints(controller, &reference, dt, elapsed);
+        self.apply_power_to(state, &reference, dt, &mut plan);
+        self.note_interventions(controller, &plan, &reference, t_event);
+        self.last_stiffness = plan.stiffness;
+        self.last_output_rad = Some(plan.position_rad);
+        out.position_rad = plan.position_rad;
+        for (o, k) in out.stiffness.iter_mut().zip(plan.stiffness) {
+            *o = (k * scale).clamp(0.0, self.config.max_stiffness);
+        }
+        if self.config.indicate_on_chest {
+            out.leds.chest_rgb = match (self.mode, self.power) {
+                (SafetyMode::Fallen, _) => [1.0, 0.0, 0.0],
+                (_, PowerPhase::Off) => [0.1, 0.1, 0.1],
+                (SafetyMode::Tracking, _) => [0.0, 1.0, 0.0],
+                (SafetyMode::Recovering, _) => [0.0, 1.0, 1.0],
+                (SafetyMode::DropoutHold | SafetyMode::BlendToStand, _) => [1.0, 1.0, 0.0],
+                (SafetyMode::SafeStand, _) => [0.0, 0.0, 1.0],
+            };
+        }
+        SafetyStatus {
+            mode: self.mode,
+            power: self.power,
+            stiffness_scale: scale,
+            dt_s: dt,
+            fsr_valid: sensors.fsr_valid,
+            imu_valid: sensors.imu_valid,
+            interventions: self.events.total() - before,
+        }
+    }
+
+    /// The pose this tick starts from: the last command, or at the first tick the measured
+    /// pose clamped into the limits (the stand pose for joints not measured).
+    fn reference_rad(&self, state: &RobotState) -> JointArray {
+        match self.last_output_rad {
             Some(r) => r,
             None => {
                 let mut r = self.config.stand_pose_rad;
@@ -792,9 +853,12 @@ impl SafetyLayer {
                 }
                 r
             }
-        };
+        }
+    }
 
-        // Power phase transitions.
+    /// Power phase transitions: a requested start ramps the stiffness up from its present
+    /// scale, a requested stop ramps it down; a ramp ends after its duration.
+    fn update_power(&mut self, now: f64, t_event: f64) {
         if self.start_requested {
             self.start_requested = false;
             if matches!(self.power, PowerPhase::Off | PowerPhase::RampingDown) {
@@ -834,9 +898,11 @@ impl SafetyLayer {
             }
             _ => {}
         }
-        let scale = self.power_scale(now);
+    }
 
-        // Sensor sanity.
+    /// Sensor sanity: whether the FSRs and the IMU read plausible values, and whether the IMU
+    /// has been invalid for longer than its timeout (which counts as an input dropout).
+    fn check_sensors(&mut self, state: &RobotState, now: f64, t_event: f64) -> SensorCheck {
         let fsr_valid = self.fsr_ok(state);
         if !fsr_valid {
             if !self.fsr_invalid_active {
@@ -866,13 +932,29 @@ impl SafetyLayer {
         }
         self.imu_invalid_active = !imu_valid;
 
-        // Fall detection and the latch.
+        SensorCheck {
+            fsr_valid,
+            imu_valid,
+            imu_timed_out,
+        }
+    }
+
+    /// Fall detection and its latch: a torso tilt over the threshold latches the fallen mode
+    /// until a reset is requested, which blends to the stand pose from `reference`.
+    fn detect_fall(
+        &mut self,
+        state: &RobotState,
+        imu_valid: bool,
+        reference: &JointArray,
+        now: f64,
+        t_event: f64,
+    ) {
         if self.fall_reset_requested {
             self.fall_reset_requested = false;
             if self.mode == SafetyMode::Fallen {
                 self.set_mode(
                     SafetyMode::BlendToStand,
-                    &reference,
+                    reference,
                     SafetyEventKind::FallReset,
                     t_event,
                 );
@@ -887,15 +969,17 @@ impl SafetyLayer {
                 self.record(t_event, SafetyEventKind::FallDetected, None, tilt);
             }
         }
+    }
 
-        // Input dropout state machine.
-        let input_ok = controller.input_fresh && !imu_timed_out;
+    /// The input dropout state machine: tracking → hold → blend to the safe pose → safe
+    /// stand on a stale input, back through a recovery blend when it returns.
+    fn update_dropout(&mut self, input_ok: bool, reference: &JointArray, now: f64, t_event: f64) {
         let elapsed = now - self.mode_since_s;
         match self.mode {
             SafetyMode::Tracking if !input_ok => {
                 self.set_mode(
                     SafetyMode::DropoutHold,
-                    &reference,
+                    reference,
                     SafetyEventKind::DropoutStarted,
                     t_event,
                 );
@@ -903,7 +987,7 @@ impl SafetyLayer {
             SafetyMode::DropoutHold if input_ok => {
                 self.set_mode(
                     SafetyMode::Recovering,
-                    &reference,
+                    reference,
                     SafetyEventKind::InputRecovered,
                     t_event,
                 );
@@ -924,7 +1008,7 @@ impl SafetyLayer {
             SafetyMode::BlendToStand | SafetyMode::SafeStand if input_ok => {
                 self.set_mode(
                     SafetyMode::Recovering,
-                    &reference,
+                    reference,
                     SafetyEventKind::InputRecovered,
                     t_event,
                 );
@@ -941,7 +1025,7 @@ impl SafetyLayer {
             SafetyMode::Recovering if !input_ok => {
                 self.set_mode(
                     SafetyMode::DropoutHold,
-                    &reference,
+                    reference,
                     SafetyEventKind::DropoutStarted,
                     t_event,
                 );
@@ -949,39 +1033,49 @@ impl SafetyLayer {
             SafetyMode::Recovering if elapsed >= self.config.recovery_blend_s => {
                 self.set_mode(
                     SafetyMode::Tracking,
-                    &reference,
+                    reference,
                     SafetyEventKind::TrackingResumed,
                     t_event,
                 );
             }
             _ => {}
         }
-        let elapsed = now - self.mode_since_s;
+    }
 
-        // Desired pose and stiffness per joint.
+    /// The desired pose and stiffness of every joint in the present mode (`elapsed` s into
+    /// it), within the position, velocity and stiffness limits, with what was clamped.
+    fn limit_joints(
+        &self,
+        controller: &ControllerOutput,
+        reference: &JointArray,
+        dt: f64,
+        elapsed: f64,
+    ) -> JointPlan {
         let cfg = &self.config;
-        let mut interventions_pos = [false; JOINT_COUNT];
-        let mut interventions_vel = [false; JOINT_COUNT];
-        let mut interventions_nonfinite = [false; JOINT_COUNT];
-        let mut interventions_stiff = [false; JOINT_COUNT];
-        let mut out_pos = reference;
-        let mut out_stiff = [0.0; JOINT_COUNT];
+        let mut plan = JointPlan {
+            position_rad: *reference,
+            stiffness: [0.0; JOINT_COUNT],
+            position_clamped: [false; JOINT_COUNT],
+            velocity_clamped: [false; JOINT_COUNT],
+            non_finite: [false; JOINT_COUNT],
+            stiffness_clamped: [false; JOINT_COUNT],
+        };
         for j in 0..JOINT_COUNT {
             let target_raw = controller.position_rad[j];
             let target = if target_raw.is_finite() {
                 target_raw
             } else {
-                interventions_nonfinite[j] = true;
+                plan.non_finite[j] = true;
                 reference[j]
             };
             let stiff_raw = controller.stiffness[j];
             let target_stiffness = if stiff_raw.is_finite() {
                 if stiff_raw < 0.0 || stiff_raw > cfg.max_stiffness {
-                    interventions_stiff[j] = true;
+                    plan.stiffness_clamped[j] = true;
                 }
                 stiff_raw.clamp(0.0, cfg.max_stiffness)
             } else {
-                interventions_nonfinite[j] = true;
+                plan.non_finite[j] = true;
                 self.last_stiffness[j].clamp(0.0, cfg.max_stiffness)
             };
             let (desired, stiffness) = match self.mode {
@@ -1029,28 +1123,39 @@ impl SafetyLayer {
                 reference[j]
             };
             if p < lo || p > hi {
-                interventions_pos[j] = true;
+                plan.position_clamped[j] = true;
                 p = p.clamp(lo, hi);
             }
             // Velocity limit relative to the previous command.
             let max_step = cfg.limits.max_velocity_radps[j] * dt;
             let step = p - reference[j];
             if step.abs() > max_step {
-                interventions_vel[j] = true;
+                plan.velocity_clamped[j] = true;
                 p = reference[j] + max_step.copysign(step);
                 // Stay inside the limits despite rounding.
                 p = p.clamp(lo, hi);
             }
-            out_pos[j] = p;
+            plan.position_rad[j] = p;
             let k = if stiffness.is_finite() {
                 stiffness
             } else {
                 0.0
             };
-            out_stiff[j] = k.clamp(0.0, cfg.max_stiffness);
+            plan.stiffness[j] = k.clamp(0.0, cfg.max_stiffness);
         }
 
-        // Off: follow the measured pose (velocity-limited) so a later start does not jump.
+        plan
+    }
+
+    /// While the stiffness is off the command follows the measured pose (velocity-limited) so
+    /// a later start does not jump; while it ramps down the pose is held.
+    fn apply_power_to(
+        &self,
+        state: &RobotState,
+        reference: &JointArray,
+        dt: f64,
+        plan: &mut JointPlan,
+    ) {
         if self.power == PowerPhase::Off {
             for j in 0..JOINT_COUNT {
                 let m = state.joints.position_rad[j];
@@ -1062,75 +1167,58 @@ impl SafetyLayer {
                 let max_step = self.config.limits.max_velocity_radps[j] * dt;
                 let step = goal - reference[j];
                 // Final clamp: `reference + (goal - reference)` may round past the limit.
-                out_pos[j] = self
+                plan.position_rad[j] = self
                     .config
                     .limits
                     .clamp_position(j, reference[j] + step.clamp(-max_step, max_step));
-                interventions_vel[j] = false;
-                interventions_pos[j] = false;
+                plan.velocity_clamped[j] = false;
+                plan.position_clamped[j] = false;
             }
         } else if self.power == PowerPhase::RampingDown {
             // Hold the pose while the stiffness decays.
-            out_pos = reference;
-            interventions_vel = [false; JOINT_COUNT];
-            interventions_pos = [false; JOINT_COUNT];
+            plan.position_rad = *reference;
+            plan.velocity_clamped = [false; JOINT_COUNT];
+            plan.position_clamped = [false; JOINT_COUNT];
         }
+    }
 
+    /// Events for the joints whose clamping began this tick.
+    fn note_interventions(
+        &mut self,
+        controller: &ControllerOutput,
+        plan: &JointPlan,
+        reference: &JointArray,
+        t_event: f64,
+    ) {
         for j in 0..JOINT_COUNT {
             self.note_joint(
                 j,
                 t_event,
-                interventions_pos[j],
+                plan.position_clamped[j],
                 SafetyEventKind::PositionClamped,
                 controller.position_rad[j],
             );
             self.note_joint(
                 j,
                 t_event,
-                interventions_vel[j],
+                plan.velocity_clamped[j],
                 SafetyEventKind::VelocityClamped,
-                out_pos[j] - reference[j],
+                plan.position_rad[j] - reference[j],
             );
             self.note_joint(
                 j,
                 t_event,
-                interventions_nonfinite[j],
+                plan.non_finite[j],
                 SafetyEventKind::NonFiniteTarget,
                 controller.position_rad[j],
             );
             self.note_joint(
                 j,
                 t_event,
-                interventions_stiff[j],
+                plan.stiffness_clamped[j],
                 SafetyEventKind::StiffnessClamped,
                 controller.stiffness[j],
             );
-        }
-
-        self.last_stiffness = out_stiff;
-        self.last_output_rad = Some(out_pos);
-        out.position_rad = out_pos;
-        for (o, k) in out.stiffness.iter_mut().zip(out_stiff) {
-            *o = (k * scale).clamp(0.0, self.config.max_stiffness);
-        }
-        if self.config.indicate_on_chest {
-            out.leds.chest_rgb = match (self.mode, self.power) {
-                (SafetyMode::Fallen, _) => [1.0, 0.0, 0.0],
-                (_, PowerPhase::Off) => [0.1, 0.1, 0.1],
-                (SafetyMode::Tracking, _) => [0.0, 1.0, 0.0],
-                (SafetyMode::Recovering, _) => [0.0, 1.0, 1.0],
-                (SafetyMode::DropoutHold | SafetyMode::BlendToStand, _) => [1.0, 1.0, 0.0],
-                (SafetyMode::SafeStand, _) => [0.0, 0.0, 1.0],
-            };
-        }
-        SafetyStatus {
-            mode: self.mode,
-            power: self.power,
-            stiffness_scale: scale,
-            dt_s: dt,
-            fsr_valid,
-            imu_valid,
-            interventions: self.events.total() - before,
         }
     }
 

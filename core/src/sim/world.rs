@@ -213,6 +213,574 @@ impl MassSum {
     }
 }
 
+/// Which simulated body each URDF frame belongs to: a body per simulated joint's child and
+/// per root, the frames behind merged (fixed, or light mimic) joints folded into their parent.
+struct BodyLayout {
+    /// For every frame: its body and `body_from_frame`.
+    frame_body: Vec<(usize, Iso3)>,
+    /// The frame of every body.
+    body_frames: Vec<FrameId>,
+    /// The joint of every body (model joint index, coupled), `None` for a root.
+    body_joint: Vec<Option<(usize, bool)>>,
+}
+
+impl BodyLayout {
+    fn of(model: &RobotModel, config: &SimConfig) -> Result<Self, SimError> {
+        let frames = model.frames();
+        let mut frame_body: Vec<(usize, Iso3)> = Vec::with_capacity(frames.len());
+        let mut body_frames: Vec<FrameId> = Vec::new();
+        let mut body_joint: Vec<Option<(usize, bool)>> = Vec::new();
+        for (fi, frame) in frames.iter().enumerate() {
+            let id = model
+                .frame_id(&frame.name)
+                .map_err(|_| SimError::MissingFrame {
+                    frame: frame.name.clone(),
+                })?;
+            let assigned = match (frame.parent, frame.parent_joint) {
+                (Some(parent), Some(joint)) => match joint_is_simulated(model, joint, config) {
+                    Some(coupled) => {
+                        body_frames.push(id);
+                        body_joint.push(Some((joint, coupled)));
+                        (body_frames.len() - 1, Iso3::identity())
+                    }
+                    None => {
+                        let (pb, body_from_parent) = frame_body
+                            .get(parent.index())
+                            .cloned()
+                            .ok_or(SimError::MissingFrame {
+                                frame: frame.name.clone(),
+                            })?;
+                        let j = model.joints().get(joint).ok_or(SimError::MissingFrame {
+                            frame: frame.name.clone(),
+                        })?;
+                        let motion = match j.coupling.linear_map() {
+                            Some((_, _, offset)) if j.kind.is_movable() => Iso3::from_parts(
+                                na::Translation3::identity(),
+                                Quat::from_axis_angle(&j.axis, offset),
+                            ),
+                            _ => Iso3::identity(),
+                        };
+                        (pb, body_from_parent * j.parent_from_joint * motion)
+                    }
+                },
+                _ => {
+                    body_frames.push(id);
+                    body_joint.push(None);
+                    (body_frames.len() - 1, Iso3::identity())
+                }
+            };
+            debug_assert_eq!(fi, frame_body.len());
+            frame_body.push(assigned);
+        }
+
+        Ok(BodyLayout {
+            frame_body,
+            body_frames,
+            body_joint,
+        })
+    }
+
+    /// The mass properties of every body: its frames' inertials, moved into the body frame.
+    fn mass_sums(&self, model: &RobotModel) -> Vec<MassSum> {
+        let frames = model.frames();
+        let mut sums = vec![MassSum::zero(); self.body_frames.len()];
+        for (frame, (b, body_from_frame)) in frames.iter().zip(&self.frame_body) {
+            if let Some(s) = sums.get_mut(*b) {
+                s.add(&frame.inertial, body_from_frame);
+            }
+        }
+
+        sums
+    }
+}
+
+/// The physics world with its ground: a fixed box whose top face is z = 0.
+fn new_physics(config: &SimConfig) -> PhysicsWorld {
+    let mut physics = PhysicsWorld::new();
+    physics.gravity = RVec::new(0.0, 0.0, -config.gravity_m_s2);
+    physics.integration_parameters.dt = config.physics_dt_s;
+    physics.integration_parameters.num_solver_iterations = config.solver_iterations;
+    physics.integration_parameters.contact_clustering = false;
+
+    // Ground.
+    let ground = physics.bodies.insert(RigidBodyBuilder::fixed().build());
+    let ground_collider = ColliderBuilder::cuboid(20.0, 20.0, 0.5)
+        .translation(RVec::new(0.0, 0.0, -0.5))
+        .friction(config.friction)
+        .collision_groups(InteractionGroups::new(
+            GROUND_GROUP,
+            ROBOT_GROUP,
+            InteractionTestMode::And,
+        ))
+        .build();
+    physics
+        .colliders
+        .insert_with_parent(ground_collider, ground, &mut physics.bodies);
+
+    physics
+}
+
+/// A dynamic rigid body per simulated body, at its pose in `q0`; returns them and the robot's
+/// total mass (kg).
+fn insert_bodies(
+    physics: &mut PhysicsWorld,
+    layout: &BodyLayout,
+    sums: &[MassSum],
+    scratch: &KinematicsScratch,
+    world_shift: Iso3,
+    config: &SimConfig,
+) -> Result<(Vec<SimBody>, f64), SimError> {
+    let mut bodies = Vec::with_capacity(layout.body_frames.len());
+    let mut total_mass_kg = 0.0;
+    for (b, frame) in layout.body_frames.iter().enumerate() {
+        let world_from_body = world_shift * scratch.world_from_frame(*frame)?;
+        let sum = sums.get(b).copied().unwrap_or_else(MassSum::zero);
+        total_mass_kg += sum.mass_kg;
+        let (mass, com, inertia) = sum.finish(config.min_body_mass_kg, config.min_inertia_kg_m2);
+        let mprops = MassProperties::with_inertia_matrix(to_rvec(&com), mass, glam_mat3(&inertia));
+        let rb = RigidBodyBuilder::dynamic()
+            .pose(to_rpose(&world_from_body))
+            .additional_mass_properties(mprops)
+            .can_sleep(false)
+            .build();
+        let handle = physics.bodies.insert(rb);
+        bodies.push(SimBody {
+            handle,
+            frame: *frame,
+            mass_kg: mass,
+        });
+    }
+
+    Ok((bodies, total_mass_kg))
+}
+
+/// The soles' box colliders (the only contacts with the ground of the soles' bodies).
+struct SoleColliders {
+    /// The body of each sole.
+    bodies: [usize; 2],
+    body_from_sole: [Iso3; 2],
+    colliders: [ColliderHandle; 2],
+}
+
+/// Inserts a box collider under each ankle, at the sole plane.
+fn insert_sole_colliders(
+    physics: &mut PhysicsWorld,
+    layout: &BodyLayout,
+    bodies: &[SimBody],
+    sole_frames: [FrameId; 2],
+    config: &SimConfig,
+) -> Result<SoleColliders, SimError> {
+    let robot_groups = InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And);
+    let sole = config.sole;
+    let mut sole_bodies = [0usize; 2];
+    let mut body_from_sole = [Iso3::identity(); 2];
+    let mut sole_colliders = [ColliderHandle::invalid(); 2];
+    for (k, (foot, sole_frame)) in [Foot::Left, Foot::Right]
+        .into_iter()
+        .zip(sole_frames)
+        .enumerate()
+    {
+        let (b, body_from_frame) =
+            layout
+                .frame_body
+                .get(sole_frame.index())
+                .cloned()
+                .ok_or(SimError::MissingFrame {
+                    frame: config.left_sole_frame.clone(),
+                })?;
+        let handle = bodies
+            .get(b)
+            .map(|x| x.handle)
+            .ok_or(SimError::MissingFrame {
+                frame: config.left_sole_frame.clone(),
+            })?;
+        // Box centre: sole centre (x, y in the ankle frame) at half thickness above the sole
+        // plane. The sole frame sits at the sole plane under the ankle, axes as the ankle's.
+        let c = sole.centre_in_foot(foot);
+        let centre_in_sole = Vec3::new(c.x, c.y, config.sole_thickness_m / 2.0);
+        let centre_in_body = body_from_frame * na::Point3::from(centre_in_sole);
+        let pose = Iso3::from_parts(
+            na::Translation3::from(centre_in_body.coords),
+            body_from_frame.rotation,
+        );
+        let collider = ColliderBuilder::cuboid(
+            sole.length_m / 2.0,
+            sole.width_m / 2.0,
+            config.sole_thickness_m / 2.0,
+        )
+        .position(to_rpose(&pose))
+        .density(0.0)
+        .friction(config.friction)
+        .collision_groups(robot_groups)
+        .build();
+        sole_colliders[k] =
+            physics
+                .colliders
+                .insert_with_parent(collider, handle, &mut physics.bodies);
+        sole_bodies[k] = b;
+        body_from_sole[k] = body_from_frame;
+    }
+    Ok(SoleColliders {
+        bodies: sole_bodies,
+        body_from_sole,
+        colliders: sole_colliders,
+    })
+}
+
+/// A collider for every other body, from its child joint origins: a ball for a leaf (sized
+/// by its mass), a capsule to its one child, a box around several.
+fn insert_link_colliders(
+    physics: &mut PhysicsWorld,
+    model: &RobotModel,
+    layout: &BodyLayout,
+    bodies: &[SimBody],
+    sums: &[MassSum],
+    sole_bodies: &[usize; 2],
+    config: &SimConfig,
+) {
+    let robot_groups = InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And);
+    // Children joint origins of every body, in the body frame.
+    let mut child_points: Vec<Vec<Vec3>> = vec![Vec::new(); bodies.len()];
+    for (b, joint) in layout.body_joint.iter().enumerate() {
+        let Some((j, _)) = joint else { continue };
+        let Some(jd) = model.joints().get(*j) else {
+            continue;
+        };
+        let Some((pb, body_from_parent)) = layout.frame_body.get(jd.parent.index()).cloned() else {
+            continue;
+        };
+        if pb != b {
+            let p = (body_from_parent * jd.parent_from_joint).translation.vector;
+            if let Some(v) = child_points.get_mut(pb) {
+                v.push(p);
+            }
+        }
+    }
+    for (b, body) in bodies.iter().enumerate() {
+        if sole_bodies.contains(&b) {
+            continue;
+        }
+        let points = child_points.get(b).cloned().unwrap_or_default();
+        let r = config.link_radius_m;
+        let builder = match points.len() {
+            0 => {
+                let com = sums
+                    .get(b)
+                    .map(|s| {
+                        if s.mass_kg > 0.0 {
+                            s.first_moment / s.mass_kg
+                        } else {
+                            Vec3::zeros()
+                        }
+                    })
+                    .unwrap_or_else(Vec3::zeros);
+                let mass = sums.get(b).map(|s| s.mass_kg).unwrap_or(0.0);
+                let radius = (3.0 * mass / (4.0 * std::f64::consts::PI * 1000.0))
+                    .cbrt()
+                    .clamp(0.015, 0.06);
+                ColliderBuilder::ball(radius).translation(to_rvec(&com))
+            }
+            1 => {
+                let p = points.first().copied().unwrap_or_else(Vec3::zeros);
+                if p.norm() < 1e-3 {
+                    ColliderBuilder::ball(r)
+                } else {
+                    ColliderBuilder::capsule_from_endpoints(RVec::ZERO, to_rvec(&p), r)
+                }
+            }
+            _ => {
+                let mut lo = Vec3::zeros();
+                let mut hi = Vec3::zeros();
+                for p in &points {
+                    lo = lo.inf(p);
+                    hi = hi.sup(p);
+                }
+                let half = (hi - lo) / 2.0 + Vec3::repeat(r);
+                let centre = (hi + lo) / 2.0;
+                ColliderBuilder::cuboid(half.x, half.y, half.z).translation(to_rvec(&centre))
+            }
+        };
+        let collider = builder
+            .density(0.0)
+            .friction(config.friction)
+            .collision_groups(robot_groups)
+            .build();
+        physics
+            .colliders
+            .insert_with_parent(collider, body.handle, &mut physics.bodies);
+    }
+}
+
+/// The simulated joints as built: rapier joints with their servos, and what the couplings and
+/// the initial coordinates still need.
+struct BuiltJoints {
+    joints: Vec<SimJoint>,
+    /// The slot in `joints` of every model joint index that is simulated independently.
+    joint_of_model_index: Vec<Option<usize>>,
+    /// Mimic joints with their own body: (master model index, slot, multiplier, offset).
+    pending_couplings: Vec<(usize, usize, f64, f64)>,
+    /// The initial coordinate of every multibody joint's child body.
+    coords: Vec<(RigidBodyHandle, f64)>,
+}
+
+/// A revolute rapier joint (multibody, or impulse where the configuration asks) with a PD
+/// servo per simulated joint.
+fn insert_joints(
+    physics: &mut PhysicsWorld,
+    model: &RobotModel,
+    layout: &BodyLayout,
+    bodies: &[SimBody],
+    q0: &JointVec,
+    config: &SimConfig,
+) -> Result<BuiltJoints, SimError> {
+    let mut joints = Vec::new();
+    let mut joint_of_model_index = vec![None; model.dof()];
+    let mut pending_couplings: Vec<(usize, usize, f64, f64)> = Vec::new();
+    let mut coords: Vec<(RigidBodyHandle, f64)> = Vec::new();
+    for (b, joint) in layout.body_joint.iter().enumerate() {
+        let Some((j, coupled)) = *joint else { continue };
+        let jd = model.joints().get(j).ok_or(SimError::Build {
+            joint: format!("#{j}"),
+            reason: "joint index out of range",
+        })?;
+        let (pb, body_from_parent) =
+            layout
+                .frame_body
+                .get(jd.parent.index())
+                .cloned()
+                .ok_or(SimError::Build {
+                    joint: jd.name.clone(),
+                    reason: "parent frame has no body",
+                })?;
+        let (Some(parent_body), Some(child_body)) = (bodies.get(pb), bodies.get(b)) else {
+            return Err(SimError::Build {
+                joint: jd.name.clone(),
+                reason: "missing body",
+            });
+        };
+        let a = Iso3::from_parts(na::Translation3::identity(), x_to_axis(&jd.axis));
+        let frame1 = body_from_parent * jd.parent_from_joint * a;
+        let frame2 = a;
+        let Some((index, multiplier, offset)) = jd.coupling.linear_map() else {
+            continue;
+        };
+        let limits = jd.limits;
+        let effort = if limits.effort_max.is_finite() {
+            limits.effort_max
+        } else {
+            config.default_effort_nm
+        };
+        let kp = effort / config.servo_error_at_max_effort_rad;
+        let kd = kp * config.servo_damping_time_s;
+        let q_init = multiplier * q0.get(index).unwrap_or(0.0) + offset;
+        let mut data =
+            rapier3d::prelude::GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                .local_frame1(to_rpose(&frame1))
+                .local_frame2(to_rpose(&frame2))
+                .contacts_enabled(false);
+        if limits.position_min.is_finite() && limits.position_max.is_finite() {
+            data = data.limits(JointAxis::AngX, [limits.position_min, limits.position_max]);
+        }
+        if !coupled {
+            data = data
+                .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                .motor_position(JointAxis::AngX, q_init, kp, kd)
+                .motor_max_force(JointAxis::AngX, effort);
+        }
+        let handle = if config.impulse_joints.contains(&jd.name) {
+            if coupled {
+                return Err(SimError::Build {
+                    joint: jd.name.clone(),
+                    reason: "a coupled mimic joint cannot be an impulse joint",
+                });
+            }
+            SimJointHandle::Impulse {
+                handle: physics.impulse_joints.insert(
+                    parent_body.handle,
+                    child_body.handle,
+                    data.build(),
+                    true,
+                ),
+                parent: parent_body.handle,
+                parent_from_joint: frame1,
+                child_from_joint: frame2,
+            }
+        } else {
+            let handle: Option<MultibodyJointHandle> = physics.multibody_joints.insert(
+                parent_body.handle,
+                child_body.handle,
+                data.build(),
+                true,
+            );
+            let Some(handle) = handle else {
+                return Err(SimError::Build {
+                    joint: jd.name.clone(),
+                    reason: "rapier refused the multibody joint",
+                });
+            };
+            coords.push((child_body.handle, q_init));
+            SimJointHandle::Multibody(handle)
+        };
+        let slot = joints.len();
+        if coupled {
+            // Master's body is found after all joints exist.
+            pending_couplings.push((index, slot, multiplier, offset));
+        } else if let Some(s) = joint_of_model_index.get_mut(index) {
+            *s = Some(slot);
+        }
+        joints.push(SimJoint {
+            name: jd.name.clone(),
+            model_index: index,
+            body: child_body.handle,
+            handle,
+            coupled,
+            position_min: limits.position_min,
+            position_max: limits.position_max,
+            effort_max_nm: effort,
+            kp_nm_per_rad: kp,
+            kd_nm_s_per_rad: kd,
+        });
+    }
+
+    if let Some(missing) = config
+        .impulse_joints
+        .iter()
+        .find(|n| !joints.iter().any(|j: &SimJoint| j.name == **n))
+    {
+        return Err(SimError::MissingJoint {
+            joint: missing.clone(),
+        });
+    }
+
+    Ok(BuiltJoints {
+        joints,
+        joint_of_model_index,
+        pending_couplings,
+        coords,
+    })
+}
+
+/// The initial joint coordinates, the couplings of mimic joints with their own body, and the
+/// rotor armature on every joint DoF.
+fn finish_multibodies(
+    physics: &mut PhysicsWorld,
+    bodies: &[SimBody],
+    built: &BuiltJoints,
+    config: &SimConfig,
+) -> Result<(), SimError> {
+    let root_handle = bodies
+        .first()
+        .map(|b| b.handle)
+        .ok_or(SimError::MissingFrame {
+            frame: "root".to_string(),
+        })?;
+    for (handle, q) in &built.coords {
+        let link = physics
+            .multibody_joints
+            .rigid_body_link(*handle)
+            .copied()
+            .ok_or(SimError::Build {
+                joint: "?".to_string(),
+                reason: "body is not in a multibody",
+            })?;
+        if let Some(mb) = physics.multibody_joints.get_multibody_mut(link.multibody) {
+            if let Some(l) = mb.link_mut(link.id) {
+                l.joint.apply_displacement(&[*q]);
+            }
+        }
+    }
+    if physics
+        .multibody_joints
+        .rigid_body_link(root_handle)
+        .is_none()
+    {
+        return Err(SimError::Build {
+            joint: "root".to_string(),
+            reason: "root is not in a multibody",
+        });
+    }
+    let mut coupling_links = Vec::new();
+    for (master_index, slot, multiplier, offset) in &built.pending_couplings {
+        let master_slot = built
+            .joint_of_model_index
+            .get(*master_index)
+            .copied()
+            .flatten()
+            .ok_or(SimError::Build {
+                joint: built
+                    .joints
+                    .get(*slot)
+                    .map(|j| j.name.clone())
+                    .unwrap_or_default(),
+                reason: "mimic master is not simulated",
+            })?;
+        let (Some(master), Some(mimic)) = (built.joints.get(master_slot), built.joints.get(*slot))
+        else {
+            continue;
+        };
+        let l1 = physics
+            .multibody_joints
+            .rigid_body_link(master.body)
+            .copied();
+        let l2 = physics
+            .multibody_joints
+            .rigid_body_link(mimic.body)
+            .copied();
+        match (l1, l2) {
+            (Some(l1), Some(l2)) if l1.multibody == l2.multibody => {
+                coupling_links.push((l1.multibody, l1.id, l2.id, *multiplier, *offset));
+            }
+            _ => {
+                return Err(SimError::Build {
+                    joint: mimic.name.clone(),
+                    reason: "a coupled joint and its master must share a multibody",
+                })
+            }
+        }
+    }
+    for (multibody, link1, link2, coeff, offset) in coupling_links {
+        if let Some(mb) = physics.multibody_joints.get_multibody_mut(multibody) {
+            mb.add_dof_coupling(MultibodyDofCoupling {
+                link1,
+                dof1: 0,
+                axis1: 3,
+                link2,
+                dof2: 0,
+                axis2: 3,
+                coeff,
+                offset,
+            });
+        }
+    }
+    // Every multibody root is a body; each is floating (its 6 root DoFs come first).
+    let mut roots: Vec<RigidBodyHandle> = Vec::new();
+    for b in bodies {
+        if let Some(link) = physics.multibody_joints.rigid_body_link(b.handle) {
+            if link.id == 0 {
+                roots.push(b.handle);
+            }
+        }
+    }
+    for root in roots {
+        let Some(link) = physics.multibody_joints.rigid_body_link(root).copied() else {
+            continue;
+        };
+        if let Some(mb) = physics.multibody_joints.get_multibody_mut(link.multibody) {
+            // Reflected rotor inertia on every joint DoF.
+            let n = mb.ndofs();
+            for k in 6..n {
+                if let Some(a) = mb.armature_mut().get_mut(k) {
+                    *a = config.armature_kg_m2;
+                }
+            }
+            mb.forward_kinematics(&physics.bodies, true);
+            mb.update_rigid_bodies(&mut physics.bodies, true);
+        }
+    }
+
+    Ok(())
+}
+
 fn glam_mat3(m: &na::Matrix3<f64>) -> rapier3d::math::Matrix {
     rapier3d::math::Matrix::from_cols(
         RVec::new(m[(0, 0)], m[(1, 0)], m[(2, 0)]),
@@ -274,464 +842,32 @@ impl RobotWorld {
         }
         let world_shift = Iso3::translation(0.0, 0.0, -min_z + config.initial_clearance_m);
 
-        // --- bodies: assign every frame to a body ---
-        let frames = model.frames();
-        let mut frame_body: Vec<(usize, Iso3)> = Vec::with_capacity(frames.len());
-        let mut body_frames: Vec<FrameId> = Vec::new();
-        let mut body_joint: Vec<Option<(usize, bool)>> = Vec::new();
-        for (fi, frame) in frames.iter().enumerate() {
-            let id = model
-                .frame_id(&frame.name)
-                .map_err(|_| SimError::MissingFrame {
-                    frame: frame.name.clone(),
-                })?;
-            let assigned = match (frame.parent, frame.parent_joint) {
-                (Some(parent), Some(joint)) => match joint_is_simulated(model, joint, config) {
-                    Some(coupled) => {
-                        body_frames.push(id);
-                        body_joint.push(Some((joint, coupled)));
-                        (body_frames.len() - 1, Iso3::identity())
-                    }
-                    None => {
-                        let (pb, body_from_parent) = frame_body
-                            .get(parent.index())
-                            .cloned()
-                            .ok_or(SimError::MissingFrame {
-                                frame: frame.name.clone(),
-                            })?;
-                        let j = model.joints().get(joint).ok_or(SimError::MissingFrame {
-                            frame: frame.name.clone(),
-                        })?;
-                        let motion = match j.coupling.linear_map() {
-                            Some((_, _, offset)) if j.kind.is_movable() => Iso3::from_parts(
-                                na::Translation3::identity(),
-                                Quat::from_axis_angle(&j.axis, offset),
-                            ),
-                            _ => Iso3::identity(),
-                        };
-                        (pb, body_from_parent * j.parent_from_joint * motion)
-                    }
-                },
-                _ => {
-                    body_frames.push(id);
-                    body_joint.push(None);
-                    (body_frames.len() - 1, Iso3::identity())
-                }
-            };
-            debug_assert_eq!(fi, frame_body.len());
-            frame_body.push(assigned);
-        }
-
-        // --- mass properties ---
-        let mut sums = vec![MassSum::zero(); body_frames.len()];
-        for (frame, (b, body_from_frame)) in frames.iter().zip(&frame_body) {
-            if let Some(s) = sums.get_mut(*b) {
-                s.add(&frame.inertial, body_from_frame);
-            }
-        }
-
-        let mut physics = PhysicsWorld::new();
-        physics.gravity = RVec::new(0.0, 0.0, -config.gravity_m_s2);
-        physics.integration_parameters.dt = config.physics_dt_s;
-        physics.integration_parameters.num_solver_iterations = config.solver_iterations;
-        physics.integration_parameters.contact_clustering = false;
-
-        // Ground.
-        let ground = physics.bodies.insert(RigidBodyBuilder::fixed().build());
-        let ground_collider = ColliderBuilder::cuboid(20.0, 20.0, 0.5)
-            .translation(RVec::new(0.0, 0.0, -0.5))
-            .friction(config.friction)
-            .collision_groups(InteractionGroups::new(
-                GROUND_GROUP,
-                ROBOT_GROUP,
-                InteractionTestMode::And,
-            ))
-            .build();
-        physics
-            .colliders
-            .insert_with_parent(ground_collider, ground, &mut physics.bodies);
-
-        let mut bodies = Vec::with_capacity(body_frames.len());
-        let mut total_mass_kg = 0.0;
-        for (b, frame) in body_frames.iter().enumerate() {
-            let world_from_body = world_shift * scratch.world_from_frame(*frame)?;
-            let sum = sums.get(b).copied().unwrap_or_else(MassSum::zero);
-            total_mass_kg += sum.mass_kg;
-            let (mass, com, inertia) =
-                sum.finish(config.min_body_mass_kg, config.min_inertia_kg_m2);
-            let mprops =
-                MassProperties::with_inertia_matrix(to_rvec(&com), mass, glam_mat3(&inertia));
-            let rb = RigidBodyBuilder::dynamic()
-                .pose(to_rpose(&world_from_body))
-                .additional_mass_properties(mprops)
-                .can_sleep(false)
-                .build();
-            let handle = physics.bodies.insert(rb);
-            bodies.push(SimBody {
-                handle,
-                frame: *frame,
-                mass_kg: mass,
-            });
-        }
-
-        // --- colliders ---
-        let robot_groups =
-            InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And);
-        let sole = config.sole;
-        let mut sole_bodies = [0usize; 2];
-        let mut body_from_sole = [Iso3::identity(); 2];
-        let mut sole_colliders = [ColliderHandle::invalid(); 2];
-        for (k, (foot, sole_frame)) in [Foot::Left, Foot::Right]
-            .into_iter()
-            .zip(sole_frames)
-            .enumerate()
-        {
-            let (b, body_from_frame) =
-                frame_body
-                    .get(sole_frame.index())
-                    .cloned()
-                    .ok_or(SimError::MissingFrame {
-                        frame: config.left_sole_frame.clone(),
-                    })?;
-            let handle = bodies
-                .get(b)
-                .map(|x| x.handle)
-                .ok_or(SimError::MissingFrame {
-                    frame: config.left_sole_frame.clone(),
-                })?;
-            // Box centre: sole centre (x, y in the ankle frame) at half thickness above the sole
-            // plane. The sole frame sits at the sole plane under the ankle, axes as the ankle's.
-            let c = sole.centre_in_foot(foot);
-            let centre_in_sole = Vec3::new(c.x, c.y, config.sole_thickness_m / 2.0);
-            let centre_in_body = body_from_frame * na::Point3::from(centre_in_sole);
-            let pose = Iso3::from_parts(
-                na::Translation3::from(centre_in_body.coords),
-                body_from_frame.rotation,
-            );
-            let collider = ColliderBuilder::cuboid(
-                sole.length_m / 2.0,
-                sole.width_m / 2.0,
-                config.sole_thickness_m / 2.0,
-            )
-            .position(to_rpose(&pose))
-            .density(0.0)
-            .friction(config.friction)
-            .collision_groups(robot_groups)
-            .build();
-            sole_colliders[k] =
-                physics
-                    .colliders
-                    .insert_with_parent(collider, handle, &mut physics.bodies);
-            sole_bodies[k] = b;
-            body_from_sole[k] = body_from_frame;
-        }
-        // Children joint origins of every body, in the body frame.
-        let mut child_points: Vec<Vec<Vec3>> = vec![Vec::new(); bodies.len()];
-        for (b, joint) in body_joint.iter().enumerate() {
-            let Some((j, _)) = joint else { continue };
-            let Some(jd) = model.joints().get(*j) else {
-                continue;
-            };
-            let Some((pb, body_from_parent)) = frame_body.get(jd.parent.index()).cloned() else {
-                continue;
-            };
-            if pb != b {
-                let p = (body_from_parent * jd.parent_from_joint).translation.vector;
-                if let Some(v) = child_points.get_mut(pb) {
-                    v.push(p);
-                }
-            }
-        }
-        for (b, body) in bodies.iter().enumerate() {
-            if sole_bodies.contains(&b) {
-                continue;
-            }
-            let points = child_points.get(b).cloned().unwrap_or_default();
-            let r = config.link_radius_m;
-            let builder = match points.len() {
-                0 => {
-                    let com = sums
-                        .get(b)
-                        .map(|s| {
-                            if s.mass_kg > 0.0 {
-                                s.first_moment / s.mass_kg
-                            } else {
-                                Vec3::zeros()
-                            }
-                        })
-                        .unwrap_or_else(Vec3::zeros);
-                    let mass = sums.get(b).map(|s| s.mass_kg).unwrap_or(0.0);
-                    let radius = (3.0 * mass / (4.0 * std::f64::consts::PI * 1000.0))
-                        .cbrt()
-                        .clamp(0.015, 0.06);
-                    ColliderBuilder::ball(radius).translation(to_rvec(&com))
-                }
-                1 => {
-                    let p = points.first().copied().unwrap_or_else(Vec3::zeros);
-                    if p.norm() < 1e-3 {
-                        ColliderBuilder::ball(r)
-                    } else {
-                        ColliderBuilder::capsule_from_endpoints(RVec::ZERO, to_rvec(&p), r)
-                    }
-                }
-                _ => {
-                    let mut lo = Vec3::zeros();
-                    let mut hi = Vec3::zeros();
-                    for p in &points {
-                        lo = lo.inf(p);
-                        hi = hi.sup(p);
-                    }
-                    let half = (hi - lo) / 2.0 + Vec3::repeat(r);
-                    let centre = (hi + lo) / 2.0;
-                    ColliderBuilder::cuboid(half.x, half.y, half.z).translation(to_rvec(&centre))
-                }
-            };
-            let collider = builder
-                .density(0.0)
-                .friction(config.friction)
-                .collision_groups(robot_groups)
-                .build();
-            physics
-                .colliders
-                .insert_with_parent(collider, body.handle, &mut physics.bodies);
-        }
-
-        // --- joints ---
-        let mut joints = Vec::new();
-        let mut joint_of_model_index = vec![None; model.dof()];
-        let mut pending_couplings: Vec<(usize, usize, f64, f64)> = Vec::new();
-        let mut coords: Vec<(RigidBodyHandle, f64)> = Vec::new();
-        for (b, joint) in body_joint.iter().enumerate() {
-            let Some((j, coupled)) = *joint else { continue };
-            let jd = model.joints().get(j).ok_or(SimError::Build {
-                joint: format!("#{j}"),
-                reason: "joint index out of range",
-            })?;
-            let (pb, body_from_parent) =
-                frame_body
-                    .get(jd.parent.index())
-                    .cloned()
-                    .ok_or(SimError::Build {
-                        joint: jd.name.clone(),
-                        reason: "parent frame has no body",
-                    })?;
-            let (Some(parent_body), Some(child_body)) = (bodies.get(pb), bodies.get(b)) else {
-                return Err(SimError::Build {
-                    joint: jd.name.clone(),
-                    reason: "missing body",
-                });
-            };
-            let a = Iso3::from_parts(na::Translation3::identity(), x_to_axis(&jd.axis));
-            let frame1 = body_from_parent * jd.parent_from_joint * a;
-            let frame2 = a;
-            let Some((index, multiplier, offset)) = jd.coupling.linear_map() else {
-                continue;
-            };
-            let limits = jd.limits;
-            let effort = if limits.effort_max.is_finite() {
-                limits.effort_max
-            } else {
-                config.default_effort_nm
-            };
-            let kp = effort / config.servo_error_at_max_effort_rad;
-            let kd = kp * config.servo_damping_time_s;
-            let q_init = multiplier * q0.get(index).unwrap_or(0.0) + offset;
-            let mut data =
-                rapier3d::prelude::GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-                    .local_frame1(to_rpose(&frame1))
-                    .local_frame2(to_rpose(&frame2))
-                    .contacts_enabled(false);
-            if limits.position_min.is_finite() && limits.position_max.is_finite() {
-                data = data.limits(JointAxis::AngX, [limits.position_min, limits.position_max]);
-            }
-            if !coupled {
-                data = data
-                    .motor_model(JointAxis::AngX, MotorModel::ForceBased)
-                    .motor_position(JointAxis::AngX, q_init, kp, kd)
-                    .motor_max_force(JointAxis::AngX, effort);
-            }
-            let handle = if config.impulse_joints.contains(&jd.name) {
-                if coupled {
-                    return Err(SimError::Build {
-                        joint: jd.name.clone(),
-                        reason: "a coupled mimic joint cannot be an impulse joint",
-                    });
-                }
-                SimJointHandle::Impulse {
-                    handle: physics.impulse_joints.insert(
-                        parent_body.handle,
-                        child_body.handle,
-                        data.build(),
-                        true,
-                    ),
-                    parent: parent_body.handle,
-                    parent_from_joint: frame1,
-                    child_from_joint: frame2,
-                }
-            } else {
-                let handle: Option<MultibodyJointHandle> = physics.multibody_joints.insert(
-                    parent_body.handle,
-                    child_body.handle,
-                    data.build(),
-                    true,
-                );
-                let Some(handle) = handle else {
-                    return Err(SimError::Build {
-                        joint: jd.name.clone(),
-                        reason: "rapier refused the multibody joint",
-                    });
-                };
-                coords.push((child_body.handle, q_init));
-                SimJointHandle::Multibody(handle)
-            };
-            let slot = joints.len();
-            if coupled {
-                // Master's body is found after all joints exist.
-                pending_couplings.push((index, slot, multiplier, offset));
-            } else if let Some(s) = joint_of_model_index.get_mut(index) {
-                *s = Some(slot);
-            }
-            joints.push(SimJoint {
-                name: jd.name.clone(),
-                model_index: index,
-                body: child_body.handle,
-                handle,
-                coupled,
-                position_min: limits.position_min,
-                position_max: limits.position_max,
-                effort_max_nm: effort,
-                kp_nm_per_rad: kp,
-                kd_nm_s_per_rad: kd,
-            });
-        }
-
-        if let Some(missing) = config
-            .impulse_joints
-            .iter()
-            .find(|n| !joints.iter().any(|j: &SimJoint| j.name == **n))
-        {
-            return Err(SimError::MissingJoint {
-                joint: missing.clone(),
-            });
-        }
-
-        // --- initial joint coordinates, couplings, armature ---
-        let root_handle = bodies
-            .first()
-            .map(|b| b.handle)
-            .ok_or(SimError::MissingFrame {
-                frame: "root".to_string(),
-            })?;
-        for (handle, q) in &coords {
-            let link = physics
-                .multibody_joints
-                .rigid_body_link(*handle)
-                .copied()
-                .ok_or(SimError::Build {
-                    joint: "?".to_string(),
-                    reason: "body is not in a multibody",
-                })?;
-            if let Some(mb) = physics.multibody_joints.get_multibody_mut(link.multibody) {
-                if let Some(l) = mb.link_mut(link.id) {
-                    l.joint.apply_displacement(&[*q]);
-                }
-            }
-        }
-        if physics
-            .multibody_joints
-            .rigid_body_link(root_handle)
-            .is_none()
-        {
-            return Err(SimError::Build {
-                joint: "root".to_string(),
-                reason: "root is not in a multibody",
-            });
-        }
-        let mut coupling_links = Vec::new();
-        for (master_index, slot, multiplier, offset) in &pending_couplings {
-            let master_slot = joint_of_model_index
-                .get(*master_index)
-                .copied()
-                .flatten()
-                .ok_or(SimError::Build {
-                    joint: joints
-                        .get(*slot)
-                        .map(|j| j.name.clone())
-                        .unwrap_or_default(),
-                    reason: "mimic master is not simulated",
-                })?;
-            let (Some(master), Some(mimic)) = (joints.get(master_slot), joints.get(*slot)) else {
-                continue;
-            };
-            let l1 = physics
-                .multibody_joints
-                .rigid_body_link(master.body)
-                .copied();
-            let l2 = physics
-                .multibody_joints
-                .rigid_body_link(mimic.body)
-                .copied();
-            match (l1, l2) {
-                (Some(l1), Some(l2)) if l1.multibody == l2.multibody => {
-                    coupling_links.push((l1.multibody, l1.id, l2.id, *multiplier, *offset));
-                }
-                _ => {
-                    return Err(SimError::Build {
-                        joint: mimic.name.clone(),
-                        reason: "a coupled joint and its master must share a multibody",
-                    })
-                }
-            }
-        }
-        for (multibody, link1, link2, coeff, offset) in coupling_links {
-            if let Some(mb) = physics.multibody_joints.get_multibody_mut(multibody) {
-                mb.add_dof_coupling(MultibodyDofCoupling {
-                    link1,
-                    dof1: 0,
-                    axis1: 3,
-                    link2,
-                    dof2: 0,
-                    axis2: 3,
-                    coeff,
-                    offset,
-                });
-            }
-        }
-        // Every multibody root is a body; each is floating (its 6 root DoFs come first).
-        let mut roots: Vec<RigidBodyHandle> = Vec::new();
-        for b in &bodies {
-            if let Some(link) = physics.multibody_joints.rigid_body_link(b.handle) {
-                if link.id == 0 {
-                    roots.push(b.handle);
-                }
-            }
-        }
-        for root in roots {
-            let Some(link) = physics.multibody_joints.rigid_body_link(root).copied() else {
-                continue;
-            };
-            if let Some(mb) = physics.multibody_joints.get_multibody_mut(link.multibody) {
-                // Reflected rotor inertia on every joint DoF.
-                let n = mb.ndofs();
-                for k in 6..n {
-                    if let Some(a) = mb.armature_mut().get_mut(k) {
-                        *a = config.armature_kg_m2;
-                    }
-                }
-                mb.forward_kinematics(&physics.bodies, true);
-                mb.update_rigid_bodies(&mut physics.bodies, true);
-            }
-        }
-
+        let layout = BodyLayout::of(model, config)?;
+        let sums = layout.mass_sums(model);
+        let mut physics = new_physics(config);
+        let (bodies, total_mass_kg) =
+            insert_bodies(&mut physics, &layout, &sums, &scratch, world_shift, config)?;
+        let soles = insert_sole_colliders(&mut physics, &layout, &bodies, sole_frames, config)?;
+        insert_link_colliders(
+            &mut physics,
+            model,
+            &layout,
+            &bodies,
+            &sums,
+            &soles.bodies,
+            config,
+        );
+        let built = insert_joints(&mut physics, model, &layout, &bodies, q0, config)?;
+        finish_multibodies(&mut physics, &bodies, &built, config)?;
         Ok(Self {
             physics,
             bodies,
-            frame_body,
-            joints,
-            joint_of_model_index,
-            sole_colliders,
-            sole_bodies,
-            body_from_sole,
+            frame_body: layout.frame_body,
+            joints: built.joints,
+            joint_of_model_index: built.joint_of_model_index,
+            sole_colliders: soles.colliders,
+            sole_bodies: soles.bodies,
+            body_from_sole: soles.body_from_sole,
             total_mass_kg,
         })
     }
