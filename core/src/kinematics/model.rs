@@ -613,7 +613,76 @@ impl RobotModel {
         if raw.links.is_empty() {
             return Err(KinematicsError::NoLinks);
         }
-        // Links.
+        let topology = Topology::of(raw)?;
+        let (kinds, axes, limits) = joint_geometry(raw)?;
+        let (couplings, chosen) = resolve_couplings(raw, &topology, &kinds, order)?;
+        let frames = build_frames(raw, &topology)?;
+        let total_mass_kg = frames.first().map_or(0.0, |f| f.subtree_mass_kg);
+        let joints = build_joints(raw, &topology, (&kinds, &axes, &limits), &couplings)?;
+        let fk = FkProgram::of(raw, &frames, &joints);
+
+        // Independent joint tables.
+        let joint_names: Vec<String> = chosen
+            .iter()
+            .filter_map(|&ji| raw.joints.get(ji).map(|j| j.name.clone()))
+            .collect();
+        let joint_index_by_name = joint_names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.clone(), i))
+            .collect();
+        let pick = |f: fn(&JointLimits) -> f64| {
+            let v: Vec<f64> = chosen
+                .iter()
+                .map(|&ji| limits.get(ji).map_or(0.0, f))
+                .collect();
+            JointVec::from_values(v)
+        };
+        let frame_by_name = frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (f.name.clone(), FrameId(i)))
+            .collect();
+        Ok(Self {
+            name: raw.name.clone(),
+            position_min: pick(|l| l.position_min),
+            position_max: pick(|l| l.position_max),
+            velocity_max: pick(|l| l.velocity_max),
+            effort_max: pick(|l| l.effort_max),
+            frames,
+            frame_by_name,
+            joints,
+            joint_names,
+            joint_index_by_name,
+            indep_urdf_joint: chosen,
+            total_mass_kg,
+            steps: fk.steps,
+            slots: fk.slots,
+            frame_jac_joint: fk.frame_jac_joint,
+            jac_joints: fk.jac_joints,
+            mass_frames: fk.mass_frames,
+            mass_links: fk.mass_links,
+        })
+    }
+}
+
+/// The tree of a URDF: links by name, each joint's endpoints, each link's parent joint, and
+/// the links in breadth-first order from the root (the frame order).
+struct Topology<'a> {
+    joint_by_name: HashMap<&'a str, usize>,
+    parent_joint_of_link: Vec<Option<usize>>,
+    /// `(parent link, child link)` of every joint.
+    endpoints: Vec<(usize, usize)>,
+    /// Links in frame order.
+    order_links: Vec<usize>,
+    /// The frame of every link.
+    frame_of_link: Vec<Option<usize>>,
+}
+
+impl<'a> Topology<'a> {
+    /// The tree of `raw`: unique link and joint names, known endpoints, one parent per link,
+    /// one root, no cycle.
+    fn of(raw: &'a RawRobot) -> Result<Self, KinematicsError> {
         let mut link_by_name: HashMap<&str, usize> = HashMap::new();
         for (i, l) in raw.links.iter().enumerate() {
             if link_by_name.insert(l.name.as_str(), i).is_some() {
@@ -622,7 +691,6 @@ impl RobotModel {
                 });
             }
         }
-        // Joints: names, endpoints, one parent per link.
         let mut joint_by_name: HashMap<&str, usize> = HashMap::new();
         let mut parent_joint_of_link: Vec<Option<usize>> = vec![None; raw.links.len()];
         let mut children_of_link: Vec<Vec<usize>> = vec![Vec::new(); raw.links.len()];
@@ -671,7 +739,24 @@ impl RobotModel {
             }
             endpoints.push((parent, child));
         }
-        // Root and topological order.
+        let (order_links, frame_of_link) =
+            Self::breadth_first(raw, &parent_joint_of_link, &children_of_link, &endpoints)?;
+        Ok(Topology {
+            joint_by_name,
+            parent_joint_of_link,
+            endpoints,
+            order_links,
+            frame_of_link,
+        })
+    }
+
+    /// The links in breadth-first order from the one root, and the frame of every link.
+    fn breadth_first(
+        raw: &RawRobot,
+        parent_joint_of_link: &[Option<usize>],
+        children_of_link: &[Vec<usize>],
+        endpoints: &[(usize, usize)],
+    ) -> Result<(Vec<usize>, Vec<Option<usize>>), KinematicsError> {
         let roots: Vec<usize> = (0..raw.links.len())
             .filter(|&i| parent_joint_of_link.get(i).is_some_and(|p| p.is_none()))
             .collect();
@@ -728,190 +813,239 @@ impl RobotModel {
                 .unwrap_or_default();
             return Err(KinematicsError::Cycle { link: stray });
         }
-        let frame_index = |link: usize| frame_of_link.get(link).copied().flatten().unwrap_or(0);
+        Ok((order_links, frame_of_link))
+    }
 
-        // Joint kinds, axes, limits.
-        let mut kinds = Vec::with_capacity(raw.joints.len());
-        let mut axes = Vec::with_capacity(raw.joints.len());
-        let mut limits = Vec::with_capacity(raw.joints.len());
-        for j in &raw.joints {
-            let kind = match &j.joint_type {
-                RawJointType::Revolute => JointKind::Revolute,
-                RawJointType::Continuous => JointKind::Continuous,
-                RawJointType::Prismatic => JointKind::Prismatic,
-                RawJointType::Fixed => JointKind::Fixed,
-                RawJointType::Other(t) => {
-                    return Err(KinematicsError::UnsupportedJointType {
-                        joint: j.name.clone(),
-                        joint_type: t.clone(),
-                    })
-                }
-            };
-            let a = Vec3::new(j.axis[0], j.axis[1], j.axis[2]);
-            let axis = if kind.is_movable() {
-                let n = a.norm();
-                if n < 1e-9 {
-                    return Err(KinematicsError::ZeroAxis {
-                        joint: j.name.clone(),
-                    });
-                }
-                na::Unit::new_unchecked(a / n)
-            } else {
-                Vec3::x_axis()
-            };
-            let lim = joint_limits(kind, j.limit);
-            check_limits(&j.name, &lim)?;
-            kinds.push(kind);
-            axes.push(axis);
-            limits.push(lim);
-        }
+    /// The frame index of a link.
+    fn frame_index(&self, link: usize) -> usize {
+        self.frame_of_link.get(link).copied().flatten().unwrap_or(0)
+    }
+}
 
-        // Mimic resolution.
-        let mut couplings = vec![JointCoupling::Fixed; raw.joints.len()];
-        let mut indep_urdf: Vec<usize> = Vec::new();
-        for (ji, j) in raw.joints.iter().enumerate() {
-            if kinds.get(ji).is_some_and(|k| k.is_movable()) && j.mimic.is_none() {
-                indep_urdf.push(ji);
+/// Every joint's kind, unit axis and limits, checked.
+#[allow(clippy::type_complexity)]
+fn joint_geometry(
+    raw: &RawRobot,
+) -> Result<(Vec<JointKind>, Vec<na::Unit<Vec3>>, Vec<JointLimits>), KinematicsError> {
+    let mut kinds = Vec::with_capacity(raw.joints.len());
+    let mut axes = Vec::with_capacity(raw.joints.len());
+    let mut limits = Vec::with_capacity(raw.joints.len());
+    for j in &raw.joints {
+        let kind = match &j.joint_type {
+            RawJointType::Revolute => JointKind::Revolute,
+            RawJointType::Continuous => JointKind::Continuous,
+            RawJointType::Prismatic => JointKind::Prismatic,
+            RawJointType::Fixed => JointKind::Fixed,
+            RawJointType::Other(t) => {
+                return Err(KinematicsError::UnsupportedJointType {
+                    joint: j.name.clone(),
+                    joint_type: t.clone(),
+                })
             }
-        }
-        let indep_names_urdf: Vec<&str> = indep_urdf
-            .iter()
-            .filter_map(|&ji| raw.joints.get(ji).map(|j| j.name.as_str()))
-            .collect();
-        let chosen: Vec<usize> = choose_order(&indep_names_urdf, order)?
-            .into_iter()
-            .filter_map(|k| indep_urdf.get(k).copied())
-            .collect();
-        for (i, &ji) in chosen.iter().enumerate() {
-            if let Some(c) = couplings.get_mut(ji) {
-                *c = JointCoupling::Independent { index: i };
-            }
-        }
-        for (ji, j) in raw.joints.iter().enumerate() {
-            if j.mimic.is_none() || !kinds.get(ji).is_some_and(|k| k.is_movable()) {
-                continue;
-            }
-            let mut a = 1.0;
-            let mut b = 0.0;
-            let mut cur = ji;
-            let mut hops = 0;
-            while let Some((cj, Some((master, mult, off)))) =
-                raw.joints.get(cur).map(|cj| (cj, &cj.mimic))
-            {
-                let m = mult.unwrap_or(1.0);
-                let o = off.unwrap_or(0.0);
-                // q_cur = m q_master + o; q_j = a q_cur + b
-                b += a * o;
-                a *= m;
-                let Some(&mi) = joint_by_name.get(master.as_str()) else {
-                    return Err(KinematicsError::MimicUnknownJoint {
-                        joint: cj.name.clone(),
-                        master: master.clone(),
-                    });
-                };
-                if !kinds.get(mi).is_some_and(|k| k.is_movable()) {
-                    return Err(KinematicsError::MimicUnknownJoint {
-                        joint: cj.name.clone(),
-                        master: master.clone(),
-                    });
-                }
-                cur = mi;
-                hops += 1;
-                if hops > raw.joints.len() {
-                    return Err(KinematicsError::MimicCycle {
-                        joint: j.name.clone(),
-                    });
-                }
-            }
-            let index = match couplings.get(cur) {
-                Some(JointCoupling::Independent { index }) => *index,
-                _ => {
-                    return Err(KinematicsError::MimicCycle {
-                        joint: j.name.clone(),
-                    })
-                }
-            };
-            if let Some(c) = couplings.get_mut(ji) {
-                *c = JointCoupling::Mimic {
-                    index,
-                    multiplier: a,
-                    offset: b,
-                };
-            }
-        }
-
-        // Frames.
-        let mut frames: Vec<Frame> = Vec::with_capacity(raw.links.len());
-        for &li in &order_links {
-            let Some(l) = raw.links.get(li) else { continue };
-            let pj = parent_joint_of_link.get(li).copied().flatten();
-            let parent = pj
-                .and_then(|ji| endpoints.get(ji))
-                .map(|&(p, _)| FrameId(frame_index(p)));
-            let ri = &l.inertial;
-            let rot = rpy_matrix(ri.rpy);
-            let [ixx, ixy, ixz, iyy, iyz, izz] = ri.inertia;
-            let i_local = na::Matrix3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
-            if ri.mass < 0.0 {
-                return Err(KinematicsError::NegativeMass {
-                    link: l.name.clone(),
-                    mass_kg: ri.mass,
+        };
+        let a = Vec3::new(j.axis[0], j.axis[1], j.axis[2]);
+        let axis = if kind.is_movable() {
+            let n = a.norm();
+            if n < 1e-9 {
+                return Err(KinematicsError::ZeroAxis {
+                    joint: j.name.clone(),
                 });
             }
-            frames.push(Frame {
-                name: l.name.clone(),
-                parent,
-                parent_joint: pj,
-                inertial: Inertial {
-                    mass_kg: ri.mass,
-                    com_in_link: Vec3::new(ri.xyz[0], ri.xyz[1], ri.xyz[2]),
-                    inertia_in_link: rot * i_local * rot.transpose(),
-                },
-                subtree_mass_kg: 0.0,
-            });
+            na::Unit::new_unchecked(a / n)
+        } else {
+            Vec3::x_axis()
+        };
+        let lim = joint_limits(kind, j.limit);
+        check_limits(&j.name, &lim)?;
+        kinds.push(kind);
+        axes.push(axis);
+        limits.push(lim);
+    }
+
+    Ok((kinds, axes, limits))
+}
+
+/// The couplings of the joints: the independent ones numbered in `order` (or URDF order), mimic
+/// joints resolved through their chains to an independent one; returns the couplings and the
+/// URDF index of every independent joint in order.
+fn resolve_couplings(
+    raw: &RawRobot,
+    topology: &Topology<'_>,
+    kinds: &[JointKind],
+    order: Option<&[&str]>,
+) -> Result<(Vec<JointCoupling>, Vec<usize>), KinematicsError> {
+    let mut couplings = vec![JointCoupling::Fixed; raw.joints.len()];
+    let mut indep_urdf: Vec<usize> = Vec::new();
+    for (ji, j) in raw.joints.iter().enumerate() {
+        if kinds.get(ji).is_some_and(|k| k.is_movable()) && j.mimic.is_none() {
+            indep_urdf.push(ji);
         }
-        for i in (0..frames.len()).rev() {
-            let (m, parent) = match frames.get(i) {
-                Some(f) => (f.inertial.mass_kg + f.subtree_mass_kg, f.parent),
-                None => continue,
+    }
+    let indep_names_urdf: Vec<&str> = indep_urdf
+        .iter()
+        .filter_map(|&ji| raw.joints.get(ji).map(|j| j.name.as_str()))
+        .collect();
+    let chosen: Vec<usize> = choose_order(&indep_names_urdf, order)?
+        .into_iter()
+        .filter_map(|k| indep_urdf.get(k).copied())
+        .collect();
+    for (i, &ji) in chosen.iter().enumerate() {
+        if let Some(c) = couplings.get_mut(ji) {
+            *c = JointCoupling::Independent { index: i };
+        }
+    }
+    for (ji, j) in raw.joints.iter().enumerate() {
+        if j.mimic.is_none() || !kinds.get(ji).is_some_and(|k| k.is_movable()) {
+            continue;
+        }
+        let mut a = 1.0;
+        let mut b = 0.0;
+        let mut cur = ji;
+        let mut hops = 0;
+        while let Some((cj, Some((master, mult, off)))) =
+            raw.joints.get(cur).map(|cj| (cj, &cj.mimic))
+        {
+            let m = mult.unwrap_or(1.0);
+            let o = off.unwrap_or(0.0);
+            // q_cur = m q_master + o; q_j = a q_cur + b
+            b += a * o;
+            a *= m;
+            let Some(&mi) = topology.joint_by_name.get(master.as_str()) else {
+                return Err(KinematicsError::MimicUnknownJoint {
+                    joint: cj.name.clone(),
+                    master: master.clone(),
+                });
             };
-            if let Some(f) = frames.get_mut(i) {
-                f.subtree_mass_kg = m;
+            if !kinds.get(mi).is_some_and(|k| k.is_movable()) {
+                return Err(KinematicsError::MimicUnknownJoint {
+                    joint: cj.name.clone(),
+                    master: master.clone(),
+                });
             }
-            if let Some(p) = parent.and_then(|p| frames.get_mut(p.0)) {
-                p.subtree_mass_kg += m;
+            cur = mi;
+            hops += 1;
+            if hops > raw.joints.len() {
+                return Err(KinematicsError::MimicCycle {
+                    joint: j.name.clone(),
+                });
             }
         }
-        let total_mass_kg = frames.first().map_or(0.0, |f| f.subtree_mass_kg);
+        let index = match couplings.get(cur) {
+            Some(JointCoupling::Independent { index }) => *index,
+            _ => {
+                return Err(KinematicsError::MimicCycle {
+                    joint: j.name.clone(),
+                })
+            }
+        };
+        if let Some(c) = couplings.get_mut(ji) {
+            *c = JointCoupling::Mimic {
+                index,
+                multiplier: a,
+                offset: b,
+            };
+        }
+    }
 
-        // Joints.
-        let mut joints = Vec::with_capacity(raw.joints.len());
-        for (ji, j) in raw.joints.iter().enumerate() {
-            let &(p, c) = endpoints.get(ji).ok_or(KinematicsError::NoLinks)?;
-            let rot = Quat::from_rotation_matrix(&na::Rotation3::from_matrix_unchecked(
-                rpy_matrix(j.rpy),
-            ));
-            joints.push(Joint {
-                name: j.name.clone(),
-                kind: kinds.get(ji).copied().unwrap_or(JointKind::Fixed),
-                parent: FrameId(frame_index(p)),
-                child: FrameId(frame_index(c)),
-                parent_from_joint: Iso3::from_parts(
-                    na::Translation3::new(j.xyz[0], j.xyz[1], j.xyz[2]),
-                    rot,
-                ),
-                axis: axes.get(ji).copied().unwrap_or_else(Vec3::x_axis),
-                limits: limits.get(ji).copied().unwrap_or(JointLimits::UNBOUNDED),
-                mimic: j.mimic.as_ref().map(|(m, a, b)| MimicSpec {
-                    master: m.clone(),
-                    multiplier: a.unwrap_or(1.0),
-                    offset: b.unwrap_or(0.0),
-                }),
-                coupling: couplings.get(ji).copied().unwrap_or(JointCoupling::Fixed),
+    Ok((couplings, chosen))
+}
+
+/// A frame per link in frame order, with its inertial in the link frame and the mass of its
+/// subtree.
+fn build_frames(raw: &RawRobot, topology: &Topology<'_>) -> Result<Vec<Frame>, KinematicsError> {
+    let mut frames: Vec<Frame> = Vec::with_capacity(raw.links.len());
+    for &li in &topology.order_links {
+        let Some(l) = raw.links.get(li) else { continue };
+        let pj = topology.parent_joint_of_link.get(li).copied().flatten();
+        let parent = pj
+            .and_then(|ji| topology.endpoints.get(ji))
+            .map(|&(p, _)| FrameId(topology.frame_index(p)));
+        let ri = &l.inertial;
+        let rot = rpy_matrix(ri.rpy);
+        let [ixx, ixy, ixz, iyy, iyz, izz] = ri.inertia;
+        let i_local = na::Matrix3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
+        if ri.mass < 0.0 {
+            return Err(KinematicsError::NegativeMass {
+                link: l.name.clone(),
+                mass_kg: ri.mass,
             });
         }
+        frames.push(Frame {
+            name: l.name.clone(),
+            parent,
+            parent_joint: pj,
+            inertial: Inertial {
+                mass_kg: ri.mass,
+                com_in_link: Vec3::new(ri.xyz[0], ri.xyz[1], ri.xyz[2]),
+                inertia_in_link: rot * i_local * rot.transpose(),
+            },
+            subtree_mass_kg: 0.0,
+        });
+    }
+    for i in (0..frames.len()).rev() {
+        let (m, parent) = match frames.get(i) {
+            Some(f) => (f.inertial.mass_kg + f.subtree_mass_kg, f.parent),
+            None => continue,
+        };
+        if let Some(f) = frames.get_mut(i) {
+            f.subtree_mass_kg = m;
+        }
+        if let Some(p) = parent.and_then(|p| frames.get_mut(p.0)) {
+            p.subtree_mass_kg += m;
+        }
+    }
 
-        // Forward-kinematics program.
+    Ok(frames)
+}
+
+/// The model's joints from the URDF's, with their kinds, axes, limits and couplings.
+fn build_joints(
+    raw: &RawRobot,
+    topology: &Topology<'_>,
+    (kinds, axes, limits): (&[JointKind], &[na::Unit<Vec3>], &[JointLimits]),
+    couplings: &[JointCoupling],
+) -> Result<Vec<Joint>, KinematicsError> {
+    let mut joints = Vec::with_capacity(raw.joints.len());
+    for (ji, j) in raw.joints.iter().enumerate() {
+        let &(p, c) = topology.endpoints.get(ji).ok_or(KinematicsError::NoLinks)?;
+        let rot =
+            Quat::from_rotation_matrix(&na::Rotation3::from_matrix_unchecked(rpy_matrix(j.rpy)));
+        joints.push(Joint {
+            name: j.name.clone(),
+            kind: kinds.get(ji).copied().unwrap_or(JointKind::Fixed),
+            parent: FrameId(topology.frame_index(p)),
+            child: FrameId(topology.frame_index(c)),
+            parent_from_joint: Iso3::from_parts(
+                na::Translation3::new(j.xyz[0], j.xyz[1], j.xyz[2]),
+                rot,
+            ),
+            axis: axes.get(ji).copied().unwrap_or_else(Vec3::x_axis),
+            limits: limits.get(ji).copied().unwrap_or(JointLimits::UNBOUNDED),
+            mimic: j.mimic.as_ref().map(|(m, a, b)| MimicSpec {
+                master: m.clone(),
+                multiplier: a.unwrap_or(1.0),
+                offset: b.unwrap_or(0.0),
+            }),
+            coupling: couplings.get(ji).copied().unwrap_or(JointCoupling::Fixed),
+        });
+    }
+
+    Ok(joints)
+}
+
+/// The forward-kinematics program of a model: a step per moving frame, the shared angle
+/// slots, the Jacobian's joints, and the frames and links that carry mass.
+struct FkProgram {
+    steps: Vec<FkStep>,
+    slots: Vec<AngleSlot>,
+    frame_jac_joint: Vec<Option<usize>>,
+    jac_joints: Vec<JacJoint>,
+    mass_frames: Vec<(usize, f64, Vec3)>,
+    mass_links: Vec<(usize, usize)>,
+}
+
+impl FkProgram {
+    fn of(raw: &RawRobot, frames: &[Frame], joints: &[Joint]) -> Self {
         let mut slots: Vec<AngleSlot> = Vec::new();
         let mut steps = Vec::with_capacity(frames.len().saturating_sub(1));
         let mut frame_jac_joint = vec![None; frames.len()];
@@ -1002,48 +1136,14 @@ impl RobotModel {
             jj.subtree_mass_kg = frames.get(jj.child).map_or(0.0, |f| f.subtree_mass_kg);
         }
 
-        // Independent joint tables.
-        let joint_names: Vec<String> = chosen
-            .iter()
-            .filter_map(|&ji| raw.joints.get(ji).map(|j| j.name.clone()))
-            .collect();
-        let joint_index_by_name = joint_names
-            .iter()
-            .enumerate()
-            .map(|(i, n)| (n.clone(), i))
-            .collect();
-        let pick = |f: fn(&JointLimits) -> f64| {
-            let v: Vec<f64> = chosen
-                .iter()
-                .map(|&ji| limits.get(ji).map_or(0.0, f))
-                .collect();
-            JointVec::from_values(v)
-        };
-        let frame_by_name = frames
-            .iter()
-            .enumerate()
-            .map(|(i, f)| (f.name.clone(), FrameId(i)))
-            .collect();
-        Ok(Self {
-            name: raw.name.clone(),
-            position_min: pick(|l| l.position_min),
-            position_max: pick(|l| l.position_max),
-            velocity_max: pick(|l| l.velocity_max),
-            effort_max: pick(|l| l.effort_max),
-            frames,
-            frame_by_name,
-            joints,
-            joint_names,
-            joint_index_by_name,
-            indep_urdf_joint: chosen,
-            total_mass_kg,
+        FkProgram {
             steps,
             slots,
             frame_jac_joint,
             jac_joints,
             mass_frames,
             mass_links,
-        })
+        }
     }
 }
 

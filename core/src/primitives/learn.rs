@@ -326,10 +326,128 @@ pub fn learn_primitive(
     on_iteration: &mut dyn FnMut(usize, f64),
 ) -> Result<(PrimitiveModel, LearnReport)> {
     let started = std::time::Instant::now();
-    let invalid = |field: &str, reason: String| PrimitiveError::InvalidParameter {
-        field: field.into(),
-        reason,
+    let (dim, rate_hz) = check_learn_options(clips, opts)?;
+    let stance_dim = opts.feature_set.stance_index(dim);
+    // 1. features and labels
+    let (seqs, seq_events, seq_changes) = extract_sequences(clips, opts, rate_hz, dim);
+    // 2. phases
+    let (period_s, phases, n_cycles) = cycle_phases(opts, &seqs, &seq_events)?;
+    let n = opts.n_states;
+    let frames_per_cycle = period_s * rate_hz;
+    if frames_per_cycle <= n as f64 {
+        return Err(invalid(
+            "n_states",
+            format!("{n} states for a cycle of only {frames_per_cycle:.1} frames"),
+        ));
+    }
+    let mut data = SequenceSet::new(dim);
+    let mut kept: Vec<(usize, Vec<f64>)> = Vec::new();
+    let mut dropped = 0usize;
+    for (i, (s, ph)) in seqs.iter().zip(phases).enumerate() {
+        match ph {
+            Some(ph) if s.times.len() >= 2 => {
+                data.push_frame_major(&s.frames)?;
+                kept.push((i, ph));
+            }
+            _ => dropped += 1,
+        }
+    }
+    if kept.is_empty() {
+        return Err(PrimitiveError::NoData(
+            "no sequence with a phase reference".into(),
+        ));
+    }
+    // 3. initialisation by phase segmentation, then EM
+    let (mut hmm, topology) =
+        initial_hmm(&data, &kept, (period_s, frames_per_cycle), stance_dim, opts)?;
+    let reg = CovarianceRegularisation {
+        ridge: opts.ridge,
+        prior: ScatterPrior::None,
     };
+    let fit = FitOptions {
+        n_iter: opts.n_iter,
+        tolerance: None,
+        regularisation: reg,
+        update: UpdateMask::default(),
+        parallel: opts.parallel,
+    };
+    let report = hmm.fit(&data, &fit, on_iteration)?;
+    // 4. entry phases, durations, stance timeline
+    let window_s = PredictorOptions::default().window_s;
+    let window = ((window_s * rate_hz).round() as usize).max(1);
+    let pass = online_pass(&hmm, &data, &kept, &seqs, stance_dim, window)?;
+    let recognition = recognition_calibration(&pass.window_means_nats, window_s);
+    let paths: Vec<Vec<usize>> = if opts.online_entry_phases {
+        pass.paths
+    } else {
+        hmm.viterbi_all(&data)?
+            .into_iter()
+            .map(|p| p.states)
+            .collect()
+    };
+    let (entry_phase, durations) = state_timing(&hmm, &paths, &kept, period_s, rate_hz);
+    let stance_events = phase_stance_events(&kept, &seqs, &seq_changes, n_cycles, period_s);
+    // 5. temporal Gaussians over [phase, x]
+    let times: Vec<Vec<f64>> = kept.iter().map(|(_, ph)| ph.clone()).collect();
+    let temporal = TemporalGaussians::from_hmm(
+        &hmm,
+        &data,
+        &times,
+        reg,
+        opts.min_time_var_s2,
+        Some(period_s),
+    )?;
+    let mean_speed_m_s = mean_speed(opts, &data);
+    let n_frames = data.n_frames();
+    let meta = PrimitiveMeta {
+        format_version: PRIMITIVE_FORMAT_VERSION,
+        name: opts.name.clone(),
+        feature_set: opts.feature_set,
+        feature_names: opts.feature_set.names(),
+        feature_params: opts.feature_params,
+        stance_params: opts.stance_params,
+        rate_hz,
+        period_s,
+        state_entry_phase_s: entry_phase,
+        state_duration_s: durations,
+        stance_events,
+        mean_speed_m_s,
+        training: TrainingInfo {
+            files: clips.iter().map(|(name, _)| name.clone()).collect(),
+            n_states: n,
+            n_iter: report.n_iter,
+            loglik_history: report.loglik_history.clone(),
+            loglik_final: report.loglik_final,
+            n_frames,
+            n_sequences: data.n_sequences(),
+            n_cycles,
+        },
+        recognition,
+    };
+    let file = ModelFile {
+        hmm,
+        topology: Some(topology),
+        temporal: Some(temporal),
+        metadata: serde_json::Value::Null,
+    };
+    let model = PrimitiveModel::new(file, meta)?;
+    let learn_report = LearnReport {
+        loglik_history: report.loglik_history,
+        loglik_final: report.loglik_final,
+        n_frames,
+        n_sequences: data.n_sequences(),
+        n_cycles,
+        dropped_sequences: dropped,
+        period_s,
+        rate_hz,
+        learn_time_s: started.elapsed().as_secs_f64(),
+    };
+    Ok((model, learn_report))
+}
+
+/// The options' checks: a human-model feature set, two states or more, clips, a positive rate;
+/// returns the feature dimension and the learning rate (Hz).
+fn check_learn_options(clips: &[(String, HumanClip)], opts: &LearnOptions) -> Result<(usize, f64)> {
     let Some(dim) = opts.feature_set.dim() else {
         return Err(invalid(
             "feature_set",
@@ -350,8 +468,30 @@ pub fn learn_primitive(
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         return Err(invalid("rate_hz", format!("must be > 0, got {rate_hz}")));
     }
-    let stance_dim = opts.feature_set.stance_index(dim);
-    // 1. features and labels
+    Ok((dim, rate_hz))
+}
+
+fn invalid(field: &str, reason: String) -> PrimitiveError {
+    PrimitiveError::InvalidParameter {
+        field: field.into(),
+        reason,
+    }
+}
+
+/// The training sequences: the features of every clip at `rate_hz` with the stance labels,
+/// a sequence per run of frames with features; and each sequence's DS→LS change times (its
+/// phase-0 events) and stance changes.
+#[allow(clippy::type_complexity)]
+fn extract_sequences(
+    clips: &[(String, HumanClip)],
+    opts: &LearnOptions,
+    rate_hz: f64,
+    dim: usize,
+) -> (
+    Vec<Sequence>,
+    Vec<Vec<f64>>,
+    Vec<Vec<(f64, Stance, Stance)>>,
+) {
     let mut seqs: Vec<Sequence> = Vec::new();
     let mut seq_events: Vec<Vec<f64>> = Vec::new();
     let mut seq_changes: Vec<Vec<(f64, Stance, Stance)>> = Vec::new();
@@ -425,15 +565,24 @@ pub fn learn_primitive(
             );
         }
     }
-    // 2. phases
-    let n_cycles: usize;
-    let (period_s, phases): (f64, Vec<Option<Vec<f64>>>) = match opts.cycle {
+    (seqs, seq_events, seq_changes)
+}
+
+/// The cycle period, each sequence's phases (`None`: no phase reference) and the number of
+/// cycles, from the stance events or a fixed period.
+#[allow(clippy::type_complexity)]
+fn cycle_phases(
+    opts: &LearnOptions,
+    seqs: &[Sequence],
+    seq_events: &[Vec<f64>],
+) -> Result<(f64, Vec<Option<Vec<f64>>>, usize)> {
+    match opts.cycle {
         CycleSource::StanceEvents => {
             let cycles: Vec<f64> = seq_events
                 .iter()
                 .flat_map(|e| e.windows(2).map(|w| w[1] - w[0]).collect::<Vec<_>>())
                 .collect();
-            n_cycles = cycles.len();
+            let n_cycles = cycles.len();
             if cycles.is_empty() {
                 return Err(PrimitiveError::NoData(
                     "no complete gait cycle (two DS→LS changes in one sequence) in the clips"
@@ -443,10 +592,10 @@ pub fn learn_primitive(
             let p = cycles.iter().sum::<f64>() / cycles.len() as f64;
             let ph = seqs
                 .iter()
-                .zip(&seq_events)
+                .zip(seq_events)
                 .map(|(s, e)| phases_from_events(&s.times, e, Some(p), p))
                 .collect();
-            (p, ph)
+            Ok((p, ph, n_cycles))
         }
         CycleSource::Fixed { period_s } => {
             if !(period_s.is_finite() && period_s > 0.0) {
@@ -467,7 +616,7 @@ pub fn learn_primitive(
                     )
                 })
                 .collect();
-            n_cycles = seqs
+            let n_cycles = seqs
                 .iter()
                 .map(|s| {
                     let d = s.times.last().copied().unwrap_or(0.0)
@@ -475,35 +624,23 @@ pub fn learn_primitive(
                     (d / period_s).floor() as usize
                 })
                 .sum();
-            (period_s, ph)
+            Ok((period_s, ph, n_cycles))
         }
-    };
+    }
+}
+
+/// The HMM before EM: states by phase segmentation of the cycle (the mean and covariance of
+/// the frames in each state's share of the period, the stance categories counted), on the
+/// periodic topology of a cycle of `frames_per_cycle` frames.
+fn initial_hmm(
+    data: &SequenceSet,
+    kept: &[(usize, Vec<f64>)],
+    (period_s, frames_per_cycle): (f64, f64),
+    stance_dim: Option<usize>,
+    opts: &LearnOptions,
+) -> Result<(Hmm, Topology)> {
     let n = opts.n_states;
-    let frames_per_cycle = period_s * rate_hz;
-    if frames_per_cycle <= n as f64 {
-        return Err(invalid(
-            "n_states",
-            format!("{n} states for a cycle of only {frames_per_cycle:.1} frames"),
-        ));
-    }
-    let mut data = SequenceSet::new(dim);
-    let mut kept: Vec<(usize, Vec<f64>)> = Vec::new();
-    let mut dropped = 0usize;
-    for (i, (s, ph)) in seqs.iter().zip(phases).enumerate() {
-        match ph {
-            Some(ph) if s.times.len() >= 2 => {
-                data.push_frame_major(&s.frames)?;
-                kept.push((i, ph));
-            }
-            _ => dropped += 1,
-        }
-    }
-    if kept.is_empty() {
-        return Err(PrimitiveError::NoData(
-            "no sequence with a phase reference".into(),
-        ));
-    }
-    // 3. initialisation by phase segmentation
+    let dim = data.dim();
     let cont: Vec<usize> = (0..dim).filter(|&d| Some(d) != stance_dim).collect();
     let dc = cont.len();
     let state_of = |ph: f64| (((ph / period_s) * n as f64).floor() as usize).min(n - 1);
@@ -551,7 +688,7 @@ pub fn learn_primitive(
     let topology = Topology::periodic_for_cycle(n, frames_per_cycle)?;
     let trans = topology.transitions(n)?;
     let start = topology.start_probs(n);
-    let mut hmm = match stance_dim {
+    let hmm = match stance_dim {
         Some(sd) => {
             let mut probs = cats.clone();
             for k in 0..n {
@@ -565,34 +702,23 @@ pub fn learn_primitive(
         }
         None => Hmm::new(start, trans, means, covs)?,
     };
-    let reg = CovarianceRegularisation {
-        ridge: opts.ridge,
-        prior: ScatterPrior::None,
-    };
-    let fit = FitOptions {
-        n_iter: opts.n_iter,
-        tolerance: None,
-        regularisation: reg,
-        update: UpdateMask::default(),
-        parallel: opts.parallel,
-    };
-    let report = hmm.fit(&data, &fit, on_iteration)?;
-    // 4. entry phases, durations, stance timeline
-    let window_s = PredictorOptions::default().window_s;
-    let window = ((window_s * rate_hz).round() as usize).max(1);
-    let pass = online_pass(&hmm, &data, &kept, &seqs, stance_dim, window)?;
-    let recognition = recognition_calibration(&pass.window_means_nats, window_s);
-    let paths: Vec<Vec<usize>> = if opts.online_entry_phases {
-        pass.paths
-    } else {
-        hmm.viterbi_all(&data)?
-            .into_iter()
-            .map(|p| p.states)
-            .collect()
-    };
+    Ok((hmm, topology))
+}
+
+/// Every state's entry phase and duration: the circular mean of the phases at which the paths
+/// enter it (else at which they occupy it); the expected dwell times of the transition matrix
+/// when the entries are not in cyclic order.
+fn state_timing(
+    hmm: &Hmm,
+    paths: &[Vec<usize>],
+    kept: &[(usize, Vec<f64>)],
+    period_s: f64,
+    rate_hz: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let n = hmm.n_states();
     let mut entries: Vec<Vec<f64>> = vec![Vec::new(); n];
     let mut occupied: Vec<Vec<f64>> = vec![Vec::new(); n];
-    for (path, (_, ph)) in paths.iter().zip(&kept) {
+    for (path, (_, ph)) in paths.iter().zip(kept) {
         for (t, &k) in path.iter().enumerate() {
             if let (Some(o), Some(&p)) = (occupied.get_mut(k), ph.get(t)) {
                 o.push(p);
@@ -633,8 +759,20 @@ pub fn learn_primitive(
             acc += durations[k];
         }
     }
+    (entry_phase, durations)
+}
+
+/// The stance changes of the primitive: the circular median phase of every kind of change
+/// seen in at least half the cycles.
+fn phase_stance_events(
+    kept: &[(usize, Vec<f64>)],
+    seqs: &[Sequence],
+    seq_changes: &[Vec<(f64, Stance, Stance)>],
+    n_cycles: usize,
+    period_s: f64,
+) -> Vec<PhaseEvent> {
     let mut kinds: Vec<((Stance, Stance), Vec<f64>)> = Vec::new();
-    for (seq_index, ph) in &kept {
+    for (seq_index, ph) in kept {
         let s = &seqs[*seq_index];
         for &(t, from, to) in &seq_changes[*seq_index] {
             let idx = s
@@ -663,16 +801,12 @@ pub fn learn_primitive(
         })
         .collect();
     stance_events.sort_by(|a, b| a.phase_s.total_cmp(&b.phase_s));
-    // 5. temporal Gaussians over [phase, x]
-    let times: Vec<Vec<f64>> = kept.iter().map(|(_, ph)| ph.clone()).collect();
-    let temporal = TemporalGaussians::from_hmm(
-        &hmm,
-        &data,
-        &times,
-        reg,
-        opts.min_time_var_s2,
-        Some(period_s),
-    )?;
+    stance_events
+}
+
+/// The mean pelvis speed over the training frames (in the feature set's units; 0 without the
+/// speed feature).
+fn mean_speed(opts: &LearnOptions, data: &SequenceSet) -> f64 {
     let speed_index = opts
         .feature_set
         .names()
@@ -686,51 +820,7 @@ pub fn learn_primitive(
             }
         }
     }
-    let n_frames = data.n_frames();
-    let meta = PrimitiveMeta {
-        format_version: PRIMITIVE_FORMAT_VERSION,
-        name: opts.name.clone(),
-        feature_set: opts.feature_set,
-        feature_names: opts.feature_set.names(),
-        feature_params: opts.feature_params,
-        stance_params: opts.stance_params,
-        rate_hz,
-        period_s,
-        state_entry_phase_s: entry_phase,
-        state_duration_s: durations,
-        stance_events,
-        mean_speed_m_s: speed_sum / n_frames.max(1) as f64,
-        training: TrainingInfo {
-            files: clips.iter().map(|(name, _)| name.clone()).collect(),
-            n_states: n,
-            n_iter: report.n_iter,
-            loglik_history: report.loglik_history.clone(),
-            loglik_final: report.loglik_final,
-            n_frames,
-            n_sequences: data.n_sequences(),
-            n_cycles,
-        },
-        recognition,
-    };
-    let file = ModelFile {
-        hmm,
-        topology: Some(topology),
-        temporal: Some(temporal),
-        metadata: serde_json::Value::Null,
-    };
-    let model = PrimitiveModel::new(file, meta)?;
-    let learn_report = LearnReport {
-        loglik_history: report.loglik_history,
-        loglik_final: report.loglik_final,
-        n_frames,
-        n_sequences: data.n_sequences(),
-        n_cycles,
-        dropped_sequences: dropped,
-        period_s,
-        rate_hz,
-        learn_time_s: started.elapsed().as_secs_f64(),
-    };
-    Ok((model, learn_report))
+    speed_sum / data.n_frames().max(1) as f64
 }
 
 /// Pelvis offsets of `sway` from its mean position, looped back and forth (so the loop has no
