@@ -68,7 +68,7 @@ pub enum ControlError {
     #[error(transparent)]
     Backend(#[from] BackendError),
     /// The parameters are invalid.
-    #[error("invalid parameters")]
+    #[error(transparent)]
     Params(#[from] ParamsError),
     /// The pipeline could not be built, or the loop failed.
     #[error(transparent)]

@@ -17,7 +17,7 @@ use super::gpu::{
     BOX_ATTRIBUTES, FLAT_ATTRIBUTES, MAX_BLOBS, MESH_VERTEX_ATTRIBUTES, SPHERE_ATTRIBUTES,
 };
 use super::mesh::{self, MeshData};
-use super::scene::FrameSpec;
+use super::scene::{FrameSpec, SceneStyle, ViewSpec};
 
 /// Format of the resolved colour texture.
 pub const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
@@ -159,57 +159,173 @@ fn range(start: usize, end: usize) -> (u32, u32) {
     (start as u32, end as u32)
 }
 
+/// The MSAA sample count to use: `requested` when the adapter can multisample the colour and
+/// depth formats with it, else 1 (without an adapter to ask: `requested` within 1..=4).
+fn supported_sample_count(adapter: Option<&wgpu::Adapter>, requested: u32) -> u32 {
+    let sample_count = requested;
+    match adapter {
+        Some(a) if sample_count > 1 => {
+            let c = a.get_texture_format_features(COLOR_FORMAT);
+            let d = a.get_texture_format_features(DEPTH_FORMAT);
+            if c.flags.sample_count_supported(sample_count)
+                && d.flags.sample_count_supported(sample_count)
+            {
+                sample_count
+            } else {
+                1
+            }
+        }
+        Some(_) => 1,
+        None => sample_count.clamp(1, 4),
+    }
+}
+
+/// The globals' bind group layout, and a uniform buffer with its bind group per view.
+fn globals_bindings(
+    device: &wgpu::Device,
+) -> (wgpu::BindGroupLayout, Vec<(wgpu::Buffer, wgpu::BindGroup)>) {
+    let globals_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("mimic globals"),
+        entries: &[wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Globals>() as u64),
+            },
+            count: None,
+        }],
+    });
+    let globals = (0..MAX_VIEWS)
+        .map(|_| {
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("mimic globals"),
+                size: std::mem::size_of::<Globals>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("mimic globals"),
+                layout: &globals_layout,
+                entries: &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: buffer.as_entire_binding(),
+                }],
+            });
+            (buffer, group)
+        })
+        .collect();
+    (globals_layout, globals)
+}
+
+/// One render pipeline of the scene.
+struct PipelineSpec<'a> {
+    label: &'a str,
+    module: &'a wgpu::ShaderModule,
+    vs: &'a str,
+    fs: &'a str,
+    buffers: &'a [Option<wgpu::VertexBufferLayout<'a>>],
+    cull: Option<wgpu::Face>,
+    depth_write: bool,
+    blend: Option<wgpu::BlendState>,
+    depth_compare: wgpu::CompareFunction,
+}
+
+/// A triangle-list pipeline of the scene onto `COLOR_FORMAT` and `DEPTH_FORMAT`.
+fn scene_pipeline(
+    device: &wgpu::Device,
+    layout: &wgpu::PipelineLayout,
+    sample_count: u32,
+    spec: &PipelineSpec<'_>,
+) -> wgpu::RenderPipeline {
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some(spec.label),
+        layout: Some(layout),
+        vertex: wgpu::VertexState {
+            module: spec.module,
+            entry_point: Some(spec.vs),
+            compilation_options: Default::default(),
+            buffers: spec.buffers,
+        },
+        primitive: wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            front_face: wgpu::FrontFace::Ccw,
+            cull_mode: spec.cull,
+            ..Default::default()
+        },
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: DEPTH_FORMAT,
+            depth_write_enabled: Some(spec.depth_write),
+            depth_compare: Some(spec.depth_compare),
+            stencil: Default::default(),
+            bias: Default::default(),
+        }),
+        multisample: wgpu::MultisampleState {
+            count: sample_count,
+            ..Default::default()
+        },
+        fragment: Some(wgpu::FragmentState {
+            module: spec.module,
+            entry_point: Some(spec.fs),
+            compilation_options: Default::default(),
+            targets: &[Some(wgpu::ColorTargetState {
+                format: COLOR_FORMAT,
+                blend: spec.blend,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
+}
+
+/// The uniforms of one view: camera, light, ground grid, fog and the shadow blobs.
+fn view_globals(view: &ViewSpec, style: &SceneStyle) -> Globals {
+    let s = &view.scene;
+    let [_, _, w, h] = view.rect_px;
+    let cam = &view.camera;
+    let eye = cam.eye_in_world();
+    let mut blobs = [[0.0f32; 4]; MAX_BLOBS];
+    for (dst, src) in blobs.iter_mut().zip(&s.blobs) {
+        *dst = *src;
+    }
+    let light = glam::Vec3::new(0.35, 0.55, 0.9).normalize();
+    Globals {
+        view_proj: cam
+            .clip_from_world(w.max(1) as f32 / h.max(1) as f32)
+            .to_cols_array_2d(),
+        eye: [eye.x, eye.y, eye.z, 0.0],
+        light: [light.x, light.y, light.z, 0.35],
+        ground: [
+            s.ground_centre[0],
+            s.ground_centre[1],
+            (cam.distance_m * 3.0).clamp(4.0, 40.0),
+            style.grid_cell_m,
+        ],
+        ground_color: [
+            style.ground[0],
+            style.ground[1],
+            style.ground[2],
+            style.grid_strength,
+        ],
+        fog: [
+            style.background[0],
+            style.background[1],
+            style.background[2],
+            (cam.distance_m * 2.0).max(3.0),
+        ],
+        counts: [s.blobs.len().min(MAX_BLOBS) as u32, 0, 0, 0],
+        blobs,
+    }
+}
+
 impl SceneRenderer {
     /// Builds pipelines and meshes. `sample_count` is the MSAA sample count to try (4 or
     /// 1); it falls back to 1 when the adapter cannot multisample the formats.
     pub fn new(device: &wgpu::Device, adapter: Option<&wgpu::Adapter>, sample_count: u32) -> Self {
-        let sample_count = match adapter {
-            Some(a) if sample_count > 1 => {
-                let c = a.get_texture_format_features(COLOR_FORMAT);
-                let d = a.get_texture_format_features(DEPTH_FORMAT);
-                if c.flags.sample_count_supported(sample_count)
-                    && d.flags.sample_count_supported(sample_count)
-                {
-                    sample_count
-                } else {
-                    1
-                }
-            }
-            Some(_) => 1,
-            None => sample_count.clamp(1, 4),
-        };
-        let globals_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("mimic globals"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Globals>() as u64),
-                },
-                count: None,
-            }],
-        });
-        let globals = (0..MAX_VIEWS)
-            .map(|_| {
-                let buffer = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("mimic globals"),
-                    size: std::mem::size_of::<Globals>() as u64,
-                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("mimic globals"),
-                    layout: &globals_layout,
-                    entries: &[wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: buffer.as_entire_binding(),
-                    }],
-                });
-                (buffer, group)
-            })
-            .collect();
+        let sample_count = supported_sample_count(adapter, sample_count);
+        let (globals_layout, globals) = globals_bindings(device);
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("mimic scene"),
             bind_group_layouts: &[Some(&globals_layout)],
@@ -235,134 +351,110 @@ impl SceneRenderer {
             step_mode: wgpu::VertexStepMode::Instance,
             attributes,
         };
-        let pipeline = |label: &str,
-                        module: &wgpu::ShaderModule,
-                        vs: &str,
-                        fs: &str,
-                        buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
-                        cull: Option<wgpu::Face>,
-                        depth_write: bool,
-                        blend: Option<wgpu::BlendState>,
-                        depth_compare: wgpu::CompareFunction| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(&layout),
-                vertex: wgpu::VertexState {
-                    module,
-                    entry_point: Some(vs),
-                    compilation_options: Default::default(),
-                    buffers,
-                },
-                primitive: wgpu::PrimitiveState {
-                    topology: wgpu::PrimitiveTopology::TriangleList,
-                    front_face: wgpu::FrontFace::Ccw,
-                    cull_mode: cull,
-                    ..Default::default()
-                },
-                depth_stencil: Some(wgpu::DepthStencilState {
-                    format: DEPTH_FORMAT,
-                    depth_write_enabled: Some(depth_write),
-                    depth_compare: Some(depth_compare),
-                    stencil: Default::default(),
-                    bias: Default::default(),
-                }),
-                multisample: wgpu::MultisampleState {
-                    count: sample_count,
-                    ..Default::default()
-                },
-                fragment: Some(wgpu::FragmentState {
-                    module,
-                    entry_point: Some(fs),
-                    compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: COLOR_FORMAT,
-                        blend,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
         let back = Some(wgpu::Face::Back);
-        let bone_pipeline = pipeline(
-            "mimic bones",
-            &mesh_module,
-            "vs_bone",
-            "fs_mesh",
-            &[
-                Some(mesh_layout.clone()),
-                Some(instance_layout(
-                    std::mem::size_of::<BoneInstance>(),
-                    &BONE_ATTRIBUTES,
-                )),
-            ],
-            back,
-            true,
-            Some(wgpu::BlendState::ALPHA_BLENDING),
-            wgpu::CompareFunction::LessEqual,
+        let bone_pipeline = scene_pipeline(
+            device,
+            &layout,
+            sample_count,
+            &PipelineSpec {
+                label: "mimic bones",
+                module: &mesh_module,
+                vs: "vs_bone",
+                fs: "fs_mesh",
+                buffers: &[
+                    Some(mesh_layout.clone()),
+                    Some(instance_layout(
+                        std::mem::size_of::<BoneInstance>(),
+                        &BONE_ATTRIBUTES,
+                    )),
+                ],
+                cull: back,
+                depth_write: true,
+                blend: Some(wgpu::BlendState::ALPHA_BLENDING),
+                depth_compare: wgpu::CompareFunction::LessEqual,
+            },
         );
-        let sphere_pipeline = pipeline(
-            "mimic spheres",
-            &mesh_module,
-            "vs_sphere",
-            "fs_mesh",
-            &[
-                Some(mesh_layout.clone()),
-                Some(instance_layout(
-                    std::mem::size_of::<SphereInstance>(),
-                    &SPHERE_ATTRIBUTES,
-                )),
-            ],
-            back,
-            true,
-            Some(wgpu::BlendState::ALPHA_BLENDING),
-            wgpu::CompareFunction::LessEqual,
+        let sphere_pipeline = scene_pipeline(
+            device,
+            &layout,
+            sample_count,
+            &PipelineSpec {
+                label: "mimic spheres",
+                module: &mesh_module,
+                vs: "vs_sphere",
+                fs: "fs_mesh",
+                buffers: &[
+                    Some(mesh_layout.clone()),
+                    Some(instance_layout(
+                        std::mem::size_of::<SphereInstance>(),
+                        &SPHERE_ATTRIBUTES,
+                    )),
+                ],
+                cull: back,
+                depth_write: true,
+                blend: Some(wgpu::BlendState::ALPHA_BLENDING),
+                depth_compare: wgpu::CompareFunction::LessEqual,
+            },
         );
-        let box_pipeline = pipeline(
-            "mimic boxes",
-            &mesh_module,
-            "vs_box",
-            "fs_mesh",
-            &[
-                Some(mesh_layout),
-                Some(instance_layout(
-                    std::mem::size_of::<BoxInstance>(),
-                    &BOX_ATTRIBUTES,
-                )),
-            ],
-            back,
-            true,
-            None,
-            wgpu::CompareFunction::LessEqual,
+        let box_pipeline = scene_pipeline(
+            device,
+            &layout,
+            sample_count,
+            &PipelineSpec {
+                label: "mimic boxes",
+                module: &mesh_module,
+                vs: "vs_box",
+                fs: "fs_mesh",
+                buffers: &[
+                    Some(mesh_layout),
+                    Some(instance_layout(
+                        std::mem::size_of::<BoxInstance>(),
+                        &BOX_ATTRIBUTES,
+                    )),
+                ],
+                cull: back,
+                depth_write: true,
+                blend: None,
+                depth_compare: wgpu::CompareFunction::LessEqual,
+            },
         );
-        let ground_pipeline = pipeline(
-            "mimic ground",
-            &ground_module,
-            "vs_ground",
-            "fs_ground",
-            &[],
-            None,
-            true,
-            None,
-            wgpu::CompareFunction::LessEqual,
+        let ground_pipeline = scene_pipeline(
+            device,
+            &layout,
+            sample_count,
+            &PipelineSpec {
+                label: "mimic ground",
+                module: &ground_module,
+                vs: "vs_ground",
+                fs: "fs_ground",
+                buffers: &[],
+                cull: None,
+                depth_write: true,
+                blend: None,
+                depth_compare: wgpu::CompareFunction::LessEqual,
+            },
         );
-        let flat_pipeline = pipeline(
-            "mimic overlays",
-            &flat_module,
-            "vs_flat",
-            "fs_flat",
-            &[Some(wgpu::VertexBufferLayout {
+        let flat_pipeline = scene_pipeline(
+            device,
+            &layout,
+            sample_count,
+            &PipelineSpec {
+                label: "mimic overlays",
+                module: &flat_module,
+                vs: "vs_flat",
+                fs: "fs_flat",
+                buffers: &[Some(wgpu::VertexBufferLayout {
                 array_stride: std::mem::size_of::<FlatVertex>() as u64,
                 step_mode: wgpu::VertexStepMode::Vertex,
                 attributes: &FLAT_ATTRIBUTES,
             })],
-            None,
-            false,
-            Some(wgpu::BlendState::ALPHA_BLENDING),
-            // The ground overlays (support polygons, ZMP and CoM traces) show through the
+                cull: None,
+                depth_write: false,
+                blend: Some(wgpu::BlendState::ALPHA_BLENDING),
+                depth_compare: // The ground overlays (support polygons, ZMP and CoM traces) show through the
             // bodies standing on them: the robot would hide its own ZMP.
             wgpu::CompareFunction::Always,
+            },
         );
         SceneRenderer {
             sample_count,
@@ -493,41 +585,7 @@ impl SceneRenderer {
             r.flat = range(f0, self.flat.len());
             self.ranges.push(r);
 
-            let [_, _, w, h] = view.rect_px;
-            let cam = &view.camera;
-            let eye = cam.eye_in_world();
-            let mut blobs = [[0.0f32; 4]; MAX_BLOBS];
-            for (dst, src) in blobs.iter_mut().zip(&s.blobs) {
-                *dst = *src;
-            }
-            let light = glam::Vec3::new(0.35, 0.55, 0.9).normalize();
-            let globals = Globals {
-                view_proj: cam
-                    .clip_from_world(w.max(1) as f32 / h.max(1) as f32)
-                    .to_cols_array_2d(),
-                eye: [eye.x, eye.y, eye.z, 0.0],
-                light: [light.x, light.y, light.z, 0.35],
-                ground: [
-                    s.ground_centre[0],
-                    s.ground_centre[1],
-                    (cam.distance_m * 3.0).clamp(4.0, 40.0),
-                    frame.style.grid_cell_m,
-                ],
-                ground_color: [
-                    frame.style.ground[0],
-                    frame.style.ground[1],
-                    frame.style.ground[2],
-                    frame.style.grid_strength,
-                ],
-                fog: [
-                    frame.style.background[0],
-                    frame.style.background[1],
-                    frame.style.background[2],
-                    (cam.distance_m * 2.0).max(3.0),
-                ],
-                counts: [s.blobs.len().min(MAX_BLOBS) as u32, 0, 0, 0],
-                blobs,
-            };
+            let globals = view_globals(view, &frame.style);
             if let Some((buf, _)) = self.globals.get(i) {
                 queue.write_buffer(buf, 0, bytemuck::bytes_of(&globals));
             }

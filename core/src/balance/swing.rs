@@ -37,18 +37,9 @@ pub struct SwingParams {
     /// earlier than predicted), the foot comes down within this (s).
     pub late_landing_s: f64,
     /// Exponent `p` of the clearance bump's rise, in `[1, 3]` (2: symmetric, apex at
-    /// mid-swing). The position-controlled leg takes a few ticks to take a lifted foot off
-    /// the ground; a faster rise lets it leave sooner after the planned lift.
-    /// Default 2 (measured with the rest of the defaults tuned around it). With 2
-    /// the robot's foot leaves the ground 30-40 ms after the planned lift, with 1.75 mostly
-    /// 20-30 ms: over the 12 CMU 07 walks from standing (off / oracle / HMM, no noise and two
-    /// NAO-like noise seeds, 108 runs) 1.75 lets the HMM predictor follow 43-45 % of the lifts
-    /// without delay (2: 28 %) and the oracle 75 % (68 %), no fall, measured-ZMP margin
-    /// ≥ 11.1 mm (9.1 mm) — but the biomechZoo gait trial HC030A05 with the oracle falls
-    /// (the robot stands on one tilted sole, its swing foot still up, and lifts the support
-    /// foot), as with 1.6-1.7; 1.8 and 1.85 balance it, but then one CMU landing puts the
-    /// measured ZMP outside the soles (07_06 with the HMM −13.3 mm, 07_07 −1.0 mm under
-    /// noise), 1.9 too (07_12 −22.2 mm under noise). 1.5: two CMU falls; 1: five of 24 runs.
+    /// mid-swing). The position-controlled leg takes a few ticks to take a lifted foot off the
+    /// ground; a faster rise lets it leave sooner after the planned lift. Default 2. Why this
+    /// default: `docs/tuning.md`, "Defaults".
     pub lift_off_exponent: f64,
 }
 

@@ -176,34 +176,23 @@ pub struct ControllerParams {
     /// CoM task failed and the robot tipped over (measured); 6 cm keeps a margin.
     pub com_max_drop_m: f64,
     /// The CoM height target is the stand pose's moved by this much (m; negative: lower), plus
-    /// the human's height change (at most `com_max_drop_m` in magnitude). Default −0.01 m
-    ///: the stand pose's legs are about 2 cm short of straight, and with the CoM
-    /// over one sole the support leg leans 15-20° sideways; a swing could then straighten the
-    /// support knee into its limit (−5.3°), where the whole-body solver loses the leg's DoF
-    /// and pitched the torso 40° back (CMU 07_09 with the oracle and `resync_other_support`
-    /// fell so). Over the 36 CMU 07 runs from standing (0.5 s lead-in), no noise and two noise
-    /// seeds: −0.01 m no fall, measured-ZMP margin ≥ 9.1 mm; 0: 07_09 with the oracle falls
-    /// in all three; −0.02 m: 07_12 with the HMM falls, fewer lifts without delay.
+    /// the human's height change (at most `com_max_drop_m` in magnitude). Default −0.01 m. Why
+    /// this default: `docs/tuning.md`, "Defaults".
     pub com_height_offset_m: f64,
     /// While the swing foot still carries more than `lift_max_load_fraction` of the weight
     /// its target is its ground pose raised by this much (m), so the servos unload it.
     /// Default 0: 4 mm lets the built single-leg clip lift its foot (it then falls after
     /// 1 s on one leg) but made CMU 07_01 and 07_03 fall.
     pub unload_lift_m: f64,
-    /// Give the planner the footstep plan: the foothold of the coming or current swing
-    /// (direct mode: the delayed human touchdown; with prediction: the human step at lift-off
-    /// mirrored ahead of the support foot), limited to NAO's steps. The timed swing lands
-    /// on it, so a landing does not move the previewed ZMP. (Before the timed swing the
-    /// speed-limited swing foot landed centimetres short of it and this made every CMU
-    /// clip fall; now on by default.)
+    /// Give the planner the footstep plan: the foothold of the coming or current swing (direct
+    /// mode: the delayed human touchdown; with prediction: the human step at lift-off mirrored
+    /// ahead of the support foot), limited to NAO's steps. The timed swing lands on it, so a
+    /// landing does not move the previewed ZMP. Why this default: `docs/tuning.md`, "Defaults".
     pub plan_footholds: bool,
-    /// Longest wait for the swing foot's load to drop below `lift_max_load_fraction` before
-    /// it lifts anyway (s): two position-controlled legs press against each other, and a
-    /// foot holding 30 % of the weight with the CoM over the other one would never lift.
-    /// Default 0 (no wait): the timed swing rises slowly out of the ground (zero vertical
-    /// speed at lift-off), and holding a loaded foot down while the planner is in single
-    /// support made the legs press harder (load spikes of twice the weight); measured on
-    /// CMU 07_01-12 with 0, 0.1 and 0.15 s, no wait had the fewest falls.
+    /// Longest wait for the swing foot's load to drop below `lift_max_load_fraction` before it
+    /// lifts anyway (s): two position-controlled legs press against each other, and a foot
+    /// holding 30 % of the weight with the CoM over the other one would never lift. Default 0.
+    /// Why this default: `docs/tuning.md`, "Defaults".
     pub lift_wait_max_s: f64,
     /// In its second half a swing foot carrying more than this fraction of the weight has
     /// touched down (early): the swing ends there.
@@ -1056,7 +1045,7 @@ impl ImitationController {
                 (None, Some((_, support))) => {
                     let foot = support.other();
                     if let Some(slot) = footholds.get_mut(foot.index()) {
-                        *slot = self.foothold_estimate(&map, &feet, foot, &now_feet);
+                        *slot = self.foothold_estimate(map, feet, foot, now_feet);
                     }
                 }
                 (None, None) => {}
@@ -1124,7 +1113,7 @@ impl ImitationController {
                 .copied()
                 .unwrap_or_else(Iso3::identity);
             let goal = self
-                .foothold_estimate(&map, &feet, foot, &now_feet)
+                .foothold_estimate(map, feet, foot, now_feet)
                 .unwrap_or(start);
             self.swing = Some(
                 Swing::new(foot, t_s, &start, &goal, sp.height_m)

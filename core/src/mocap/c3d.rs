@@ -441,6 +441,61 @@ fn first_number(params: &[Parameter], group: &str, name: &str) -> Option<f64> {
 }
 
 fn parse_inner(data: &[u8], source: &str) -> Res<C3dFile> {
+    let (header, processor, pstart) = read_header(data)?;
+    let p = processor;
+    let parameters = parse_parameters(data, pstart, p)?;
+    let prm = &parameters;
+    let pl = PointLayout::of(prm, &header, pstart)?;
+    let al = AnalogLayout::of(prm, &header, pl.rate_hz)?;
+    let (points, analog) = read_frames(data, p, &pl, &al)?;
+    let mut point_labels = labels(prm, "POINT", "LABELS");
+    point_labels.resize(pl.count, String::new());
+    for (i, l) in point_labels.iter_mut().enumerate() {
+        if l.is_empty() {
+            *l = format!("POINT{}", i + 1);
+        }
+    }
+    let mut analog_labels = labels(prm, "ANALOG", "LABELS");
+    analog_labels.resize(al.channels, String::new());
+    let mut analog_units = labels(prm, "ANALOG", "UNITS");
+    analog_units.resize(al.channels, String::new());
+    let point_units = find(prm, "POINT", "UNITS")
+        .and_then(|u| u.strings().first().cloned())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "mm".to_string());
+
+    let force_platforms = parse_platforms(prm, al.channels).map_err(|(n, r)| {
+        (
+            pstart as u64,
+            C3dErrorKind::BadParameterValue {
+                group: "FORCE_PLATFORM",
+                name: n,
+                reason: r,
+            },
+        )
+    })?;
+
+    Ok(C3dFile {
+        source: source.to_string(),
+        processor,
+        header,
+        parameters,
+        point_labels,
+        point_rate_hz: pl.rate_hz,
+        point_units,
+        points,
+        analog_labels,
+        analog_units,
+        analog_rate_hz: al.rate_hz,
+        analog,
+        force_platforms,
+    })
+}
+
+/// The header block and the processor type of the parameter section; returns the header,
+/// the processor and the parameter section's byte offset.
+fn read_header(data: &[u8]) -> Res<(C3dHeader, Processor, usize)> {
     let head = need(data, 0, BLOCK_BYTES)?;
     let (pblock, key) = match head {
         [a, b, ..] => (*a, *b),
@@ -472,108 +527,181 @@ fn parse_inner(data: &[u8], source: &str) -> Res<C3dFile> {
         analog_samples_per_frame: read_u16(data, 18, p)?,
         frame_rate_hz: read_f32(data, 20, p)?,
     };
-    let parameters = parse_parameters(data, pstart, p)?;
-    let prm = &parameters;
+    Ok((header, processor, pstart))
+}
 
-    let bad = |group: &'static str, name: &'static str, reason: String| {
-        (
-            pstart as u64,
-            C3dErrorKind::BadParameterValue {
-                group,
-                name,
-                reason,
-            },
-        )
-    };
+/// A parameter with a bad value, located at the parameter section.
+fn bad_parameter(
+    pstart: usize,
+    group: &'static str,
+    name: &'static str,
+    reason: String,
+) -> (u64, C3dErrorKind) {
+    (
+        pstart as u64,
+        C3dErrorKind::BadParameterValue {
+            group,
+            name,
+            reason,
+        },
+    )
+}
 
-    // Point layout.
-    let point_count = match first_number(prm, "POINT", "USED") {
-        Some(n) => usize::from(n as i16 as u16),
-        None => usize::from(header.point_count),
-    };
-    let scale = first_number(prm, "POINT", "SCALE").unwrap_or(f64::from(header.scale));
-    if !scale.is_finite() || scale == 0.0 {
-        return Err(bad("POINT", "SCALE", format!("{scale}")));
-    }
-    let is_float = scale < 0.0;
-    let word = if is_float { 4 } else { 2 };
-    let point_rate_hz =
-        first_number(prm, "POINT", "RATE").unwrap_or(f64::from(header.frame_rate_hz));
-    if !(point_rate_hz.is_finite() && point_rate_hz > 0.0) {
-        return Err(bad("POINT", "RATE", format!("{point_rate_hz}")));
-    }
-    let mut frames = if header.last_frame >= header.first_frame {
-        usize::from(header.last_frame - header.first_frame) + 1
-    } else {
-        0
-    };
-    if let Some(n) = first_number(prm, "POINT", "FRAMES") {
-        let n = usize::from(n as i16 as u16);
-        // The header frame numbers are 16-bit; POINT:FRAMES (read unsigned) tells the
-        // real count when they overflow.
-        if n > frames {
-            frames = n;
+/// Where the 3D points lie in the data section, and how they are stored.
+struct PointLayout {
+    count: usize,
+    /// Integer data: the scale factor (negative: floats).
+    scale: f64,
+    is_float: bool,
+    /// Bytes per stored value.
+    word: usize,
+    rate_hz: f64,
+    frames: usize,
+    /// First block of the data section (1-based).
+    data_start: u16,
+}
+
+impl PointLayout {
+    fn of(prm: &[Parameter], header: &C3dHeader, pstart: usize) -> Res<Self> {
+        let point_count = match first_number(prm, "POINT", "USED") {
+            Some(n) => usize::from(n as i16 as u16),
+            None => usize::from(header.point_count),
+        };
+        let scale = first_number(prm, "POINT", "SCALE").unwrap_or(f64::from(header.scale));
+        if !scale.is_finite() || scale == 0.0 {
+            return Err(bad_parameter(pstart, "POINT", "SCALE", format!("{scale}")));
         }
-    }
-    let data_start = match first_number(prm, "POINT", "DATA_START") {
-        Some(b) if b >= 1.0 => b as i16 as u16,
-        _ => header.data_start_block,
-    };
-    if data_start < 2 {
-        return Err((
-            16,
-            C3dErrorKind::BadHeader {
-                what: "data start block",
-                reason: format!("{data_start}"),
-            },
-        ));
-    }
+        let is_float = scale < 0.0;
+        let word = if is_float { 4 } else { 2 };
+        let point_rate_hz =
+            first_number(prm, "POINT", "RATE").unwrap_or(f64::from(header.frame_rate_hz));
+        if !(point_rate_hz.is_finite() && point_rate_hz > 0.0) {
+            return Err(bad_parameter(
+                pstart,
+                "POINT",
+                "RATE",
+                format!("{point_rate_hz}"),
+            ));
+        }
+        let mut frames = if header.last_frame >= header.first_frame {
+            usize::from(header.last_frame - header.first_frame) + 1
+        } else {
+            0
+        };
+        if let Some(n) = first_number(prm, "POINT", "FRAMES") {
+            let n = usize::from(n as i16 as u16);
+            // The header frame numbers are 16-bit; POINT:FRAMES (read unsigned) tells the
+            // real count when they overflow.
+            if n > frames {
+                frames = n;
+            }
+        }
+        let data_start = match first_number(prm, "POINT", "DATA_START") {
+            Some(b) if b >= 1.0 => b as i16 as u16,
+            _ => header.data_start_block,
+        };
+        if data_start < 2 {
+            return Err((
+                16,
+                C3dErrorKind::BadHeader {
+                    what: "data start block",
+                    reason: format!("{data_start}"),
+                },
+            ));
+        }
 
-    // Analog layout.
-    let samples_per_frame = usize::from(header.analog_samples_per_frame);
-    let analog_values = usize::from(header.analog_values_per_frame);
-    let channels = analog_values.checked_div(samples_per_frame).unwrap_or(0);
-    if samples_per_frame > 0 && channels * samples_per_frame != analog_values {
-        return Err((
-            4,
-            C3dErrorKind::BadHeader {
-                what: "analog values per frame",
-                reason: format!(
+        Ok(PointLayout {
+            count: point_count,
+            scale,
+            is_float,
+            word,
+            rate_hz: point_rate_hz,
+            frames,
+            data_start,
+        })
+    }
+}
+
+/// The analog channels' layout in the data section and their calibration.
+struct AnalogLayout {
+    samples_per_frame: usize,
+    /// Analog values per point frame (channels × samples).
+    values: usize,
+    channels: usize,
+    rate_hz: f64,
+    unsigned: bool,
+    scale: Vec<f64>,
+    offset: Vec<f64>,
+    gen_scale: f64,
+}
+
+impl AnalogLayout {
+    fn of(prm: &[Parameter], header: &C3dHeader, point_rate_hz: f64) -> Res<Self> {
+        let samples_per_frame = usize::from(header.analog_samples_per_frame);
+        let analog_values = usize::from(header.analog_values_per_frame);
+        let channels = analog_values.checked_div(samples_per_frame).unwrap_or(0);
+        if samples_per_frame > 0 && channels * samples_per_frame != analog_values {
+            return Err((
+                4,
+                C3dErrorKind::BadHeader {
+                    what: "analog values per frame",
+                    reason: format!(
                     "{analog_values} is not a multiple of {samples_per_frame} samples per frame"
                 ),
-            },
-        ));
-    }
-    let analog_rate_hz = match first_number(prm, "ANALOG", "RATE") {
-        Some(r) if r.is_finite() && r > 0.0 => r,
-        _ => point_rate_hz * samples_per_frame as f64,
-    };
-    let unsigned = find(prm, "ANALOG", "FORMAT")
-        .and_then(|f| f.strings().first().cloned())
-        .map(|s| s.trim().eq_ignore_ascii_case("UNSIGNED"))
-        .unwrap_or(false);
-    let per_channel = |name: &str, default: f64| -> Vec<f64> {
-        let v = find(prm, "ANALOG", name)
-            .map(Parameter::numbers)
-            .unwrap_or_default();
-        (0..channels)
-            .map(|c| v.get(c).copied().unwrap_or(default))
-            .collect()
-    };
-    let a_scale = per_channel("SCALE", 1.0);
-    let mut a_offset = per_channel("OFFSET", 0.0);
-    if unsigned {
-        for o in &mut a_offset {
-            *o = f64::from(*o as i16 as u16);
+                },
+            ));
         }
-    }
-    let gen_scale = first_number(prm, "ANALOG", "GEN_SCALE").unwrap_or(1.0);
+        let analog_rate_hz = match first_number(prm, "ANALOG", "RATE") {
+            Some(r) if r.is_finite() && r > 0.0 => r,
+            _ => point_rate_hz * samples_per_frame as f64,
+        };
+        let unsigned = find(prm, "ANALOG", "FORMAT")
+            .and_then(|f| f.strings().first().cloned())
+            .map(|s| s.trim().eq_ignore_ascii_case("UNSIGNED"))
+            .unwrap_or(false);
+        let per_channel = |name: &str, default: f64| -> Vec<f64> {
+            let v = find(prm, "ANALOG", name)
+                .map(Parameter::numbers)
+                .unwrap_or_default();
+            (0..channels)
+                .map(|c| v.get(c).copied().unwrap_or(default))
+                .collect()
+        };
+        let a_scale = per_channel("SCALE", 1.0);
+        let mut a_offset = per_channel("OFFSET", 0.0);
+        if unsigned {
+            for o in &mut a_offset {
+                *o = f64::from(*o as i16 as u16);
+            }
+        }
+        let gen_scale = first_number(prm, "ANALOG", "GEN_SCALE").unwrap_or(1.0);
 
-    // Data section.
-    let start = (usize::from(data_start) - 1) * BLOCK_BYTES;
-    let frame_words = point_count * 4 + analog_values;
-    let frame_bytes = frame_words * word;
-    let needed = start as u64 + (frames as u64) * (frame_bytes as u64);
+        Ok(AnalogLayout {
+            samples_per_frame,
+            values: analog_values,
+            channels,
+            rate_hz: analog_rate_hz,
+            unsigned,
+            scale: a_scale,
+            offset: a_offset,
+            gen_scale,
+        })
+    }
+}
+
+/// The points (`None`: invalid, or all zero) and the calibrated analog samples of every
+/// frame of the data section.
+#[allow(clippy::type_complexity)]
+fn read_frames(
+    data: &[u8],
+    p: Processor,
+    pl: &PointLayout,
+    al: &AnalogLayout,
+) -> Res<(Vec<Vec<Option<Vec3>>>, Vec<Vec<f64>>)> {
+    let start = (usize::from(pl.data_start) - 1) * BLOCK_BYTES;
+    let frame_words = pl.count * 4 + al.values;
+    let frame_bytes = frame_words * pl.word;
+    let needed = start as u64 + (pl.frames as u64) * (frame_bytes as u64);
     if needed > data.len() as u64 {
         return Err((
             start as u64,
@@ -583,16 +711,16 @@ fn parse_inner(data: &[u8], source: &str) -> Res<C3dFile> {
             },
         ));
     }
-    let mut points = Vec::with_capacity(frames);
-    let mut analog: Vec<Vec<f64>> = (0..channels)
-        .map(|_| Vec::with_capacity(frames * samples_per_frame))
+    let mut points = Vec::with_capacity(pl.frames);
+    let mut analog: Vec<Vec<f64>> = (0..al.channels)
+        .map(|_| Vec::with_capacity(pl.frames * al.samples_per_frame))
         .collect();
-    for k in 0..frames {
+    for k in 0..pl.frames {
         let base = start + k * frame_bytes;
-        let mut row = Vec::with_capacity(point_count);
-        for i in 0..point_count {
-            let at = base + i * 4 * word;
-            let (xyz, invalid) = if is_float {
+        let mut row = Vec::with_capacity(pl.count);
+        for i in 0..pl.count {
+            let at = base + i * 4 * pl.word;
+            let (xyz, invalid) = if pl.is_float {
                 let x = read_f32(data, at, p)?;
                 let y = read_f32(data, at + 4, p)?;
                 let z = read_f32(data, at + 8, p)?;
@@ -607,7 +735,7 @@ fn parse_inner(data: &[u8], source: &str) -> Res<C3dFile> {
                 let z = read_i16(data, at + 4, p)?;
                 let r = read_i16(data, at + 6, p)?;
                 (
-                    Vec3::new(f64::from(x), f64::from(y), f64::from(z)) * scale,
+                    Vec3::new(f64::from(x), f64::from(y), f64::from(z)) * pl.scale,
                     r < 0,
                 )
             };
@@ -620,66 +748,24 @@ fn parse_inner(data: &[u8], source: &str) -> Res<C3dFile> {
             });
         }
         points.push(row);
-        let abase = base + point_count * 4 * word;
-        for s in 0..samples_per_frame {
-            let cal = analog.iter_mut().zip(a_offset.iter().zip(&a_scale));
+        let abase = base + pl.count * 4 * pl.word;
+        for s in 0..al.samples_per_frame {
+            let cal = analog.iter_mut().zip(al.offset.iter().zip(&al.scale));
             for (c, (chan, (offset, scale))) in cal.enumerate() {
-                let at = abase + (s * channels + c) * word;
-                let raw = if is_float {
+                let at = abase + (s * al.channels + c) * pl.word;
+                let raw = if pl.is_float {
                     f64::from(read_f32(data, at, p)?)
-                } else if unsigned {
+                } else if al.unsigned {
                     f64::from(read_u16(data, at, p)?)
                 } else {
                     f64::from(read_i16(data, at, p)?)
                 };
-                chan.push((raw - offset) * scale * gen_scale);
+                chan.push((raw - offset) * scale * al.gen_scale);
             }
         }
     }
 
-    let mut point_labels = labels(prm, "POINT", "LABELS");
-    point_labels.resize(point_count, String::new());
-    for (i, l) in point_labels.iter_mut().enumerate() {
-        if l.is_empty() {
-            *l = format!("POINT{}", i + 1);
-        }
-    }
-    let mut analog_labels = labels(prm, "ANALOG", "LABELS");
-    analog_labels.resize(channels, String::new());
-    let mut analog_units = labels(prm, "ANALOG", "UNITS");
-    analog_units.resize(channels, String::new());
-    let point_units = find(prm, "POINT", "UNITS")
-        .and_then(|u| u.strings().first().cloned())
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .unwrap_or_else(|| "mm".to_string());
-
-    let force_platforms = parse_platforms(prm, channels).map_err(|(n, r)| {
-        (
-            pstart as u64,
-            C3dErrorKind::BadParameterValue {
-                group: "FORCE_PLATFORM",
-                name: n,
-                reason: r,
-            },
-        )
-    })?;
-
-    Ok(C3dFile {
-        source: source.to_string(),
-        processor,
-        header,
-        parameters,
-        point_labels,
-        point_rate_hz,
-        point_units,
-        points,
-        analog_labels,
-        analog_units,
-        analog_rate_hz,
-        analog,
-        force_platforms,
-    })
+    Ok((points, analog))
 }
 
 fn parse_platforms(

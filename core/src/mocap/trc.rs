@@ -184,6 +184,30 @@ fn number(cell: &str, column: usize) -> Result<f64, TrcErrorKind> {
     }
 }
 
+/// The `n` marker positions of a data row's cells (after the frame and time columns); a
+/// marker whose three cells are empty is missing.
+fn marker_row(cells: &[&str], n: usize) -> Result<Vec<Option<Vec3>>, TrcErrorKind> {
+    let mut row = Vec::with_capacity(n);
+    for m in 0..n {
+        let c = 2 + 3 * m;
+        let xyz = [cells.get(c), cells.get(c + 1), cells.get(c + 2)];
+        let empty = xyz
+            .iter()
+            .all(|x| x.map(|s| s.trim().is_empty()).unwrap_or(true));
+        if empty {
+            row.push(None);
+            continue;
+        }
+        let mut v = [0.0; 3];
+        for (j, cell) in xyz.iter().enumerate() {
+            let cell = cell.copied().unwrap_or("");
+            v[j] = number(cell, c + j + 1)?;
+        }
+        row.push(Some(Vec3::new(v[0], v[1], v[2])));
+    }
+    Ok(row)
+}
+
 /// Parses TRC text from memory; `source` names it in errors.
 pub fn parse_trc(data: &[u8], source: &str) -> Result<TrcFile, TrcError> {
     let text = std::str::from_utf8(data).map_err(|_| perr(source, 1, TrcErrorKind::NotText))?;
@@ -300,24 +324,7 @@ pub fn parse_trc(data: &[u8], source: &str) -> Result<TrcFile, TrcError> {
         };
         let frame = number(c0, 1).map_err(|k| perr(source, lno, k))?;
         let t = number(c1, 2).map_err(|k| perr(source, lno, k))?;
-        let mut row = Vec::with_capacity(n);
-        for m in 0..n {
-            let c = 2 + 3 * m;
-            let xyz = [cells.get(c), cells.get(c + 1), cells.get(c + 2)];
-            let empty = xyz
-                .iter()
-                .all(|x| x.map(|s| s.trim().is_empty()).unwrap_or(true));
-            if empty {
-                row.push(None);
-                continue;
-            }
-            let mut v = [0.0; 3];
-            for (j, cell) in xyz.iter().enumerate() {
-                let cell = cell.copied().unwrap_or("");
-                v[j] = number(cell, c + j + 1).map_err(|k| perr(source, lno, k))?;
-            }
-            row.push(Some(Vec3::new(v[0], v[1], v[2])));
-        }
+        let row = marker_row(&cells, n).map_err(|k| perr(source, lno, k))?;
         frame_numbers.push(frame as i64);
         times_s.push(t);
         positions.push(row);
@@ -369,6 +376,108 @@ impl TrcFile {
 /// Parses `.forces` text from memory; `source` names it in errors.
 pub fn parse_forces(data: &[u8], source: &str) -> Result<ForcesFile, TrcError> {
     let text = std::str::from_utf8(data).map_err(|_| perr(source, 1, TrcErrorKind::NotText))?;
+    let ForcesHeader {
+        rate_hz,
+        samples_declared,
+        plates_declared,
+        header,
+        seen_section,
+        rows,
+    } = scan_forces_header(text, source)?;
+    if !seen_section {
+        return Err(perr(
+            source,
+            1,
+            TrcErrorKind::MissingHeader {
+                what: "[Force Data]",
+            },
+        ));
+    }
+    let Some((hline, cols)) = header else {
+        return Err(perr(
+            source,
+            text.lines().count(),
+            TrcErrorKind::MissingHeader {
+                what: "column header row (#Sample ...)",
+            },
+        ));
+    };
+    let Some(rate_hz) = rate_hz else {
+        return Err(perr(
+            source,
+            hline,
+            TrcErrorKind::MissingHeader { what: "SampleRate" },
+        ));
+    };
+    let layout = plate_columns(&cols, plates_declared, hline, source)?;
+    let needed = layout
+        .iter()
+        .flat_map(|(_, idx)| idx.iter().copied())
+        .max()
+        .map(|m| m + 1)
+        .unwrap_or(1);
+    let mut plates: Vec<ForcesPlate> = layout
+        .iter()
+        .map(|(k, _)| ForcesPlate {
+            number: *k,
+            force: Vec::with_capacity(rows.len()),
+            cop: Vec::with_capacity(rows.len()),
+            moment_z: Vec::with_capacity(rows.len()),
+        })
+        .collect();
+    let mut sample_numbers = Vec::with_capacity(rows.len());
+    for (lno, line) in rows {
+        let cells: Vec<&str> = line.split('\t').collect();
+        if cells.len() < needed {
+            return Err(perr(
+                source,
+                lno,
+                TrcErrorKind::ShortRow {
+                    expected: needed,
+                    found: cells.len(),
+                },
+            ));
+        }
+        let cell = |c: usize| -> Result<f64, TrcError> {
+            number(cells.get(c).copied().unwrap_or(""), c + 1).map_err(|k| perr(source, lno, k))
+        };
+        sample_numbers.push(cell(0)? as i64);
+        for (plate, (_, idx)) in plates.iter_mut().zip(&layout) {
+            plate
+                .force
+                .push(Vec3::new(cell(idx[0])?, cell(idx[1])?, cell(idx[2])?));
+            plate
+                .cop
+                .push(Vec3::new(cell(idx[3])?, cell(idx[4])?, cell(idx[5])?));
+            plate.moment_z.push(cell(idx[6])?);
+        }
+    }
+    if sample_numbers.is_empty() {
+        return Err(perr(source, hline, TrcErrorKind::NoData));
+    }
+    Ok(ForcesFile {
+        source: source.to_string(),
+        rate_hz,
+        samples_declared,
+        sample_numbers,
+        plates,
+    })
+}
+
+/// The `.forces` header (before the column header row) and the data rows after it.
+struct ForcesHeader<'a> {
+    rate_hz: Option<f64>,
+    samples_declared: Option<usize>,
+    plates_declared: Option<usize>,
+    /// The column header row: its line and its cells.
+    header: Option<(usize, Vec<String>)>,
+    seen_section: bool,
+    rows: Vec<(usize, &'a str)>,
+}
+
+/// Reads the `key=value` lines, the `[Force Data]` section marker and the column header row,
+/// and collects the data rows with their line numbers.
+fn scan_forces_header<'a>(text: &'a str, source: &str) -> Result<ForcesHeader<'a>, TrcError> {
     let mut rate_hz = None;
     let mut samples_declared = None;
     let mut plates_declared = None;
@@ -428,32 +537,25 @@ pub fn parse_forces(data: &[u8], source: &str) -> Result<ForcesFile, TrcError> {
         }
         rows.push((lno, line));
     }
-    if !seen_section {
-        return Err(perr(
-            source,
-            1,
-            TrcErrorKind::MissingHeader {
-                what: "[Force Data]",
-            },
-        ));
-    }
-    let Some((hline, cols)) = header else {
-        return Err(perr(
-            source,
-            text.lines().count(),
-            TrcErrorKind::MissingHeader {
-                what: "column header row (#Sample ...)",
-            },
-        ));
-    };
-    let Some(rate_hz) = rate_hz else {
-        return Err(perr(
-            source,
-            hline,
-            TrcErrorKind::MissingHeader { what: "SampleRate" },
-        ));
-    };
-    // Plates: every k with an FX{k} column.
+    Ok(ForcesHeader {
+        rate_hz,
+        samples_declared,
+        plates_declared,
+        header,
+        seen_section,
+        rows,
+    })
+}
+
+/// The plates of the column header: every k with an `FX{k}` column (up to the declared
+/// number), with the columns of its FX, FY, FZ, X, Y, Z and MZ.
+#[allow(clippy::type_complexity)]
+fn plate_columns(
+    cols: &[String],
+    plates_declared: Option<usize>,
+    hline: usize,
+    source: &str,
+) -> Result<Vec<(usize, [usize; 7])>, TrcError> {
     let col = |name: &str| cols.iter().position(|c| c.eq_ignore_ascii_case(name));
     let mut numbers: Vec<usize> = cols
         .iter()
@@ -474,58 +576,7 @@ pub fn parse_forces(data: &[u8], source: &str) -> Result<ForcesFile, TrcError> {
         }
         layout.push((k, idx));
     }
-    let needed = layout
-        .iter()
-        .flat_map(|(_, idx)| idx.iter().copied())
-        .max()
-        .map(|m| m + 1)
-        .unwrap_or(1);
-    let mut plates: Vec<ForcesPlate> = layout
-        .iter()
-        .map(|(k, _)| ForcesPlate {
-            number: *k,
-            force: Vec::with_capacity(rows.len()),
-            cop: Vec::with_capacity(rows.len()),
-            moment_z: Vec::with_capacity(rows.len()),
-        })
-        .collect();
-    let mut sample_numbers = Vec::with_capacity(rows.len());
-    for (lno, line) in rows {
-        let cells: Vec<&str> = line.split('\t').collect();
-        if cells.len() < needed {
-            return Err(perr(
-                source,
-                lno,
-                TrcErrorKind::ShortRow {
-                    expected: needed,
-                    found: cells.len(),
-                },
-            ));
-        }
-        let cell = |c: usize| -> Result<f64, TrcError> {
-            number(cells.get(c).copied().unwrap_or(""), c + 1).map_err(|k| perr(source, lno, k))
-        };
-        sample_numbers.push(cell(0)? as i64);
-        for (plate, (_, idx)) in plates.iter_mut().zip(&layout) {
-            plate
-                .force
-                .push(Vec3::new(cell(idx[0])?, cell(idx[1])?, cell(idx[2])?));
-            plate
-                .cop
-                .push(Vec3::new(cell(idx[3])?, cell(idx[4])?, cell(idx[5])?));
-            plate.moment_z.push(cell(idx[6])?);
-        }
-    }
-    if sample_numbers.is_empty() {
-        return Err(perr(source, hline, TrcErrorKind::NoData));
-    }
-    Ok(ForcesFile {
-        source: source.to_string(),
-        rate_hz,
-        samples_declared,
-        sample_numbers,
-        plates,
-    })
+    Ok(layout)
 }
 
 #[cfg(test)]

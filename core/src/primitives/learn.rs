@@ -979,7 +979,8 @@ impl BuildKind {
 pub fn build_training_clips(
     clips: &[(String, HumanClip)],
     kind: BuildKind,
-    (sway, sway_name): (&HumanClip, &str),
+    sway: &HumanClip,
+    sway_name: &str,
     period_s: f64,
     stance: &StanceParams,
 ) -> Result<Vec<(String, HumanClip)>> {

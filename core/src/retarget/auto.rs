@@ -273,6 +273,40 @@ fn name_of_joint(model: &RobotModel, i: usize) -> String {
     model.joint_names().get(i).cloned().unwrap_or_default()
 }
 
+/// The last frame of a limb that moves freely: an arm whose end joint others mimic ends in a
+/// gripper, whose joint is locked (added to `locked`), and the limb's free end is its parent.
+fn free_end_of(
+    model: &RobotModel,
+    kind: LimbKind,
+    limb: &FoundLimb,
+    locked: &mut Vec<String>,
+) -> FrameId {
+    let mut free_end = limb.end;
+    if kind == LimbKind::Arm {
+        let end_joint = model
+            .frames()
+            .get(limb.end.index())
+            .and_then(|f| f.parent_joint)
+            .and_then(|j| model.joints().get(j));
+        if let Some(JointCoupling::Independent { index }) = end_joint.map(|j| j.coupling) {
+            let mimicked = model
+                .joints()
+                .iter()
+                .any(|j| matches!(j.coupling, JointCoupling::Mimic { index: m, .. } if m == index));
+            if mimicked {
+                let name = name_of_joint(model, index);
+                if !locked.contains(&name) {
+                    locked.push(name);
+                }
+                if let Some(p) = model.frames().get(limb.end.index()).and_then(|f| f.parent) {
+                    free_end = p;
+                }
+            }
+        }
+    }
+    free_end
+}
+
 #[allow(clippy::too_many_arguments)]
 fn limb_spec(
     model: &RobotModel,
@@ -298,30 +332,7 @@ fn limb_spec(
         }
     };
     let (path_frames, _) = chain(model, torso, limb.end);
-    // Gripper: the end's own joint is mimicked by others and the limb is an arm.
-    let mut free_end = limb.end;
-    if kind == LimbKind::Arm {
-        let end_joint = model
-            .frames()
-            .get(limb.end.index())
-            .and_then(|f| f.parent_joint)
-            .and_then(|j| model.joints().get(j));
-        if let Some(JointCoupling::Independent { index }) = end_joint.map(|j| j.coupling) {
-            let mimicked = model
-                .joints()
-                .iter()
-                .any(|j| matches!(j.coupling, JointCoupling::Mimic { index: m, .. } if m == index));
-            if mimicked {
-                let name = name_of_joint(model, index);
-                if !locked.contains(&name) {
-                    locked.push(name);
-                }
-                if let Some(p) = model.frames().get(limb.end.index()).and_then(|f| f.parent) {
-                    free_end = p;
-                }
-            }
-        }
-    }
+    let free_end = free_end_of(model, kind, limb, locked);
     // End frame and tracked point.
     let (end_frame, end_point) = match kind {
         LimbKind::Leg => (

@@ -1044,6 +1044,10 @@ impl SafetyLayer {
 
     /// The desired pose and stiffness of every joint in the present mode (`elapsed` s into
     /// it), within the position, velocity and stiffness limits, with what was clamped.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "one joint index over the command, the plan, the reference and the limits"
+    )]
     fn limit_joints(
         &self,
         controller: &ControllerOutput,
@@ -1149,6 +1153,10 @@ impl SafetyLayer {
 
     /// While the stiffness is off the command follows the measured pose (velocity-limited) so
     /// a later start does not jump; while it ramps down the pose is held.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "one joint index over the command, the plan, the reference and the limits"
+    )]
     fn apply_power_to(
         &self,
         state: &RobotState,
@@ -1183,6 +1191,10 @@ impl SafetyLayer {
     }
 
     /// Events for the joints whose clamping began this tick.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "one joint index over the command, the plan, the reference and the limits"
+    )]
     fn note_interventions(
         &mut self,
         controller: &ControllerOutput,

@@ -114,6 +114,30 @@ impl Default for SafetyParams {
     }
 }
 
+/// Where the planner's predicted stance changes come from, as the mode of a simulated run
+/// (`mimic simulate --prediction`, the rows of `mimic eval balance`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Prediction {
+    /// Direct mode: no prediction, the reference delayed by the preview length.
+    Off,
+    /// Predict mode with the clip's own future stance changes (perfect predictor).
+    Oracle,
+    /// Predict mode with the HMM predictor of the primitive database given.
+    #[value(name = "hmm", alias = "on")]
+    Model,
+}
+
+impl Prediction {
+    /// The pipeline mode and prediction source of this choice.
+    pub fn mode(self) -> (Mode, PredictionSource) {
+        match self {
+            Prediction::Off => (Mode::Direct, PredictionSource::None),
+            Prediction::Oracle => (Mode::Predict, PredictionSource::Oracle),
+            Prediction::Model => (Mode::Predict, PredictionSource::Hmm),
+        }
+    }
+}
+
 /// Where predict mode's stance changes come from.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]

@@ -64,7 +64,7 @@ use crate::primitives::{
 };
 use crate::retarget::mapping::{Mapping, MappingFile};
 use crate::retarget::normalise::Normaliser;
-use crate::retarget::retargeter::{RetargetOptions, Retargeter};
+use crate::retarget::retargeter::{RetargetError, RetargetOptions, Retargeter};
 use crate::robot::safety::{
     ControllerOutput, JointLimits, SafetyConfig, SafetyLayer, SafetyMode, SafetyStatus,
 };
@@ -806,15 +806,14 @@ impl Pipeline {
         &mut self,
         frame: &HumanFrame,
         support: [bool; 2],
-    ) -> Result<Retargeter, String> {
+    ) -> Result<Retargeter, RetargetError> {
         let clip = HumanClip {
             meta: ClipMeta::in_metres("runtime", "first mocap frame", ""),
             rate_hz: 100.0,
             frames: vec![frame.clone()],
             contacts: None,
         };
-        let normaliser =
-            Normaliser::calibrate(&self.model, &self.mapping, &clip).map_err(|e| e.to_string())?;
+        let normaliser = Normaliser::calibrate(&self.model, &self.mapping, &clip)?;
         let defaults = RetargetOptions::default();
         let options = RetargetOptions {
             iterations_per_frame: self.params.retarget_iterations,
@@ -829,12 +828,9 @@ impl Pipeline {
             normaliser,
             options,
             support,
-        )
-        .map_err(|e| e.to_string())?;
-        rt.set_tuning(&self.params.retarget)
-            .map_err(|e| e.to_string())?;
-        rt.settle(frame, support, 0.01, self.params.settle_steps)
-            .map_err(|e| e.to_string())?;
+        )?;
+        rt.set_tuning(&self.params.retarget)?;
+        rt.settle(frame, support, 0.01, self.params.settle_steps)?;
         Ok(rt)
     }
 
@@ -847,8 +843,8 @@ impl Pipeline {
                     self.retargeter = Some(rt);
                     true
                 }
-                Err(message) => {
-                    tracing::warn!(%message, "cannot build the retargeter on this frame");
+                Err(error) => {
+                    tracing::warn!(%error, "cannot build the retargeter on this frame");
                     false
                 }
             },

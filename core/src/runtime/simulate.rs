@@ -23,9 +23,10 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use super::params::{PredictionSource, RuntimeParams};
+pub use super::params::Prediction;
+use super::params::RuntimeParams;
 use super::{
-    run_loop, BothObservers, ClipSource, LoopOptions, Mode, NoObserver, Pipeline, RuntimeError,
+    run_loop, BothObservers, ClipSource, LoopOptions, NoObserver, Pipeline, RuntimeError,
     TickInput, TickObserver, TickOutput,
 };
 use crate::balance::planner::LiftEvent;
@@ -85,29 +86,6 @@ fn stance_of(contact: [bool; 2]) -> Option<Stance> {
         [true, false] => Some(Stance::LS),
         [false, true] => Some(Stance::RS),
         [false, false] => None,
-    }
-}
-
-/// Where the planner's predicted stance changes come from, as the mode of the run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Prediction {
-    /// Direct mode: no prediction, the reference delayed by the preview length.
-    Off,
-    /// Predict mode with the clip's own future stance changes (perfect predictor).
-    Oracle,
-    /// Predict mode with the HMM predictor of the primitive database given.
-    #[value(name = "hmm", alias = "on")]
-    Model,
-}
-
-impl Prediction {
-    /// The pipeline mode and prediction source of this choice.
-    pub fn mode(self) -> (Mode, PredictionSource) {
-        match self {
-            Prediction::Off => (Mode::Direct, PredictionSource::None),
-            Prediction::Oracle => (Mode::Predict, PredictionSource::Oracle),
-            Prediction::Model => (Mode::Predict, PredictionSource::Hmm),
-        }
     }
 }
 

@@ -147,19 +147,16 @@ pub enum SessionError {
     #[error(transparent)]
     Backend(#[from] crate::runtime::BackendError),
     /// The input source failed.
-    #[error("input source {source_name}: {message}")]
+    #[error("input source {source_name}: {reason}")]
     Source {
         /// The source.
         source_name: String,
         /// What failed.
-        message: String,
+        reason: Box<SourceError>,
     },
     /// A primitive model could not be loaded.
-    #[error("primitive model: {message}")]
-    Model {
-        /// Loader message (with the file).
-        message: String,
-    },
+    #[error(transparent)]
+    Model(#[from] crate::primitives::PrimitiveError),
     /// The rerun logger failed.
     #[cfg(feature = "rerun")]
     #[error(transparent)]
@@ -180,6 +177,20 @@ pub enum SessionError {
     /// The runtime failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+}
+
+/// Why an input source could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// The motion file could not be loaded.
+    #[error(transparent)]
+    Load(#[from] crate::mocap::load::LoadError),
+    /// The MVN stream could not be opened.
+    #[error(transparent)]
+    Stream(#[from] crate::mocap::mvn_stream::StreamError),
+    /// A session folder with neither records nor a clip.
+    #[error("the session has neither records nor a clip")]
+    NoClip,
 }
 
 /// `session.toml`.
@@ -272,9 +283,7 @@ pub fn load_primitives(paths: &[PathBuf]) -> Result<Option<PrimitiveDatabase>, S
     }
     PrimitiveDatabase::load(paths)
         .map(Some)
-        .map_err(|e| SessionError::Model {
-            message: e.to_string(),
-        })
+        .map_err(SessionError::Model)
 }
 
 /// Check a robot model name.
@@ -375,12 +384,12 @@ pub fn session_clip(dir: &Path) -> Result<HumanClip, SessionError> {
     }
     let clip = file.clip.ok_or_else(|| SessionError::Source {
         source_name: dir.display().to_string(),
-        message: "session has neither records nor a clip".to_owned(),
+        reason: Box::new(SourceError::NoClip),
     })?;
     let path = dir.join(clip);
     load_clip(&path).map_err(|e| SessionError::Source {
         source_name: path.display().to_string(),
-        message: e.to_string(),
+        reason: Box::new(SourceError::Load(e)),
     })
 }
 
@@ -446,13 +455,13 @@ enum Source {
 }
 
 fn open_source(source: &str, looping: bool) -> Result<Source, SessionError> {
-    let err = |message: String| SessionError::Source {
+    let err = |reason: SourceError| SessionError::Source {
         source_name: source.to_owned(),
-        message,
+        reason: Box::new(reason),
     };
     if is_mvn_url(source) {
-        let config = ReceiverConfig::from_url(source).map_err(|e| err(e.to_string()))?;
-        let thread = ReceiverThread::spawn(&config).map_err(|e| err(e.to_string()))?;
+        let config = ReceiverConfig::from_url(source).map_err(|e| err(SourceError::Stream(e)))?;
+        let thread = ReceiverThread::spawn(&config).map_err(|e| err(SourceError::Stream(e)))?;
         let src = Box::new(MvnSource::new(std::sync::Arc::clone(thread.mailbox())));
         return Ok(Source::Mvn(src, thread));
     }
@@ -460,7 +469,7 @@ fn open_source(source: &str, looping: bool) -> Result<Source, SessionError> {
     let clip = if is_session_dir(path) {
         session_clip(path)?
     } else {
-        load_clip(path).map_err(|e| err(e.to_string()))?
+        load_clip(path).map_err(|e| err(SourceError::Load(e)))?
     };
     let clip = ClipSource::new(clip);
     Ok(Source::Clip(Box::new(if looping {

@@ -92,74 +92,35 @@ pub struct PlannerParams {
     /// foot that has not landed.
     pub min_phase_s: f64,
     /// Shortest robot single support (the swing foot's flight) (s). The robot lands with the
-    /// (delayed or predicted) human, but never sooner than this after its own lift.
-    /// Default 0.25 s (was 0.2 s): with the walks started from standing (a 0.5 s
-    /// lead-in) the robot follows brisk first steps in time, and a 0.2 s swing of a 0.15 s
-    /// human single support landed hard. Measured with `double_support_inset_m` 0.025 m over
-    /// the 36 CMU 07 runs (off / oracle / HMM), with and without the lead-in, without noise
-    /// and with two noise seeds (216 runs): no fall; 0.3 s also none, but 11 of 63 oracle
-    /// lifts skipped instead of 7; 0.28 s: 07_11 with the oracle falls.
+    /// (delayed or predicted) human, but never sooner than this after its own lift. Default
+    /// 0.25 s. Why this default: `docs/tuning.md`, "Defaults".
     pub min_single_support_s: f64,
     /// Predict mode: a human lift no prediction announced is followed this long after it (the
-    /// ZMP step still goes through the preview window), at most a preview length (s).
-    /// Default 0.9 s: a robot that fell behind (a brisk first human step it could not follow
-    /// in time) stays behind by this much on the following steps; with the preview length
-    /// (1.2 s) 6 of 12 CMU walks balanced with the oracle prediction and 4 with the HMM, with
-    /// 0.6-1.0 s 6-8 and 4-6 (0.9 s: 7 and 6), with 0.3 s 2 and 3.
+    /// ZMP step still goes through the preview window), at most a preview length (s). Default
+    /// 0.9 s. Why this default: `docs/tuning.md`, "Defaults".
     pub unpredicted_lift_delay_s: f64,
     /// Predict mode: a robot that fell behind the human (following an unpredicted lift late)
     /// replaces its delayed lift by a predicted lift with the same support foot that comes at
-    /// most this much later, skipping the steps in between, and is in step again (s; 0 = never).
-    /// Default 0.4 s: CMU 07_02 and 07_08 with the oracle prediction then follow the human
-    /// 0.08 / 0.06 s late instead of 0.8-0.9 s, 07_04 with the HMM predictor 0.008 s (2 lifts
-    /// without delay) instead of 0.98 s; 6 / 5 of 12 walks balance with the oracle / HMM
-    /// against 7 / 6 without resynchronising (0.5 s the same, 0.3 s: 6 / 4, 0.6 s: 5 / 5).
-    /// Measured (0.04 m steps, 36 runs): 0.7 s cuts the pooled oracle delay from 0.134 to
-    /// 0.042 s (58 % of the lifts without delay, 07_05 gets back in step) and balances all
-    /// runs, but with NAO-like sensor noise 07_05 with the oracle falls (two seeds); 0.3 s:
-    /// one HMM run falls.
+    /// most this much later, skipping the steps in between, and is in step again (s; 0 =
+    /// never). Default 0.4 s. Why this default: `docs/tuning.md`, "Defaults".
     pub resync_max_wait_s: f64,
     /// Resynchronise also onto the next predicted lift of the *other* support foot when it
     /// comes before the delayed lift or at most `resync_max_wait_s` after it: the robot skips
-    /// one human step (and swings the same foot twice) instead of a gait cycle. Measured
-    /// (then off by default), measured on CMU 07_01-12 (36 runs): pooled mean delay 0.043 s
-    /// with the oracle and 0.023 s with the HMM predictor (off: 0.134 / 0.150 s), 50 % / 39 %
-    /// of the lifts without delay (50 % / 26 %), but 3 falls instead of none: 07_05 swings its
-    /// rear foot a second time and drags it, 07_09 loses its swing foot at the end of the clip.
-    /// Measured (`double_support_inset_m` 0.025 m, `min_single_support_s` 0.25 s), no noise
-    /// and two noise seeds: HMM pooled 0.020-0.022 s, 39-42 % without delay, 53-54 of 63
-    /// lifts followed (off: 0.13 s, 29-32 %, 42-44); but on the recordings 07_12 with the HMM
-    /// and 07_05 / 07_06 / 07_09 with the oracle fall, from standing (0.5 s lead-in) 07_09
-    /// with the oracle (all three noise conditions: the right foot swings a second time, the
-    /// support knee reaches its straight limit, the whole-body solver pitches the torso 40°
-    /// back). With `com_height_offset_m` −0.01 m (the knees bent 1 cm more) none of them falls
-    /// from standing (108 runs), the HMM pooled 0.022-0.024 s, 28-30 % without delay: on by
-    /// the default. On the recordings as they are 07_12 with the HMM still fell
-    /// (the clip starts in a human single support) until the capture-point lift conditions
-    /// of the capture-point lift conditions.
+    /// one human step (and swings the same foot twice) instead of a gait cycle. Why this
+    /// default: `docs/tuning.md`, "Defaults".
     pub resync_other_support: bool,
     /// A human single support (observed or predicted) lasting less than this is a flicker of
     /// the stance estimate and is ignored (no foot swings that fast; double supports of
     /// fast walks can be shorter and always count); an observed lift counts from when it
     /// began (s).
     pub min_human_phase_s: f64,
-    /// Predict mode: the robot lands this long before the predicted human touchdown, so the
-    /// ZMP can move to the next support foot although the human's double support is short
-    /// (CMU walks: 40-120 ms) (s). Default 0.12 s (with the capture-point lift
-    /// conditions; before them 0.08 s): the robot's double support starts 0.12 s before the
-    /// human's, so the lateral CoM transfer is done by its (anticipated) lift. See
-    /// `predicted_lift_anticipation_s` for the measurements.
+    /// Predict mode: the robot lands this long before the predicted human touchdown, so the ZMP
+    /// can move to the next support foot although the human's double support is short (CMU
+    /// walks: 40-120 ms) (s). Default 0.12 s. Why this default: `docs/tuning.md`, "Defaults".
     pub predicted_touchdown_lead_s: f64,
     /// Predict mode: the robot lifts this long before the predicted human lift, without waiting
     /// for the human (the position-controlled foot needs 30-40 ms to leave the ground) (s).
-    /// Default 0.10 s (before 0.05 s), with `predicted_touchdown_lead_s` 0.12 s
-    /// and both capture-point lift conditions: over the 12 CMU 07 walks (oracle and HMM,
-    /// from standing and as recorded, no noise and two NAO-like noise seeds: 144 runs) no
-    /// fall, the HMM predictor follows 83-91 % of the human lifts without delay (was 28 %)
-    /// and the oracle 79-93 %. Neighbours from standing without noise: lead 0.10 s: HMM 72 %;
-    /// lead 0.14 s: 85 %, but two falls over all 144 runs; anticipation 0.08 s: 60 %;
-    /// 0.12 s: one fall. Without the capture-point conditions 0.10 / 0.12 s made one to
-    /// three HMM runs of 12 fall.
+    /// Default 0.10 s. Why this default: `docs/tuning.md`, "Defaults".
     pub predicted_lift_anticipation_s: f64,
     /// Direct mode (no prediction): the double-support CoM/ZMP target is the human's delayed by
     /// the preview length, so the preview window holds the robot's true future reference.
@@ -176,36 +137,30 @@ pub struct PlannerParams {
     /// unannounced change), the preview controller restarts bumplessly from its state (m).
     pub replan_threshold_m: f64,
     /// The single-support ZMP reference lies this far from the sole centre towards the other
-    /// foot, along the sole's lateral axis (m; 0 = the source paper's sole centre). A smaller lateral
-    /// CoM sway asks less of the hip and ankle roll servos. Default 0.01 m, with the step
-    /// limits' 0.1 rad outward turn: the looped demo walks 337 s instead of 54 s before its
-    /// first fall, the time spent tipping halves on the CMU walks (`docs/tuning.md`).
+    /// foot, along the sole's lateral axis (m; 0 = the source paper's sole centre). A smaller
+    /// lateral CoM sway asks less of the hip and ankle roll servos. Default 0.01 m. Why this
+    /// default: `docs/tuning.md`, "Defaults".
     pub single_support_zmp_inward_m: f64,
     /// The single-support ZMP reference lies this far ahead of the sole centre (m).
     pub single_support_zmp_forward_m: f64,
-    /// The double-support CoM/ZMP target stays at least this far inside each sole centre
-    /// along the segment between them (m; 0 = the source paper's clamp to the nearer centre; the
-    /// midpoint when the feet are closer than twice this). Default 0.025 m:
-    /// with the source paper's clamp a human standing over one foot put the robot's whole weight on
-    /// one sole in double support, the other foot unloaded and the robot rocked from one
-    /// outer sole edge to the other (CMU 07_02 with the HMM predictor fell so). With a 0.5 s
-    /// lead-in and `min_single_support_s` 0.25 s: 0 falls in 108 runs (36 walks runs, no
-    /// noise and two noise seeds) with 0.025 m; 0.02 m: 07_02 with the HMM falls under
-    /// noise; 0.03 m: 07_09 with the HMM falls; 0.01 m: 07_10 with the HMM falls.
+    /// The double-support CoM/ZMP target stays at least this far inside each sole centre along
+    /// the segment between them (m; 0 = the source paper's clamp to the nearer centre; the
+    /// midpoint when the feet are closer than twice this). Default 0.025 m. Why this default:
+    /// `docs/tuning.md`, "Defaults".
     pub double_support_inset_m: f64,
     /// The robot lifts only when the model's capture point `c + ċ/ω` (ω = √(g/z_c)), not only
-    /// its ZMP, is at least `lift_margin_m` inside the new sole: a CoM that still moves
-    /// towards the sole edge would carry the robot over it once it stands on one foot (the
-    /// preview then asks for a ZMP beyond the edge: measured 8 cm outside on CMU 07_05 with
-    /// the HMM lifting 0.08 s early). Default on.
+    /// its ZMP, is at least `lift_margin_m` inside the new sole: a CoM that still moves towards
+    /// the sole edge would carry the robot over it once it stands on one foot (the preview then
+    /// asks for a ZMP beyond the edge: measured 8 cm outside on CMU 07_05 with the HMM lifting
+    /// 0.08 s early). Default on. Why this default: `docs/tuning.md`, "Defaults".
     pub lift_capture_point: bool,
-    /// The robot lifts only when its *measured* capture point (the caller's, from the
-    /// measured CoM and its filtered velocity) is at least `lift_measured_capture_margin_m`
-    /// inside the new sole: a real CoM that lags the model's and then swings past it (a short
-    /// robot double support, the lateral transfer still under way) carries the robot over
-    /// the sole's outer edge once it stands on one foot (measured on CMU 07_09 with the HMM
-    /// lifting 0.1 s before the human: the CoM moved outwards at 0.35 m/s at the lift, the
-    /// support sole rolled 15° and the robot fell). Default on.
+    /// The robot lifts only when its *measured* capture point (the caller's, from the measured
+    /// CoM and its filtered velocity) is at least `lift_measured_capture_margin_m` inside the
+    /// new sole: a real CoM that lags the model's and then swings past it (a short robot double
+    /// support, the lateral transfer still under way) carries the robot over the sole's outer
+    /// edge once it stands on one foot (measured on CMU 07_09 with the HMM lifting 0.1 s before
+    /// the human: the CoM moved outwards at 0.35 m/s at the lift, the support sole rolled 15°
+    /// and the robot fell). Default on. Why this default: `docs/tuning.md`, "Defaults".
     pub lift_measured_capture_point: bool,
     /// Margin of the measured capture-point condition (m; negative: outside the sole).
     /// Default 0.01 m: from standing without noise 0 and −0.01 m let 07_09 and 07_12 with

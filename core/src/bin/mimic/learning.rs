@@ -137,7 +137,8 @@ pub fn learn(a: &LearnArgs) -> Result<()> {
             build_training_clips(
                 &source,
                 kind,
-                (&sway, &sway_name),
+                &sway,
+                &sway_name,
                 period_s,
                 &opts.stance_params,
             )?

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use mimic_core::runtime::simulate::Prediction;
+use mimic_core::runtime::params::Prediction;
 use mimic_core::runtime::{Backend, Mode, PredictionSource};
 
 #[derive(Args)]
