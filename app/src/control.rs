@@ -832,6 +832,8 @@ pub struct ScriptedReport {
     pub fallen_ticks: u64,
     /// Robot time of the first tick in the fallen mode (s).
     pub first_fall_s: Option<f64>,
+    /// The telemetry of every tick, for a look at what led to an event.
+    pub telemetry: Vec<Telemetry>,
 }
 
 /// Robot steps counted as following a human lift when the same foot leaves the ground at
@@ -938,6 +940,10 @@ pub fn run_scripted(
     )?;
     drop(observers);
     let (human_lifts, followed_lifts) = steps.followed();
+    let telemetry = match reporter.telemetry {
+        TelemetrySink::Vec(v) => v,
+        TelemetrySink::Channel(_) => Vec::new(),
+    };
     Ok(ScriptedReport {
         report,
         figures: figures.report(mimic_core::runtime::simulate::TickTimeStats::default()),
@@ -946,6 +952,7 @@ pub fn run_scripted(
         ticks_per_mode: steps.ticks_per_mode,
         fallen_ticks: steps.fallen_ticks,
         first_fall_s: steps.first_fall_s,
+        telemetry,
     })
 }
 

@@ -92,13 +92,10 @@ fn the_demo_session_walks_through_its_loop_points() {
 }
 
 /// The whole scenario: ten minutes with 20 restarts at random playheads, a scrub, 5 live
-/// mode switches, speeds from 0.5x to 2x, a pause, a live stream and back and a reset. Open:
-/// the robot falls within a minute (after the scrub, a single support on a tilted sole),
-/// within ten seconds of some switches from predict to direct mode, after about 45 s of
-/// looped walking in direct mode, and within a second of a change to half or double speed;
-/// run it with `--ignored` while working on it.
+/// mode switches, speeds from 0.5x to 2x, a pause, a live stream and back and a reset. (The
+/// robot walks about 4 m a minute: its last fall in this scenario, after five minutes, was
+/// the simulated ground's edge, 20 m from the start.)
 #[test]
-#[ignore = "open: the robot falls after a scrub and in direct mode (README, balance)"]
 fn the_demo_session_walks_ten_minutes_with_restarts_scrubbing_and_mode_switches() {
     drive(true);
 }
@@ -155,6 +152,45 @@ fn drive(jumps: bool) {
         duration_s(),
     )
     .unwrap();
+    // SOAK_TRACE=T0,T1: the ticks between these robot times, one line each (exploration).
+    if let Some((t0, t1)) = std::env::var("SOAK_TRACE").ok().and_then(|v| {
+        let (a, b) = v.split_once(',')?;
+        Some((a.parse::<f64>().ok()?, b.parse::<f64>().ok()?))
+    }) {
+        for t in r
+            .telemetry
+            .iter()
+            .filter(|t| t.time_s >= t0 && t.time_s <= t1)
+        {
+            let tilt = t.world_from_torso.map_or(0.0, |w| {
+                let z = w.rotation * mimic_core::spatial::Vec3::z();
+                z.z.clamp(-1.0, 1.0).acos()
+            });
+            let soles = t.soles_in_world.unwrap_or_default();
+            println!(
+                "t {:8.3} clip {:6.3} {:?} h {:?} sup {:?} fb {} un {} prim {} st {} ch {} \
+                 safety {:?} tilt {:.3} contact {:?} soles z {:.3} {:.3} y {:.3} {:.3} zmp {:?}",
+                t.time_s,
+                t.clip_t_s.unwrap_or(-1.0),
+                t.mode,
+                t.stance,
+                t.support,
+                t.prediction_fallback,
+                t.prediction_unrecognised,
+                t.primitive.primitive,
+                t.primitive.state,
+                t.primitive.change_count,
+                t.safety.mode,
+                tilt,
+                t.sole_contact,
+                soles[0][2],
+                soles[1][2],
+                soles[0][1],
+                soles[1][1],
+                t.zmp_in_world
+            );
+        }
+    }
     let f = &r.figures;
     println!(
         "ticks {} (direct/predict/reproduce {:?}), falls {} (first at {:?} s), fallen ticks {}, \

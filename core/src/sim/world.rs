@@ -67,6 +67,10 @@ pub fn from_rpose(pose: &RPose) -> Iso3 {
 const ROBOT_GROUP: Group = Group::GROUP_1;
 /// Collision group of the ground.
 const GROUND_GROUP: Group = Group::GROUP_2;
+/// Half the side of the square ground plate (m), far beyond any walk: the looped demo walks
+/// about 4 m a minute, and on the 20 m plate the simulator once had it walked off the edge
+/// after five minutes and fell.
+const GROUND_HALF_SIDE_M: f64 = 10_000.0;
 
 /// One rigid body of the simulated robot.
 #[derive(Debug, Clone)]
@@ -304,7 +308,7 @@ fn new_physics(config: &SimConfig) -> PhysicsWorld {
 
     // Ground.
     let ground = physics.bodies.insert(RigidBodyBuilder::fixed().build());
-    let ground_collider = ColliderBuilder::cuboid(20.0, 20.0, 0.5)
+    let ground_collider = ColliderBuilder::cuboid(GROUND_HALF_SIDE_M, GROUND_HALF_SIDE_M, 0.5)
         .translation(RVec::new(0.0, 0.0, -0.5))
         .friction(config.friction)
         .collision_groups(InteractionGroups::new(
@@ -985,5 +989,28 @@ impl RobotWorld {
             .collect();
         d.sort_unstable_by(|a, b| b.cmp(a));
         d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ground_reaches_far_beyond_any_walk() {
+        // Regression: the ground was a 40 m plate, and the looped demo, after five minutes
+        // of walking 20 m forward, stepped off its edge and fell.
+        let model = RobotModel::nao_v50().unwrap();
+        let q0 = JointVec::zeros(&model);
+        let world = RobotWorld::build(&model, &q0, &SimConfig::default()).unwrap();
+        let ground = world
+            .physics
+            .colliders
+            .iter()
+            .filter_map(|(_, c)| c.shape().as_cuboid())
+            .map(|b| b.half_extents)
+            .find(|h| h.z == 0.5)
+            .expect("a ground plate");
+        assert!(ground.x >= 1000.0 && ground.y >= 1000.0, "{ground:?}");
     }
 }
