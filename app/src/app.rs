@@ -85,6 +85,39 @@ pub struct WorkbenchApp {
     source: SourcePanel,
     gpu: Option<ViewportGpu>,
     gpu_error: Option<String>,
+    /// `--quit-after-s`: when the window closes by itself, and where its report goes.
+    pub exit_after: Option<ExitAfter>,
+}
+
+/// A window that closes by itself after a while (`--quit-after-s`), writing what its control
+/// loop did (`--report`).
+#[derive(Debug, Clone)]
+pub struct ExitAfter {
+    /// When the window opened.
+    pub opened: std::time::Instant,
+    /// Seconds of wall-clock time it stays open.
+    pub after_s: f64,
+    /// The JSON report's file.
+    pub report: Option<std::path::PathBuf>,
+    /// Whether the close has been asked for.
+    pub closing: bool,
+}
+
+/// What a window that closed by itself reports: the wall time it ran, its frames, and its
+/// control loop's report and counts.
+#[derive(Debug, serde::Serialize)]
+pub struct ExitReport<'a> {
+    pub wall_s: f64,
+    pub frames: u64,
+    /// Mean CPU time of the UI per frame (ms).
+    pub ui_frame_ms_mean: f64,
+    pub robot: Option<&'a str>,
+    pub mode: Option<mimic_core::runtime::Mode>,
+    pub loop_error: Option<&'a str>,
+    pub loop_report: Option<&'a mimic_core::runtime::RunReport>,
+    pub steps: Option<&'a crate::control::StepCounts>,
+    /// The largest torso tilt the simulated robot showed in the ticks the UI drew (rad).
+    pub max_torso_tilt_rad: f64,
 }
 
 impl WorkbenchApp {
@@ -108,7 +141,51 @@ impl WorkbenchApp {
             source: SourcePanel,
             gpu: None,
             gpu_error: None,
+            exit_after: None,
         }
+    }
+
+    /// With `--quit-after-s`: once its time is up, stops the control loop, writes the report
+    /// and asks the window to close.
+    pub fn check_exit(&mut self, ctx: &egui::Context) -> std::io::Result<()> {
+        let Some(exit) = self.exit_after.as_mut() else {
+            return Ok(());
+        };
+        let wall_s = exit.opened.elapsed().as_secs_f64();
+        if exit.closing {
+            return Ok(());
+        }
+        if wall_s < exit.after_s {
+            // Wake up in time even when nothing else asks for a frame.
+            ctx.request_repaint_after(std::time::Duration::from_millis(100));
+            return Ok(());
+        }
+        exit.closing = true;
+        let report_file = exit.report.clone();
+        let robot = self.state.control.as_ref().map(|c| c.backend.label());
+        self.state.stop_loop();
+        if let Some(path) = report_file {
+            let v = &self.state.loop_view;
+            let (loop_report, steps) = match &v.finished {
+                Some((r, s)) => (r.as_ref(), s.as_ref()),
+                None => (None, None),
+            };
+            let report = ExitReport {
+                wall_s,
+                frames: self.frame_timer.frames,
+                ui_frame_ms_mean: self.frame_timer.mean_ms,
+                robot,
+                mode: self.state.params.applied.mode,
+                loop_error: v.error.as_deref(),
+                loop_report,
+                steps,
+                max_torso_tilt_rad: self.state.loop_view.max_torso_tilt_rad,
+            };
+            let text = serde_json::to_string_pretty(&report).map_err(std::io::Error::other)?;
+            std::fs::write(&path, text)?;
+        }
+        ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        Ok(())
     }
 
     /// Name and backend of the adapter the 3D view renders on (after the first frame).
@@ -499,5 +576,9 @@ impl eframe::App for WorkbenchApp {
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
         let rs = frame.wgpu_render_state().cloned();
         self.workbench_ui(ui, rs.as_ref());
+        if let Err(e) = self.check_exit(ui.ctx()) {
+            // The window closes anyway; the report's absence is what the caller sees.
+            eprintln!("mimic-workbench: cannot write the --report file: {e}");
+        }
     }
 }

@@ -63,6 +63,15 @@ pub struct Args {
     /// Snapshot: run the simulated control loop over the clip up to --time first.
     #[arg(long)]
     pub simulate: bool,
+    /// Window: close by itself after this many seconds of wall-clock time (an unattended
+    /// demo, or a long run that is measured).
+    #[arg(long)]
+    pub quit_after_s: Option<f64>,
+    /// With --quit-after-s: write what the control loop did as JSON to this file (wall time,
+    /// frames, the loop's ticks and deadline misses, falls, human lifts and the robot steps
+    /// that followed them).
+    #[arg(long, requires = "quit_after_s")]
+    pub report: Option<PathBuf>,
 }
 
 /// What `--robot` asks for.
@@ -176,10 +185,20 @@ pub fn run_window(args: &Args) -> anyhow::Result<()> {
         renderer: eframe::Renderer::Wgpu,
         ..Default::default()
     };
+    let exit_after = args.quit_after_s.map(|after_s| crate::app::ExitAfter {
+        opened: std::time::Instant::now(),
+        after_s,
+        report: args.report.clone(),
+        closing: false,
+    });
     eframe::run_native(
         "Mimic workbench",
         options,
-        Box::new(|cc| Ok(Box::new(crate::app::WorkbenchApp::new(cc, state)))),
+        Box::new(move |cc| {
+            let mut app = crate::app::WorkbenchApp::new(cc, state);
+            app.exit_after = exit_after;
+            Ok(Box::new(app))
+        }),
     )
     .map_err(|e| {
         anyhow::anyhow!(

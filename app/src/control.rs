@@ -141,6 +141,8 @@ pub enum LoopEvent {
     Finished {
         report: Option<RunReport>,
         error: Option<String>,
+        /// Human lifts and the robot steps that followed them, ticks per mode and falls.
+        steps: Option<StepCounts>,
     },
 }
 
@@ -573,18 +575,24 @@ impl ControlLoop {
         let thread = std::thread::Builder::new()
             .name("mimic-control".into())
             .spawn(move || {
-                let finish = |report: Option<RunReport>, error: Option<String>| {
+                let finish = |report: Option<RunReport>,
+                              error: Option<String>,
+                              steps: Option<StepCounts>| {
                     // The end must arrive: block for it (the UI drains every frame).
-                    let _ = events_tx.send(LoopEvent::Finished { report, error });
+                    let _ = events_tx.send(LoopEvent::Finished {
+                        report,
+                        error,
+                        steps,
+                    });
                 };
                 let db = database.map(|d| PrimitiveDatabase::clone(&d));
                 let mut pipeline = match Pipeline::nao_v50_with(params, Mode::Direct, db) {
                     Ok(p) => p,
-                    Err(e) => return finish(None, Some(e.to_string())),
+                    Err(e) => return finish(None, Some(e.to_string()), None),
                 };
                 let (robot, mock) = match open_robot(&thread_backend, pipeline.stand_pose_rad()) {
                     Ok(r) => r,
-                    Err(e) => return finish(None, Some(e.to_string())),
+                    Err(e) => return finish(None, Some(e.to_string()), None),
                 };
                 let extras = Rc::new(Cell::new(Extras::default()));
                 let mut robot = Instrumented {
@@ -619,21 +627,26 @@ impl ControlLoop {
                     pace_to_wall_clock: thread_backend.is_sim(),
                     stop: Some(Arc::clone(&thread_shared.stop)),
                 };
-                let result = run_loop(
-                    &mut pipeline,
-                    &mut robot,
-                    &mut source,
-                    Some(&params_rx),
-                    &mut reporter,
-                    &options,
-                );
+                let mut steps = StepFollowing::with_capacity(STEP_CAPACITY);
+                let result = {
+                    let mut observers = ObserverList(vec![&mut reporter, &mut steps]);
+                    run_loop(
+                        &mut pipeline,
+                        &mut robot,
+                        &mut source,
+                        Some(&params_rx),
+                        &mut observers,
+                        &options,
+                    )
+                };
                 drop(robot);
                 if let Some(server) = mock {
                     let _ = server.stop();
                 }
+                let counts = Some(steps.counts());
                 match result {
-                    Ok(r) => finish(Some(r), None),
-                    Err(e) => finish(None, Some(e.to_string())),
+                    Ok(r) => finish(Some(r), None, counts),
+                    Err(e) => finish(None, Some(e.to_string()), counts),
                 }
             })
             .map_err(ControlError::Thread)?;
@@ -1054,7 +1067,46 @@ struct StepFollowing {
     standing_robot: bool,
 }
 
+/// Lifts the window's loop keeps room for before its step lists grow (about an hour of
+/// walking), so the control tick does not allocate.
+const STEP_CAPACITY: usize = 8192;
+
+/// What [`StepFollowing`] counted over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StepCounts {
+    /// Human lifts while the robot stood and walked balanced (the last
+    /// [`FOLLOW_WINDOW_S`] of the run left out).
+    pub human_lifts: usize,
+    /// Of which a robot step of the same foot followed within [`FOLLOW_WINDOW_S`].
+    pub followed_lifts: usize,
+    /// Ticks per mode (direct, predict, reproduce).
+    pub ticks_per_mode: [u64; 3],
+    /// Ticks the safety layer spent in its fallen mode.
+    pub fallen_ticks: u64,
+    /// Robot time of the first of them (s).
+    pub first_fall_s: Option<f64>,
+}
+
 impl StepFollowing {
+    fn with_capacity(lifts: usize) -> Self {
+        StepFollowing {
+            human: Vec::with_capacity(lifts),
+            robot: Vec::with_capacity(lifts),
+            ..StepFollowing::default()
+        }
+    }
+
+    fn counts(&self) -> StepCounts {
+        let (human_lifts, followed_lifts) = self.followed();
+        StepCounts {
+            human_lifts,
+            followed_lifts,
+            ticks_per_mode: self.ticks_per_mode,
+            fallen_ticks: self.fallen_ticks,
+            first_fall_s: self.first_fall_s,
+        }
+    }
+
     /// `(human lifts, followed by a robot step of the same foot)`.
     fn followed(&self) -> (usize, usize) {
         let end = self.robot.last().map_or(0.0, |r| r.0);

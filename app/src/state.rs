@@ -448,6 +448,13 @@ pub struct LoopView {
     pub emergency_stop: bool,
     /// Ticks the loop had completed when the last parameter snapshot was sent.
     pub last_send_tick: Option<u64>,
+    /// The largest torso tilt of the ticks received (rad; the simulator's true torso).
+    pub max_torso_tilt_rad: f64,
+    /// How the last loop ended: its report and what it counted.
+    pub finished: Option<(
+        Option<mimic_core::runtime::RunReport>,
+        Option<crate::control::StepCounts>,
+    )>,
 }
 
 impl LoopView {
@@ -842,6 +849,12 @@ impl WorkbenchState {
             log.extend_from_slice(&telemetry);
         }
         let v = &mut self.loop_view;
+        for t in &telemetry {
+            if let Some(w) = t.world_from_torso {
+                let up = w.rotation * mimic_core::spatial::Vec3::z();
+                v.max_torso_tilt_rad = v.max_torso_tilt_rad.max(up.z.clamp(-1.0, 1.0).acos());
+            }
+        }
         v.received += telemetry.len() as u64;
         if let Some(t) = telemetry.last() {
             v.latest = Some(*t);
@@ -863,7 +876,11 @@ impl WorkbenchState {
                     }
                     v.params_applied.push_back((tick, params));
                 }
-                LoopEvent::Finished { error, report } => {
+                LoopEvent::Finished {
+                    error,
+                    report,
+                    steps,
+                } => {
                     let text = match (&error, &report) {
                         (Some(m), _) => format!("loop failed: {m}"),
                         (None, Some(r)) => format!("loop stopped after {} ticks", r.ticks),
@@ -871,6 +888,7 @@ impl WorkbenchState {
                     };
                     v.error = error;
                     v.push_event(now, text);
+                    v.finished = Some((report, steps));
                 }
             }
         }

@@ -417,3 +417,52 @@ fn save_to_session_writes_the_parameters_file_only_when_asked() {
     h.get_by_label_contains("the old file is unchanged");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_window_with_quit_after_stops_its_loop_and_writes_what_the_loop_did() {
+    let mut state = test_state();
+    state
+        .start_loop(Backend::Sim)
+        .expect("simulated loop starts");
+    let mut h = harness(state, egui::vec2(1280.0, 720.0));
+    run_until(&mut h, WAIT, "the loop's first ticks", |a| {
+        a.state.loop_view.received >= 20
+    });
+    let dir = std::env::temp_dir().join(format!("mimic-quit-after-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("report.json");
+    h.state_mut().exit_after = Some(mimic_workbench::app::ExitAfter {
+        opened: std::time::Instant::now(),
+        after_s: 0.5,
+        report: Some(file.clone()),
+        closing: false,
+    });
+    // Stepped, not run: the waiting window asks for a frame every 0.1 s.
+    let start = std::time::Instant::now();
+    while !h.state().exit_after.as_ref().is_some_and(|e| e.closing) {
+        assert!(start.elapsed() < WAIT, "timed out waiting for the window to close");
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    assert!(h.state().state.control.is_none(), "the loop was stopped");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    assert!(v["wall_s"].as_f64().unwrap() >= 0.5, "{v}");
+    assert!(v["frames"].as_u64().unwrap() > 0, "{v}");
+    assert_eq!(v["robot"], "simulated NAO", "{v}");
+    let ticks = v["loop_report"]["ticks"].as_u64().unwrap();
+    assert!(ticks >= 20, "{v}");
+    let per_mode: u64 = v["steps"]["ticks_per_mode"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_u64().unwrap())
+        .sum();
+    assert_eq!(per_mode, ticks, "every tick counted in its mode: {v}");
+    assert_eq!(v["steps"]["fallen_ticks"], 0, "{v}");
+    assert!(
+        v["loop_report"]["timing"]["deadline_misses"].is_u64(),
+        "{v}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
