@@ -440,7 +440,10 @@ fn a_window_with_quit_after_stops_its_loop_and_writes_what_the_loop_did() {
     // Stepped, not run: the waiting window asks for a frame every 0.1 s.
     let start = std::time::Instant::now();
     while !h.state().exit_after.as_ref().is_some_and(|e| e.closing) {
-        assert!(start.elapsed() < WAIT, "timed out waiting for the window to close");
+        assert!(
+            start.elapsed() < WAIT,
+            "timed out waiting for the window to close"
+        );
         std::thread::sleep(Duration::from_millis(20));
         h.step();
     }

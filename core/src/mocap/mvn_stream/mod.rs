@@ -212,6 +212,64 @@ mod tests {
     }
 
     #[test]
+    fn a_looping_stream_walks_on_instead_of_jumping_back() {
+        // Regression: `mimic stream --loop` sent the clip again from its first frame, so the
+        // performer jumped back metres at every loop, and the soak's robot fell at one.
+        let clip = crate::mocap::load::load_clip(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../assets/mocap/cmu/subject07/07_01.bvh"
+        )))
+        .unwrap();
+        let mut rx = loopback_rx();
+        let addr = rx.local_addr();
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let stop_tx = std::sync::Arc::clone(&stop);
+        let config = SenderConfig {
+            looping: true,
+            ..SenderConfig::default()
+        };
+        let sent = clip.clone();
+        let tx = std::thread::spawn(move || {
+            let mut tx = MvnSender::connect_addr(addr, config).unwrap();
+            tx.stream_clip(&sent, &stop_tx).unwrap()
+        });
+        let start = std::time::Instant::now();
+        let mut pelvis = Vec::new();
+        while start.elapsed() < Duration::from_secs_f64(2.0 * clip.duration_s() + 0.5) {
+            if let Some(s) = rx.recv_sample(Duration::from_millis(300)).unwrap() {
+                pelvis.push(s.frame.position(Segment::Pelvis).unwrap());
+            }
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let report = tx.join().unwrap();
+        assert!(report.loops >= 2, "{report:?}");
+        let largest_step = pelvis
+            .windows(2)
+            .map(|w| (w[1] - w[0]).xy().norm())
+            .fold(0.0, f64::max);
+        // 1.4 m/s at 120 Hz is 12 mm per sample.
+        assert!(largest_step < 0.05, "the pelvis jumped {largest_step} m");
+        let start_x = pelvis.first().unwrap().x;
+        let walked = pelvis
+            .iter()
+            .map(|p| (p.x - start_x).abs())
+            .fold(0.0, f64::max);
+        let clip_span = {
+            let xs: Vec<f64> = clip
+                .frames
+                .iter()
+                .filter_map(|f| f.position(Segment::Pelvis).map(|p| p.x))
+                .collect();
+            xs.iter().cloned().fold(f64::MIN, f64::max)
+                - xs.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        assert!(
+            walked > 1.5 * clip_span,
+            "walked {walked} m, the clip spans {clip_span} m"
+        );
+    }
+
+    #[test]
     fn loopback_round_trip_single_datagram() {
         let clip = synthetic_clip(120.0, 121);
         let (got, st, rep) = stream(clip.clone(), SenderConfig::default());

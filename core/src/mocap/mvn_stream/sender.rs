@@ -2,8 +2,11 @@
 //!
 //! * One sample per output tick at `rate_hz` (default: the clip's rate; another rate
 //!   samples the clip by interpolation), paced in real time against an absolute
-//!   schedule, optionally looping. The time code is the stream time in milliseconds
-//!   (it keeps increasing across loops); the sample counter starts at 0.
+//!   schedule, optionally looping. A loop is seamless, as the workbench plays a clip
+//!   ([`crate::mocap::looping`]): at a matching gait phase, each pass carried on where the
+//!   last one ended, so the performer walks on instead of jumping back to the start. The
+//!   time code is the stream time in milliseconds (it keeps increasing across loops); the
+//!   sample counter starts at 0.
 //! * Present segments are sent as type-02 items (id = [`Segment::mvn_id`], positions
 //!   in [`SenderConfig::unit`], default metres, Z up); absent ones are skipped, as the
 //!   specification prescribes. A sample whose items do not fit
@@ -25,7 +28,9 @@ use super::codec::{
     HEADER_LEN, MAX_DATAGRAM_INDEX, MAX_UDP_PAYLOAD, QUATERNION_ITEM_LEN,
 };
 use super::StreamError;
+use crate::mocap::looping::{LoopPlan, LoopedPlayback, PlaybackStep};
 use crate::mocap::skeleton::{HumanClip, HumanFrame, LengthUnit, Segment, SEGMENT_COUNT};
+use crate::mocap::stance::{estimate_clip, Stance, StanceParams};
 use serde::Serialize;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr, ToSocketAddrs, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -452,6 +457,13 @@ impl MvnSender {
             return Err(StreamError::BadRate { rate_hz: rate });
         }
         let same_rate = self.config.rate_hz.is_none() || (rate - clip.rate_hz).abs() < 1e-9;
+        if self.config.looping {
+            return if same_rate {
+                self.stream_looped(clip, rate, stop)
+            } else {
+                self.stream_looped(&clip.resample(rate), rate, stop)
+            };
+        }
         let per_loop = if same_rate {
             clip.frames.len()
         } else {
@@ -489,6 +501,53 @@ impl MvnSender {
             if !self.config.looping {
                 break;
             }
+        }
+        self.flush()?;
+        self.report.duration_s = start.elapsed().as_secs_f64();
+        Ok(self.report())
+    }
+}
+
+impl MvnSender {
+    /// Streams `clip` (at `rate_hz`, its own rate) looping seamlessly until `stop` is set:
+    /// the clip's stance changes give the loop ([`LoopPlan::find`]) and each wrap carries
+    /// the performer on ([`LoopedPlayback`]).
+    fn stream_looped(
+        &mut self,
+        clip: &HumanClip,
+        rate_hz: f64,
+        stop: &AtomicBool,
+    ) -> Result<SendReport, StreamError> {
+        let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
+        let changes: Vec<(f64, Stance, Stance)> = estimate_clip(clip, &StanceParams::default())
+            .changes
+            .iter()
+            .map(|c| (c.t_s - t0, c.from, c.to))
+            .collect();
+        let mut playback = LoopedPlayback::with_changes(LoopPlan::find(clip, &changes), changes);
+        let Some(mut frame) = clip.frames.first().cloned() else {
+            return Err(StreamError::EmptyClip {
+                clip: clip.meta.source.clone(),
+            });
+        };
+        let period = Duration::from_secs_f64(1.0 / rate_hz);
+        let start = Instant::now();
+        let mut k: u64 = 0;
+        while !stop.load(Ordering::Relaxed) {
+            let t_stream = k as f64 / rate_hz;
+            let deadline = start + Duration::from_secs_f64(t_stream);
+            let now = Instant::now();
+            if deadline > now {
+                std::thread::sleep(deadline - now);
+            } else if now - deadline > period {
+                self.report.late_ticks += 1;
+            }
+            if playback.frame(clip, t_stream, &mut frame) == PlaybackStep::Wrapped {
+                self.report.loops += 1;
+            }
+            let time_code_ms = (t_stream * 1000.0).round().min(f64::from(u32::MAX)) as u32;
+            self.send_sample(&frame, time_code_ms, t_stream, k == 0)?;
+            k += 1;
         }
         self.flush()?;
         self.report.duration_s = start.elapsed().as_secs_f64();
