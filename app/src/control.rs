@@ -165,9 +165,45 @@ struct Shared {
     live: AtomicBool,
     /// Whether a clip is loaded (the playhead means something).
     has_clip: AtomicBool,
+    /// The clip's playhead, on the control thread's clock (s of clip time); the UI shows it.
     playhead_bits: AtomicU64,
+    /// What the UI's transport asks of the clock: play, speed, loop.
+    clock: ClockShare,
     ticks: AtomicU64,
     dropped: AtomicU64,
+}
+
+/// The transport of the clip clock, set by the UI and read by the control thread. The
+/// control thread owns the clock: it advances the playhead by the robot's own time, tick
+/// by tick (a playhead the UI advanced once per frame moved the human in steps of a frame's
+/// length, 50-100 ms under a software renderer, each a jump to the player, and the robot fell).
+struct ClockShare {
+    playing: AtomicBool,
+    speed_bits: AtomicU64,
+    looping: AtomicBool,
+    /// A seek: its target (s) and a sequence number the UI increments.
+    seek_bits: AtomicU64,
+    seek_seq: AtomicU64,
+    /// The last seek the control thread made.
+    seek_done: AtomicU64,
+}
+
+impl ClockShare {
+    fn new(playing: bool) -> Self {
+        ClockShare {
+            playing: AtomicBool::new(playing),
+            speed_bits: AtomicU64::new(1.0f64.to_bits()),
+            looping: AtomicBool::new(true),
+            seek_bits: AtomicU64::new(0.0f64.to_bits()),
+            seek_seq: AtomicU64::new(0),
+            seek_done: AtomicU64::new(0),
+        }
+    }
+
+    fn seek(&self, t_s: f64) {
+        self.seek_bits.store(t_s.to_bits(), Ordering::Relaxed);
+        self.seek_seq.fetch_add(1, Ordering::Release);
+    }
 }
 
 /// Sim-side extras the robot wrapper writes and the observer reads (same thread).
@@ -303,6 +339,73 @@ struct PlayheadSource {
     inputs: Receiver<InputChoice>,
     shared: Arc<Shared>,
     last: Option<usize>,
+    /// The clip clock: the playhead advanced by robot time, looping at the clip's loop.
+    clock: crate::state::Playback,
+    /// Robot time of the last poll (s).
+    clock_run_s: Option<f64>,
+    /// The last seek taken from the UI.
+    seek_seen: u64,
+}
+
+impl PlayheadSource {
+    fn new(
+        clip: Option<(Arc<HumanClip>, LoopedPlayback)>,
+        live: Option<Box<MvnSource>>,
+        inputs: Receiver<InputChoice>,
+        shared: Arc<Shared>,
+    ) -> Self {
+        let t_s = f64::from_bits(shared.playhead_bits.load(Ordering::Relaxed));
+        let mut source = PlayheadSource {
+            clip: None,
+            live,
+            live_offset_s: None,
+            inputs,
+            shared,
+            last: None,
+            clock: crate::state::Playback {
+                t_s,
+                ..crate::state::Playback::default()
+            },
+            clock_run_s: None,
+            seek_seen: 0,
+        };
+        source.set_clip(clip);
+        source
+    }
+
+    /// Takes a clip and its loop into the clock.
+    fn set_clip(&mut self, clip: Option<(Arc<HumanClip>, LoopedPlayback)>) {
+        if let Some((_, playback)) = clip.as_ref() {
+            let plan = playback.plan();
+            self.clock.loop_in_s = plan.in_s;
+            self.clock.loop_out_s = Some(plan.out_s);
+        }
+        self.clip = clip;
+    }
+
+    /// Advances the clip clock to `run_time_s` (a seek from the UI first) and publishes it.
+    fn advance_clock(&mut self, run_time_s: f64, duration_s: f64) -> f64 {
+        let clock = &self.shared.clock;
+        let seq = clock.seek_seq.load(Ordering::Acquire);
+        if seq != self.seek_seen {
+            self.clock.seek(
+                f64::from_bits(clock.seek_bits.load(Ordering::Relaxed)),
+                duration_s,
+            );
+            self.seek_seen = seq;
+            clock.seek_done.store(seq, Ordering::Release);
+        } else if let Some(last) = self.clock_run_s {
+            self.clock.playing = clock.playing.load(Ordering::Relaxed);
+            self.clock.speed = f64::from_bits(clock.speed_bits.load(Ordering::Relaxed));
+            self.clock.looping = clock.looping.load(Ordering::Relaxed);
+            self.clock.advance((run_time_s - last).max(0.0), duration_s);
+        }
+        self.clock_run_s = Some(run_time_s);
+        self.shared
+            .playhead_bits
+            .store(self.clock.t_s.to_bits(), Ordering::Relaxed);
+        self.clock.t_s
+    }
 }
 
 impl InputSource for PlayheadSource {
@@ -310,13 +413,15 @@ impl InputSource for PlayheadSource {
         while let Ok(c) = self.inputs.try_recv() {
             match c {
                 InputChoice::Clip(c, playback) => {
-                    self.clip = Some((c, playback));
+                    self.set_clip(Some((c, playback)));
                     self.live = None;
                 }
                 InputChoice::Live(l) => self.live = Some(l),
             }
             self.last = None;
             self.live_offset_s = None;
+            // The clock goes on from where it stood (not by the time spent on another input).
+            self.clock_run_s = None;
             self.shared
                 .live
                 .store(self.live.is_some(), Ordering::Relaxed);
@@ -335,11 +440,14 @@ impl InputSource for PlayheadSource {
             return status;
         }
         input.mocap_new = false;
-        let Some((clip, playback)) = self.clip.as_mut() else {
+        let Some(duration_s) = self.clip.as_ref().map(|(c, _)| c.duration_s()) else {
             input.mocap_age_s = f64::INFINITY;
             return SourceStatus::Live;
         };
-        let t = f64::from_bits(self.shared.playhead_bits.load(Ordering::Relaxed));
+        let t = self.advance_clock(run_time_s, duration_s);
+        let Some((clip, playback)) = self.clip.as_mut() else {
+            return SourceStatus::Live;
+        };
         let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
         let i = clip
             .frames
@@ -567,6 +675,7 @@ impl ControlLoop {
             live: AtomicBool::new(live),
             has_clip: AtomicBool::new(clip.is_some()),
             playhead_bits: AtomicU64::new(playhead_s.to_bits()),
+            clock: ClockShare::new(false),
             ticks: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
         });
@@ -600,14 +709,8 @@ impl ControlLoop {
                     extras: Rc::clone(&extras),
                     torso_frame: torso_frame(),
                 };
-                let mut source = PlayheadSource {
-                    clip,
-                    live: live_source,
-                    live_offset_s: None,
-                    inputs: inputs_rx,
-                    shared: Arc::clone(&thread_shared),
-                    last: None,
-                };
+                let mut source =
+                    PlayheadSource::new(clip, live_source, inputs_rx, Arc::clone(&thread_shared));
                 let mut reporter = Reporter {
                     telemetry: TelemetrySink::Channel(telemetry_tx),
                     events: Some(events_tx.clone()),
@@ -688,10 +791,29 @@ impl ControlLoop {
     }
 
     /// Moves the playhead the input follows.
-    pub fn set_playhead(&self, t_s: f64) {
-        self.shared
-            .playhead_bits
-            .store(t_s.to_bits(), Ordering::Relaxed);
+    pub fn seek(&self, t_s: f64) {
+        self.shared.clock.seek(t_s);
+    }
+
+    /// The UI's transport: play or pause, the speed, looping. The control thread advances
+    /// the clip's playhead by robot time with it.
+    pub fn set_transport(&self, playing: bool, speed: f64, looping: bool) {
+        let c = &self.shared.clock;
+        c.playing.store(playing, Ordering::Relaxed);
+        c.speed_bits.store(speed.to_bits(), Ordering::Relaxed);
+        c.looping.store(looping, Ordering::Relaxed);
+    }
+
+    /// The clip's playhead on the control thread's clock (s), once the last seek is made.
+    pub fn playhead(&self) -> Option<f64> {
+        let c = &self.shared.clock;
+        (c.seek_done.load(Ordering::Acquire) == c.seek_seq.load(Ordering::Acquire))
+            .then(|| f64::from_bits(self.shared.playhead_bits.load(Ordering::Relaxed)))
+    }
+
+    /// Whether the loop plays a clip (its playhead means something; not a live stream).
+    pub fn plays_clip(&self) -> bool {
+        self.shared.has_clip.load(Ordering::Relaxed) && !self.shared.live.load(Ordering::Relaxed)
     }
 
     /// Ticks completed so far.
@@ -882,32 +1004,22 @@ pub fn run_scripted(
         live: AtomicBool::new(false),
         has_clip: AtomicBool::new(true),
         playhead_bits: AtomicU64::new(0.0f64.to_bits()),
+        clock: ClockShare::new(true),
         ticks: AtomicU64::new(0),
         dropped: AtomicU64::new(0),
     });
-    let plan = *playback.plan();
     let template = playback.clone();
-    let head = crate::state::Playback {
-        playing: true,
-        loop_in_s: plan.in_s,
-        loop_out_s: Some(plan.out_s),
-        ..crate::state::Playback::default()
-    };
     let mut source = ScriptedSource {
-        inner: PlayheadSource {
-            clip: Some((Arc::clone(&clip), playback)),
-            live: None,
-            live_offset_s: None,
-            inputs: inputs_rx,
-            shared: Arc::clone(&shared),
-            last: None,
-        },
+        inner: PlayheadSource::new(
+            Some((Arc::clone(&clip), playback)),
+            None,
+            inputs_rx,
+            Arc::clone(&shared),
+        ),
         clip,
         template,
-        playback: head,
         script: script.to_vec(),
         next: 0,
-        last_run_s: 0.0,
         params,
         params_tx,
         requests_tx,
@@ -969,16 +1081,14 @@ pub fn run_scripted(
     })
 }
 
-/// The playhead source of [`run_scripted`]: the workbench's playhead advanced on the robot
-/// clock, and the script's events applied when their run time comes.
+/// The playhead source of [`run_scripted`]: the window's own source and clip clock, with the
+/// script's events applied when their run time comes, as the UI applies its transport.
 struct ScriptedSource {
     inner: PlayheadSource,
     clip: Arc<HumanClip>,
     template: LoopedPlayback,
-    playback: crate::state::Playback,
     script: Vec<(f64, ScriptEvent)>,
     next: usize,
-    last_run_s: f64,
     params: RuntimeParams,
     params_tx: ParamsSender,
     requests_tx: Sender<OperatorRequest>,
@@ -990,9 +1100,17 @@ struct ScriptedSource {
 impl ScriptedSource {
     fn apply(&mut self, event: ScriptEvent, run_time_s: f64) {
         match event {
-            ScriptEvent::Seek(t) => self.playback.seek(t, self.clip.duration_s()),
-            ScriptEvent::Speed(v) => self.playback.speed = v,
-            ScriptEvent::Playing(on) => self.playback.playing = on,
+            // The transport as the UI drives it (`ControlLoop::seek`, `set_transport`).
+            ScriptEvent::Seek(t) => self.inner.shared.clock.seek(t),
+            ScriptEvent::Speed(v) => self
+                .inner
+                .shared
+                .clock
+                .speed_bits
+                .store(v.to_bits(), Ordering::Relaxed),
+            ScriptEvent::Playing(on) => {
+                self.inner.shared.clock.playing.store(on, Ordering::Relaxed)
+            }
             ScriptEvent::Mode(m) => {
                 self.params.mode = Some(m);
                 let _ = self.params_tx.send(self.params);
@@ -1026,13 +1144,6 @@ impl InputSource for ScriptedSource {
             self.next += 1;
             self.apply(e, run_time_s);
         }
-        let dt = (run_time_s - self.last_run_s).max(0.0);
-        self.last_run_s = run_time_s;
-        self.playback.advance(dt, self.clip.duration_s());
-        self.inner
-            .shared
-            .playhead_bits
-            .store(self.playback.t_s.to_bits(), Ordering::Relaxed);
         if let Some((mailbox, clip, t0, seq)) = self.live.as_mut() {
             // The stream's sender: the clip's frame of the stream's own time, once per frame.
             let t = run_time_s - *t0;

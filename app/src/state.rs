@@ -745,13 +745,20 @@ impl WorkbenchState {
     pub fn seek(&mut self, t_s: f64) {
         let d = self.duration_s();
         self.playback.seek(t_s, d);
+        if let Some(c) = self.control.as_ref() {
+            c.seek(self.playback.t_s);
+        }
         self.refresh_pose();
     }
 
     /// Advances playback by `dt_s` of wall time and updates the pose.
     pub fn tick(&mut self, dt_s: f64) {
-        let d = self.duration_s();
-        self.playback.advance(dt_s, d);
+        // A loop that plays the clip owns its clock ([`ControlLoop::playhead`], taken in
+        // [`WorkbenchState::update`]): the playhead moves with the robot's time.
+        if !self.control.as_ref().is_some_and(ControlLoop::plays_clip) {
+            let d = self.duration_s();
+            self.playback.advance(dt_s, d);
+        }
         self.refresh_pose();
     }
 
@@ -763,7 +770,16 @@ impl WorkbenchState {
         }
         self.drain_loop();
         if let Some(c) = self.control.as_ref() {
-            c.set_playhead(self.playback.t_s);
+            let p = &self.playback;
+            c.set_transport(p.playing, p.speed, p.looping);
+            if c.plays_clip() {
+                if let Some(t) = c.playhead() {
+                    if t != self.playback.t_s {
+                        self.playback.t_s = t;
+                        self.refresh_pose();
+                    }
+                }
+            }
         }
         if self
             .live
