@@ -35,8 +35,25 @@ pub const PREDICTION_LEAD_S: f64 = 0.5;
 
 pub use mimic_core::primitives::BUNDLED_MODELS;
 
+/// Errors of the offline analyses.
+#[derive(Debug, thiserror::Error)]
+pub enum AnalysisError {
+    /// A primitive model, the database or the predictor.
+    #[error(transparent)]
+    Primitive(#[from] mimic_core::primitives::PrimitiveError),
+    /// The robot model.
+    #[error(transparent)]
+    Kinematics(#[from] mimic_core::kinematics::KinematicsError),
+    /// The NAO mapping.
+    #[error(transparent)]
+    Mapping(#[from] mimic_core::retarget::mapping::MappingError),
+    /// Retargeting the clip.
+    #[error(transparent)]
+    Retarget(#[from] mimic_core::retarget::retargeter::RetargetError),
+}
+
 /// Loads the bundled primitive database (all compatible bundled models; at least walking).
-pub fn load_bundled_database() -> Result<PrimitiveDatabase, String> {
+pub fn load_bundled_database() -> Result<PrimitiveDatabase, AnalysisError> {
     let root = repo_root();
     let paths: Vec<PathBuf> = BUNDLED_MODELS.iter().map(|p| root.join(p)).collect();
     load_database(&paths)
@@ -44,7 +61,7 @@ pub fn load_bundled_database() -> Result<PrimitiveDatabase, String> {
 
 /// Loads the primitive models of `paths` as one database; models incompatible with the
 /// first are left out.
-pub fn load_database(paths: &[PathBuf]) -> Result<PrimitiveDatabase, String> {
+pub fn load_database(paths: &[PathBuf]) -> Result<PrimitiveDatabase, AnalysisError> {
     let mut models: Vec<PrimitiveModel> = Vec::with_capacity(paths.len());
     let mut first_error = None;
     for p in paths {
@@ -57,11 +74,11 @@ pub fn load_database(paths: &[PathBuf]) -> Result<PrimitiveDatabase, String> {
                 }
             }
             Err(e) => {
-                first_error.get_or_insert_with(|| format!("{}: {e}", p.display()));
+                first_error.get_or_insert(e);
             }
         }
     }
-    PrimitiveDatabase::new(models).map_err(|e| first_error.unwrap_or_else(|| e.to_string()))
+    PrimitiveDatabase::new(models).map_err(|e| first_error.unwrap_or(e).into())
 }
 
 /// One frame of the predictor's output.
@@ -152,16 +169,14 @@ pub struct ClipAnalysis {
 pub fn retarget_whole_clip(
     clip: &HumanClip,
     stance: &StanceParams,
-) -> Result<RetargetedClip, String> {
-    let model = RobotModel::nao_v50().map_err(|e| e.to_string())?;
-    let mapping = MappingFile::nao()
-        .and_then(|f| f.resolve(&model))
-        .map_err(|e| e.to_string())?;
+) -> Result<RetargetedClip, AnalysisError> {
+    let model = RobotModel::nao_v50()?;
+    let mapping = MappingFile::nao().and_then(|f| f.resolve(&model))?;
     let options = RetargetOptions {
         stance: *stance,
         ..RetargetOptions::default()
     };
-    let out = retarget_clip(&model, &mapping, "nao", clip, &options).map_err(|e| e.to_string())?;
+    let out = retarget_clip(&model, &mapping, "nao", clip, &options)?;
     Ok(RetargetedClip {
         t_s: out.trajectory.t_s,
         dof: model.dof(),
@@ -170,15 +185,17 @@ pub fn retarget_whole_clip(
 }
 
 /// Runs the predictor over a clip (see the module docs).
-pub fn predict_clip(db: &Arc<PrimitiveDatabase>, clip: &HumanClip) -> Result<HmmAnalysis, String> {
+pub fn predict_clip(
+    db: &Arc<PrimitiveDatabase>,
+    clip: &HumanClip,
+) -> Result<HmmAnalysis, AnalysisError> {
     let rate = if clip.rate_hz > 0.0 {
         clip.rate_hz
     } else {
         100.0
     };
     let opts = PredictorOptions::default();
-    let mut pred =
-        Predictor::new(PrimitiveDatabase::clone(db), rate, opts).map_err(|e| e.to_string())?;
+    let mut pred = Predictor::new(PrimitiveDatabase::clone(db), rate, opts)?;
     let dim = db.primitives().first().map_or(0, PrimitiveModel::dim);
     let mut frames = Vec::with_capacity(clip.frames.len());
     let mut trajectories: Vec<f32> = Vec::new();
@@ -323,12 +340,12 @@ impl AnalysisJob {
             let mut a = ClipAnalysis::default();
             match retarget_whole_clip(&clip, &stance) {
                 Ok(r) => a.retargeted = Some(r),
-                Err(e) => a.retarget_error = Some(e),
+                Err(e) => a.retarget_error = Some(e.to_string()),
             }
             match db.as_ref() {
                 Some(db) => match predict_clip(db, &clip) {
                     Ok(h) => a.hmm = Some(Arc::new(h)),
-                    Err(e) => a.hmm_error = Some(e),
+                    Err(e) => a.hmm_error = Some(e.to_string()),
                 },
                 None => a.hmm_error = Some("no primitive model loaded".to_owned()),
             }

@@ -545,7 +545,7 @@ impl WorkbenchState {
     fn empty(source: Source) -> WorkbenchState {
         let (database, database_error) = match crate::analysis::load_bundled_database() {
             Ok(db) => (Some(Arc::new(db)), None),
-            Err(e) => (None, Some(e)),
+            Err(e) => (None, Some(e.to_string())),
         };
         let (params, params_error) = match robot_params(&Backend::Sim) {
             Ok(p) => (

@@ -114,12 +114,13 @@ pub enum ClikError {
         value: f64,
     },
     /// A custom task failed.
-    #[error("custom task {task:?} failed: {message}")]
+    #[error("custom task {task:?} failed")]
     CustomTask {
         /// Task name.
         task: String,
-        /// Its message.
-        message: String,
+        /// Why.
+        #[source]
+        source: KinematicsError,
     },
     /// The time step is not positive and finite.
     #[error("time step {dt_s} s is not positive")]
@@ -156,7 +157,7 @@ pub trait RowTask: std::fmt::Debug + Send {
         kin: &mut KinematicsScratch,
         jacobian: &mut na::DMatrix<f64>,
         error: &mut na::DVector<f64>,
-    ) -> Result<(), String>;
+    ) -> Result<(), KinematicsError>;
 }
 
 /// What a task controls.
@@ -1014,9 +1015,9 @@ impl ClikSolver {
                         &mut slot.custom_jacobian,
                         &mut slot.custom_error,
                     )
-                    .map_err(|message| ClikError::CustomTask {
+                    .map_err(|source| ClikError::CustomTask {
                         task: slot.task.name.clone(),
-                        message,
+                        source,
                     })?;
                     err.custom_norm = slot.custom_error.norm();
                     for a in 0..slot.rows {
@@ -1425,11 +1426,9 @@ mod tests {
             kin: &mut KinematicsScratch,
             jacobian: &mut na::DMatrix<f64>,
             error: &mut na::DVector<f64>,
-        ) -> Result<(), String> {
-            model
-                .com_jacobian(kin, &mut self.jc)
-                .map_err(|e| e.to_string())?;
-            let com = model.center_of_mass(kin).map_err(|e| e.to_string())?;
+        ) -> Result<(), KinematicsError> {
+            model.com_jacobian(kin, &mut self.jc)?;
+            let com = model.center_of_mass(kin)?;
             for r in 0..3 {
                 for c in 0..model.dof() {
                     jacobian[(r, c)] = self.jc[(r, c)];

@@ -479,13 +479,7 @@ impl MvnSender {
                     break 'outer;
                 }
                 let t_stream = k as f64 / rate;
-                let deadline = start + Duration::from_secs_f64(t_stream);
-                let now = Instant::now();
-                if deadline > now {
-                    std::thread::sleep(deadline - now);
-                } else if now - deadline > period {
-                    self.report.late_ticks += 1;
-                }
+                self.pace(start + Duration::from_secs_f64(t_stream), period);
                 let time_code_ms = (t_stream * 1000.0).round().min(f64::from(u32::MAX)) as u32;
                 let protect = k == 0 || (!self.config.looping && j + 1 == per_loop);
                 if same_rate {
@@ -509,6 +503,16 @@ impl MvnSender {
 }
 
 impl MvnSender {
+    /// Sleeps until `deadline`; a sample already more than a `period` late counts as late.
+    fn pace(&mut self, deadline: Instant, period: Duration) {
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        } else if now - deadline > period {
+            self.report.late_ticks += 1;
+        }
+    }
+
     /// Streams `clip` (at `rate_hz`, its own rate) looping seamlessly until `stop` is set:
     /// the clip's stance changes give the loop ([`LoopPlan::find`]) and each wrap carries
     /// the performer on ([`LoopedPlayback`]).
@@ -535,13 +539,7 @@ impl MvnSender {
         let mut k: u64 = 0;
         while !stop.load(Ordering::Relaxed) {
             let t_stream = k as f64 / rate_hz;
-            let deadline = start + Duration::from_secs_f64(t_stream);
-            let now = Instant::now();
-            if deadline > now {
-                std::thread::sleep(deadline - now);
-            } else if now - deadline > period {
-                self.report.late_ticks += 1;
-            }
+            self.pace(start + Duration::from_secs_f64(t_stream), period);
             if playback.frame(clip, t_stream, &mut frame) == PlaybackStep::Wrapped {
                 self.report.loops += 1;
             }
