@@ -377,6 +377,7 @@ impl SimulatedNao {
                 }
             }
             self.world.physics.step();
+            self.world.keep_ground_under_robot();
             self.physics_steps += 1;
             self.time_s += self.config.physics_dt_s;
             self.accumulate_contacts();

@@ -67,10 +67,13 @@ pub fn from_rpose(pose: &RPose) -> Iso3 {
 const ROBOT_GROUP: Group = Group::GROUP_1;
 /// Collision group of the ground.
 const GROUND_GROUP: Group = Group::GROUP_2;
-/// Half the side of the square ground plate (m), far beyond any walk: the looped demo walks
-/// about 4 m a minute, and on the 20 m plate the simulator once had it walked off the edge
-/// after five minutes and fell.
-const GROUND_HALF_SIDE_M: f64 = 10_000.0;
+/// Half the side of the square ground plate (m).
+const GROUND_HALF_SIDE_M: f64 = 20.0;
+/// The ground plate is moved under the robot when the robot's root is this far from the
+/// plate's centre along x or y (m): it walks about 4 m a minute, and a fixed 40 m plate had
+/// the looped demo walk off its edge after five minutes and fall. Within this distance of the
+/// start the plate never moves, so short runs are exactly what they were on the fixed plate.
+const GROUND_RECENTRE_M: f64 = 10.0;
 
 /// One rigid body of the simulated robot.
 #[derive(Debug, Clone)]
@@ -148,6 +151,8 @@ pub struct RobotWorld {
     pub body_from_sole: [Iso3; 2],
     /// Total mass (kg).
     pub total_mass_kg: f64,
+    /// The ground plate's fixed body.
+    pub ground: RigidBodyHandle,
 }
 
 impl std::fmt::Debug for RobotWorld {
@@ -299,7 +304,7 @@ impl BodyLayout {
 }
 
 /// The physics world with its ground: a fixed box whose top face is z = 0.
-fn new_physics(config: &SimConfig) -> PhysicsWorld {
+fn new_physics(config: &SimConfig) -> (PhysicsWorld, RigidBodyHandle) {
     let mut physics = PhysicsWorld::new();
     physics.gravity = RVec::new(0.0, 0.0, -config.gravity_m_s2);
     physics.integration_parameters.dt = config.physics_dt_s;
@@ -321,7 +326,7 @@ fn new_physics(config: &SimConfig) -> PhysicsWorld {
         .colliders
         .insert_with_parent(ground_collider, ground, &mut physics.bodies);
 
-    physics
+    (physics, ground)
 }
 
 /// A dynamic rigid body per simulated body, at its pose in `q0`; returns them and the robot's
@@ -848,7 +853,7 @@ impl RobotWorld {
 
         let layout = BodyLayout::of(model, config)?;
         let sums = layout.mass_sums(model);
-        let mut physics = new_physics(config);
+        let (mut physics, ground) = new_physics(config);
         let (bodies, total_mass_kg) =
             insert_bodies(&mut physics, &layout, &sums, &scratch, world_shift, config)?;
         let soles = insert_sole_colliders(&mut physics, &layout, &bodies, sole_frames, config)?;
@@ -873,7 +878,25 @@ impl RobotWorld {
             sole_bodies: soles.bodies,
             body_from_sole: soles.body_from_sole,
             total_mass_kg,
+            ground,
         })
+    }
+
+    /// Moves the ground plate under the robot once its root is [`GROUND_RECENTRE_M`] from the
+    /// plate's centre (to whole metres under the root; the plate's top face stays at z = 0).
+    pub fn keep_ground_under_robot(&mut self) {
+        let Some(root) = self.world_from_body(0) else {
+            return;
+        };
+        let Some(g) = self.physics.bodies.get_mut(self.ground) else {
+            return;
+        };
+        let at = from_rpose(g.position()).translation.vector;
+        let r = root.translation.vector;
+        if (r.x - at.x).abs() > GROUND_RECENTRE_M || (r.y - at.y).abs() > GROUND_RECENTRE_M {
+            let to = Iso3::translation(r.x.round(), r.y.round(), 0.0);
+            g.set_position(to_rpose(&to), true);
+        }
     }
 
     /// `world_from_body` of a sim body.
@@ -997,20 +1020,36 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_ground_reaches_far_beyond_any_walk() {
-        // Regression: the ground was a 40 m plate, and the looped demo, after five minutes
-        // of walking 20 m forward, stepped off its edge and fell.
+    fn the_ground_follows_a_robot_that_walks_far() {
+        // Regression: the ground was a fixed 40 m plate, and the looped demo, after five
+        // minutes of walking 20 m forward, stepped off its edge and fell.
         let model = RobotModel::nao_v50().unwrap();
         let q0 = JointVec::zeros(&model);
-        let world = RobotWorld::build(&model, &q0, &SimConfig::default()).unwrap();
-        let ground = world
-            .physics
-            .colliders
-            .iter()
-            .filter_map(|(_, c)| c.shape().as_cuboid())
-            .map(|b| b.half_extents)
-            .find(|h| h.z == 0.5)
-            .expect("a ground plate");
-        assert!(ground.x >= 1000.0 && ground.y >= 1000.0, "{ground:?}");
+        let mut world = RobotWorld::build(&model, &q0, &SimConfig::default()).unwrap();
+        let ground_x = |w: &RobotWorld| {
+            from_rpose(w.physics.bodies[w.ground].position())
+                .translation
+                .x
+        };
+        world.keep_ground_under_robot();
+        assert_eq!(
+            ground_x(&world),
+            0.0,
+            "a robot near the start leaves the plate where it is"
+        );
+        // The robot 25 m ahead (every body moved, as walking would).
+        for b in &world.bodies {
+            let rb = &mut world.physics.bodies[b.handle];
+            let mut p = from_rpose(rb.position());
+            p.translation.vector.x += 25.0;
+            rb.set_position(to_rpose(&p), true);
+        }
+        world.keep_ground_under_robot();
+        let x = ground_x(&world);
+        assert!(
+            (x - 25.0).abs() <= 1.0,
+            "the plate moved under the robot: {x}"
+        );
+        assert!(x + GROUND_HALF_SIDE_M > 35.0);
     }
 }
