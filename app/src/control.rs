@@ -108,6 +108,8 @@ pub struct Telemetry {
     /// reason is that no primitive explains the motion.
     pub prediction_fallback: bool,
     pub prediction_unrecognised: bool,
+    /// What the balance stage planned and measured (its own world frame).
+    pub balance: mimic_core::runtime::pipeline::BalanceStatus,
     /// The parameter snapshot this tick ran with, and the tick it came into force.
     pub params: RuntimeParams,
     pub params_since_tick: u64,
@@ -557,6 +559,7 @@ impl TickObserver for Reporter {
             primitive: output.primitive,
             prediction_fallback: output.balance.prediction_fallback,
             prediction_unrecognised: output.balance.prediction_unrecognised,
+            balance: output.balance,
             params: self.params,
             params_since_tick: self.params_since_tick,
             emergency_stopped: self.emergency_stopped,

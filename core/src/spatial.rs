@@ -40,6 +40,19 @@ pub fn heading_rad(q: &Quat) -> f64 {
     x.y.atan2(x.x)
 }
 
+/// The heading halfway between two headings, along the shorter way round (rad): the plain
+/// mean of +3.1 and -3.1 is 0, half a turn from both; this is ±π.
+/// Headings less than half a turn apart (as [`heading_rad`] gives them) have exactly their
+/// plain mean.
+pub fn mid_heading_rad(a_rad: f64, b_rad: f64) -> f64 {
+    let mean = 0.5 * (a_rad + b_rad);
+    if (b_rad - a_rad).abs() <= std::f64::consts::PI {
+        mean
+    } else {
+        wrap_angle_rad(mean + std::f64::consts::PI)
+    }
+}
+
 /// Smallest signed angle difference `a - b`, wrapped to (-π, π].
 pub fn wrap_angle_rad(a: f64) -> f64 {
     let mut x = a % std::f64::consts::TAU;
@@ -75,6 +88,27 @@ mod tests {
                 ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
                     || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
             );
+        }
+    }
+
+    #[test]
+    fn the_mid_heading_goes_the_shorter_way_round() {
+        let pi = std::f64::consts::PI;
+        assert!((mid_heading_rad(0.1, 0.3) - 0.2).abs() < 1e-12);
+        assert!((mid_heading_rad(-0.3, 0.1) + 0.1).abs() < 1e-12);
+        // Either side of ±π: the mid heading is ±π, not 0.
+        let m = mid_heading_rad(pi - 0.02, -pi + 0.04);
+        assert!(wrap_angle_rad(m - (-pi + 0.01)).abs() < 1e-12, "{m}");
+        let m = mid_heading_rad(-pi + 0.02, pi - 0.04);
+        assert!(wrap_angle_rad(m - (pi - 0.01)).abs() < 1e-12, "{m}");
+        // Headings as `heading_rad` gives them, in (-π, π]: half way along the shorter arc.
+        for k in 0..200 {
+            let a = wrap_angle_rad(f64::from(k) * 0.37 - 9.0);
+            let b = wrap_angle_rad(a + 3.0 * (f64::from(k) * 0.11).sin());
+            let m = mid_heading_rad(a, b);
+            let d = wrap_angle_rad(b - a);
+            assert!(wrap_angle_rad(m - a - 0.5 * d).abs() < 1e-9, "{a} {b}: {m}");
+            assert!(wrap_angle_rad(m - mid_heading_rad(b, a)).abs() < 1e-9);
         }
     }
 }

@@ -191,6 +191,59 @@ fn drive(jumps: bool) {
             );
         }
     }
+    // SOAK_DUMP=FILE,T0,T1: every field an analysis needs, a tab-separated line per tick.
+    if let Some((file, t0, t1)) = std::env::var("SOAK_DUMP").ok().and_then(|v| {
+        let mut it = v.split(',');
+        Some((
+            it.next()?.to_owned(),
+            it.next()?.parse::<f64>().ok()?,
+            it.next()?.parse::<f64>().ok()?,
+        ))
+    }) {
+        use std::fmt::Write as _;
+        let mut out = String::new();
+        for t in r
+            .telemetry
+            .iter()
+            .filter(|t| t.time_s >= t0 && t.time_s <= t1)
+        {
+            let (roll, pitch, yaw) = t
+                .world_from_torso
+                .map_or((0.0, 0.0, 0.0), |w| w.rotation.euler_angles());
+            let com = t.com_in_world.unwrap_or_default();
+            let zmp = t.zmp_in_world.unwrap_or_default();
+            let soles = t.soles_in_world.unwrap_or_default();
+            let _ = write!(
+                out,
+                "{:.3}\t{:?}\t{:?}\t{:?}\t{}\t{}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.3}\t{:.3}",
+                t.time_s, t.stance, t.support, t.sole_contact, t.primitive.state,
+                t.prediction_fallback, roll, pitch, yaw, com[0], com[1], com[2], zmp[0], zmp[1],
+                soles[0][0], soles[0][1], soles[0][2], soles[1][0], soles[1][1], soles[1][2],
+                t.sole_yaw_rad[0], t.sole_yaw_rad[1]
+            );
+            let b = &t.balance;
+            let _ = write!(
+                out,
+                "\t{:?}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{:.4}\t{}\t{:?}",
+                b.robot_stance,
+                b.zmp_desired_in_world[0],
+                b.zmp_desired_in_world[1],
+                b.com_desired_in_world[0],
+                b.com_desired_in_world[1],
+                b.com_desired_in_world[2],
+                b.com_measured_in_world[0],
+                b.com_measured_in_world[1],
+                b.com_measured_in_world[2],
+                b.errors,
+                b.next_lift
+            );
+            for j in 0..t.command_rad.len() {
+                let _ = write!(out, "\t{:.4}\t{:.4}", t.command_rad[j], t.measured_rad[j]);
+            }
+            out.push('\n');
+        }
+        std::fs::write(&file, out).unwrap();
+    }
     let f = &r.figures;
     println!(
         "ticks {} (direct/predict/reproduce {:?}), falls {} (first at {:?} s), fallen ticks {}, \

@@ -534,9 +534,10 @@ impl WholeBodyController {
             .set_com_target(self.task_com, input.com_in_world)?;
         let torso = input.torso_orientation.unwrap_or_else(|| {
             let [l, r] = self.world_from_foot;
-            let yaw = 0.5
-                * (crate::spatial::heading_rad(&l.rotation)
-                    + crate::spatial::heading_rad(&r.rotation));
+            let yaw = crate::spatial::mid_heading_rad(
+                crate::spatial::heading_rad(&l.rotation),
+                crate::spatial::heading_rad(&r.rotation),
+            );
             Quat::from_axis_angle(&Vec3::z_axis(), yaw)
         });
         self.solver
@@ -827,5 +828,75 @@ mod tests {
         let limit = StepLimits::default().max_forward_m;
         assert!(dx <= limit + 1e-3 && dx > limit - 0.02, "step {dx}");
         assert!(r.z > 0.04511 + 0.01, "lift {}", r.z);
+    }
+
+    /// Runs a step in place (weight onto the left foot, the right foot lifted and turned
+    /// 0.01 rad) with the robot facing `heading_rad`: the solved torso's tilt (rad) and its
+    /// heading relative to `heading_rad` of every tick, and the right foot at the end.
+    fn step_in_place_facing(model: &RobotModel, heading_rad: f64) -> (Vec<[f64; 2]>, Iso3) {
+        let q0 = stand(model);
+        let left = Iso3::from_parts(
+            na::Translation3::new(0.0, 0.05, 0.04511),
+            Quat::from_axis_angle(&Vec3::z_axis(), heading_rad),
+        );
+        let mut wb =
+            WholeBodyController::nao(model, WholeBodyParams::default(), &q0, &left).unwrap();
+        let feet0 = *wb.world_from_foot();
+        let mut scratch = KinematicsScratch::new(model);
+        model
+            .forward_kinematics(&q0, &Base::new(wb.feet[0], left), &mut scratch)
+            .unwrap();
+        let c0 = model.center_of_mass(&mut scratch).unwrap();
+        let over_left = Vec3::new(feet0[0].translation.x, feet0[0].translation.y, c0.z);
+        let turned = Iso3::from_parts(
+            na::Translation3::from(feet0[1].translation.vector + Vec3::new(0.0, 0.0, 0.02)),
+            Quat::from_axis_angle(&Vec3::z_axis(), 0.01) * feet0[1].rotation,
+        );
+        let mut torso = Vec::new();
+        for k in 0..160 {
+            let stance = if k < 60 { Stance::DS } else { Stance::LS };
+            let out = wb
+                .step(
+                    model,
+                    &WholeBodyInput {
+                        stance,
+                        com_in_world: over_left,
+                        swing_target: Some(turned),
+                        swing_target_planned: false,
+                        torso_orientation: None,
+                        specified_rad: None,
+                    },
+                    0.01,
+                )
+                .unwrap();
+            let r = out.world_from_torso.rotation;
+            let up = r * Vec3::z();
+            let tilt = up.z.clamp(-1.0, 1.0).acos();
+            let yaw = crate::spatial::wrap_angle_rad(crate::spatial::heading_rad(&r) - heading_rad);
+            torso.push([tilt, yaw]);
+        }
+        (torso, wb.world_from_foot()[1])
+    }
+
+    /// A robot that has turned round, its feet either side of the ±π heading, keeps its
+    /// torso as it does facing another way. (The torso's heading was the plain mean of the
+    /// feet's: with the feet at +3.14 and -3.14 rad it was 0, half a turn away, and the
+    /// solver pitched the torso over within 0.2 s; the demo fell after about ten minutes of
+    /// walking, when its slow turn reached that heading.)
+    #[test]
+    fn a_robot_facing_the_other_way_keeps_its_torso_as_facing_any_way() {
+        let model = RobotModel::nao_v50().unwrap();
+        let (reference, _) = step_in_place_facing(&model, 0.3);
+        let (round, right) = step_in_place_facing(&model, std::f64::consts::PI - 0.004);
+        assert!(
+            crate::spatial::heading_rad(&right.rotation) < 0.0,
+            "the right foot's heading wrapped past +π"
+        );
+        for (k, (a, b)) in reference.iter().zip(&round).enumerate() {
+            assert!(
+                (a[0] - b[0]).abs() < 0.01 && (a[1] - b[1]).abs() < 0.01,
+                "tick {k}: torso tilt and heading {b:?} facing round, {a:?} facing 0.3 rad"
+            );
+        }
     }
 }
