@@ -12,6 +12,7 @@
 //! * [`control`]: the core runtime on its own thread, channels to and from the UI;
 //! * [`analysis`]: offline retargeting and primitive prediction over the loaded clip;
 //! * [`live`]: the live MVN stream input (receiver thread, packet statistics, rate);
+//! * [`learn`]: *learn this walk*, a primitive of the person in front of the sensors;
 //! * [`panels`]: one file per panel behind [`panels::Panel`];
 //! * [`viewport`]: camera, scene description, GPU types and the wgpu renderer
 //!   (WGSL in `shaders/`);
@@ -26,6 +27,7 @@ pub mod app;
 pub mod cli;
 pub mod control;
 pub mod export;
+pub mod learn;
 pub mod live;
 pub mod panels;
 pub mod robot_view;

@@ -11,7 +11,8 @@
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use mimic_core::mocap::mvn_stream::{
@@ -53,7 +54,72 @@ pub struct LiveStream {
     pub last_sample_at: Option<Instant>,
     /// (read time, complete samples so far), for the rate over the last second.
     window: VecDeque<(Instant, u64)>,
+    /// The frames of the last [`HISTORY_S`], every one the receiver took: what *learn this
+    /// walk* learns from.
+    recorder: Option<Recorder>,
 }
+
+/// (arrival time, frame) of the stream's recent samples.
+type History = Arc<Mutex<VecDeque<(Instant, HumanFrame)>>>;
+
+/// A thread that keeps every sample of the last [`HISTORY_S`] from the receiver's mailbox
+/// (it checks the mailbox every millisecond, so a 240 Hz stream is kept whole).
+#[derive(Debug)]
+struct Recorder {
+    history: History,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Recorder {
+    fn spawn(mailbox: Arc<LatestSample>) -> std::io::Result<Recorder> {
+        let history: History = Arc::new(Mutex::new(VecDeque::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (h, halt) = (Arc::clone(&history), Arc::clone(&stop));
+        let thread = std::thread::Builder::new()
+            .name("mvn-recorder".into())
+            .spawn(move || {
+                let mut seen = 0;
+                let mut sample = StreamSample::empty(Instant::now());
+                while !halt.load(Ordering::Relaxed) {
+                    if let Some(seq) = mailbox.read_newer(seen, &mut sample) {
+                        seen = seq;
+                        let at = sample.received_at;
+                        let mut g = h.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                        g.push_back((at, sample.frame.clone()));
+                        while g
+                            .front()
+                            .is_some_and(|(t, _)| at.duration_since(*t).as_secs_f64() > HISTORY_S)
+                        {
+                            g.pop_front();
+                        }
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+            })?;
+        Ok(Recorder {
+            history,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    fn stop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// How much of the stream the workbench keeps for *learn this walk* (s).
+pub const HISTORY_S: f64 = mimic_core::primitives::LEARN_THIS_WALK_S;
 
 impl LiveStream {
     /// Binds and starts the receiver thread.
@@ -64,6 +130,8 @@ impl LiveStream {
         };
         let config = ReceiverConfig::from_url(url.trim()).map_err(|e| err(e.to_string()))?;
         let thread = ReceiverThread::spawn(&config).map_err(|e| err(e.to_string()))?;
+        let recorder =
+            Recorder::spawn(Arc::clone(thread.mailbox())).map_err(|e| err(e.to_string()))?;
         Ok(LiveStream {
             url: url.trim().to_owned(),
             addr: thread.local_addr(),
@@ -76,6 +144,7 @@ impl LiveStream {
             character: None,
             last_sample_at: None,
             window: VecDeque::with_capacity(128),
+            recorder: Some(recorder),
         })
     }
 
@@ -121,6 +190,40 @@ impl LiveStream {
         newer
     }
 
+    /// The stream's last [`HISTORY_S`] (at most) as a clip: every sample the receiver took,
+    /// at their mean arrival rate (times from 0, uniformly spaced). `None` before two samples.
+    pub fn recent_clip(&self) -> Option<mimic_core::mocap::skeleton::HumanClip> {
+        use mimic_core::mocap::skeleton::{ClipMeta, HumanClip};
+        let history = self.recorder.as_ref()?.history.lock().ok()?;
+        let (first, _) = history.front()?;
+        let (last, _) = history.back()?;
+        let n = history.len();
+        let span_s = last.duration_since(*first).as_secs_f64();
+        if n < 2 || span_s <= 0.0 {
+            return None;
+        }
+        let rate_hz = (n - 1) as f64 / span_s;
+        let frames = history
+            .iter()
+            .enumerate()
+            .map(|(k, (_, f))| {
+                let mut f = f.clone();
+                f.t_s = k as f64 / rate_hz;
+                f
+            })
+            .collect();
+        Some(HumanClip {
+            meta: ClipMeta::in_metres(
+                "mvn-stream",
+                &self.url,
+                self.character.as_deref().unwrap_or(""),
+            ),
+            rate_hz,
+            frames,
+            contacts: None,
+        })
+    }
+
     /// The latest frame, once one arrived.
     pub fn frame(&self) -> Option<&HumanFrame> {
         self.have_sample.then_some(&self.sample.frame)
@@ -149,6 +252,10 @@ impl LiveStream {
 
     /// Stops the receiver thread; the final counters.
     pub fn stop(&mut self) -> StreamStats {
+        // The recorded stretch stays: a walk can be learned after the stream ended.
+        if let Some(r) = self.recorder.as_mut() {
+            r.stop();
+        }
         if let Some(t) = self.thread.take() {
             if let Ok(s) = t.stop() {
                 self.stats = s;

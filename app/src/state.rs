@@ -509,6 +509,8 @@ pub struct WorkbenchState {
     pub hmm_state: Option<usize>,
     /// Whether the HMM ghost and the GMR prediction are drawn in the 3D view.
     pub show_hmm_overlay: bool,
+    /// *Learn this walk* (HMM inspector).
+    pub learn: crate::learn::LearnWalk,
     /// The control loop, when one runs.
     pub control: Option<ControlLoop>,
     /// What the loop reported.
@@ -584,6 +586,7 @@ impl WorkbenchState {
             hmm_primitive: None,
             hmm_state: None,
             show_hmm_overlay: true,
+            learn: crate::learn::LearnWalk::default(),
             control: None,
             loop_view: LoopView::default(),
             backend_choice: Backend::Sim,
@@ -762,11 +765,90 @@ impl WorkbenchState {
         self.refresh_pose();
     }
 
+    /// What *learn this walk* would learn from now: the live stream's last
+    /// [`mimic_core::primitives::LEARN_THIS_WALK_S`] while one is open, else the loaded clip up to the
+    /// playhead ([`crate::learn::clip_stretch_s`]): `(clip, t0_s, t1_s, description)`.
+    pub fn walk_to_learn(&self) -> Option<(HumanClip, f64, f64, String)> {
+        if let Some(clip) = self.live.as_ref().and_then(LiveStream::recent_clip) {
+            let d = clip.duration_s();
+            let from = format!("the last {d:.1} s of {}", clip.meta.source);
+            return Some((clip, 0.0, d, from));
+        }
+        let loaded = self.loaded.as_ref()?;
+        let (t0, t1) = crate::learn::clip_stretch_s(loaded.clip.duration_s(), self.playback.t_s);
+        let name = loaded.path.file_name().map_or_else(
+            || loaded.path.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        let from = format!("{name} from {t0:.1} s to {t1:.1} s");
+        Some((HumanClip::clone(&loaded.clip), t0, t1, from))
+    }
+
+    /// Starts *learn this walk* on [`Self::walk_to_learn`] (nothing to learn from: says so).
+    pub fn learn_this_walk(&mut self) {
+        if self.learn.busy() {
+            return;
+        }
+        match self.walk_to_learn() {
+            Some((clip, t0, t1, from)) => self.learn.start(clip, t0, t1, from),
+            None => self.learn.error = Some("no clip or live stream to learn from".to_owned()),
+        }
+    }
+
+    /// Adds a learned walk to the primitive database (in place of one of its name) and runs
+    /// the analysis again with it.
+    fn take_learned(&mut self, learned: crate::learn::Learned) {
+        let db = match self.database.as_deref() {
+            Some(db) => db.with_primitive(learned.model),
+            None => PrimitiveDatabase::new(vec![learned.model]),
+        };
+        match db {
+            Ok(db) => {
+                self.database = Some(Arc::new(db));
+                self.database_error = None;
+                self.start_analysis();
+            }
+            Err(e) => self.learn.error = Some(e.to_string()),
+        }
+    }
+
+    /// Blocks until a running *learn this walk* answers and takes its walk (tests, scripts).
+    pub fn wait_for_learning(&mut self) {
+        if let Some(l) = self.learn.wait() {
+            self.take_learned(l);
+        }
+    }
+
+    /// Where *save* writes a learned walk: the session's `models/` folder, else
+    /// `sessions/learned/` of the repository.
+    pub fn learned_walk_dir(&self) -> PathBuf {
+        match self.session_dir() {
+            Some(dir) => dir.join("models"),
+            None => repo_root().join("sessions/learned"),
+        }
+    }
+
+    /// Saves the last learned walk into [`Self::learned_walk_dir`].
+    ///
+    /// # Errors
+    /// Nothing learned, or the file could not be written.
+    pub fn save_learned_walk(&mut self) -> Result<PathBuf, crate::learn::LearnError> {
+        let dir = self.learned_walk_dir();
+        let r = self.learn.save(&dir);
+        if let Err(e) = &r {
+            self.learn.error = Some(e.to_string());
+        }
+        r
+    }
+
     /// Once per UI frame: takes a finished analysis and everything the loop sent (never
     /// blocks), passes the playhead to the loop, and updates the robot pose.
     pub fn update(&mut self) {
         if let Some(a) = self.analysis_job.as_ref().and_then(AnalysisJob::try_take) {
             self.take_analysis(a);
+        }
+        if let Some(l) = self.learn.poll() {
+            self.take_learned(l);
         }
         self.drain_loop();
         if let Some(c) = self.control.as_ref() {

@@ -1,6 +1,7 @@
 //! Per-frame cost of the online predictor (recognition + phase + velocity factor + stance
 //! timeline + 1.2 s feature trajectory) on a CMU test clip, with the shipped walking model
-//! (N = 20) alone and with the three-primitive database.
+//! (N = 20) alone and with the three-primitive database; learning the walking model, and
+//! *learn this walk* on 20 s of one person's walk.
 //!
 //! Run: `cargo bench -p mimic-core --bench primitives`.
 #![allow(
@@ -13,8 +14,11 @@ use std::path::{Path, PathBuf};
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mimic_core::mocap::load::load_clip;
+use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
+use mimic_core::mocap::skeleton::HumanClip;
+use mimic_core::mocap::stance::{estimate_clip, StanceParams};
 use mimic_core::primitives::{
-    learn_primitive, LearnOptions, Predictor, PredictorOptions, PrimitiveDatabase,
+    learn_primitive, learn_this_walk, LearnOptions, Predictor, PredictorOptions, PrimitiveDatabase,
 };
 
 fn root(rel: &str) -> PathBuf {
@@ -66,7 +70,48 @@ fn bench_predictor(c: &mut Criterion) {
             )
         })
     });
+    // Learn this walk: 20 s of one person walking (CMU 12_02, 5.6 s, played on in its
+    // phase-matched loop as the workbench plays it), the workbench's action.
+    let walk = looped_walk(&root("assets/mocap/cmu/subject12/12_02.bvh"), 20.0);
+    g.bench_function("learn_this_walk_20_s", |b| {
+        b.iter(|| {
+            black_box(
+                learn_this_walk(&walk, 0.0, walk.duration_s(), "this walk")
+                    .unwrap()
+                    .1
+                    .n_cycles,
+            )
+        })
+    });
     g.finish();
+}
+
+/// `duration_s` of a clip played on in its phase-matched loop (the performer carried on).
+fn looped_walk(path: &Path, duration_s: f64) -> HumanClip {
+    let clip = load_clip(path).unwrap();
+    let track = estimate_clip(&clip, &StanceParams::default());
+    let t0 = clip.frames.first().unwrap().t_s;
+    let changes: Vec<_> = track
+        .changes
+        .iter()
+        .map(|c| (c.t_s - t0, c.from, c.to))
+        .collect();
+    let mut playback = LoopedPlayback::with_changes(LoopPlan::find(&clip, &changes), changes);
+    let n = (duration_s * clip.rate_hz) as usize;
+    let mut frame = clip.frames[0].clone();
+    let mut frames = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 / clip.rate_hz;
+        let _step = playback.frame(&clip, t, &mut frame);
+        let mut f = frame.clone();
+        f.t_s = t;
+        frames.push(f);
+    }
+    HumanClip {
+        frames,
+        contacts: None,
+        ..clip
+    }
 }
 
 criterion_group!(benches, bench_predictor);

@@ -302,6 +302,70 @@ impl Panel for HmmPanel {
     }
 
     fn panel_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
+        self.inspector_ui(ui, state);
+        ui.separator();
+        learn_ui(ui, state);
+    }
+}
+
+/// Accessibility label of the *learn this walk* button (tests find it by this).
+pub const LEARN_LABEL: &str = "Learn this walk";
+
+/// *Learn this walk*: the name, what it learns from, the button, and what was learned.
+fn learn_ui(ui: &mut egui::Ui, state: &mut WorkbenchState) {
+    ui.label(egui::RichText::new("A primitive of this person").strong());
+    let source = state.walk_to_learn().map(|(_, _, _, from)| from);
+    ui.horizontal(|ui| {
+        let l = ui.label("name");
+        ui.text_edit_singleline(&mut state.learn.name)
+            .labelled_by(l.id);
+    });
+    ui.label(
+        egui::RichText::new(source.as_deref().unwrap_or("no clip or live stream"))
+            .color(theme::TEXT_DIM)
+            .small(),
+    );
+    ui.horizontal(|ui| {
+        let busy = state.learn.busy();
+        let can = !busy && source.is_some() && !state.learn.name.trim().is_empty();
+        if ui
+            .add_enabled(can, egui::Button::new(LEARN_LABEL))
+            .clicked()
+        {
+            state.learn_this_walk();
+        }
+        if busy {
+            ui.spinner();
+            ui.label("learning...");
+        }
+        let saved = state.learn.learned.is_some() && state.learn.saved_to.is_none();
+        if ui.add_enabled(saved, egui::Button::new("Save")).clicked() {
+            let _ = state.save_learned_walk();
+        }
+    });
+    if let Some(l) = state.learn.learned.as_ref() {
+        let r = &l.report;
+        ui.label(format!(
+            "`{}`: {} cycles of {:.2} s, {} states, learned in {:.1} s from {}; in the \
+             database (the control loop uses it from its next start)",
+            l.model.name(),
+            r.n_cycles,
+            r.period_s,
+            l.model.n_states(),
+            r.learn_time_s,
+            l.from
+        ));
+    }
+    if let Some(p) = state.learn.saved_to.as_ref() {
+        ui.label(format!("saved to {}", p.display()));
+    }
+    if let Some(e) = state.learn.error.as_ref() {
+        ui.label(egui::RichText::new(e).color(theme::ERROR));
+    }
+}
+
+impl HmmPanel {
+    fn inspector_ui(&mut self, ui: &mut egui::Ui, state: &mut WorkbenchState) {
         let t = state.playback.t_s;
         let Some(h) = state.analysis.hmm.as_ref() else {
             if state.analysis_pending() {

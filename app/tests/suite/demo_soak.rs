@@ -124,7 +124,19 @@ fn drive(jumps: bool) {
     let playback = loaded.playback();
     let clip = Arc::clone(&loaded.clip);
     // SOAK_EVENTS=0: no events (exploration), SOAK_MODE=direct|oracle: another start.
-    let events = if std::env::var("SOAK_EVENTS").is_ok_and(|v| v == "0") {
+    // SOAK_LIVE=FILE,RATE[,f32]: instead a live stream from the start, FILE played on in
+    // its loop at RATE Hz as `mimic stream --loop` sends it (f32: positions rounded to the
+    // stream's single precision), as `scripts/soak` feeds `mimic run` (exploration).
+    let events = if let Ok(v) = std::env::var("SOAK_LIVE") {
+        let mut it = v.split(',');
+        let file = it.next().unwrap();
+        let rate: f64 = it.next().unwrap().parse().unwrap();
+        let f32 = it.next() == Some("f32");
+        vec![(
+            0.0,
+            ScriptEvent::LiveInput(Arc::new(looped_stream(file, rate, f32, duration_s() + 5.0))),
+        )]
+    } else if std::env::var("SOAK_EVENTS").is_ok_and(|v| v == "0") {
         Vec::new()
     } else {
         script(clip.duration_s(), Arc::clone(&clip), jumps)
@@ -303,4 +315,47 @@ fn drive(jumps: bool) {
         "true CoP margin {} m",
         f.cop_margin_m.min
     );
+}
+
+/// `duration_s` of `file` looped as `mimic stream --loop` sends it at `rate_hz`.
+fn looped_stream(
+    file: &str,
+    rate_hz: f64,
+    f32: bool,
+    duration_s: f64,
+) -> mimic_core::mocap::skeleton::HumanClip {
+    use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
+    use mimic_core::mocap::stance::{estimate_clip, StanceParams};
+    let clip = mimic_core::mocap::load::load_clip(std::path::Path::new(file))
+        .unwrap()
+        .resample(rate_hz);
+    let t0 = clip.frames[0].t_s;
+    let changes: Vec<_> = estimate_clip(&clip, &StanceParams::default())
+        .changes
+        .iter()
+        .map(|c| (c.t_s - t0, c.from, c.to))
+        .collect();
+    let mut playback = LoopedPlayback::with_changes(LoopPlan::find(&clip, &changes), changes);
+    let mut frame = clip.frames[0].clone();
+    let n = (duration_s * rate_hz) as usize;
+    let mut frames = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 / rate_hz;
+        let _ = playback.frame(&clip, t, &mut frame);
+        let mut f = frame.clone();
+        f.t_s = t;
+        if f32 {
+            for p in f.segments.iter_mut().flatten() {
+                for c in p.translation.vector.iter_mut() {
+                    *c = f64::from(*c as f32);
+                }
+            }
+        }
+        frames.push(f);
+    }
+    mimic_core::mocap::skeleton::HumanClip {
+        frames,
+        contacts: None,
+        ..clip
+    }
 }

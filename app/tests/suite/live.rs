@@ -124,6 +124,19 @@ fn a_live_stream_is_the_human_pose_and_the_loop_input_with_its_statistics_shown(
         assert_eq!(l.stats.malformed, 0, "{:?}", l.stats);
         // 120 Hz streamed; the rate is measured over the last second of UI frames.
         assert!(l.rate_hz() > 20.0 && l.rate_hz() < 200.0, "{}", l.rate_hz());
+        // Every sample kept for *learn this walk*, at the streamed rate (the recorder reads
+        // the mailbox every millisecond, not once per UI frame).
+        let recent = l.recent_clip().expect("recorded samples");
+        assert!(recent.frames.len() > 150, "{} frames", recent.frames.len());
+        assert!(
+            recent.rate_hz > 90.0 && recent.rate_hz < 150.0,
+            "recorded at {} Hz",
+            recent.rate_hz
+        );
+        assert!(recent
+            .frames
+            .iter()
+            .all(|f| f.pose(Segment::Pelvis).is_some()));
     }
     // The panel shows them.
     h.get_by_label_contains(&format!("{addr}"));

@@ -22,7 +22,7 @@ use mimic_core::mocap::skeleton::Segment;
 use mimic_core::runtime::RuntimeParams;
 use mimic_workbench::app::WorkbenchApp;
 use mimic_workbench::control::Backend;
-use mimic_workbench::panels::hmm::{HEATMAP_LABEL, STATES_LABEL};
+use mimic_workbench::panels::hmm::{HEATMAP_LABEL, LEARN_LABEL, STATES_LABEL};
 use mimic_workbench::panels::params::{K_P_LABEL, K_P_STANDING_LABEL, SAVE_LABEL};
 use mimic_workbench::panels::timeline::SCRUB_LABEL;
 use mimic_workbench::robot_view::PoseSource;
@@ -468,4 +468,51 @@ fn a_window_with_quit_after_stops_its_loop_and_writes_what_the_loop_did() {
         "{v}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// *Learn this walk* from the HMM inspector: the loaded clip (CMU 07_01, played from its
+/// start: all of it) learned on a background thread, the primitive added to the database and
+/// recognised by the inspector's new analysis, then saved as a model file that loads again.
+#[test]
+fn learning_this_walk_from_the_inspector_adds_it_to_the_database() {
+    let state = test_state();
+    let before = state.database.as_ref().map_or(0, |d| d.len());
+    let mut h = harness(state, egui::vec2(1280.0, 1000.0));
+    h.state_mut().state.learn.name = "subject 07".to_owned();
+    h.run();
+    h.get_by_label(LEARN_LABEL).scroll_to_me();
+    h.run();
+    h.get_by_label(LEARN_LABEL).click();
+    // The panel shows a spinner while it learns: step (run() waits for a settled UI).
+    h.step();
+    assert!(
+        h.state().state.learn.busy(),
+        "the click started the learning"
+    );
+    let start = std::time::Instant::now();
+    while h.state().state.learn.busy() || h.state().state.analysis_pending() {
+        assert!(
+            start.elapsed() < WAIT,
+            "timed out waiting for the walk to be learned"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+        h.step();
+    }
+    h.run();
+    let s = &h.state().state;
+    assert!(s.learn.error.is_none(), "{:?}", s.learn.error);
+    let db = s.database.as_ref().expect("database");
+    assert_eq!(db.len(), before + 1);
+    assert!(db.primitives().iter().any(|p| p.name() == "subject 07"));
+    let names = &s.analysis.hmm.as_ref().expect("analysis ran again").names;
+    assert!(names.iter().any(|n| n == "subject 07"), "{names:?}");
+    h.get_by_label_contains("`subject 07`:");
+    // Saved on request: a model file that loads as the same primitive.
+    let dir = std::env::temp_dir().join(format!("mimic-learned-{}", std::process::id()));
+    let path = h.state_mut().state.learn.save(&dir).unwrap();
+    assert_eq!(path.file_name().unwrap(), "subject-07.json");
+    let loaded = mimic_core::primitives::PrimitiveModel::load(&path).unwrap();
+    assert_eq!(loaded.name(), "subject 07");
+    assert_eq!(loaded.n_states(), 20);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -650,6 +650,42 @@ impl HumanClip {
         }
     }
 
+    /// The frames from `t0_s` to `t1_s` (inclusive), their times re-based to start at 0,
+    /// with their contacts: a stretch of a recording to learn from or to play on its own.
+    /// An empty clip when no frame lies in the range.
+    pub fn stretch(&self, t0_s: f64, t1_s: f64) -> HumanClip {
+        let keep: Vec<usize> = (0..self.frames.len())
+            .filter(|&i| {
+                self.frames
+                    .get(i)
+                    .is_some_and(|f| f.t_s >= t0_s && f.t_s <= t1_s)
+            })
+            .collect();
+        let start_s = keep
+            .first()
+            .and_then(|&i| self.frames.get(i))
+            .map_or(0.0, |f| f.t_s);
+        let frames = keep
+            .iter()
+            .filter_map(|&i| self.frames.get(i))
+            .map(|f| {
+                let mut f = f.clone();
+                f.t_s -= start_s;
+                f
+            })
+            .collect();
+        let contacts = self
+            .contacts
+            .as_ref()
+            .map(|c| keep.iter().filter_map(|&i| c.get(i).copied()).collect());
+        HumanClip {
+            meta: self.meta.clone(),
+            rate_hz: self.rate_hz,
+            frames,
+            contacts,
+        }
+    }
+
     /// The clip resampled to `rate_hz` (linear/slerp interpolation; contacts by nearest frame).
     pub fn resample(&self, rate_hz: f64) -> HumanClip {
         let mut out = HumanClip {
@@ -740,6 +776,23 @@ mod tests {
                     .collect()
             }),
         }
+    }
+
+    #[test]
+    fn a_stretch_keeps_its_frames_and_contacts_from_time_zero() {
+        let clip = moving_clip(true);
+        let s = clip.stretch(0.015, 0.03);
+        // Frames at 0.02 and 0.03 s: re-based to 0 and 0.01 s, their pelvis and contacts kept.
+        assert_eq!(s.frames.len(), 2);
+        assert!(s.frames[0].t_s.abs() < 1e-12 && (s.frames[1].t_s - 0.01).abs() < 1e-12);
+        let x = s.frames[1].position(Segment::Pelvis).map(|p| p.x);
+        assert!(x.is_some_and(|x| (x - 0.03).abs() < 1e-12), "{x:?}");
+        let c = s.contacts.as_deref().unwrap_or_default();
+        assert_eq!(c, &clip.contacts.as_deref().unwrap_or_default()[2..4]);
+        assert_eq!(s.rate_hz, clip.rate_hz);
+        // Nothing in range: an empty clip; the whole range: the clip itself.
+        assert!(clip.stretch(1.0, 2.0).frames.is_empty());
+        assert_eq!(clip.stretch(-1.0, 1.0), clip);
     }
 
     #[test]

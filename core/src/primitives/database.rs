@@ -484,6 +484,20 @@ impl PrimitiveDatabase {
         Ok(Self { primitives })
     }
 
+    /// This database with `primitive` added, or put in place of the primitive of its name
+    /// (a person's walk learned again replaces the earlier one).
+    ///
+    /// # Errors
+    /// [`PrimitiveError::Incompatible`] when its features differ from the database's.
+    pub fn with_primitive(&self, primitive: PrimitiveModel) -> Result<Self> {
+        let mut primitives = self.primitives.clone();
+        match primitives.iter_mut().find(|p| p.name() == primitive.name()) {
+            Some(slot) => *slot = primitive,
+            None => primitives.push(primitive),
+        }
+        Self::new(primitives)
+    }
+
     /// Loads every file (each a primitive model file).
     pub fn load(paths: &[PathBuf]) -> Result<Self> {
         let mut v = Vec::with_capacity(paths.len());

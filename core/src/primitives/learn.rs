@@ -318,6 +318,54 @@ fn recognition_calibration(
     })
 }
 
+/// How much of a person's motion *learn this walk* takes: the last this many seconds (s).
+pub const LEARN_THIS_WALK_S: f64 = 20.0;
+
+/// Shortest stretch *learn this walk* accepts (s): about two gait cycles.
+pub const LEARN_THIS_WALK_MIN_S: f64 = 2.0;
+
+/// Learns a walking primitive of the person in front of the sensors (the workbench's *learn
+/// this walk*): `clip`'s frames from `t0_s` to `t1_s` (at most [`LEARN_THIS_WALK_S`] are
+/// used, the last ones), with the bundled walking model's options (features normalised by
+/// leg length, gait cycles from the stance, 20 states), named `name`. The model joins a
+/// database with the bundled ones (same features).
+///
+/// # Errors
+/// [`PrimitiveError::InvalidParameter`] for a stretch shorter than
+/// [`LEARN_THIS_WALK_MIN_S`] or an empty name; the learning's errors (e.g. no gait cycle in
+/// the stretch: [`PrimitiveError::NoData`]).
+pub fn learn_this_walk(
+    clip: &HumanClip,
+    t0_s: f64,
+    t1_s: f64,
+    name: &str,
+) -> Result<(PrimitiveModel, LearnReport)> {
+    let name = name.trim();
+    if name.is_empty() {
+        return Err(PrimitiveError::InvalidParameter {
+            field: "name".into(),
+            reason: "a learned primitive needs a name".into(),
+        });
+    }
+    let t0_s = t0_s.max(t1_s - LEARN_THIS_WALK_S);
+    let stretch = clip.stretch(t0_s, t1_s);
+    if stretch.duration_s() < LEARN_THIS_WALK_MIN_S || stretch.frames.is_empty() {
+        return Err(PrimitiveError::InvalidParameter {
+            field: "stretch".into(),
+            reason: format!(
+                "{:.1} s of motion from {t0_s:.2} s to {t1_s:.2} s; at least {LEARN_THIS_WALK_MIN_S} s of walking are needed",
+                stretch.duration_s()
+            ),
+        });
+    }
+    let opts = LearnOptions {
+        name: name.to_owned(),
+        ..LearnOptions::default()
+    };
+    let label = format!("{} {t0_s:.2}-{t1_s:.2} s", clip.meta.source);
+    learn_primitive(&[(label, stretch)], &opts, &mut |_, _| {})
+}
+
 /// Learns a primitive from `(name, clip)` pairs (names go into the model's training info).
 /// `on_iteration(i, loglik)` reports every EM iteration.
 pub fn learn_primitive(

@@ -74,8 +74,9 @@ pub fn bundled_sway_path() -> std::path::PathBuf {
 
 pub use eval::{evaluate_prediction, EvalOptions, LeadStats, PredictionEval, TimingStats};
 pub use learn::{
-    base_standing_frame, build_training_clips, learn_primitive, squat_clip, standing_clip,
-    BuildKind, CycleSource, LearnOptions, LearnReport,
+    base_standing_frame, build_training_clips, learn_primitive, learn_this_walk, squat_clip,
+    standing_clip, BuildKind, CycleSource, LearnOptions, LearnReport, LEARN_THIS_WALK_MIN_S,
+    LEARN_THIS_WALK_S,
 };
 pub use predictor::{PredictedChange, Prediction, Predictor, PredictorOptions, Recognition};
 pub use reproduce::{reproduce_primitive, ReproducedTrajectory};

@@ -385,3 +385,60 @@ fn learned_model_round_trips() {
         }
     }
 }
+
+/// *Learn this walk*: one trial of a person (CMU 12_02, 5.6 s) learned as the workbench
+/// learns the walk in front of the sensors, then the person's other trials (12_01, 12_03)
+/// predicted with that model alone: no stance change missed, and timing as the source
+/// paper's Table 1 protocol gives for one person's model on their other walks.
+#[test]
+fn learning_this_walk_predicts_the_persons_other_walks() {
+    use mimic_core::primitives::{learn_this_walk, LEARN_THIS_WALK_MIN_S};
+    let dir = repo_root().join("assets/mocap/cmu/subject12");
+    let walk = load_clip(&dir.join("12_02.bvh")).unwrap();
+    let (model, report) = learn_this_walk(&walk, 0.0, walk.duration_s(), "subject 12").unwrap();
+    assert_eq!(model.name(), "subject 12");
+    assert!(report.n_cycles >= 2, "{report:?}");
+    eprintln!(
+        "learned `{}` from {} frames, {} cycles of {:.3} s in {:.2} s",
+        model.name(),
+        report.n_frames,
+        report.n_cycles,
+        report.period_s,
+        report.learn_time_s
+    );
+    // It joins the bundled database (same features) and replaces itself when learned again.
+    let db = shipped_db().with_primitive(model.clone()).unwrap();
+    assert_eq!(db.len(), 4);
+    assert_eq!(db.with_primitive(model.clone()).unwrap().len(), 4);
+    let own = PrimitiveDatabase::new(vec![model]).unwrap();
+    let others: Vec<(String, HumanClip)> = ["12_01.bvh", "12_03.bvh"]
+        .iter()
+        .map(|f| (f.to_string(), load_clip(&dir.join(f)).unwrap()))
+        .collect();
+    let e = evaluate_prediction(
+        &own,
+        &others,
+        &EvalOptions::default(),
+        &PredictorOptions::default(),
+    )
+    .unwrap();
+    let s = &e.timing_error_s;
+    eprintln!(
+        "12_01 + 12_03 with the learned model: {} changes, {} missed, mean {:+.3} s, sd {:.3} s",
+        e.stance_changes, e.missed, s.mean, s.sd
+    );
+    assert!(e.stance_changes >= 8, "{} stance changes", e.stance_changes);
+    assert_eq!(e.missed, 0, "missed stance changes");
+    assert!(s.mean.abs() <= 0.05 && s.sd <= 0.12, "timing {s:?}");
+    // Too short a stretch or no name: typed errors, nothing learned.
+    let short = learn_this_walk(&walk, 1.0, 1.0 + 0.5 * LEARN_THIS_WALK_MIN_S, "x");
+    assert!(
+        matches!(short, Err(PrimitiveError::InvalidParameter { ref field, .. }) if field == "stretch"),
+        "{short:?}"
+    );
+    let unnamed = learn_this_walk(&walk, 0.0, walk.duration_s(), "  ");
+    assert!(
+        matches!(unnamed, Err(PrimitiveError::InvalidParameter { ref field, .. }) if field == "name"),
+        "{unnamed:?}"
+    );
+}
