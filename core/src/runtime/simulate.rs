@@ -436,6 +436,9 @@ pub fn balance_table(
 /// fallen.
 pub struct SimFigures {
     human_changes: Vec<(f64, Stance, Stance)>,
+    /// The human's stance changes come from the pipeline's causal stance estimate, tick by
+    /// tick (a live stream: no clip to take them from), and the last one seen.
+    observed_changes: Option<Stance>,
     sole: SoleGeometry,
     sole_from_ankle: Iso3,
     t0_s: Option<f64>,
@@ -472,6 +475,7 @@ impl SimFigures {
     ) -> Self {
         Self {
             human_changes,
+            observed_changes: None,
             sole: params.balance.sole,
             // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
             sole_from_ankle: Iso3::translation(0.0, 0.0, -params.balance.sole.sole_z_in_foot_m),
@@ -504,6 +508,24 @@ impl SimFigures {
         let ticks = (duration_s.max(0.0) / self.dt_s.max(1e-4)).ceil() as usize + 2;
         self.margins.reserve(ticks);
         self.cop_margins.reserve(ticks);
+        // A walk changes stance about four times a second; room for ten.
+        let changes = (duration_s.max(0.0) * 10.0).ceil() as usize + 16;
+        self.planned_lifts.reserve(changes);
+        for v in &mut self.left_ground {
+            v.reserve(changes);
+        }
+        if self.observed_changes.is_some() {
+            self.human_changes.reserve(changes);
+        }
+        self
+    }
+
+    /// Takes the human's stance changes from the pipeline's causal stance estimate as the
+    /// run goes (a live stream has no clip to take them from; call before
+    /// [`Self::reserving_for`]). They are the estimate's, so a delay counts from when the
+    /// pipeline saw the change, not from the human's true lift.
+    pub fn observing_human_stance(mut self) -> Self {
+        self.observed_changes = Some(Stance::DS);
         self
     }
 
@@ -625,6 +647,13 @@ impl TickObserver for SimFigures {
             if self.planned_lifts.len() < self.planned_lifts.capacity() {
                 self.planned_lifts.push(lift);
             }
+        }
+        if let Some(last) = self.observed_changes {
+            if output.stance != last && self.human_changes.len() < self.human_changes.capacity() {
+                let t = output.time_s - self.t0_s.unwrap_or(output.time_s);
+                self.human_changes.push((t, last, output.stance));
+            }
+            self.observed_changes = Some(output.stance);
         }
         Ok(())
     }
@@ -795,4 +824,57 @@ pub fn simulate_observed(
         median: report.timing.median_s * 1e6,
         p99: report.timing.p99_s * 1e6,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Ticks of a human who lifts the right foot at 1.0 s (left support until 2.0 s), the
+    /// planner lifting the robot's at 1.05 s.
+    fn one_step(figures: &mut SimFigures) {
+        let input = TickInput::empty();
+        let mut out = TickOutput::empty();
+        for k in 0..300u32 {
+            out.tick = u64::from(k);
+            out.time_s = f64::from(k) * 0.01;
+            out.stance = if (100..200).contains(&k) {
+                Stance::LS
+            } else {
+                Stance::DS
+            };
+            out.balance.lift = (k == 105).then_some(LiftEvent {
+                support: Foot::Left,
+                human_t_s: 1.0,
+                robot_t_s: 1.05,
+                delay_s: 0.05,
+                predicted: false,
+            });
+            figures.on_tick(&input, &out).unwrap();
+        }
+    }
+
+    /// A live stream has no clip to take the human's stance changes from: the figures take
+    /// them from the pipeline's causal stance, and the robot's lift of that step is matched.
+    /// (`mimic run` from a live stream reported 0 human lifts.)
+    #[test]
+    fn a_live_run_counts_the_lifts_the_pipeline_saw() {
+        let params = RuntimeParams::default();
+        let mut live = SimFigures::new(Vec::new(), &params, 0.01, None)
+            .observing_human_stance()
+            .reserving_for(3.0);
+        one_step(&mut live);
+        let r = live.report(TickTimeStats::default());
+        assert_eq!(r.stance_changes, 2, "DS -> LS and LS -> DS");
+        assert_eq!(r.lifts.len(), 1);
+        let lift = &r.lifts[0];
+        assert_eq!(lift.foot, Foot::Right);
+        assert!((lift.human_t_s - 1.0).abs() < 1e-9, "{lift:?}");
+        assert_eq!(lift.robot_lift_t_s, Some(1.05));
+        // Without a clip and without observing: nothing to count.
+        let mut blind = SimFigures::new(Vec::new(), &params, 0.01, None).reserving_for(3.0);
+        one_step(&mut blind);
+        let r = blind.report(TickTimeStats::default());
+        assert_eq!((r.stance_changes, r.lifts.len()), (0, 0));
+    }
 }

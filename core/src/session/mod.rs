@@ -669,11 +669,13 @@ fn sim_figures(
         Source::Clip(c) => c.changes_until(measured_s),
         Source::Mvn(..) => Vec::new(),
     };
-    Some(
-        SimFigures::new(changes, pipeline.params(), robot.nominal_cycle_s(), None)
-            .with_limits(pipeline.safety().config().limits.clone())
-            .reserving_for(measured_s),
-    )
+    let figures = SimFigures::new(changes, pipeline.params(), robot.nominal_cycle_s(), None)
+        .with_limits(pipeline.safety().config().limits.clone());
+    let figures = match source {
+        Source::Clip(_) => figures,
+        Source::Mvn(..) => figures.observing_human_stance(),
+    };
+    Some(figures.reserving_for(measured_s))
 }
 
 /// The rerun logger of `--rrd` / `--rerun` (`None` without either).
