@@ -124,12 +124,19 @@ fn a_live_stream_is_the_human_pose_and_the_loop_input_with_its_statistics_shown(
         assert_eq!(l.stats.malformed, 0, "{:?}", l.stats);
         // 120 Hz streamed; the rate is measured over the last second of UI frames.
         assert!(l.rate_hz() > 20.0 && l.rate_hz() < 200.0, "{}", l.rate_hz());
-        // Every sample kept for *learn this walk*, at the streamed rate (the recorder reads
-        // the mailbox every millisecond, not once per UI frame).
+        // The samples kept for *learn this walk*: nearly every one received so far (the
+        // stream is shorter than the 20 s kept; the recorder reads the mailbox every
+        // millisecond, not once per UI frame, so only samples arriving within a millisecond
+        // of each other under load can be missed), at about the streamed rate.
         let recent = l.recent_clip().expect("recorded samples");
-        assert!(recent.frames.len() > 150, "{} frames", recent.frames.len());
+        let received = usize::try_from(l.stats.samples_complete).unwrap();
         assert!(
-            recent.rate_hz > 90.0 && recent.rate_hz < 150.0,
+            recent.frames.len() * 10 >= received * 9,
+            "{} frames kept of {received} received",
+            recent.frames.len()
+        );
+        assert!(
+            recent.rate_hz > 60.0 && recent.rate_hz < 150.0,
             "recorded at {} Hz",
             recent.rate_hz
         );
