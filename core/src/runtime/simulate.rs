@@ -643,7 +643,15 @@ impl TickObserver for SimFigures {
         if let Some(m) = b.zmp_margin_m {
             self.margins.push(m);
         }
-        if let Some(lift) = b.lift {
+        if let Some(mut lift) = b.lift {
+            if self.observed_changes.is_some() {
+                // The balance stage's clock starts with its first mocap frame, which a live
+                // stream may send seconds into the run: its times, moved onto the run's (the
+                // lift is this tick), meet the observed changes.
+                let shift_s = output.time_s - self.t0_s.unwrap_or(output.time_s) - lift.robot_t_s;
+                lift.human_t_s += shift_s;
+                lift.robot_t_s += shift_s;
+            }
             if self.planned_lifts.len() < self.planned_lifts.capacity() {
                 self.planned_lifts.push(lift);
             }
@@ -831,7 +839,7 @@ mod tests {
     use super::*;
 
     /// Ticks of a human who lifts the right foot at 1.0 s (left support until 2.0 s), the
-    /// planner lifting the robot's at 1.05 s.
+    /// planner lifting the robot's at 1.05 s, on a balance clock that started at 0.4 s.
     fn one_step(figures: &mut SimFigures) {
         let input = TickInput::empty();
         let mut out = TickOutput::empty();
@@ -843,10 +851,11 @@ mod tests {
             } else {
                 Stance::DS
             };
+            // The balance stage's clock started 0.4 s into the run (its first mocap frame).
             out.balance.lift = (k == 105).then_some(LiftEvent {
                 support: Foot::Left,
-                human_t_s: 1.0,
-                robot_t_s: 1.05,
+                human_t_s: 1.0 - 0.4,
+                robot_t_s: 1.05 - 0.4,
                 delay_s: 0.05,
                 predicted: false,
             });
@@ -870,7 +879,8 @@ mod tests {
         let lift = &r.lifts[0];
         assert_eq!(lift.foot, Foot::Right);
         assert!((lift.human_t_s - 1.0).abs() < 1e-9, "{lift:?}");
-        assert_eq!(lift.robot_lift_t_s, Some(1.05));
+        let robot = lift.robot_lift_t_s.expect("the robot's lift matched");
+        assert!((robot - 1.05).abs() < 1e-9, "{lift:?}");
         // Without a clip and without observing: nothing to count.
         let mut blind = SimFigures::new(Vec::new(), &params, 0.01, None).reserving_for(3.0);
         one_step(&mut blind);
