@@ -190,6 +190,15 @@ impl LiveStream {
         newer
     }
 
+    /// How long the recorded stretch is (s); `None` before two samples.
+    pub fn recent_span_s(&self) -> Option<f64> {
+        let history = self.recorder.as_ref()?.history.lock().ok()?;
+        let (first, _) = history.front()?;
+        let (last, _) = history.back()?;
+        let span_s = last.duration_since(*first).as_secs_f64();
+        (history.len() >= 2 && span_s > 0.0).then_some(span_s)
+    }
+
     /// The stream's last [`HISTORY_S`] (at most) as a clip: every sample the receiver took,
     /// at their mean arrival rate (times from 0, uniformly spaced). `None` before two samples.
     pub fn recent_clip(&self) -> Option<mimic_core::mocap::skeleton::HumanClip> {

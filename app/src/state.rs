@@ -236,6 +236,11 @@ impl LoadedClip {
     }
 }
 
+/// How *learn this walk* names a stretch of a live stream.
+fn live_stretch_description(duration_s: f64, url: &str) -> String {
+    format!("the last {duration_s:.1} s of {url}")
+}
+
 /// Index of the last time stamp at or before `t_s` (0 before the first).
 pub fn frame_index(times_s: &[f64], t_s: f64) -> Option<usize> {
     if times_s.is_empty() {
@@ -767,21 +772,43 @@ impl WorkbenchState {
 
     /// What *learn this walk* would learn from now: the live stream's last
     /// [`mimic_core::primitives::LEARN_THIS_WALK_S`] while one is open, else the loaded clip up to the
-    /// playhead ([`crate::learn::clip_stretch_s`]): `(clip, t0_s, t1_s, description)`.
+    /// playhead ([`crate::learn::clip_stretch_s`]): `(clip, t0_s, t1_s, description)`. Copies the
+    /// motion: call it to learn, [`Self::walk_to_learn_description`] to show it.
     pub fn walk_to_learn(&self) -> Option<(HumanClip, f64, f64, String)> {
         if let Some(clip) = self.live.as_ref().and_then(LiveStream::recent_clip) {
             let d = clip.duration_s();
-            let from = format!("the last {d:.1} s of {}", clip.meta.source);
+            let from = live_stretch_description(d, &clip.meta.source);
             return Some((clip, 0.0, d, from));
         }
+        let (loaded, t0, t1, from) = self.clip_stretch_to_learn()?;
+        Some((HumanClip::clone(&loaded.clip), t0, t1, from))
+    }
+
+    /// What [`Self::walk_to_learn`] would learn from, said without copying the motion (the
+    /// panel shows it every frame).
+    pub fn walk_to_learn_description(&self) -> Option<String> {
+        if let Some(l) = self.live.as_ref() {
+            if let Some(d) = l.recent_span_s() {
+                return Some(live_stretch_description(d, &l.url));
+            }
+        }
+        self.clip_stretch_to_learn().map(|(_, _, _, from)| from)
+    }
+
+    /// The loaded clip, the stretch of it *learn this walk* takes and its description.
+    fn clip_stretch_to_learn(&self) -> Option<(&LoadedClip, f64, f64, String)> {
         let loaded = self.loaded.as_ref()?;
         let (t0, t1) = crate::learn::clip_stretch_s(loaded.clip.duration_s(), self.playback.t_s);
         let name = loaded.path.file_name().map_or_else(
             || loaded.path.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         );
-        let from = format!("{name} from {t0:.1} s to {t1:.1} s");
-        Some((HumanClip::clone(&loaded.clip), t0, t1, from))
+        Some((
+            loaded,
+            t0,
+            t1,
+            format!("{name} from {t0:.1} s to {t1:.1} s"),
+        ))
     }
 
     /// Starts *learn this walk* on [`Self::walk_to_learn`] (nothing to learn from: says so).

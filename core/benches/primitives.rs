@@ -14,9 +14,9 @@ use std::path::{Path, PathBuf};
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mimic_core::mocap::load::load_clip;
-use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
+use mimic_core::mocap::looping::LoopedPlayback;
 use mimic_core::mocap::skeleton::HumanClip;
-use mimic_core::mocap::stance::{estimate_clip, StanceParams};
+use mimic_core::mocap::stance::StanceParams;
 use mimic_core::primitives::{
     learn_primitive, learn_this_walk, LearnOptions, Predictor, PredictorOptions, PrimitiveDatabase,
 };
@@ -89,14 +89,7 @@ fn bench_predictor(c: &mut Criterion) {
 /// `duration_s` of a clip played on in its phase-matched loop (the performer carried on).
 fn looped_walk(path: &Path, duration_s: f64) -> HumanClip {
     let clip = load_clip(path).unwrap();
-    let track = estimate_clip(&clip, &StanceParams::default());
-    let t0 = clip.frames.first().unwrap().t_s;
-    let changes: Vec<_> = track
-        .changes
-        .iter()
-        .map(|c| (c.t_s - t0, c.from, c.to))
-        .collect();
-    let mut playback = LoopedPlayback::with_changes(LoopPlan::find(&clip, &changes), changes);
+    let mut playback = LoopedPlayback::of_clip(&clip, &StanceParams::default());
     let n = (duration_s * clip.rate_hz) as usize;
     let mut frame = clip.frames[0].clone();
     let mut frames = Vec::with_capacity(n);

@@ -314,7 +314,7 @@ pub const LEARN_LABEL: &str = "Learn this walk";
 /// *Learn this walk*: the name, what it learns from, the button, and what was learned.
 fn learn_ui(ui: &mut egui::Ui, state: &mut WorkbenchState) {
     ui.label(egui::RichText::new("A primitive of this person").strong());
-    let source = state.walk_to_learn().map(|(_, _, _, from)| from);
+    let source = state.walk_to_learn_description();
     ui.horizontal(|ui| {
         let l = ui.label("name");
         ui.text_edit_singleline(&mut state.learn.name)

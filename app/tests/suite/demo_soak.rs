@@ -324,18 +324,12 @@ fn looped_stream(
     f32: bool,
     duration_s: f64,
 ) -> mimic_core::mocap::skeleton::HumanClip {
-    use mimic_core::mocap::looping::{LoopPlan, LoopedPlayback};
-    use mimic_core::mocap::stance::{estimate_clip, StanceParams};
+    use mimic_core::mocap::looping::LoopedPlayback;
+    use mimic_core::mocap::stance::StanceParams;
     let clip = mimic_core::mocap::load::load_clip(std::path::Path::new(file))
         .unwrap()
         .resample(rate_hz);
-    let t0 = clip.frames[0].t_s;
-    let changes: Vec<_> = estimate_clip(&clip, &StanceParams::default())
-        .changes
-        .iter()
-        .map(|c| (c.t_s - t0, c.from, c.to))
-        .collect();
-    let mut playback = LoopedPlayback::with_changes(LoopPlan::find(&clip, &changes), changes);
+    let mut playback = LoopedPlayback::of_clip(&clip, &StanceParams::default());
     let mut frame = clip.frames[0].clone();
     let n = (duration_s * rate_hz) as usize;
     let mut frames = Vec::with_capacity(n);

@@ -228,6 +228,18 @@ impl LoopedPlayback {
         }
     }
 
+    /// Playback of `clip` as a sender or a test loops it: its stance changes estimated with
+    /// `params` give the loop ([`LoopPlan::find`]) and phase-match its jumps.
+    pub fn of_clip(clip: &HumanClip, params: &super::stance::StanceParams) -> Self {
+        let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
+        let changes: Vec<(f64, Stance, Stance)> = super::stance::estimate_clip(clip, params)
+            .changes
+            .iter()
+            .map(|c| (c.t_s - t0, c.from, c.to))
+            .collect();
+        Self::with_changes(LoopPlan::find(clip, &changes), changes)
+    }
+
     /// The loop.
     pub fn plan(&self) -> &LoopPlan {
         &self.plan

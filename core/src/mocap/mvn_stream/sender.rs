@@ -28,9 +28,9 @@ use super::codec::{
     HEADER_LEN, MAX_DATAGRAM_INDEX, MAX_UDP_PAYLOAD, QUATERNION_ITEM_LEN,
 };
 use super::StreamError;
-use crate::mocap::looping::{LoopPlan, LoopedPlayback, PlaybackStep};
+use crate::mocap::looping::{LoopedPlayback, PlaybackStep};
 use crate::mocap::skeleton::{HumanClip, HumanFrame, LengthUnit, Segment, SEGMENT_COUNT};
-use crate::mocap::stance::{estimate_clip, Stance, StanceParams};
+use crate::mocap::stance::StanceParams;
 use serde::Serialize;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr, ToSocketAddrs, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -514,7 +514,7 @@ impl MvnSender {
     }
 
     /// Streams `clip` (at `rate_hz`, its own rate) looping seamlessly until `stop` is set:
-    /// the clip's stance changes give the loop ([`LoopPlan::find`]) and each wrap carries
+    /// the clip's stance changes give the loop ([`LoopedPlayback::of_clip`]) and each wrap carries
     /// the performer on ([`LoopedPlayback`]).
     fn stream_looped(
         &mut self,
@@ -522,13 +522,7 @@ impl MvnSender {
         rate_hz: f64,
         stop: &AtomicBool,
     ) -> Result<SendReport, StreamError> {
-        let t0 = clip.frames.first().map_or(0.0, |f| f.t_s);
-        let changes: Vec<(f64, Stance, Stance)> = estimate_clip(clip, &StanceParams::default())
-            .changes
-            .iter()
-            .map(|c| (c.t_s - t0, c.from, c.to))
-            .collect();
-        let mut playback = LoopedPlayback::with_changes(LoopPlan::find(clip, &changes), changes);
+        let mut playback = LoopedPlayback::of_clip(clip, &StanceParams::default());
         let Some(mut frame) = clip.frames.first().cloned() else {
             return Err(StreamError::EmptyClip {
                 clip: clip.meta.source.clone(),
