@@ -131,10 +131,10 @@ fn drive(jumps: bool) {
         let mut it = v.split(',');
         let file = it.next().unwrap();
         let rate: f64 = it.next().unwrap().parse().unwrap();
-        let f32 = it.next() == Some("f32");
+        let wire = it.next().unwrap_or("");
         vec![(
             0.0,
-            ScriptEvent::LiveInput(Arc::new(looped_stream(file, rate, f32, duration_s() + 5.0))),
+            ScriptEvent::LiveInput(Arc::new(looped_stream(file, rate, wire, duration_s() + 5.0))),
         )]
     } else if std::env::var("SOAK_EVENTS").is_ok_and(|v| v == "0") {
         Vec::new()
@@ -321,9 +321,12 @@ fn drive(jumps: bool) {
 fn looped_stream(
     file: &str,
     rate_hz: f64,
-    f32: bool,
+    wire: &str,
     duration_s: f64,
 ) -> mimic_core::mocap::skeleton::HumanClip {
+    use mimic_core::mocap::mvn_stream::codec::{quaternion_item_from_pose, quaternion_item_pose};
+    use mimic_core::mocap::skeleton::{FootPoints, LengthUnit, Side, SideSegments};
+    let f32 = wire == "f32";
     use mimic_core::mocap::looping::LoopedPlayback;
     use mimic_core::mocap::stance::StanceParams;
     let clip = mimic_core::mocap::load::load_clip(std::path::Path::new(file))
@@ -343,6 +346,20 @@ fn looped_stream(
                 for c in p.translation.vector.iter_mut() {
                     *c = f64::from(*c as f32);
                 }
+            }
+        }
+        if wire == "mvn" || wire == "feet" {
+            if wire == "mvn" {
+                f.t_s = (t * 1000.0).round() * 1e-3;
+                for p in f.segments.iter_mut().flatten() {
+                    *p = quaternion_item_pose(&quaternion_item_from_pose(1, p, LengthUnit::Metres), LengthUnit::Metres);
+                }
+            }
+            for side in Side::BOTH {
+                f.feet[side.index()] = match (f.pose(side.foot()), f.pose(side.toe())) {
+                    (Some(h), Some(t)) => Some(FootPoints::from_mvn_segments(h, t)),
+                    _ => None,
+                };
             }
         }
         frames.push(f);

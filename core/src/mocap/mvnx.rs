@@ -21,8 +21,9 @@
 //! Foot points of the [`HumanClip`]: the heel is the MVN foot point `p{Side}HeelFoot` and the
 //! toe the toe point `p{Side}Toe`, both mapped to the world with the segment poses (these are
 //! sole points: in the calibration poses of both sample files they sit within 15 mm of the
-//! ground). When a file lacks these points the foot origin (ankle) is used as heel and the toe
-//! origin (ball of the foot) as toe; [`MvnxFile::foot_points_source`] tells which.
+//! ground). When a file lacks these points they are placed from the Foot (ankle) and Toe (ball)
+//! segments as MVN's body model places them ([`FootPoints::from_mvn_segments`]);
+//! [`MvnxFile::foot_points_source`] tells which.
 //!
 //! Errors name the file, the line and the byte offset ([`MvnxError`]).
 
@@ -172,7 +173,8 @@ pub struct MvnxFrame {
 pub enum FootPointsSource {
     /// MVN sole points `p{Side}HeelFoot` / `p{Side}Toe` mapped by the segment poses.
     SolePoints,
-    /// Foot origin (ankle) as heel, toe origin (ball of the foot) as toe.
+    /// Placed from the Foot (ankle) and Toe (ball of the foot) segments as MVN's body model
+    /// places its sole points ([`crate::mocap::skeleton::FootPoints::from_mvn_segments`]).
     SegmentOrigins,
 }
 
@@ -827,10 +829,7 @@ impl MvnxFile {
                     heel_in_world: (foot * nalgebra::Point3::from(heel_in_foot)).coords,
                     toe_in_world: (toe * nalgebra::Point3::from(toe_in_toe)).coords,
                 },
-                _ => FootPoints {
-                    heel_in_world: foot.translation.vector,
-                    toe_in_world: toe.translation.vector,
-                },
+                _ => FootPoints::from_mvn_segments(foot, toe),
             };
             out.feet[side.index()] = Some(pts);
         }

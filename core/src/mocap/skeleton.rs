@@ -220,13 +220,45 @@ impl SideSegments for Side {
 /// Ground-contact points of one foot in the world frame.
 #[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FootPoints {
-    /// Back of the foot (heel marker, or the ankle for skeletons without a heel).
+    /// Back of the foot (heel marker, a skeleton's heel point, or one placed on the sole
+    /// behind the ankle: [`FootPoints::from_mvn_segments`]).
     pub heel_in_world: Vec3,
-    /// Front of the foot (toe marker, toe end site, or toe segment origin).
+    /// Front of the foot (toe marker, toe end site or toe point).
     pub toe_in_world: Vec3,
 }
 
+/// The MVN body model's heel (`pHeelFoot`) as fractions of the horizontal ankle → ball
+/// distance in the foot frame: in the bundled MVNX sample (`Meri-020.mvnx`) the heel lies
+/// 0.0396 m behind the ankle and 0.0132 m below the ball, for a ball 0.1343 m ahead of it.
+pub const MVN_HEEL_BEHIND: f64 = 0.295;
+/// See [`MVN_HEEL_BEHIND`].
+pub const MVN_HEEL_BELOW_BALL: f64 = 0.098;
+
 impl FootPoints {
+    /// The sole points of a foot known only by its MVN segments (a live MVN stream, an MVNX
+    /// file without sole points): the Foot segment's origin is the ankle, the Toe's the ball
+    /// of the foot, the foot frame aligned with the world in the neutral pose (Z up). The
+    /// heel lies on the sole behind the ankle, placed by the foot's own ankle → ball length
+    /// as MVN's body model places its `pHeelFoot` ([`MVN_HEEL_BEHIND`],
+    /// [`MVN_HEEL_BELOW_BALL`]); the toe point is the ball itself, a centimetre above the
+    /// sole (a toe tip placed ahead of it would be 6 cm off for sources whose Toe segment
+    /// already ends at the tip, as BVH files without a toe joint do). The ankle itself is no
+    /// sole point: it stands 8-9 cm above the ground, and a stance estimate on it lands
+    /// late on every heel strike.
+    pub fn from_mvn_segments(world_from_foot: &Iso3, world_from_toe: &Iso3) -> FootPoints {
+        let ball_in_world = world_from_toe.translation.vector;
+        let ball_in_foot =
+            world_from_foot.inverse_transform_point(&nalgebra::Point3::from(ball_in_world));
+        let ahead = Vec3::new(ball_in_foot.x, ball_in_foot.y, 0.0);
+        let length_m = ahead.norm();
+        let heel_in_foot = -MVN_HEEL_BEHIND * ahead
+            + Vec3::new(0.0, 0.0, ball_in_foot.z - MVN_HEEL_BELOW_BALL * length_m);
+        FootPoints {
+            heel_in_world: (world_from_foot * nalgebra::Point3::from(heel_in_foot)).coords,
+            toe_in_world: ball_in_world,
+        }
+    }
+
     /// Height of the lowest contact point above the ground.
     pub fn min_height_m(&self) -> f64 {
         self.heel_in_world.z.min(self.toe_in_world.z)
@@ -741,6 +773,37 @@ impl HumanClip {
 
 #[cfg(test)]
 mod tests {
+
+    /// MVN's heel comes back from the segments alone: the bundled MVNX sample's foot (ball
+    /// 0.1343 m ahead of the ankle and 0.0787 m below it) gives its `pRightHeelFoot`, in any
+    /// orientation of the foot and bend of the toes; the toe point is the ball.
+    #[test]
+    fn mvn_sole_points_come_from_the_foot_and_toe_segments() {
+        let check = |world_from_foot: Iso3, toe_bend_rad: f64| {
+            let toe_in_foot = Iso3::from_parts(
+                nalgebra::Translation3::new(0.134277, 0.0, -0.078689),
+                Quat::from_axis_angle(&Vec3::y_axis(), toe_bend_rad),
+            );
+            let world_from_toe = world_from_foot * toe_in_foot;
+            let p = FootPoints::from_mvn_segments(&world_from_foot, &world_from_toe);
+            let heel = world_from_foot.inverse_transform_point(&p.heel_in_world.into());
+            assert!((heel.coords - Vec3::new(-0.039596, 0.0, -0.091847)).norm() < 5e-4, "{heel}");
+            assert_eq!(p.toe_in_world, world_from_toe.translation.vector);
+        };
+        check(Iso3::identity(), 0.0);
+        let turned = Iso3::from_parts(
+            nalgebra::Translation3::new(0.3, -0.1, 0.09),
+            Quat::from_euler_angles(0.1, -0.3, 2.5),
+        );
+        check(turned, 0.0);
+        check(turned, -0.4);
+        // Flat on the ground, the heel lies on the sole, nine centimetres under the ankle.
+        let flat = Iso3::translation(0.0, 0.0, 0.0918);
+        let ball = flat * Iso3::translation(0.134277, 0.0, -0.078689);
+        let p = FootPoints::from_mvn_segments(&flat, &ball);
+        assert!(p.heel_in_world.z.abs() < 1e-3, "{p:?}");
+    }
+
     use super::*;
 
     #[test]

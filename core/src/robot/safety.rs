@@ -617,6 +617,10 @@ impl SafetyLayer {
     ) -> Result<Self, SafetyError> {
         config.validate()?;
         let stand = config.stand_pose_rad;
+        // Before any command the joints hold at the stand stiffness, scaled by the power
+        // ramp: a layer that starts without input (a live stream not yet arrived) holds the
+        // measured pose and blends to the safe pose instead of holding it limp.
+        let hold_stiffness = [config.stand_stiffness; JOINT_COUNT];
         Ok(Self {
             config,
             events: SafetyEvents::default(),
@@ -633,7 +637,7 @@ impl SafetyLayer {
             clock_s: 0.0,
             last_state_time_s: None,
             last_output_rad: None,
-            last_stiffness: [0.0; JOINT_COUNT],
+            last_stiffness: hold_stiffness,
             imu_invalid_since_s: None,
             position_clamp_active: [false; JOINT_COUNT],
             velocity_clamp_active: [false; JOINT_COUNT],
@@ -1440,6 +1444,41 @@ mod tests {
         assert_eq!(layer.events().count(SafetyEventKind::RampUpStarted), 1);
         assert_eq!(layer.events().count(SafetyEventKind::RampDownStarted), 1);
         assert_eq!(layer.events().count(SafetyEventKind::StiffnessOff), 1);
+    }
+
+    /// A run whose input has not arrived yet (a live stream that starts seconds after the
+    /// loop) holds the measured pose at the stand stiffness, then blends to the safe pose.
+    /// (The layer used to hold the pose at stiffness 0, the stiffness it had never
+    /// commanded: the simulated NAO collapsed backwards before the first frame came.)
+    #[test]
+    fn without_input_from_the_start_the_pose_is_held_stiff() {
+        let mut c = config();
+        c.stiffness_ramp_up_s = 0.05;
+        c.dropout_hold_s = 0.5;
+        let hold = c.dropout_hold_s;
+        let stand_stiffness = c.stand_stiffness;
+        let mut layer = SafetyLayer::new(c).unwrap();
+        layer.start();
+        let waiting = ControllerOutput {
+            input_fresh: false,
+            ..tracking([f64::NAN; JOINT_COUNT])
+        };
+        let mut out = RobotCommand::default();
+        let mut t = 0.0;
+        let mut measured = upright_state(t);
+        measured.joints.position_rad = layer.config().stand_pose_rad;
+        measured.joints.position_rad[2] += 0.05; // the left hip pitch as it settled
+        let mut steps = 0;
+        while t < hold * 0.9 {
+            t += 0.012;
+            measured.time_s = t;
+            layer.apply(&measured, &waiting, &mut out);
+            steps += 1;
+            assert_eq!(layer.mode(), SafetyMode::DropoutHold);
+            assert_eq!(out.position_rad[2], measured.joints.position_rad[2]);
+        }
+        assert!(steps > 10, "{steps} ticks");
+        assert_eq!(out.stiffness, [stand_stiffness; JOINT_COUNT], "held stiff");
     }
 
     #[test]

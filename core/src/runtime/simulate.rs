@@ -439,6 +439,11 @@ pub struct SimFigures {
     /// The human's stance changes come from the pipeline's causal stance estimate, tick by
     /// tick (a live stream: no clip to take them from), and the last one seen.
     observed_changes: Option<Stance>,
+    /// A single support seen but not yet lasting `min_human_phase_s` (its stance, its start).
+    observed_pending: Option<(Stance, f64)>,
+    /// The planner's `min_human_phase_s`: an observed single support shorter than this is a
+    /// flicker of the estimate, not a step (the planner does not follow it either).
+    min_human_phase_s: f64,
     sole: SoleGeometry,
     sole_from_ankle: Iso3,
     t0_s: Option<f64>,
@@ -476,6 +481,8 @@ impl SimFigures {
         Self {
             human_changes,
             observed_changes: None,
+            observed_pending: None,
+            min_human_phase_s: params.balance.planner.min_human_phase_s,
             sole: params.balance.sole,
             // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
             sole_from_ankle: Iso3::translation(0.0, 0.0, -params.balance.sole.sole_z_in_foot_m),
@@ -527,6 +534,33 @@ impl SimFigures {
     pub fn observing_human_stance(mut self) -> Self {
         self.observed_changes = Some(Stance::DS);
         self
+    }
+
+    /// One tick of the observed human stance (`seen` at run time `t`, `last` the stance
+    /// accepted before): as the planner accepts it, a touchdown at once and a single support
+    /// once it has lasted `min_human_phase_s`, dated from its start.
+    fn observe_human_stance(&mut self, last: Stance, seen: Stance, t: f64) {
+        let accepted = if seen == last {
+            self.observed_pending = None;
+            None
+        } else if seen == Stance::DS {
+            self.observed_pending = None;
+            Some(t)
+        } else {
+            let since = match self.observed_pending {
+                Some((st, since)) if st == seen => since,
+                _ => t,
+            };
+            self.observed_pending = Some((seen, since));
+            (t - since + 1e-9 >= self.min_human_phase_s).then_some(since)
+        };
+        if let Some(t_change) = accepted {
+            self.observed_pending = None;
+            if self.human_changes.len() < self.human_changes.capacity() {
+                self.human_changes.push((t_change, last, seen));
+            }
+            self.observed_changes = Some(seen);
+        }
     }
 
     /// Counts the ticks whose command breaks `limits` (position, or velocity over the tick).
@@ -657,11 +691,8 @@ impl TickObserver for SimFigures {
             }
         }
         if let Some(last) = self.observed_changes {
-            if output.stance != last && self.human_changes.len() < self.human_changes.capacity() {
-                let t = output.time_s - self.t0_s.unwrap_or(output.time_s);
-                self.human_changes.push((t, last, output.stance));
-            }
-            self.observed_changes = Some(output.stance);
+            let t = output.time_s - self.t0_s.unwrap_or(output.time_s);
+            self.observe_human_stance(last, output.stance, t);
         }
         Ok(())
     }
@@ -881,6 +912,26 @@ mod tests {
         assert!((lift.human_t_s - 1.0).abs() < 1e-9, "{lift:?}");
         let robot = lift.robot_lift_t_s.expect("the robot's lift matched");
         assert!((robot - 1.05).abs() < 1e-9, "{lift:?}");
+        // A single support shorter than the planner's `min_human_phase_s` is a flicker of
+        // the estimate, not a step (`mimic run` from a live stream counted them as lifts the
+        // robot had missed).
+        let mut flicker = SimFigures::new(Vec::new(), &params, 0.01, None)
+            .observing_human_stance()
+            .reserving_for(3.0);
+        let input = TickInput::empty();
+        let mut out = TickOutput::empty();
+        let short_ticks = (params.balance.planner.min_human_phase_s / 0.01).floor() as u32 - 1;
+        for k in 0..300u32 {
+            out.time_s = f64::from(k) * 0.01;
+            out.stance = if (100..100 + short_ticks).contains(&k) {
+                Stance::RS
+            } else {
+                Stance::DS
+            };
+            flicker.on_tick(&input, &out).unwrap();
+        }
+        let r = flicker.report(TickTimeStats::default());
+        assert_eq!((r.stance_changes, r.lifts.len()), (0, 0), "{short_ticks} ticks");
         // Without a clip and without observing: nothing to count.
         let mut blind = SimFigures::new(Vec::new(), &params, 0.01, None).reserving_for(3.0);
         one_step(&mut blind);

@@ -205,8 +205,11 @@ mod tests {
             }
             for side in Side::BOTH {
                 let f = s.frame.foot(side).unwrap();
-                assert_eq!(Some(f.heel_in_world), s.frame.position(side.foot()));
-                assert_eq!(Some(f.toe_in_world), s.frame.position(side.toe()));
+                let want = FootPoints::from_mvn_segments(
+                    s.frame.pose(side.foot()).unwrap(),
+                    s.frame.pose(side.toe()).unwrap(),
+                );
+                assert_eq!(*f, want);
             }
         }
     }

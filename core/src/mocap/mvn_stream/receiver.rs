@@ -27,8 +27,9 @@
 //! [`RESTART_FORWARD`] ahead is a sender restart: tracking starts afresh.
 //!
 //! Frames: segment ids 1..=23 fill [`HumanFrame::segments`] in [`Segment::ALL`] order
-//! (props and finger segments are skipped); feet come from the Foot origin (ankle,
-//! `heel_in_world`) and Toe origin (ball of the foot, `toe_in_world`); `t_s` is the
+//! (props and finger segments are skipped); the feet's sole points are placed from the Foot
+//! (ankle) and Toe (ball of the foot) segments as MVN's body model places its heel and toe
+//! ([`FootPoints::from_mvn_segments`]); `t_s` is the
 //! header time code in seconds. Positions are converted to metres with
 //! [`StreamUnits`]; MVN streams Z up, so no axis change is needed for type 02 (type 01
 //! is converted from Y up).
@@ -633,16 +634,12 @@ impl Reassembler {
             *dst = (slot.present & (1 << i) != 0).then_some(*src);
         }
         for side in Side::BOTH {
-            let foot = f.position(side.foot());
-            let toe = f.position(side.toe());
+            let points = match (f.pose(side.foot()), f.pose(side.toe())) {
+                (Some(foot), Some(toe)) => Some(FootPoints::from_mvn_segments(foot, toe)),
+                _ => None,
+            };
             if let Some(dst) = f.feet.get_mut(side.index()) {
-                *dst = match (foot, toe) {
-                    (Some(heel_in_world), Some(toe_in_world)) => Some(FootPoints {
-                        heel_in_world,
-                        toe_in_world,
-                    }),
-                    _ => None,
-                };
+                *dst = points;
             }
         }
         self.has_latest = true;
@@ -1071,14 +1068,11 @@ mod tests {
             Some(Vec3::new(6.0, 0.5, 1.0))
         );
         let foot = l.frame.foot(Side::Left).unwrap();
-        assert_eq!(
-            foot.heel_in_world,
-            l.frame.position(Segment::LeftFoot).unwrap()
+        let want = FootPoints::from_mvn_segments(
+            l.frame.pose(Segment::LeftFoot).unwrap(),
+            l.frame.pose(Segment::LeftToe).unwrap(),
         );
-        assert_eq!(
-            foot.toe_in_world,
-            l.frame.position(Segment::LeftToe).unwrap()
-        );
+        assert_eq!(*foot, want);
     }
 
     #[test]
