@@ -124,9 +124,12 @@ fn drive(jumps: bool) {
     let playback = loaded.playback();
     let clip = Arc::clone(&loaded.clip);
     // SOAK_EVENTS=0: no events (exploration), SOAK_MODE=direct|oracle: another start.
-    // SOAK_LIVE=FILE,RATE[,f32]: instead a live stream from the start, FILE played on in
-    // its loop at RATE Hz as `mimic stream --loop` sends it (f32: positions rounded to the
-    // stream's single precision), as `scripts/soak` feeds `mimic run` (exploration).
+    // SOAK_LIVE=FILE,RATE[,f32|feet|mvn]: instead a live stream from the start, FILE played
+    // on in its loop at RATE Hz as `mimic stream --loop` sends it (f32: positions rounded to
+    // the stream's single precision; feet: the feet's sole points placed from the segments
+    // as the MVN receiver places them; mvn: both, the poses through the wire's f32 items and
+    // the times at its millisecond time code), as `scripts/soak` feeds `mimic run`
+    // (exploration).
     let events = if let Ok(v) = std::env::var("SOAK_LIVE") {
         let mut it = v.split(',');
         let file = it.next().unwrap();
@@ -134,7 +137,12 @@ fn drive(jumps: bool) {
         let wire = it.next().unwrap_or("");
         vec![(
             0.0,
-            ScriptEvent::LiveInput(Arc::new(looped_stream(file, rate, wire, duration_s() + 5.0))),
+            ScriptEvent::LiveInput(Arc::new(looped_stream(
+                file,
+                rate,
+                wire,
+                duration_s() + 5.0,
+            ))),
         )]
     } else if std::env::var("SOAK_EVENTS").is_ok_and(|v| v == "0") {
         Vec::new()
@@ -181,7 +189,8 @@ fn drive(jumps: bool) {
             let soles = t.soles_in_world.unwrap_or_default();
             println!(
                 "t {:8.3} clip {:6.3} {:?} h {:?} sup {:?} fb {} un {} prim {} st {} ch {} \
-                 safety {:?} tilt {:.3} contact {:?} soles z {:.3} {:.3} y {:.3} {:.3} zmp {:?}",
+                 safety {:?} tilt {:.3} contact {:?} soles z {:.3} {:.3} y {:.3} {:.3} zmp {:?} \
+                 dl {} rst {:?} nl {:?} zd {:?} com {:?}",
                 t.time_s,
                 t.clip_t_s.unwrap_or(-1.0),
                 t.mode,
@@ -199,7 +208,12 @@ fn drive(jumps: bool) {
                 soles[1][2],
                 soles[0][1],
                 soles[1][1],
-                t.zmp_in_world
+                t.zmp_in_world,
+                t.balance.delayed_reference,
+                t.balance.robot_stance,
+                t.balance.next_lift,
+                t.balance.zmp_desired_in_world,
+                t.balance.com_measured_in_world
             );
         }
     }
@@ -352,7 +366,10 @@ fn looped_stream(
             if wire == "mvn" {
                 f.t_s = (t * 1000.0).round() * 1e-3;
                 for p in f.segments.iter_mut().flatten() {
-                    *p = quaternion_item_pose(&quaternion_item_from_pose(1, p, LengthUnit::Metres), LengthUnit::Metres);
+                    *p = quaternion_item_pose(
+                        &quaternion_item_from_pose(1, p, LengthUnit::Metres),
+                        LengthUnit::Metres,
+                    );
                 }
             }
             for side in Side::BOTH {

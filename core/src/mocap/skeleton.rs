@@ -787,7 +787,10 @@ mod tests {
             let world_from_toe = world_from_foot * toe_in_foot;
             let p = FootPoints::from_mvn_segments(&world_from_foot, &world_from_toe);
             let heel = world_from_foot.inverse_transform_point(&p.heel_in_world.into());
-            assert!((heel.coords - Vec3::new(-0.039596, 0.0, -0.091847)).norm() < 5e-4, "{heel}");
+            assert!(
+                (heel.coords - Vec3::new(-0.039596, 0.0, -0.091847)).norm() < 5e-4,
+                "{heel}"
+            );
             assert_eq!(p.toe_in_world, world_from_toe.translation.vector);
         };
         check(Iso3::identity(), 0.0);

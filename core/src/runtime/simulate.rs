@@ -931,7 +931,11 @@ mod tests {
             flicker.on_tick(&input, &out).unwrap();
         }
         let r = flicker.report(TickTimeStats::default());
-        assert_eq!((r.stance_changes, r.lifts.len()), (0, 0), "{short_ticks} ticks");
+        assert_eq!(
+            (r.stance_changes, r.lifts.len()),
+            (0, 0),
+            "{short_ticks} ticks"
+        );
         // Without a clip and without observing: nothing to count.
         let mut blind = SimFigures::new(Vec::new(), &params, 0.01, None).reserving_for(3.0);
         one_step(&mut blind);

@@ -453,6 +453,10 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
         sum_s += r.delay_s.mean * r.delay_s.count as f64;
     }
     assert!(failures.is_empty(), "{failures:#?}");
+    println!(
+        "HMM predictor, 12 walks: {zero} of {lifts} followed lifts without delay, mean {:.3} s",
+        sum_s / lifts.max(1) as f64
+    );
     // With prediction the robot starts steps with the human (the preview delay is 1.2 s),
     // within 30 ms on average (the first step from standing is not predicted; a robot
     // behind skips a step to get back in step). Regression: before the capture-point

@@ -171,6 +171,14 @@ pub struct PlannerParams {
     /// moves on made three of the 12 CMU 07 walks fall with the oracle (from standing); the
     /// demo's playhead jumps, for which it was made, are phase-matched at the source instead.
     pub lift_requires_loaded_support: bool,
+    /// After a reference switch (live ↔ delayed) the robot lifts a foot no sooner than this
+    /// (s): the new plan's first lift was not in the preview window before the switch, so the
+    /// CoM must cross to the support foot in this time (a lateral transfer of 4-5 cm at
+    /// ω = √(g/z_c) ≈ 6.1 rad/s takes about 0.25 s). Default 0 (off: with 0.15-0.3 s the
+    /// demo's scripted drive falls; open). Why: `docs/tuning.md`,
+    /// "`PlannerParams::switch_lift_notice_s`". Last, so that recorded sessions from before
+    /// it still decode (records store the parameters by position).
+    pub switch_lift_notice_s: f64,
 }
 
 impl Default for PlannerParams {
@@ -200,6 +208,7 @@ impl Default for PlannerParams {
             lift_measured_capture_point: true,
             lift_requires_loaded_support: false,
             lift_measured_capture_margin_m: 0.01,
+            switch_lift_notice_s: 0.0,
         }
     }
 }
@@ -427,6 +436,9 @@ pub struct StancePlanner {
     resync_skip_until_s: f64,
     /// When the robot last came down into double support (s).
     last_touchdown_t_s: f64,
+    /// Time of the last reference switch (the first lift of the new plan waits
+    /// `switch_lift_notice_s` after it).
+    switched_at_t_s: f64,
     /// Support foot of the last robot single support, until the CoM returns to direct control.
     last_support: Option<Foot>,
     started: bool,
@@ -491,7 +503,7 @@ impl StancePlanner {
     }
 
     /// Makes an asked-for reference switch when the robot stands on both feet.
-    fn switch_reference_if_due(&mut self, landing_pending: bool) {
+    fn switch_reference_if_due(&mut self, landing_pending: bool, t_s: f64) {
         let Some(delayed) = self.requested_delayed else {
             return;
         };
@@ -500,6 +512,7 @@ impl StancePlanner {
         }
         self.params.delayed_reference = delayed;
         self.requested_delayed = None;
+        self.switched_at_t_s = t_s;
         self.queue.truncate(0);
         self.step_unconfirmed = false;
         let newest = self.history.get(self.history_head).copied();
@@ -534,6 +547,11 @@ impl StancePlanner {
                 params.ready_timeout_s >= 0.0,
             ),
             ("min_phase_s", params.min_phase_s, params.min_phase_s >= 0.0),
+            (
+                "switch_lift_notice_s",
+                params.switch_lift_notice_s,
+                params.switch_lift_notice_s >= 0.0,
+            ),
             (
                 "min_single_support_s",
                 params.min_single_support_s,
@@ -630,6 +648,7 @@ impl StancePlanner {
             step_unconfirmed: false,
             resync_skip_until_s: f64::NEG_INFINITY,
             last_touchdown_t_s: f64::NEG_INFINITY,
+            switched_at_t_s: f64::NEG_INFINITY,
             last_support: None,
             started: false,
             requested_delayed: None,
@@ -694,6 +713,7 @@ impl StancePlanner {
     fn earliest_first(&self, t: f64, next: Stance) -> f64 {
         if self.robot_stance == Stance::DS && next != Stance::DS {
             t.max(self.last_touchdown_t_s + self.min_gap_s(Stance::DS, next))
+                .max(self.switched_at_t_s + self.params.switch_lift_notice_s)
         } else {
             t
         }
@@ -776,7 +796,7 @@ impl StancePlanner {
     /// # Errors
     /// [`PlannerError`] for non-finite inputs, a full plan queue or a preview failure.
     pub fn update(&mut self, input: &PlannerInput<'_>) -> Result<PlannerOutput, PlannerError> {
-        self.switch_reference_if_due(input.landing_pending);
+        self.switch_reference_if_due(input.landing_pending, input.t_s);
         let footing = self.begin_tick(input)?;
         let t = input.t_s;
         // 1. Human stance changes.
@@ -1104,6 +1124,64 @@ mod tests {
         assert!(t > asked, "switched at {t} s, asked at {asked} s");
         assert_eq!(stance, Stance::DS, "switched in {stance:?}");
         assert!(!p.reference_switch_pending());
+    }
+
+    /// A switch from the delayed to the live reference just before a predicted human lift
+    /// (the predictions come back, as when a primitive is recognised again): the new plan
+    /// lifts the robot's foot with the human, its weight still between the feet (the
+    /// delayed plan had no lift in its preview window). With `switch_lift_notice_s` set it
+    /// waits that long after the switch instead. (A live predict-mode run on the
+    /// simulated NAO fell sideways after such a lift, 40 ms after the switch.)
+    #[test]
+    fn the_first_lift_after_a_reference_switch_waits_for_the_weight_to_cross() {
+        let first_lift_after_switch = |notice_s: f64| {
+            let mut p = planner_with(PlannerParams {
+                switch_lift_notice_s: notice_s,
+                ..PlannerParams::default()
+            });
+            let timeline = walk(4, 0.4, 1.0);
+            let predicted = oracle(&timeline);
+            let (l, r) = feet();
+            let mut switched_at = None;
+            for k in 0..400 {
+                let t = k as f64 * DT;
+                // 50 ms before the human's next lift (3.0 s); the delayed robot stands.
+                if (t - 2.95).abs() < 0.5 * DT {
+                    assert_eq!(p.robot_stance(), Stance::DS);
+                    p.request_delayed_reference(false);
+                }
+                let input = PlannerInput {
+                    t_s: t,
+                    human_stance: stance_at(&timeline, t),
+                    com_target_in_world: pelvis_mid(t),
+                    world_from_left_foot: l,
+                    world_from_right_foot: r,
+                    predicted_changes: if switched_at.is_some() || t > 2.95 {
+                        &predicted
+                    } else {
+                        &[]
+                    },
+                    footholds: [None; 2],
+                    landing_pending: false,
+                    capture_point_measured_in_world: None,
+                    support_loaded: None,
+                };
+                p.update(&input).unwrap();
+                if switched_at.is_none() && !p.delayed_reference() {
+                    switched_at = Some(t);
+                }
+                if let Some(t0) = switched_at {
+                    if p.robot_stance() != Stance::DS {
+                        return t - t0;
+                    }
+                }
+            }
+            panic!("no lift after the switch at {switched_at:?}");
+        };
+        let waited = first_lift_after_switch(0.3);
+        assert!(waited >= 0.3 - 1e-9, "lifted {waited} s after the switch");
+        let at_once = first_lift_after_switch(0.0);
+        assert!(at_once < 0.15, "without the notice: {at_once} s");
     }
 
     /// A human walk from standing: `steps` single supports (left first) starting at 1 s,
