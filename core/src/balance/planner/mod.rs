@@ -1084,6 +1084,28 @@ mod tests {
     /// A switch between the delayed and the live reference asked for while the robot stands
     /// on one foot waits for its next double support; asking for the reference in force
     /// changes nothing.
+    /// The planner's input at `t` of a walk on the test feet: the human on `timeline`, the
+    /// pelvis between the feet, nothing measured.
+    fn walk_input<'a>(
+        t: f64,
+        timeline: &[(f64, Stance)],
+        predicted: &'a [StanceChange],
+    ) -> PlannerInput<'a> {
+        let (l, r) = feet();
+        PlannerInput {
+            t_s: t,
+            human_stance: stance_at(timeline, t),
+            com_target_in_world: pelvis_mid(t),
+            world_from_left_foot: l,
+            world_from_right_foot: r,
+            predicted_changes: predicted,
+            footholds: [None; 2],
+            landing_pending: false,
+            capture_point_measured_in_world: None,
+            support_loaded: None,
+        }
+    }
+
     #[test]
     fn a_reference_switch_waits_for_the_robots_double_support() {
         let mut p = planner();
@@ -1091,7 +1113,6 @@ mod tests {
         p.request_delayed_reference(true);
         assert!(!p.reference_switch_pending());
         let timeline = walk(4, 0.4, 1.0);
-        let (l, r) = feet();
         let mut requested_at = None;
         let mut switched = None;
         for k in 0..800 {
@@ -1102,19 +1123,7 @@ mod tests {
                 assert!(p.reference_switch_pending());
                 requested_at = Some(t);
             }
-            let input = PlannerInput {
-                t_s: t,
-                human_stance: stance_at(&timeline, t),
-                com_target_in_world: pelvis_mid(t),
-                world_from_left_foot: l,
-                world_from_right_foot: r,
-                predicted_changes: &[],
-                footholds: [None; 2],
-                landing_pending: false,
-                capture_point_measured_in_world: None,
-                support_loaded: None,
-            };
-            p.update(&input).unwrap();
+            p.update(&walk_input(t, &timeline, &[])).unwrap();
             if switched.is_none() && !p.delayed_reference() {
                 switched = Some((t, before));
             }
@@ -1141,7 +1150,6 @@ mod tests {
             });
             let timeline = walk(4, 0.4, 1.0);
             let predicted = oracle(&timeline);
-            let (l, r) = feet();
             let mut switched_at = None;
             for k in 0..400 {
                 let t = k as f64 * DT;
@@ -1150,23 +1158,12 @@ mod tests {
                     assert_eq!(p.robot_stance(), Stance::DS);
                     p.request_delayed_reference(false);
                 }
-                let input = PlannerInput {
-                    t_s: t,
-                    human_stance: stance_at(&timeline, t),
-                    com_target_in_world: pelvis_mid(t),
-                    world_from_left_foot: l,
-                    world_from_right_foot: r,
-                    predicted_changes: if switched_at.is_some() || t > 2.95 {
-                        &predicted
-                    } else {
-                        &[]
-                    },
-                    footholds: [None; 2],
-                    landing_pending: false,
-                    capture_point_measured_in_world: None,
-                    support_loaded: None,
+                let predicted_now: &[StanceChange] = if switched_at.is_some() || t > 2.95 {
+                    &predicted
+                } else {
+                    &[]
                 };
-                p.update(&input).unwrap();
+                p.update(&walk_input(t, &timeline, predicted_now)).unwrap();
                 if switched_at.is_none() && !p.delayed_reference() {
                     switched_at = Some(t);
                 }
