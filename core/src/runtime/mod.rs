@@ -57,7 +57,7 @@ use crate::mocap::mvn_stream::{LatestSample, StreamSample};
 use crate::mocap::skeleton::HumanClip;
 use crate::mocap::stance::{estimate_clip, Stance, StanceParams};
 use crate::primitives::PredictedChange;
-use crate::robot::safety::{EventLog, SafetyError, SafetyEvent};
+use crate::robot::safety::{EventLog, SafetyError, SafetyEvent, SafetyEvents};
 use crate::robot::{GroundTruth, LinkStats, RobotError, RobotInterface, RobotState};
 
 /// Errors of the runtime.
@@ -562,6 +562,27 @@ pub struct LoopOptions {
 /// (0.3 s at LoLA's 12 ms): the robot is then answered with the safe stand.
 pub const MAX_BAD_CYCLES: u64 = 25;
 
+/// How often the safety layer intervened in one way over a run.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SafetyCount {
+    /// [`crate::robot::safety::SafetyEventKind::name`].
+    pub kind: String,
+    /// Count.
+    pub count: u64,
+}
+
+/// The kinds of intervention `events` counted, in declaration order.
+pub fn safety_counts(events: &SafetyEvents) -> Vec<SafetyCount> {
+    events
+        .iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(k, n)| SafetyCount {
+            kind: k.name().to_owned(),
+            count: n,
+        })
+        .collect()
+}
+
 /// What a run did.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
@@ -582,6 +603,10 @@ pub struct RunReport {
     pub link: LinkStats,
     /// Safety interventions counted.
     pub safety_interventions: u64,
+    /// The same by kind ([`crate::robot::safety::SafetyEventKind::name`]), the kinds that occurred, in declaration
+    /// order (clamps count joint-ticks, the others occurrences or ticks with the condition).
+    #[serde(default)]
+    pub safety_by_kind: Vec<SafetyCount>,
     /// Parameter snapshots applied live.
     pub params_changes: u64,
     /// Whether the source ended.
@@ -781,6 +806,7 @@ pub fn run_loop(
         timing: timing.summary(),
         link: robot.link_stats(),
         safety_interventions: pipeline.safety().events().total(),
+        safety_by_kind: safety_counts(pipeline.safety().events()),
         params_changes,
         source_finished,
     })
@@ -789,6 +815,45 @@ pub fn run_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The report names what the safety layer did, kind by kind, and the kinds add up to the
+    /// total (`scripts/soak` printed 34204 interventions with nothing to say which).
+    #[test]
+    fn the_safety_counts_name_their_kinds_and_add_up() {
+        use crate::robot::safety::SafetyEventKind;
+        let mut layer = crate::robot::safety::SafetyLayer::new(
+            crate::runtime::pipeline::safety_config_for(
+                &crate::kinematics::RobotModel::nao_v50().unwrap(),
+                &RuntimeParams::default(),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        layer.start();
+        let mut state = crate::robot::RobotState::default();
+        state.imu.accelerometer_mps2 = [0.0, 0.0, 9.81];
+        let mut controller = crate::robot::safety::ControllerOutput {
+            position_rad: layer.config().stand_pose_rad,
+            stiffness: [1.0; crate::robot::JOINT_COUNT],
+            input_fresh: true,
+        };
+        controller.position_rad[0] = 10.0; // beyond the head yaw's limits
+        let mut out = crate::robot::RobotCommand::default();
+        for k in 0..5 {
+            state.time_s = f64::from(k) * 0.012;
+            layer.apply(&state, &controller, &mut out);
+        }
+        let counts = safety_counts(layer.events());
+        assert!(counts.iter().all(|c| c.count > 0), "{counts:?}");
+        assert_eq!(
+            counts.iter().map(|c| c.count).sum::<u64>(),
+            layer.events().total()
+        );
+        let clamped = counts
+            .iter()
+            .find(|c| c.kind == SafetyEventKind::PositionClamped.name());
+        assert!(clamped.is_some_and(|c| c.count >= 5), "{counts:?}");
+    }
 
     #[test]
     fn the_balance_period_must_be_the_robot_cycle() {
