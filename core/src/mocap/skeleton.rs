@@ -773,6 +773,7 @@ impl HumanClip {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
 
     /// MVN's heel comes back from the segments alone: the bundled MVNX sample's foot (ball
     /// 0.1343 m ahead of the ankle and 0.0787 m below it) gives its `pRightHeelFoot`, in any
@@ -806,8 +807,6 @@ mod tests {
         let p = FootPoints::from_mvn_segments(&flat, &ball);
         assert!(p.heel_in_world.z.abs() < 1e-3, "{p:?}");
     }
-
-    use super::*;
 
     #[test]
     fn segment_tree_is_consistent() {

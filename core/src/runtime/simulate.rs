@@ -29,7 +29,7 @@ use super::{
     run_loop, BothObservers, ClipSource, LoopOptions, NoObserver, Pipeline, RuntimeError,
     TickInput, TickObserver, TickOutput,
 };
-use crate::balance::planner::LiftEvent;
+use crate::balance::planner::{HumanStanceFilter, LiftEvent};
 use crate::balance::support::{SoleGeometry, SupportPolygon};
 use crate::balance::{swing_foot, Foot, Stance};
 use crate::kinematics::{KinematicsError, RobotModel};
@@ -437,12 +437,9 @@ pub fn balance_table(
 pub struct SimFigures {
     human_changes: Vec<(f64, Stance, Stance)>,
     /// The human's stance changes come from the pipeline's causal stance estimate, tick by
-    /// tick (a live stream: no clip to take them from), and the last one seen.
-    observed_changes: Option<Stance>,
-    /// A single support seen but not yet lasting `min_human_phase_s` (its stance, its start).
-    observed_pending: Option<(Stance, f64)>,
-    /// The planner's `min_human_phase_s`: an observed single support shorter than this is a
-    /// flicker of the estimate, not a step (the planner does not follow it either).
+    /// tick (a live stream: no clip to take them from), filtered as the planner accepts them.
+    observed_changes: Option<HumanStanceFilter>,
+    /// The planner's `min_human_phase_s`.
     min_human_phase_s: f64,
     sole: SoleGeometry,
     sole_from_ankle: Iso3,
@@ -481,7 +478,6 @@ impl SimFigures {
         Self {
             human_changes,
             observed_changes: None,
-            observed_pending: None,
             min_human_phase_s: params.balance.planner.min_human_phase_s,
             sole: params.balance.sole,
             // The sole frame lies `sole_z_in_foot_m` (negative) below the ankle, unrotated.
@@ -532,35 +528,8 @@ impl SimFigures {
     /// [`Self::reserving_for`]). They are the estimate's, so a delay counts from when the
     /// pipeline saw the change, not from the human's true lift.
     pub fn observing_human_stance(mut self) -> Self {
-        self.observed_changes = Some(Stance::DS);
+        self.observed_changes = Some(HumanStanceFilter::default());
         self
-    }
-
-    /// One tick of the observed human stance (`seen` at run time `t`, `last` the stance
-    /// accepted before): as the planner accepts it, a touchdown at once and a single support
-    /// once it has lasted `min_human_phase_s`, dated from its start.
-    fn observe_human_stance(&mut self, last: Stance, seen: Stance, t: f64) {
-        let accepted = if seen == last {
-            self.observed_pending = None;
-            None
-        } else if seen == Stance::DS {
-            self.observed_pending = None;
-            Some(t)
-        } else {
-            let since = match self.observed_pending {
-                Some((st, since)) if st == seen => since,
-                _ => t,
-            };
-            self.observed_pending = Some((seen, since));
-            (t - since + 1e-9 >= self.min_human_phase_s).then_some(since)
-        };
-        if let Some(t_change) = accepted {
-            self.observed_pending = None;
-            if self.human_changes.len() < self.human_changes.capacity() {
-                self.human_changes.push((t_change, last, seen));
-            }
-            self.observed_changes = Some(seen);
-        }
     }
 
     /// Counts the ticks whose command breaks `limits` (position, or velocity over the tick).
@@ -690,9 +659,16 @@ impl TickObserver for SimFigures {
                 self.planned_lifts.push(lift);
             }
         }
-        if let Some(last) = self.observed_changes {
-            let t = output.time_s - self.t0_s.unwrap_or(output.time_s);
-            self.observe_human_stance(last, output.stance, t);
+        let t = output.time_s - self.t0_s.unwrap_or(output.time_s);
+        let min_phase_s = self.min_human_phase_s;
+        if let Some(change) = self
+            .observed_changes
+            .as_mut()
+            .and_then(|f| f.update(output.stance, t, min_phase_s))
+        {
+            if self.human_changes.len() < self.human_changes.capacity() {
+                self.human_changes.push(change);
+            }
         }
         Ok(())
     }

@@ -8,41 +8,94 @@ use super::{
 };
 use crate::balance::{Foot, Stance};
 
-impl StancePlanner {
-    /// Step 1 of a tick: the human's stance `seen` at `t`. A new human stance counts once it
-    /// has lasted `min_human_phase_s`, from its start; touchdowns count at once.
-    pub(super) fn accept_human_stance(&mut self, seen: Stance, t: f64) -> Result<(), PlannerError> {
-        let mut accepted = None;
-        if seen == self.last_human {
-            self.pending_human = None;
+/// The human's observed stance as the planner accepts it: a touchdown at once, a single
+/// support once it has lasted `min_phase_s`, dated from its start (a shorter one is a flicker
+/// of the stance estimate: no foot swings that fast). The run figures of a live stream count
+/// the human's steps with the same filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HumanStanceFilter {
+    accepted: Stance,
+    /// A stance seen but not yet held for `min_phase_s`: (stance, since).
+    pending: Option<(Stance, f64)>,
+}
+
+impl Default for HumanStanceFilter {
+    fn default() -> Self {
+        Self {
+            accepted: Stance::DS,
+            pending: None,
+        }
+    }
+}
+
+impl HumanStanceFilter {
+    /// The stance accepted last (double support at first).
+    pub fn accepted(&self) -> Stance {
+        self.accepted
+    }
+
+    /// The stance `seen` at `t_s`: the change it completes, `(t_s of the change, from, to)`.
+    pub fn update(
+        &mut self,
+        seen: Stance,
+        t_s: f64,
+        min_phase_s: f64,
+    ) -> Option<(f64, Stance, Stance)> {
+        let at = if seen == self.accepted {
+            None
         } else if seen == Stance::DS {
-            // Touchdowns count at once.
-            accepted = Some((seen, t));
-            self.pending_human = None;
+            Some(t_s)
         } else {
-            let since = match self.pending_human {
+            let since = match self.pending {
                 Some((st, since)) if st == seen => since,
-                _ => t,
+                _ => t_s,
             };
-            self.pending_human = Some((seen, since));
-            if t - since + EPS_S >= self.params.min_human_phase_s {
-                accepted = Some((seen, since));
-                self.pending_human = None;
-            }
+            self.pending = Some((seen, since));
+            (t_s - since + EPS_S >= min_phase_s).then_some(since)
+        };
+        if seen == self.accepted || at.is_some() {
+            self.pending = None;
         }
-        if let Some((h, t_h)) = accepted {
-            match (support_foot(self.last_human), support_foot(h)) {
-                (None, Some(f)) => self.on_human_lift(f, t_h)?,
-                (Some(f), None) => self.on_human_touchdown(f, t_h)?,
-                (Some(f), Some(g)) => {
-                    self.on_human_touchdown(f, t_h)?;
-                    self.on_human_lift(g, t_h)?;
-                }
-                (None, None) => {}
-            }
-            self.last_human = h;
+        let at = at?;
+        let from = self.accepted;
+        self.accepted = seen;
+        Some((at, from, seen))
+    }
+}
+
+impl StancePlanner {
+    /// Step 1 of a tick: the human's stance `seen` at `t`, through [`HumanStanceFilter`]. A
+    /// change the plan could not take (an error) is not accepted: it is seen again.
+    pub(super) fn accept_human_stance(&mut self, seen: Stance, t: f64) -> Result<(), PlannerError> {
+        let Some((t_h, from, to)) = self.human.update(seen, t, self.params.min_human_phase_s)
+        else {
+            return Ok(());
+        };
+        let followed = self.follow_human_change(t_h, from, to);
+        if followed.is_err() {
+            self.human = HumanStanceFilter {
+                accepted: from,
+                pending: None,
+            };
         }
-        Ok(())
+        followed
+    }
+
+    fn follow_human_change(
+        &mut self,
+        t: f64,
+        from: Stance,
+        to: Stance,
+    ) -> Result<(), PlannerError> {
+        match (support_foot(from), support_foot(to)) {
+            (None, Some(f)) => self.on_human_lift(f, t),
+            (Some(f), None) => self.on_human_touchdown(f, t),
+            (Some(f), Some(g)) => {
+                self.on_human_touchdown(f, t)?;
+                self.on_human_lift(g, t)
+            }
+            (None, None) => Ok(()),
+        }
     }
 
     fn on_human_lift(&mut self, foot: Foot, t: f64) -> Result<(), PlannerError> {
@@ -164,7 +217,7 @@ impl StancePlanner {
         t: f64,
         predicted: &[StanceChange],
     ) -> Result<(), PlannerError> {
-        if self.robot_stance == Stance::DS || self.last_human == Stance::DS {
+        if self.robot_stance == Stance::DS || self.human.accepted() == Stance::DS {
             return Ok(());
         }
         let horizon = t + self.preview_s();
@@ -218,7 +271,7 @@ impl StancePlanner {
         // The next predicted lift; while the human is in single support, the one after the
         // predicted touchdown, or a predicted single support on the other foot right after the
         // human's current one (a step whose short double support the human estimate missed).
-        let mut seen_ds = self.last_human == Stance::DS;
+        let mut seen_ds = self.human.accepted() == Stance::DS;
         let next = steady_changes(predicted, self.params.min_human_phase_s)
             .filter(|c| c.t_s > t + EPS_S && c.t_s.is_finite())
             .find(|c| {
@@ -226,7 +279,7 @@ impl StancePlanner {
                     seen_ds = true;
                     false
                 } else {
-                    seen_ds || c.stance != self.last_human
+                    seen_ds || c.stance != self.human.accepted()
                 }
             });
         if let Some(i) = self.pending_lift() {

@@ -61,6 +61,8 @@
 
 mod direct_phase;
 mod human;
+
+pub use human::HumanStanceFilter;
 mod preview_phase;
 mod stepping;
 
@@ -420,9 +422,8 @@ pub struct StancePlanner {
     direct: [CartState; 2],
     com_z: CartState,
     robot_stance: Stance,
-    last_human: Stance,
-    /// A human stance seen but not yet held for `min_human_phase_s`: (stance, since).
-    pending_human: Option<(Stance, f64)>,
+    /// The human's stance as accepted (`min_human_phase_s`).
+    human: HumanStanceFilter,
     queue: Queue,
     /// Delay of the step the robot is in (robot lift - human lift).
     current_delay_s: f64,
@@ -637,8 +638,7 @@ impl StancePlanner {
             direct: [CartState::default(); 2],
             com_z: CartState::default(),
             robot_stance: Stance::DS,
-            last_human: Stance::DS,
-            pending_human: None,
+            human: HumanStanceFilter::default(),
             queue: Queue {
                 items: [EMPTY; PLAN_CAPACITY],
                 len: 0,
@@ -1081,9 +1081,6 @@ mod tests {
         Run { out }
     }
 
-    /// A switch between the delayed and the live reference asked for while the robot stands
-    /// on one foot waits for its next double support; asking for the reference in force
-    /// changes nothing.
     /// The planner's input at `t` of a walk on the test feet: the human on `timeline`, the
     /// pelvis between the feet, nothing measured.
     fn walk_input<'a>(
@@ -1106,6 +1103,9 @@ mod tests {
         }
     }
 
+    /// A switch between the delayed and the live reference asked for while the robot stands
+    /// on one foot waits for its next double support; asking for the reference in force
+    /// changes nothing.
     #[test]
     fn a_reference_switch_waits_for_the_robots_double_support() {
         let mut p = planner();
