@@ -732,6 +732,7 @@ impl ControlLoop {
                     stop_at_source_end: false,
                     pace_to_wall_clock: thread_backend.is_sim(),
                     stop: Some(Arc::clone(&thread_shared.stop)),
+                    reconnect_s: None,
                 };
                 let mut steps = StepFollowing::with_capacity(STEP_CAPACITY);
                 let result = {
@@ -907,6 +908,7 @@ pub fn simulate_to(
         stop_at_source_end: true,
         pace_to_wall_clock: false,
         stop: None,
+        reconnect_s: None,
     };
     run_loop(
         &mut pipeline,
@@ -1057,6 +1059,7 @@ pub fn run_scripted(
         stop_at_source_end: false,
         pace_to_wall_clock: false,
         stop: None,
+        reconnect_s: None,
     };
     let report = run_loop(
         &mut pipeline,

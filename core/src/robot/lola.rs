@@ -566,6 +566,7 @@ impl LolaBackend {
                         FrameError::Truncated(filled)
                     });
                 }
+                Err(e) if link_closed(&e) => return Err(FrameError::Disconnected),
                 Err(e) => return Err(FrameError::Io(e)),
             }
         }
@@ -600,20 +601,59 @@ impl LolaBackend {
 
     fn write_command(&mut self, cmd: &RobotCommand) -> Result<(), RobotError> {
         encode_command(cmd, &mut self.command_buf)?;
-        self.stream
-            .write_all(&self.command_buf)
-            .map_err(|source| RobotError::Io {
-                operation: "write command",
-                cycle: self.messages,
-                source,
-            })?;
+        let cycle = self.messages;
+        self.stream.write_all(&self.command_buf).map_err(|source| {
+            if link_closed(&source) {
+                RobotError::Disconnected { cycle }
+            } else {
+                RobotError::Io {
+                    operation: "write command",
+                    cycle,
+                    source,
+                }
+            }
+        })?;
         self.stats.commands_sent += 1;
         self.reply_owed = false;
         Ok(())
     }
 }
 
+/// Whether an I/O error means the other end closed the link (LoLA stopped or restarted).
+fn link_closed(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        ErrorKind::ConnectionReset
+            | ErrorKind::ConnectionAborted
+            | ErrorKind::BrokenPipe
+            | ErrorKind::NotConnected
+    )
+}
+
 impl RobotInterface for LolaBackend {
+    /// Connects to the socket again (LoLA restarted), every 50 ms until `timeout_s` has
+    /// passed. The clock and the counters go on; no reply is owed on the new link.
+    fn reconnect(&mut self, timeout_s: f64) -> Result<bool, RobotError> {
+        let deadline = Instant::now() + Duration::from_secs_f64(timeout_s.max(0.0));
+        loop {
+            match UnixStream::connect(&self.config.socket_path) {
+                Ok(stream) => {
+                    self.stream = stream;
+                    self.current_timeout = None;
+                    self.reply_owed = false;
+                    self.last_arrival = None;
+                    self.stats.reconnects += 1;
+                    tracing::info!(path = %self.config.socket_path.display(), "LoLA link connected again");
+                    return Ok(true);
+                }
+                Err(_) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                Err(_) => return Ok(false),
+            }
+        }
+    }
+
     fn wait_for_state(&mut self) -> Result<&RobotState, RobotError> {
         if self.reply_owed {
             // The caller skipped the last answer: repeat the last command so LoLA still gets

@@ -466,6 +466,9 @@ pub struct LinkStats {
     pub last_inter_arrival_s: f64,
     /// Largest time between two consecutive states (s).
     pub max_inter_arrival_s: f64,
+    /// Times the link was connected again after it closed.
+    #[serde(default)]
+    pub reconnects: u64,
 }
 
 /// Errors of the robot module.
@@ -602,6 +605,12 @@ pub trait RobotInterface {
     /// default).
     fn respawn(&mut self) -> Result<Option<&RobotState>, RobotError> {
         Ok(None)
+    }
+    /// After [`RobotError::Disconnected`]: connect to the robot again, trying for up to
+    /// `timeout_s`. `Ok(true)` once connected (the next state comes from the new link),
+    /// `Ok(false)` when the time ran out or this robot cannot reconnect (the default).
+    fn reconnect(&mut self, _timeout_s: f64) -> Result<bool, RobotError> {
+        Ok(false)
     }
 }
 

@@ -672,6 +672,25 @@ impl SafetyLayer {
         self.start_requested = false;
     }
 
+    /// The link to the robot was connected again after it closed: start over as at power-on.
+    /// The next command holds the measured pose with stiffness from zero (ramping up once
+    /// [`start`](Self::start) is called), as if no command had been sent; a latched fall
+    /// stays latched.
+    pub fn restart_from_measured(&mut self) {
+        self.power = PowerPhase::Off;
+        self.power_since_s = self.clock_s;
+        self.ramp_down_from = 0.0;
+        self.start_requested = false;
+        self.stop_requested = false;
+        self.last_state_time_s = None;
+        self.last_output_rad = None;
+        self.last_stiffness = [self.config.stand_stiffness; JOINT_COUNT];
+        if self.mode != SafetyMode::Fallen {
+            self.mode = SafetyMode::Tracking;
+            self.mode_since_s = self.clock_s;
+        }
+    }
+
     /// Clear a latched fall from the next tick (the layer then blends to the stand pose).
     pub fn reset_fall(&mut self) {
         self.fall_reset_requested = true;

@@ -29,6 +29,7 @@ pub mod backend;
 pub mod corrupt;
 pub mod params;
 pub mod pipeline;
+pub mod remote;
 pub mod reproduce;
 #[cfg(feature = "sim")]
 pub mod simulate;
@@ -131,14 +132,16 @@ pub enum RuntimeError {
     Preflight(#[from] crate::robot::preflight::PreflightError),
     /// The robot link closed during the run (LoLA stopped, or the robot's socket was closed).
     #[error(
-        "the robot link closed after {ticks} ticks ({run_time_s:.2} s): the run did not end \
-         as asked"
+        "the robot link closed after {ticks} ticks ({run_time_s:.2} s) and did not come back \
+         within {waited_s} s: the run did not end as asked"
     )]
     LinkLost {
         /// Ticks run before.
         ticks: u64,
         /// Run time before (s).
         run_time_s: f64,
+        /// How long a reconnect was tried (s; 0 without `reconnect_s`).
+        waited_s: f64,
     },
     /// The tick observer (session recorder) failed.
     #[error("tick observer failed at tick {tick}: {source}")]
@@ -556,6 +559,10 @@ pub struct LoopOptions {
     pub pace_to_wall_clock: bool,
     /// Set from another thread to stop.
     pub stop: Option<Arc<AtomicBool>>,
+    /// When the robot link closes, try this long to connect again (s; the real robot, whose
+    /// LoLA may restart); the run then goes on from the measured pose with a stiffness ramp.
+    /// `None`: a closed link ends the run with [`RuntimeError::LinkLost`].
+    pub reconnect_s: Option<f64>,
 }
 
 /// Robot cycles in a row without a usable state after which the loop stops the run
@@ -680,6 +687,7 @@ pub fn run_loop(
     let mut source_finished = false;
     let mut event_seq = pipeline.safety().log().next_seq();
     let mut bad_in_row: u64 = 0;
+    let mut preflight_due = true;
     let capabilities = robot.capabilities();
     observer
         .on_params(0, pipeline.params())
@@ -714,15 +722,24 @@ pub fn run_loop(
                 continue;
             }
             Err(RobotError::Disconnected { .. }) => {
+                let waited_s = options.reconnect_s.unwrap_or(0.0);
+                if options.reconnect_s.is_some() && robot.reconnect(waited_s)? {
+                    pipeline.restart_after_reconnect();
+                    preflight_due = true;
+                    continue;
+                }
                 return Err(RuntimeError::LinkLost {
                     ticks: tick,
                     run_time_s,
-                })
+                    waited_s,
+                });
             }
             Err(e) => return Err(e.into()),
         };
-        if tick == 0 {
+        if preflight_due {
+            // At the start, and again on a link connected again.
             crate::robot::preflight::check(&pipeline.params().preflight, capabilities, state)?;
+            preflight_due = false;
         }
         let start = Instant::now();
         input.set_robot(state);
@@ -758,7 +775,12 @@ pub fn run_loop(
             source_finished = true;
         }
         pipeline.tick(&input, &mut output);
-        robot.send_command(&output.command)?;
+        match robot.send_command(&output.command) {
+            // A link closed under the command: the next wait for a state reports it (and
+            // reconnects, when asked).
+            Ok(()) | Err(RobotError::Disconnected { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
         fresh_ticks += u64::from(output.input_fresh);
         balance_ticks += u64::from(output.balance.active);
         let compute_s = start.elapsed().as_secs_f64();

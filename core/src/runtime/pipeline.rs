@@ -705,15 +705,31 @@ impl Pipeline {
     /// state start anew) and the safety layer ramps stiffness up again. The mapping, the
     /// predictor and the mode go on.
     pub fn restart_after_respawn(&mut self) {
+        self.restart_balance_stage();
+        self.safety.reset_fall();
+        if !self.emergency_stopped {
+            self.safety.start();
+        }
+    }
+
+    /// The robot link was connected again after it closed (LoLA restarted): the balance
+    /// stage is rebuilt from the next state, and the safety layer starts over as at
+    /// power-on: the next command holds the measured pose and stiffness ramps up from zero
+    /// (unless an emergency stop is latched). The mapping, the predictor and the mode go on.
+    pub fn restart_after_reconnect(&mut self) {
+        self.restart_balance_stage();
+        self.safety.restart_from_measured();
+        if !self.emergency_stopped {
+            self.safety.start();
+        }
+    }
+
+    fn restart_balance_stage(&mut self) {
         self.balance = None;
         self.balance_failed = false;
         self.balance_t0_s = None;
         self.balance_status = BalanceStatus::empty();
         self.last_tick_time_s = None;
-        self.safety.reset_fall();
-        if !self.emergency_stopped {
-            self.safety.start();
-        }
     }
 
     /// Whether an emergency stop is latched.

@@ -821,6 +821,7 @@ pub fn simulate_observed(
         stop_at_source_end: false,
         pace_to_wall_clock: false,
         stop: Some(stop),
+        reconnect_s: None,
     };
     let mut none = NoObserver;
     let mut both = BothObservers {

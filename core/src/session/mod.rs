@@ -59,6 +59,9 @@ fn first_format() -> u32 {
 /// Errors of sessions.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
+    /// The remote channel could not be set up.
+    #[error(transparent)]
+    Remote(Box<crate::runtime::remote::RemoteError>),
     /// File system error.
     #[error("{}: {source}", path.display())]
     Io {
@@ -421,6 +424,11 @@ pub struct RunConfig {
     pub looping: bool,
     /// Predict mode's source of stance changes, over the parameter files' (`None`: theirs).
     pub prediction: Option<crate::runtime::PredictionSource>,
+    /// The remote channel for the workbench (telemetry out; requests and parameter
+    /// snapshots in, from the one admitted peer): `runtime::remote`.
+    pub remote: Option<crate::runtime::remote::RemoteAddress>,
+    /// When the robot link closes, try this long to connect again (s).
+    pub reconnect_s: Option<f64>,
 }
 
 /// Summary of `mimic run`.
@@ -447,6 +455,9 @@ pub struct RunSummary {
     /// dropped from other senders.
     #[serde(default)]
     pub stream: Option<crate::mocap::mvn_stream::StreamStats>,
+    /// The remote channel's counters (peer admitted, requests, snapshots, telemetry sent).
+    #[serde(default)]
+    pub remote: Option<crate::runtime::remote::RemoteStats>,
 }
 
 enum Source {
@@ -508,7 +519,24 @@ pub fn run(
             || (pipeline.mode() == Mode::Reproduce && config.duration_s.is_some())),
         pace_to_wall_clock: live && config.backend.is_sim(),
         stop,
+        reconnect_s: config.reconnect_s,
     };
+    let remote = match config.remote {
+        Some(address) => {
+            let (tx, rx) = crate::runtime::params_channel();
+            let (server, observer) =
+                crate::runtime::remote::RemoteServer::bind(address, tx, robot.nominal_cycle_s())
+                    .map_err(|e| SessionError::Remote(Box::new(e)))?;
+            tracing::info!(addr = %server.local_addr(), "remote channel bound");
+            Some((server, observer, rx))
+        }
+        None => None,
+    };
+    let (mut remote_server, mut remote_observer, remote_params) = match remote {
+        Some((s, o, rx)) => (Some(s), Some(o), Some(rx)),
+        None => (None, None, None),
+    };
+    let params_rx = remote_params.as_ref().or(params_rx);
     #[cfg(feature = "sim")]
     let mut figures = sim_figures(config, &source, &pipeline, robot.as_ref());
     #[cfg(feature = "rerun")]
@@ -521,9 +549,12 @@ pub fn run(
         });
     }
     let result = {
-        let mut list: Vec<&mut dyn TickObserver> = Vec::with_capacity(3);
+        let mut list: Vec<&mut dyn TickObserver> = Vec::with_capacity(4);
         if let Some(r) = recorder.as_mut() {
             list.push(r);
+        }
+        if let Some(o) = remote_observer.as_mut() {
+            list.push(o);
         }
         #[cfg(feature = "rerun")]
         if let Some(l) = rerun.as_mut() {
@@ -563,6 +594,9 @@ pub fn run(
         Source::Mvn(_, thread) => thread.stop().ok(),
         Source::Clip(_) => None,
     };
+    let remote = remote_server
+        .take()
+        .map(crate::runtime::remote::RemoteServer::stop);
     let report = result?;
     #[cfg(feature = "sim")]
     let simulated = figures.map(|f| {
@@ -582,6 +616,7 @@ pub fn run(
         recorded: config.record.clone(),
         records,
         stream,
+        remote,
     })
 }
 

@@ -18,6 +18,7 @@ mod runtime_e2e;
 mod runtime_faults;
 mod runtime_lola_faults;
 mod runtime_modes;
+mod runtime_remote;
 mod runtime_rerun;
 mod sim_articulation;
 mod sim_clips;

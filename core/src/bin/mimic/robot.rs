@@ -43,6 +43,16 @@ pub struct RunArgs {
     /// Stream every tick to a rerun viewer (HOST:PORT or rerun+http://HOST:PORT/proxy).
     #[arg(long)]
     rerun: Option<String>,
+    /// Open the workbench's remote channel here: IP:PORT[?from=WORKBENCH_IP] (telemetry to
+    /// the workbench; stiffness, emergency stop and parameter snapshots from it, and from
+    /// nobody else), e.g. 0.0.0.0:9764?from=192.168.1.30.
+    #[arg(long)]
+    remote: Option<mimic_core::runtime::remote::RemoteAddress>,
+    /// When the robot link closes (LoLA restarted), try this many seconds to connect again;
+    /// the robot then starts over from its measured pose with a stiffness ramp. Without it
+    /// a closed link ends the run with an error.
+    #[arg(long)]
+    reconnect_s: Option<f64>,
 }
 
 #[derive(Args)]
@@ -115,7 +125,14 @@ pub fn run(a: RunArgs) -> Result<()> {
         rerun_addr: a.rerun,
         looping: a.looping,
         prediction: a.prediction,
+        remote: a.remote,
+        reconnect_s: a.reconnect_s,
     };
+    if let Some(r) = a.reconnect_s {
+        if !(r.is_finite() && r >= 0.0) {
+            anyhow::bail!("--reconnect-s {r}: expected a non-negative number of seconds");
+        }
+    }
     let summary = mimic_core::session::run(&config, None, None)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
