@@ -162,7 +162,7 @@ impl WorkbenchApp {
         }
         exit.closing = true;
         let report_file = exit.report.clone();
-        let robot = self.state.control.as_ref().map(|c| c.backend.label());
+        let robot = self.state.control.as_ref().map(|c| c.target.label());
         self.state.stop_loop();
         if let Some(path) = report_file {
             let v = &self.state.loop_view;
@@ -174,7 +174,7 @@ impl WorkbenchApp {
                 wall_s,
                 frames: self.frame_timer.frames,
                 ui_frame_ms_mean: self.frame_timer.mean_ms,
-                robot,
+                robot: robot.as_deref(),
                 mode: self.state.params.applied.mode,
                 loop_error: v.error.as_deref(),
                 loop_report,
@@ -502,7 +502,7 @@ impl WorkbenchApp {
                     self.state
                         .control
                         .as_ref()
-                        .map_or("control", |c| c.backend.label()),
+                        .map_or_else(|| "control".to_owned(), |c| c.target.label()),
                     match t.safety.mode {
                         mimic_core::robot::safety::SafetyMode::Tracking => "imitating",
                         mimic_core::robot::safety::SafetyMode::Fallen => "fallen",

@@ -56,8 +56,8 @@ pub struct Args {
     /// What the snapshot shows.
     #[arg(long, value_enum, default_value_t = SnapshotView::SideBySide)]
     pub view: SnapshotView,
-    /// Robot backend of the control loop the window starts: sim, lola, lola:PATH, mock or
-    /// none.
+    /// Robot backend of the control loop the window starts: sim, lola, lola:PATH, mock,
+    /// remote:IP:PORT (watch and steer a `mimic run --remote` on the robot) or none.
     #[arg(long, default_value = "sim", value_parser = parse_robot)]
     pub robot: RobotChoice,
     /// Snapshot: run the simulated control loop over the clip up to --time first.
@@ -79,12 +79,12 @@ pub struct Args {
 pub enum RobotChoice {
     /// No control loop (the human only).
     None,
-    /// The control loop on this backend.
-    Loop(crate::control::Backend),
+    /// The control loop on this backend, or the remote robot's.
+    Loop(crate::control::LoopTarget),
 }
 
-/// Parses `--robot`: a backend name, or `none`.
-pub fn parse_robot(s: &str) -> Result<RobotChoice, mimic_core::runtime::BackendError> {
+/// Parses `--robot`: a backend name, `remote:IP:PORT`, or `none`.
+pub fn parse_robot(s: &str) -> Result<RobotChoice, String> {
     match s {
         "none" => Ok(RobotChoice::None),
         name => name.parse().map(RobotChoice::Loop),
@@ -237,15 +237,27 @@ mod tests {
         assert_eq!(a.source(), Source::Clip(PathBuf::from("x.bvh")));
         assert_eq!(a.size, [640, 360]);
         assert_eq!(a.view, SnapshotView::Overlay);
-        assert_eq!(a.robot, RobotChoice::Loop(crate::control::Backend::Sim));
+        assert_eq!(
+            a.robot,
+            RobotChoice::Loop(crate::control::Backend::Sim.into())
+        );
         let none = Args::parse_from(["m", "--robot", "none"]);
         assert_eq!(none.robot, RobotChoice::None);
         let mock = Args::parse_from(["m", "--robot", "mock"]);
         assert_eq!(
             mock.robot,
-            RobotChoice::Loop(crate::control::Backend::MockLola)
+            RobotChoice::Loop(crate::control::Backend::MockLola.into())
         );
         assert!(Args::try_parse_from(["m", "--robot", "fly"]).is_err());
+        let remote = Args::parse_from(["m", "--robot", "remote:10.0.0.7:9764"]);
+        assert_eq!(
+            remote.robot,
+            RobotChoice::Loop(crate::control::LoopTarget::Remote(
+                "10.0.0.7:9764".parse().unwrap()
+            ))
+        );
+        let e = Args::try_parse_from(["m", "--robot", "remote:nao"]).unwrap_err();
+        assert!(e.to_string().contains("IP:PORT"), "{e}");
         assert!(Args::try_parse_from(["m", "--clip", "a", "--session", "b"]).is_err());
     }
 }

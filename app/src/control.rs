@@ -24,6 +24,7 @@
 //! the LoLA order, radians; world Z up; seconds of the robot clock.
 
 use std::cell::Cell;
+use std::net::SocketAddr;
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TrySendError};
@@ -76,6 +77,9 @@ pub enum ControlError {
     /// The control thread could not be spawned.
     #[error("cannot start the control thread")]
     Thread(#[source] std::io::Error),
+    /// No UDP socket for talking to a remote robot.
+    #[error("cannot open a UDP socket for the remote robot")]
+    RemoteSocket(#[source] std::io::Error),
 }
 
 /// What one tick did, as the UI sees it.
@@ -139,6 +143,8 @@ pub enum LoopEvent {
     Safety(SafetyEvent),
     /// A parameter snapshot came into force at `tick`.
     Params { tick: u64, params: RuntimeParams },
+    /// A remote robot refused a parameter snapshot.
+    Refused { reason: String },
     /// The loop ended (an error message when it failed).
     Finished {
         report: Option<RunReport>,
@@ -161,8 +167,8 @@ pub enum LinkState {
     Failed(String),
 }
 
-struct Shared {
-    stop: Arc<AtomicBool>,
+pub(crate) struct Shared {
+    pub(crate) stop: Arc<AtomicBool>,
     /// Whether the input is a live stream (no clip clock).
     live: AtomicBool,
     /// Whether a clip is loaded (the playhead means something).
@@ -171,8 +177,86 @@ struct Shared {
     playhead_bits: AtomicU64,
     /// What the UI's transport asks of the clock: play, speed, loop.
     clock: ClockShare,
-    ticks: AtomicU64,
-    dropped: AtomicU64,
+    pub(crate) ticks: AtomicU64,
+    pub(crate) dropped: AtomicU64,
+    /// A remote loop: when its robot was last heard (ms since `started`; 0: not yet).
+    pub(crate) remote_heard_ms: AtomicU64,
+    started: std::time::Instant,
+}
+
+impl Shared {
+    fn new(live: bool, has_clip: bool, playhead_s: f64) -> Shared {
+        Shared {
+            stop: Arc::new(AtomicBool::new(false)),
+            live: AtomicBool::new(live),
+            has_clip: AtomicBool::new(has_clip),
+            playhead_bits: AtomicU64::new(playhead_s.to_bits()),
+            clock: ClockShare::new(false),
+            ticks: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+            remote_heard_ms: AtomicU64::new(0),
+            started: std::time::Instant::now(),
+        }
+    }
+
+    pub(crate) fn millis_since_start(&self) -> u64 {
+        (self.started.elapsed().as_millis() as u64).max(1)
+    }
+}
+
+/// Where the loop the workbench shows runs: here, on a backend, or on another machine
+/// (the robot) reached over its remote channel (`mimic run --remote`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LoopTarget {
+    /// A loop on this machine's control thread.
+    Local(Backend),
+    /// The loop of a `mimic run --remote` at this address.
+    Remote(SocketAddr),
+}
+
+impl LoopTarget {
+    /// Short label for the panels.
+    pub fn label(&self) -> String {
+        match self {
+            LoopTarget::Local(b) => b.label().to_owned(),
+            LoopTarget::Remote(a) => format!("remote robot {a}"),
+        }
+    }
+
+    /// The backend whose robot parameter layer the loop runs with (a remote robot is a NAO
+    /// on LoLA).
+    pub fn params_backend(&self) -> Backend {
+        match self {
+            LoopTarget::Local(b) => b.clone(),
+            LoopTarget::Remote(_) => Backend::Lola(None),
+        }
+    }
+}
+
+impl From<Backend> for LoopTarget {
+    fn from(b: Backend) -> Self {
+        LoopTarget::Local(b)
+    }
+}
+
+impl std::str::FromStr for LoopTarget {
+    type Err = String;
+
+    /// `remote:IP:PORT` or a backend (sim, lola, lola:PATH, mock).
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text.strip_prefix("remote:") {
+            Some(addr) => addr
+                .parse::<SocketAddr>()
+                .map(LoopTarget::Remote)
+                .map_err(|_| {
+                    format!("remote:{addr}: expected remote:IP:PORT of the robot's --remote")
+                }),
+            None => text
+                .parse::<Backend>()
+                .map(LoopTarget::Local)
+                .map_err(|e| e.to_string()),
+        }
+    }
 }
 
 /// The transport of the clip clock, set by the UI and read by the control thread. The
@@ -616,7 +700,7 @@ impl TickObserver for Reporter {
 
 /// The running loop, seen from the UI thread.
 pub struct ControlLoop {
-    pub backend: Backend,
+    pub target: LoopTarget,
     params_tx: ParamsSender,
     requests_tx: Sender<OperatorRequest>,
     inputs_tx: Sender<InputChoice>,
@@ -630,7 +714,7 @@ pub struct ControlLoop {
 impl std::fmt::Debug for ControlLoop {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ControlLoop")
-            .field("backend", &self.backend)
+            .field("target", &self.target)
             .field("link", &self.link)
             .field("ticks", &self.ticks())
             .finish()
@@ -673,15 +757,7 @@ impl ControlLoop {
         };
         let (telemetry_tx, telemetry_rx) = mpsc::sync_channel(TELEMETRY_CAPACITY);
         let (events_tx, events_rx) = mpsc::sync_channel(EVENT_CAPACITY);
-        let shared = Arc::new(Shared {
-            stop: Arc::new(AtomicBool::new(false)),
-            live: AtomicBool::new(live),
-            has_clip: AtomicBool::new(clip.is_some()),
-            playhead_bits: AtomicU64::new(playhead_s.to_bits()),
-            clock: ClockShare::new(false),
-            ticks: AtomicU64::new(0),
-            dropped: AtomicU64::new(0),
-        });
+        let shared = Arc::new(Shared::new(live, clip.is_some(), playhead_s));
         let thread_shared = Arc::clone(&shared);
         let thread_backend = backend.clone();
         let thread = std::thread::Builder::new()
@@ -758,7 +834,7 @@ impl ControlLoop {
             })
             .map_err(ControlError::Thread)?;
         Ok(ControlLoop {
-            backend,
+            target: LoopTarget::Local(backend),
             params_tx,
             requests_tx,
             inputs_tx,
@@ -768,6 +844,70 @@ impl ControlLoop {
             thread: Some(thread),
             link: LinkState::Connecting,
         })
+    }
+
+    /// Watches and steers the loop of a `mimic run --remote` at `robot` (see
+    /// [`crate::remote`]): its telemetry arrives as a local loop's does, requests and
+    /// snapshots go to it. `params` is the snapshot shown until the robot reports its own.
+    pub fn start_remote(
+        robot: SocketAddr,
+        params: RuntimeParams,
+    ) -> Result<ControlLoop, ControlError> {
+        params.validate()?;
+        let socket = std::net::UdpSocket::bind(if robot.is_ipv4() {
+            "0.0.0.0:0"
+        } else {
+            "[::]:0"
+        })
+        .map_err(ControlError::RemoteSocket)?;
+        let (params_tx, params_rx) = params_channel();
+        let (requests_tx, requests_rx) = mpsc::channel();
+        let (inputs_tx, _inputs_rx) = mpsc::channel();
+        let (telemetry_tx, telemetry_rx) = mpsc::sync_channel(TELEMETRY_CAPACITY);
+        let (events_tx, events_rx) = mpsc::sync_channel(EVENT_CAPACITY);
+        let shared = Arc::new(Shared::new(false, false, 0.0));
+        let client = crate::remote::Client {
+            robot,
+            shared: Arc::clone(&shared),
+            params: params_rx,
+            requests: requests_rx,
+            telemetry: telemetry_tx,
+            events: events_tx.clone(),
+            start_params: params,
+        };
+        let thread = std::thread::Builder::new()
+            .name("mimic-remote".into())
+            .spawn(move || {
+                let error = client.run(&socket);
+                let _ = events_tx.send(LoopEvent::Finished {
+                    report: None,
+                    error,
+                    steps: None,
+                });
+            })
+            .map_err(ControlError::Thread)?;
+        Ok(ControlLoop {
+            target: LoopTarget::Remote(robot),
+            params_tx,
+            requests_tx,
+            inputs_tx,
+            telemetry_rx,
+            events_rx,
+            shared,
+            thread: Some(thread),
+            link: LinkState::Connecting,
+        })
+    }
+
+    /// For a remote loop: seconds since its robot was last heard (since the start when not
+    /// yet); `None` for a local loop.
+    pub fn remote_silence_s(&self) -> Option<f64> {
+        let LoopTarget::Remote(_) = self.target else {
+            return None;
+        };
+        let now = self.shared.millis_since_start();
+        let heard = self.shared.remote_heard_ms.load(Ordering::Relaxed);
+        Some(now.saturating_sub(heard) as f64 / 1000.0)
     }
 
     /// Sends a parameter snapshot (in force from the loop's next tick). Refuses invalid ones.
@@ -1005,13 +1145,8 @@ pub fn run_scripted(
     let (requests_tx, requests_rx) = mpsc::channel();
     let (inputs_tx, inputs_rx) = mpsc::channel();
     let shared = Arc::new(Shared {
-        stop: Arc::new(AtomicBool::new(false)),
-        live: AtomicBool::new(false),
-        has_clip: AtomicBool::new(true),
-        playhead_bits: AtomicU64::new(0.0f64.to_bits()),
         clock: ClockShare::new(true),
-        ticks: AtomicU64::new(0),
-        dropped: AtomicU64::new(0),
+        ..Shared::new(false, true, 0.0)
     });
     let template = playback.clone();
     let mut source = ScriptedSource {

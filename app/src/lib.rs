@@ -12,6 +12,8 @@
 //! * [`control`]: the core runtime on its own thread, channels to and from the UI;
 //! * [`analysis`]: offline retargeting and primitive prediction over the loaded clip;
 //! * [`live`]: the live MVN stream input (receiver thread, packet statistics, rate);
+//! * [`remote`]: the workbench as the robot's remote (telemetry in, requests and snapshots
+//!   out, over the channel of `mimic run --remote`);
 //! * [`learn`]: *learn this walk*, a primitive of the person in front of the sensors;
 //! * [`panels`]: one file per panel behind [`panels::Panel`];
 //! * [`viewport`]: camera, scene description, GPU types and the wgpu renderer
@@ -30,6 +32,7 @@ pub mod export;
 pub mod learn;
 pub mod live;
 pub mod panels;
+pub mod remote;
 pub mod robot_view;
 pub mod snapshot;
 pub mod state;

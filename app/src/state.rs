@@ -28,7 +28,9 @@ use mimic_core::runtime::{OperatorRequest, RuntimeParams};
 use thiserror::Error;
 
 use crate::analysis::{AnalysisJob, ClipAnalysis};
-use crate::control::{Backend, ControlError, ControlLoop, InputChoice, LoopEvent, Telemetry};
+use crate::control::{
+    Backend, ControlError, ControlLoop, InputChoice, LoopEvent, LoopTarget, Telemetry,
+};
 use crate::live::LiveStream;
 use crate::robot_view::{PoseSource, RobotView};
 use crate::viewport::camera::OrbitCamera;
@@ -521,7 +523,7 @@ pub struct WorkbenchState {
     /// What the loop reported.
     pub loop_view: LoopView,
     /// The backend the robot panel starts.
-    pub backend_choice: Backend,
+    pub backend_choice: LoopTarget,
     /// The backend whose robot layer is under the parameter buffer.
     pub params_backend: Backend,
     /// The live MVN stream, when one is open (it is then the loop's input and the human
@@ -594,7 +596,7 @@ impl WorkbenchState {
             learn: crate::learn::LearnWalk::default(),
             control: None,
             loop_view: LoopView::default(),
-            backend_choice: Backend::Sim,
+            backend_choice: LoopTarget::Local(Backend::Sim),
             params_backend: Backend::Sim,
             live: None,
             live_url: crate::live::DEFAULT_URL.to_owned(),
@@ -962,6 +964,7 @@ impl WorkbenchState {
         let Some(c) = self.control.as_mut() else {
             return;
         };
+        let remote = matches!(c.target, LoopTarget::Remote(_));
         let mut telemetry = std::mem::take(&mut self.telemetry_scratch);
         let mut events = std::mem::take(&mut self.events_scratch);
         telemetry.clear();
@@ -1000,6 +1003,17 @@ impl WorkbenchState {
                         v.params_applied.pop_front();
                     }
                     v.params_applied.push_back((tick, params));
+                    // A remote robot runs its own parameter files: without edits pending,
+                    // the panel shows what the robot runs.
+                    if remote && self.params.edit == self.params.applied {
+                        self.params.edit = params;
+                        self.params.applied = params;
+                    }
+                }
+                LoopEvent::Refused { reason } => {
+                    let text = format!("the robot refused the snapshot: {reason}");
+                    v.push_event(now, text.clone());
+                    v.error = Some(text);
                 }
                 LoopEvent::Finished {
                     error,
@@ -1023,25 +1037,16 @@ impl WorkbenchState {
 
     /// Starts the control loop on `backend` with the applied parameters, imitating the
     /// loaded clip at the playhead. A loop already running is stopped first.
-    pub fn start_loop(&mut self, backend: Backend) -> Result<(), StateError> {
+    pub fn start_loop(&mut self, target: impl Into<LoopTarget>) -> Result<(), StateError> {
+        let target = target.into();
         self.stop_loop();
-        self.layer_params_for(&backend)?;
-        let input = match self.live.as_ref().and_then(LiveStream::loop_source) {
-            Some(src) => Some(InputChoice::Live(Box::new(src))),
-            None => self
-                .loaded
-                .as_ref()
-                .map(|l| InputChoice::Clip(Arc::clone(&l.clip), l.playback())),
+        self.layer_params_for(&target.params_backend())?;
+        let c = match &target {
+            LoopTarget::Local(backend) => self.start_local(backend.clone())?,
+            LoopTarget::Remote(addr) => ControlLoop::start_remote(*addr, self.params.applied)?,
         };
-        let c = ControlLoop::start(
-            backend.clone(),
-            self.params.applied,
-            input,
-            self.playback.t_s,
-            self.database.clone(),
-        )?;
         self.control = Some(c);
-        self.backend_choice = backend;
+        self.backend_choice = target;
         self.loop_view = LoopView {
             stiffness_requested: true,
             ..LoopView::default()
@@ -1051,6 +1056,23 @@ impl WorkbenchState {
             log.clear();
         }
         Ok(())
+    }
+
+    fn start_local(&mut self, backend: Backend) -> Result<ControlLoop, StateError> {
+        let input = match self.live.as_ref().and_then(LiveStream::loop_source) {
+            Some(src) => Some(InputChoice::Live(Box::new(src))),
+            None => self
+                .loaded
+                .as_ref()
+                .map(|l| InputChoice::Clip(Arc::clone(&l.clip), l.playback())),
+        };
+        Ok(ControlLoop::start(
+            backend,
+            self.params.applied,
+            input,
+            self.playback.t_s,
+            self.database.clone(),
+        )?)
     }
 
     /// Shows a finished synchronous run of the simulated loop (`control::simulate_to`):

@@ -355,7 +355,7 @@ impl Panel for ParamsPanel {
         let note = match state.control.as_ref() {
             Some(c) => format!(
                 "applied live to the {} loop from its next tick",
-                c.backend.label()
+                c.target.label()
             ),
             None => "no control loop running: edits apply to the next one started".to_owned(),
         };

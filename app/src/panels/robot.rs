@@ -1,4 +1,5 @@
-//! Robot panel: the backend (simulated NAO, LoLA socket, mock LoLA) with start/stop, the
+//! Robot panel: the backend (simulated NAO, LoLA socket, mock LoLA, or a remote robot's own
+//! loop reached over its remote channel) with start/stop, the
 //! connection state, stiffness on/off, the emergency stop (button and the `E` key, handled
 //! by the app), safety state and events, the model and where the drawn pose comes from.
 
@@ -6,14 +7,26 @@ use mimic_core::robot::safety::SafetyMode;
 use mimic_core::runtime::OperatorRequest;
 
 use super::{row_ui, Panel};
-use crate::control::{Backend, LinkState};
+use crate::control::{Backend, LinkState, LoopTarget};
 use crate::state::WorkbenchState;
 use crate::theme;
 
 /// Robot panel.
-#[derive(Default)]
 pub struct RobotPanel {
     lola_path: String,
+    remote_addr: String,
+}
+
+impl Default for RobotPanel {
+    fn default() -> Self {
+        RobotPanel {
+            lola_path: String::new(),
+            remote_addr: format!(
+                "127.0.0.1:{}",
+                mimic_core::runtime::remote::DEFAULT_REMOTE_PORT
+            ),
+        }
+    }
 }
 
 /// Labels tests find.
@@ -38,17 +51,54 @@ impl RobotPanel {
         ui.horizontal(|ui| {
             ui.add_enabled_ui(!running, |ui| {
                 let b = &mut state.backend_choice;
-                ui.selectable_value(b, Backend::Sim, "sim");
+                ui.selectable_value(b, LoopTarget::Local(Backend::Sim), "sim");
                 if ui
-                    .selectable_label(matches!(b, Backend::Lola(_)), "LoLA")
+                    .selectable_label(matches!(b, LoopTarget::Local(Backend::Lola(_))), "LoLA")
                     .clicked()
                 {
-                    *b = Backend::Lola(None);
+                    *b = LoopTarget::Local(Backend::Lola(None));
                 }
-                ui.selectable_value(b, Backend::MockLola, "mock LoLA");
+                ui.selectable_value(b, LoopTarget::Local(Backend::MockLola), "mock LoLA");
+                if ui
+                    .selectable_label(matches!(b, LoopTarget::Remote(_)), "remote")
+                    .on_hover_text(
+                        "watch and steer the robot's own loop (mimic run --remote \
+                         IP:PORT?from=THIS_PC on the robot): its telemetry, stiffness, \
+                         emergency stop and live parameters; the robot imitates its own source",
+                    )
+                    .clicked()
+                {
+                    if let Ok(a) = self.remote_addr.trim().parse() {
+                        *b = LoopTarget::Remote(a);
+                    } else {
+                        *b = LoopTarget::Remote(std::net::SocketAddr::from((
+                            [127, 0, 0, 1],
+                            mimic_core::runtime::remote::DEFAULT_REMOTE_PORT,
+                        )));
+                    }
+                }
             });
         });
-        if let Backend::Lola(path) = &mut state.backend_choice {
+        if let (LoopTarget::Remote(addr), false) = (&mut state.backend_choice, running) {
+            ui.horizontal(|ui| {
+                let l = ui.label("robot");
+                let r = ui
+                    .add(
+                        egui::TextEdit::singleline(&mut self.remote_addr)
+                            .hint_text("IP:PORT of its --remote")
+                            .desired_width(150.0),
+                    )
+                    .labelled_by(l.id);
+                match self.remote_addr.trim().parse() {
+                    Ok(a) if r.changed() => *addr = a,
+                    Ok(_) => {}
+                    Err(_) => {
+                        ui.colored_label(theme::ERROR, "not IP:PORT");
+                    }
+                }
+            });
+        }
+        if let LoopTarget::Local(Backend::Lola(path)) = &mut state.backend_choice {
             if !running {
                 ui.horizontal(|ui| {
                     let l = ui.label("socket");
@@ -85,6 +135,11 @@ impl RobotPanel {
                 Some(LinkState::Failed(e)) => (format!("failed: {e}"), theme::ERROR),
             };
             ui.colored_label(color, text);
+            if let Some(silent) = state.control.as_ref().and_then(|c| c.remote_silence_s()) {
+                if silent > 0.5 {
+                    ui.colored_label(theme::ERROR, format!("robot silent for {silent:.1} s"));
+                }
+            }
         });
         if state.control.is_none() {
             if let Some(e) = state.loop_view.error.as_ref() {

@@ -249,6 +249,116 @@ fn the_emergency_stop_key_latches_the_loop_stiffness_off() {
     h.state_mut().state.stop_loop();
 }
 
+/// The workbench as the robot's remote: a robot loop (the mock LoLA, its remote channel
+/// admitting this machine) runs on its own; the workbench connects to it, shows its ticks,
+/// sends a gain from the parameter panel (the robot reports it in force) and its emergency
+/// stop key ramps the robot's stiffness down from the next LoLA cycle.
+#[test]
+fn the_workbench_watches_tunes_and_stops_a_remote_robot() {
+    use mimic_core::robot::lola::{LolaBackend, LolaConfig};
+    use mimic_core::robot::mock::{MockConfig, MockLolaServer};
+    use mimic_core::robot::RobotInterface;
+    use mimic_core::runtime::remote::{RemoteAddress, RemoteServer};
+    use mimic_core::runtime::{params_channel, run_loop, ClipSource, LoopOptions, Mode, Pipeline};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+
+    let lola_params = robot_params(&Backend::Lola(None)).unwrap();
+    let path = std::env::temp_dir().join(format!("mimic-ui-remote-{}.sock", std::process::id()));
+    let mut pipeline = Pipeline::nao_v50(lola_params, Mode::Direct).unwrap();
+    let mut mc = MockConfig::new(&path);
+    mc.initial_position_rad = *pipeline.stand_pose_rad();
+    let mock = Arc::new(MockLolaServer::start(mc).unwrap());
+    let mut backend = LolaBackend::connect(LolaConfig::with_socket_path(&path)).unwrap();
+    let (tx, rx) = params_channel();
+    let address = RemoteAddress {
+        bind: "127.0.0.1:0".parse().unwrap(),
+        peer: mimic_core::net::PeerPolicy::Only("127.0.0.1".parse().unwrap()),
+    };
+    let (server, mut observer) =
+        RemoteServer::bind(address, tx, backend.nominal_cycle_s()).unwrap();
+    let robot_addr = server.local_addr();
+    let stop = Arc::new(AtomicBool::new(false));
+    let robot = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let clip = mimic_core::mocap::load::load_clip(&crate::common::clip_path()).unwrap();
+            let mut source = ClipSource::new(clip);
+            let options = LoopOptions {
+                stop: Some(stop),
+                ..LoopOptions::default()
+            };
+            let r = run_loop(
+                &mut pipeline,
+                &mut backend,
+                &mut source,
+                Some(&rx),
+                &mut observer,
+                &options,
+            );
+            (
+                r,
+                pipeline.is_emergency_stopped(),
+                pipeline.params().balance.feedback.k_p_per_s,
+            )
+        })
+    };
+    let mut state = test_state();
+    state.telemetry_log = Some(Vec::new());
+    state
+        .start_loop(mimic_workbench::control::LoopTarget::Remote(robot_addr))
+        .expect("the remote loop starts");
+    let mut h = harness(state, egui::vec2(1280.0, 900.0));
+    run_until(&mut h, WAIT, "the robot's first ticks", |a| {
+        a.state.loop_view.received >= 20
+    });
+    let latest = h.state().state.loop_view.latest.expect("a tick");
+    assert!(latest.stiffness_max > 0.0 && !latest.emergency_stopped);
+    assert_eq!(
+        latest.params.balance.preview.dt_s, 0.012,
+        "the robot's own snapshot"
+    );
+    h.get_by_role_and_label(Role::Slider, K_P_LABEL)
+        .set_value_accesskit(0.75);
+    h.run();
+    run_until(&mut h, WAIT, "the robot reporting the new gain", |a| {
+        a.state
+            .loop_view
+            .latest
+            .is_some_and(|t| t.params.balance.feedback.k_p_per_s == 0.75)
+    });
+    let ticks_before_stop = mock.states_sent();
+    h.key_press(egui::Key::E);
+    h.run();
+    run_until(&mut h, WAIT, "the robot's stiffness ramped down", |a| {
+        a.state
+            .loop_view
+            .latest
+            .is_some_and(|t| t.emergency_stopped && t.stiffness_max < 0.05)
+    });
+    h.state_mut().state.stop_loop();
+    stop.store(true, Ordering::Relaxed);
+    let (result, estopped, k_p) = robot.join().unwrap();
+    result.unwrap();
+    assert!(estopped);
+    assert_eq!(k_p, 0.75);
+    let stats = server.stop();
+    assert_eq!(stats.emergency_stops, 1, "{stats:?}");
+    assert_eq!(stats.snapshots, 1, "{stats:?}");
+    // From the command answering the state after the key press on, stiffness only falls.
+    let commands = Arc::into_inner(mock).unwrap().stop().commands;
+    let stiffness: Vec<f64> = commands
+        .iter()
+        .filter(|c| c.after_state.is_some_and(|s| s > ticks_before_stop))
+        .map(|c| c.command.stiffness.iter().copied().fold(0.0f64, f64::max))
+        .collect();
+    assert!(stiffness.len() > 20, "{} commands", stiffness.len());
+    assert!(
+        stiffness.windows(2).all(|w| w[1] <= w[0] + 1e-12),
+        "{stiffness:?}"
+    );
+}
+
 #[test]
 fn scrubbing_the_timeline_moves_the_skeleton_and_the_robot() {
     let mut h = harness(test_state(), egui::vec2(1280.0, 720.0));

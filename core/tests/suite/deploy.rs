@@ -152,6 +152,9 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
     let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = udp.local_addr().unwrap().port();
     drop(udp);
+    let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let remote_port = udp.local_addr().unwrap().port();
+    drop(udp);
     let installed = deploy(
         &sshd,
         remote.path(),
@@ -165,6 +168,10 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
             "127.0.0.2",
             "--mode",
             "direct",
+            "--workbench",
+            "127.0.0.1",
+            "--remote-port",
+            &remote_port.to_string(),
         ],
     );
     assert!(text(&installed).contains("installed on 127.0.0.1"));
@@ -188,6 +195,13 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
         env.contains(&format!("MIMIC_SOURCE=mvn://0.0.0.0:{port}?from=127.0.0.2")),
         "{env}"
     );
+    assert!(
+        env.contains(&format!(
+            "MIMIC_REMOTE=0.0.0.0:{remote_port}?from=127.0.0.1"
+        )),
+        "{env}"
+    );
+    assert!(env.contains("MIMIC_RECONNECT_S=10"), "{env}");
     let unit = std::fs::read_to_string(remote.path().join("units/mimic.service")).unwrap();
     assert!(
         unit.contains(&format!("ExecStart={}/run", home.display())),
@@ -207,6 +221,11 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
         }
         std::thread::sleep(Duration::from_millis(500));
     }
+    // The service's remote channel answers the workbench's address with telemetry.
+    assert!(
+        remote_telemetry(remote_port, Duration::from_secs(10)),
+        "no telemetry from the service's remote channel"
+    );
     // A second start does not start a second robot loop.
     assert!(text(&deploy(&sshd, remote.path(), &["start"])).contains("is running"));
     let pid = std::fs::read_to_string(home.join("mimic.pid")).unwrap();
@@ -223,6 +242,29 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
     let pid = std::fs::read_to_string(home.join("mimic.pid")).unwrap();
     deploy(&sshd, remote.path(), &["install", "--robot", "mock"]);
     assert!(!alive(&pid), "pid {pid}");
+}
+
+/// Says hello to a remote channel on the loopback address until a telemetry datagram
+/// arrives (true) or `within` has passed.
+fn remote_telemetry(port: u16, within: Duration) -> bool {
+    use mimic_core::runtime::remote::{decode, encode, RemoteMessage};
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut hello = Vec::new();
+    encode(&RemoteMessage::Hello, &mut hello).unwrap();
+    let mut buf = vec![0u8; 65536];
+    let t0 = Instant::now();
+    while t0.elapsed() < within {
+        let _ = socket.send_to(&hello, ("127.0.0.1", port));
+        if let Ok((n, _)) = socket.recv_from(&mut buf) {
+            if matches!(decode(&buf[..n]), Ok(RemoteMessage::Telemetry(_))) {
+                return true;
+            }
+        }
+    }
+    false
 }
 
 /// A tiny temporary directory (removed on drop) without another dependency.
