@@ -79,9 +79,7 @@ pub fn robot_params(backend: &Backend) -> Result<RuntimeParams, StateError> {
     })
 }
 
-/// Name of the parameter file the workbench saves into a session folder (a
-/// [`RuntimeParams`] layer applied after `session.toml`'s `[params]`).
-pub const SESSION_PARAMS_FILE: &str = "params.toml";
+pub use mimic_core::session::SESSION_PARAMS_FILE;
 
 /// The repository root as seen from this crate's build (for bundled assets).
 pub fn repo_root() -> PathBuf {
@@ -637,18 +635,11 @@ impl WorkbenchState {
         let file = mimic_core::session::SessionFile::load(dir)
             .map_err(|e| err(&dir.join("session.toml"), e.to_string()))?;
         let mut p = file
-            .params(dir)
+            .own_params(dir)
             .map_err(|e| err(&dir.join("session.toml"), e.to_string()))?;
         // The session's mode, unless its parameters name one.
         if p.mode.is_none() {
             p.mode = file.mode;
-        }
-        let extra = dir.join(SESSION_PARAMS_FILE);
-        if extra.is_file() {
-            let text = std::fs::read_to_string(&extra).map_err(|e| err(&extra, e.to_string()))?;
-            p = p
-                .with_layer(&text, &extra)
-                .map_err(|e| err(&extra, e.to_string()))?;
         }
         Ok(p)
     }

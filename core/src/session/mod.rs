@@ -20,6 +20,7 @@
 //! recorded mocap frames) × robot backend (simulator, LoLA socket, in-process mock LoLA
 //! server) × optional recording. [`simulate_to_rerun`] is `mimic simulate --rrd/--rerun`.
 
+pub mod pack;
 pub mod record;
 pub mod replay;
 #[cfg(feature = "rerun")]
@@ -49,6 +50,9 @@ use rerun_log::{RerunLogger, RerunSink};
 
 /// Name of the session description file.
 pub const SESSION_FILE: &str = "session.toml";
+/// Name of the parameter file the workbench saves into a session folder (a
+/// [`RuntimeParams`] layer applied after `session.toml`'s `[params]`).
+pub const SESSION_PARAMS_FILE: &str = "params.toml";
 /// Format of `session.toml` this build writes and the newest it reads.
 pub const SESSION_FORMAT: u32 = 1;
 
@@ -256,6 +260,38 @@ impl SessionFile {
         Ok(file)
     }
 
+    /// The parameters a run of this session on `backend` uses: the defaults with the
+    /// session's layers (`[params]`, then [`SESSION_PARAMS_FILE`] beside it when present)
+    /// moved onto the robot layer of `backend` (defaults → robot → session). The mode
+    /// stays the parameters' (the session's `mode` is the caller's default). `mimic run
+    /// --session` and the workbench take a session's parameters from here.
+    pub fn layered_params(
+        &self,
+        dir: &Path,
+        backend: &Backend,
+    ) -> Result<RuntimeParams, SessionError> {
+        let robot = RuntimeParams::for_backend(backend).map_err(RuntimeError::from)?;
+        Ok(self
+            .own_params(dir)?
+            .rebased(&RuntimeParams::default(), &robot)
+            .map_err(RuntimeError::from)?)
+    }
+
+    /// The session's own layers over the defaults: `[params]`, then
+    /// [`SESSION_PARAMS_FILE`] beside `session.toml` when present.
+    pub fn own_params(&self, dir: &Path) -> Result<RuntimeParams, SessionError> {
+        let p = self.params(dir)?;
+        let extra = dir.join(SESSION_PARAMS_FILE);
+        if !extra.is_file() {
+            return Ok(p);
+        }
+        let text = std::fs::read_to_string(&extra).map_err(|source| SessionError::Io {
+            path: extra.clone(),
+            source,
+        })?;
+        Ok(p.with_layer(&text, &extra).map_err(RuntimeError::from)?)
+    }
+
     /// Parameters: defaults, then the session's `[params]` layer.
     pub fn params(&self, dir: &Path) -> Result<RuntimeParams, SessionError> {
         let p = RuntimeParams::default();
@@ -429,6 +465,11 @@ pub struct RunConfig {
     pub remote: Option<crate::runtime::remote::RemoteAddress>,
     /// When the robot link closes, try this long to connect again (s).
     pub reconnect_s: Option<f64>,
+    /// A session folder whose settings the run takes (its models unless `models` are
+    /// given, its parameter layers over the robot layer and under `params_files`) with
+    /// another source (a live stream on the robot). A session given as the source is used
+    /// so without this.
+    pub session: Option<PathBuf>,
 }
 
 /// Summary of `mimic run`.
@@ -498,8 +539,15 @@ pub fn run(
     params_rx: Option<&ParamsReceiver>,
 ) -> Result<RunSummary, SessionError> {
     let files: Vec<&Path> = config.params_files.iter().map(PathBuf::as_path).collect();
-    let mut params =
-        RuntimeParams::load_for_backend(&config.backend, &files).map_err(RuntimeError::from)?;
+    let mut params = match run_session_dir(config) {
+        Some(dir) => SessionFile::load(dir)?
+            .layered_params(dir, &config.backend)?
+            .apply_files(&files)
+            .map_err(RuntimeError::from)?,
+        None => {
+            RuntimeParams::load_for_backend(&config.backend, &files).map_err(RuntimeError::from)?
+        }
+    };
     if let Some(p) = config.prediction {
         params.prediction = p;
     }
@@ -620,17 +668,24 @@ pub fn run(
     })
 }
 
-/// The primitive model files of a run: the configured ones, else the source session's, else
-/// the bundled ones.
+/// The session whose settings a run takes: `--session`, else the source when it is a
+/// session folder.
+fn run_session_dir(config: &RunConfig) -> Option<&Path> {
+    config.session.as_deref().or_else(|| {
+        let src = Path::new(&config.source);
+        is_session_dir(src).then_some(src)
+    })
+}
+
+/// The primitive model files of a run: the configured ones, else the session's, else the
+/// bundled ones.
 fn run_model_paths(config: &RunConfig) -> Result<Vec<PathBuf>, SessionError> {
     if !config.models.is_empty() {
         return Ok(config.models.clone());
     }
-    let src = Path::new(&config.source);
-    let session_models = if is_session_dir(src) {
-        SessionFile::load(src)?.model_paths(src)
-    } else {
-        Vec::new()
+    let session_models = match run_session_dir(config) {
+        Some(dir) => SessionFile::load(dir)?.model_paths(dir),
+        None => Vec::new(),
     };
     Ok(if session_models.is_empty() {
         crate::primitives::bundled_model_paths()

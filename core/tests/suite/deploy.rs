@@ -222,8 +222,9 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
         std::thread::sleep(Duration::from_millis(500));
     }
     // The service's remote channel answers the workbench's address with telemetry.
-    assert!(
+    assert_eq!(
         remote_telemetry(remote_port, Duration::from_secs(10)),
+        Some(mimic_core::runtime::Mode::Direct),
         "no telemetry from the service's remote channel"
     );
     // A second start does not start a second robot loop.
@@ -240,13 +241,48 @@ fn deploy_installs_starts_logs_and_stops_the_service_over_ssh() {
     // Installing again over a running service stops it first.
     deploy(&sshd, remote.path(), &["start"]);
     let pid = std::fs::read_to_string(home.join("mimic.pid")).unwrap();
-    deploy(&sshd, remote.path(), &["install", "--robot", "mock"]);
+    let session = repo().join("sessions/demo");
+    deploy(
+        &sshd,
+        remote.path(),
+        &[
+            "install",
+            "--robot",
+            "mock",
+            "--port",
+            &port.to_string(),
+            "--workbench",
+            "127.0.0.1",
+            "--remote-port",
+            &remote_port.to_string(),
+            "--session",
+            session.to_str().unwrap(),
+        ],
+    );
     assert!(!alive(&pid), "pid {pid}");
+    // With a session: it is packed beside the service (its models with it), and the service
+    // runs in the session's mode (predict; no --mode given).
+    let packed = mimic_core::session::SessionFile::load(&home.join("session")).unwrap();
+    assert_eq!(packed.model_paths(&home.join("session")).len(), 3);
+    assert!(packed
+        .model_paths(&home.join("session"))
+        .iter()
+        .all(|m| m.is_file()));
+    let env = std::fs::read_to_string(home.join("mimic.env")).unwrap();
+    assert!(env.contains("MIMIC_SESSION=session"), "{env}");
+    deploy(&sshd, remote.path(), &["start"]);
+    assert_eq!(
+        remote_telemetry(remote_port, Duration::from_secs(10)),
+        Some(mimic_core::runtime::Mode::Predict),
+        "{}",
+        text(&deploy(&sshd, remote.path(), &["log", "20"]))
+    );
+    deploy(&sshd, remote.path(), &["stop"]);
 }
 
 /// Says hello to a remote channel on the loopback address until a telemetry datagram
-/// arrives (true) or `within` has passed.
-fn remote_telemetry(port: u16, within: Duration) -> bool {
+/// arrives (its tick's mode) or `within` has passed (`None`).
+fn remote_telemetry(port: u16, within: Duration) -> Option<mimic_core::runtime::Mode> {
     use mimic_core::runtime::remote::{decode, encode, RemoteMessage};
     let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     socket
@@ -259,12 +295,12 @@ fn remote_telemetry(port: u16, within: Duration) -> bool {
     while t0.elapsed() < within {
         let _ = socket.send_to(&hello, ("127.0.0.1", port));
         if let Ok((n, _)) = socket.recv_from(&mut buf) {
-            if matches!(decode(&buf[..n]), Ok(RemoteMessage::Telemetry(_))) {
-                return true;
+            if let Ok(RemoteMessage::Telemetry(t)) = decode(&buf[..n]) {
+                return Some(t.output.mode);
             }
         }
     }
-    false
+    None
 }
 
 /// A tiny temporary directory (removed on drop) without another dependency.

@@ -74,6 +74,10 @@ enum Command {
     /// Re-run a recorded session; --check compares every command bit for bit; --rrd/--rerun
     /// export the replayed ticks to rerun.
     Replay(robot::ReplayArgs),
+    /// Copy a session folder with the files it names (models, clip, mapping, saved
+    /// parameters) into a new self-contained folder, paths rewritten (for the robot:
+    /// scripts/deploy install --session).
+    PackSession(robot::PackSessionArgs),
 }
 
 fn main() -> Result<()> {
@@ -93,6 +97,7 @@ fn main() -> Result<()> {
         Command::Run(a) => robot::run(a),
         Command::Simulate(a) => robot::simulate(&a),
         Command::Replay(a) => robot::replay(&a),
+        Command::PackSession(a) => robot::pack_session(&a),
     }
 }
 

@@ -53,6 +53,27 @@ pub struct RunArgs {
     /// a closed link ends the run with an error.
     #[arg(long)]
     reconnect_s: Option<f64>,
+    /// Take the settings of this session folder (mode, models, its parameter layers over
+    /// the robot layer and under --params) with another source, e.g. a live stream on the
+    /// robot. A session given as --source is used so anyway.
+    #[arg(long)]
+    session: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct PackSessionArgs {
+    /// The session folder.
+    session: PathBuf,
+    /// The new folder to write (never overwritten).
+    out: PathBuf,
+}
+
+pub fn pack_session(a: &PackSessionArgs) -> Result<()> {
+    let files = mimic_core::session::pack::pack(&a.session, &a.out)?;
+    for f in files {
+        println!("{}", a.out.join(f).display());
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -109,10 +130,11 @@ pub struct ReplayArgs {
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
-    let mode = match a.mode {
-        Some(m) => m,
-        None => mimic_core::session::source_mode(&a.source)?.unwrap_or(Mode::Predict),
+    let session_mode = match &a.session {
+        Some(dir) => mimic_core::session::SessionFile::load(dir)?.mode,
+        None => mimic_core::session::source_mode(&a.source)?,
     };
+    let mode = a.mode.or(session_mode).unwrap_or(Mode::Predict);
     let config = mimic_core::session::RunConfig {
         source: a.source,
         backend: a.robot,
@@ -127,6 +149,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         prediction: a.prediction,
         remote: a.remote,
         reconnect_s: a.reconnect_s,
+        session: a.session,
     };
     if let Some(r) = a.reconnect_s {
         if !(r.is_finite() && r >= 0.0) {
