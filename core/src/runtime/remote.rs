@@ -23,7 +23,7 @@
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TryRecvError};
+use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -605,14 +605,9 @@ impl Sending {
             if self.shared.stop.load(Ordering::Relaxed) {
                 return;
             }
-            loop {
-                match self.outgoing.try_recv() {
-                    Ok(Outgoing::ParamsInForce { tick, params }) => {
-                        self.in_force = Some((tick, params));
-                        self.last_params_sent = None;
-                    }
-                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
-                }
+            while let Ok(Outgoing::ParamsInForce { tick, params }) = self.outgoing.try_recv() {
+                self.in_force = Some((tick, params));
+                self.last_params_sent = None;
             }
             let Some(peer) = self.peer() else {
                 continue;

@@ -1,7 +1,8 @@
 //! After the warm-up (the retargeter is built on the first mocap frame, the predictor after
 //! the tenth), a runtime tick does not allocate in any mode: source poll, live parameter
-//! change, pipeline tick and the session recorder's append, checked with a counting global
-//! allocator on this thread.
+//! change, pipeline tick, the session recorder's append and the remote channel's side of
+//! the tick (requests polled, telemetry handed over while a workbench listens), checked with
+//! a counting global allocator on this thread.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
@@ -11,6 +12,7 @@ use std::path::PathBuf;
 use mimic_core::mocap::load::load_clip;
 use mimic_core::primitives::PrimitiveDatabase;
 use mimic_core::robot::RobotState;
+use mimic_core::runtime::remote::{decode, encode, RemoteAddress, RemoteMessage, RemoteServer};
 use mimic_core::runtime::{
     ClipSource, InputSource, Mode, Pipeline, RuntimeParams, TickInput, TickObserver, TickOutput,
 };
@@ -45,6 +47,24 @@ fn steady_state(mode: Mode, balance: bool) -> (usize, usize) {
     std::fs::create_dir_all(&dir).unwrap();
     let mut recorder = Recorder::create(&dir, mode).unwrap();
     recorder.on_params(0, &params).unwrap();
+    let (params_tx, _params_rx) = mimic_core::runtime::params_channel();
+    let (remote, mut observer) = RemoteServer::bind(
+        RemoteAddress {
+            bind: "127.0.0.1:0".parse().unwrap(),
+            peer: mimic_core::net::PeerPolicy::FirstHeard,
+        },
+        params_tx,
+        0.012,
+    )
+    .unwrap();
+    observer.on_params(0, &params).unwrap();
+    let workbench = listening_workbench(remote.local_addr());
+    // The workbench is heard (its hello and its request) before the ticks start.
+    let t0 = std::time::Instant::now();
+    while remote.stats().datagrams < 2 {
+        assert!(t0.elapsed().as_secs() < 10, "the workbench was not heard");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
     let mut input = TickInput::empty();
     let mut output = TickOutput::empty();
     let mut state = RobotState::default();
@@ -61,9 +81,14 @@ fn steady_state(mode: Mode, balance: bool) -> (usize, usize) {
         if tick == 150 {
             pipeline.set_params(changed).unwrap();
             recorder.on_params(tick, &changed).unwrap();
+            observer.on_params(tick, &changed).unwrap();
+        }
+        while let Some(r) = observer.poll_request() {
+            pipeline.operator_request(r);
         }
         pipeline.tick(&input, &mut output);
         recorder.on_tick(&input, &output).unwrap();
+        observer.on_tick(&input, &output).unwrap();
         state.joints.position_rad = output.command.position_rad;
         if tick > 0 {
             assert_eq!(output.balance.active, balance, "tick {tick}");
@@ -84,6 +109,12 @@ fn steady_state(mode: Mode, balance: bool) -> (usize, usize) {
         valid += usize::from(v);
     }
     let n = allocations() - before;
+    let heard = workbench.join().unwrap();
+    let stats = remote.stop();
+    assert!(
+        heard > 0 && stats.requests == 1,
+        "{heard} telemetry datagrams, {stats:?}"
+    );
     recorder.finish().unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
     assert_eq!(
@@ -92,6 +123,40 @@ fn steady_state(mode: Mode, balance: bool) -> (usize, usize) {
         "{valid} ticks with a primitive"
     );
     (n, fresh)
+}
+
+/// A workbench on another thread: it says hello, asks for stiffness once and counts the
+/// telemetry datagrams it gets for a second.
+fn listening_workbench(robot: std::net::SocketAddr) -> std::thread::JoinHandle<usize> {
+    std::thread::spawn(move || {
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(std::time::Duration::from_millis(20)))
+            .unwrap();
+        let mut buf = Vec::new();
+        for m in [
+            RemoteMessage::Hello,
+            RemoteMessage::Request {
+                seq: 1,
+                request: mimic_core::runtime::OperatorRequest::StiffnessOn,
+            },
+        ] {
+            encode(&m, &mut buf).unwrap();
+            socket.send_to(&buf, robot).unwrap();
+        }
+        let mut heard = 0;
+        let mut datagram = vec![0u8; 65536];
+        let t0 = std::time::Instant::now();
+        while t0.elapsed().as_secs_f64() < 1.0 {
+            if let Ok(n) = socket.recv(&mut datagram) {
+                heard += usize::from(matches!(
+                    decode(&datagram[..n]),
+                    Ok(RemoteMessage::Telemetry(_))
+                ));
+            }
+        }
+        heard
+    })
 }
 
 #[test]
