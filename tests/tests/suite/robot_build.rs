@@ -101,7 +101,10 @@ fn robot_build_starts_and_leaves_the_simulator_out() {
         .unwrap();
     assert!(!sim.status.success());
     let err = String::from_utf8_lossy(&sim.stderr);
-    assert!(err.contains("no simulated NAO"), "{err}");
+    assert!(
+        err.contains("the simulated NAO is not in this build"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -116,6 +119,8 @@ fn robot_build_drives_the_mock_lola_socket() {
             "predict",
             "--duration-s",
             "3",
+            "--remote",
+            "127.0.0.1:0?from=127.0.0.1",
         ])
         .arg("--source")
         .arg(repo().join("assets/mocap/cmu/subject07/07_01.bvh"))
@@ -132,4 +137,11 @@ fn robot_build_drives_the_mock_lola_socket() {
     assert!(ticks > 200, "{report}");
     assert_eq!(report["mode"], "predict", "{report}");
     assert!(report["balance_share"].as_f64().unwrap() > 0.9, "{report}");
+    // The workbench's remote channel is in the robot build.
+    assert!(
+        report["remote"]["bound"]
+            .as_str()
+            .is_some_and(|a| a.starts_with("127.0.0.1:")),
+        "{report}"
+    );
 }
