@@ -228,21 +228,18 @@ fn a_second_sender_is_dropped_and_counted_in_the_run_report() {
     assert_eq!(stream["late"].as_u64().unwrap(), 0, "{stream}");
 }
 
-/// `mimic run` from a live MVN stream onto the simulated NAO, in direct mode (the paper's
-/// switch 3; predict mode from a live stream still falls in about a third of the runs, in
-/// its first seconds: `docs/tuning.md`, "`PlannerParams::switch_lift_notice_s`"): the stream
-/// starts 1.5 s after the loop (the robot waits standing), and the robot walks with the
-/// human, a preview length behind. (Two defects made it fall: the safety layer held the robot
-/// limp until the first frame came, and the stream's feet had the ankle as their heel, so every
-/// heel strike landed late and the robot's double supports came too short to shift its weight.)
-#[test]
-fn a_live_stream_walks_the_simulated_nao() {
+/// `mimic run` from a live MVN stream (CMU 07_05 at 240 Hz, looped) onto the simulated NAO
+/// for 20 s in `mode`; the stream starts 1.5 s after the loop (the robot waits standing).
+/// Returns the run's JSON summary, after the checks every mode must pass: no fall, the torso
+/// within 0.2 rad, about 25 human steps of which at least 80 % are followed by a robot step,
+/// the balance stage on the ticks with the stream's frames.
+fn live_run(mode: &str) -> serde_json::Value {
     use std::process::{Command, Stdio};
     let port = free_udp_port();
     let clip = asset("assets/mocap/cmu/subject07/07_05.bvh");
     let run = Command::new(env!("CARGO_BIN_EXE_mimic"))
         .args(["run", "--source", &format!("mvn://127.0.0.1:{port}")])
-        .args(["--robot", "sim", "--mode", "direct", "--duration-s", "20"])
+        .args(["--robot", "sim", "--mode", mode, "--duration-s", "20"])
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -266,19 +263,43 @@ fn a_live_stream_walks_the_simulated_nao() {
     assert!(out.status.success(), "mimic run failed");
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let sim = &report["simulated"];
-    assert_eq!(sim["falls"].as_u64(), Some(0), "{sim}");
+    assert_eq!(sim["falls"].as_u64(), Some(0), "{mode}: {sim}");
     let tilt = sim["max_torso_tilt_rad"].as_f64().unwrap();
-    assert!(tilt < 0.2, "torso tilt {tilt} rad");
-    // It walks: about 25 human steps in the 18 s of stream, most followed by a robot step,
-    // the preview length (1.2 s) late.
+    assert!(tilt < 0.2, "{mode}: torso tilt {tilt} rad");
     let delay = &sim["delay_s"];
     let followed = delay["count"].as_u64().unwrap();
     let missed = delay["missed"].as_u64().unwrap();
-    assert!(followed + missed >= 20, "{delay}");
-    assert!(followed * 10 >= (followed + missed) * 8, "{delay}");
+    assert!(followed + missed >= 20, "{mode}: {delay}");
+    assert!(followed * 10 >= (followed + missed) * 8, "{mode}: {delay}");
+    let share = report["balance_share"].as_f64().unwrap();
+    assert!(
+        share > 0.85,
+        "{mode}: balance stage in {share} of the ticks"
+    );
+    report
+}
+
+/// Direct mode (the paper's switch 3): the robot walks with the human a preview length
+/// (1.2 s) behind. (Two defects made it fall: the safety layer held the robot limp until
+/// the first frame came, and the stream's feet had the ankle as their heel, so every heel
+/// strike landed late and the robot's double supports came too short to shift its weight.)
+#[test]
+fn a_live_stream_walks_the_simulated_nao_in_direct_mode() {
+    let report = live_run("direct");
+    let delay = &report["simulated"]["delay_s"];
     let mean_s = delay["mean"].as_f64().unwrap();
     assert!((1.1..1.5).contains(&mean_s), "{delay}");
-    // The balance stage ran on every tick with the stream's frames.
-    let share = report["balance_share"].as_f64().unwrap();
-    assert!(share > 0.85, "balance stage in {share} of the ticks");
+}
+
+/// Predict mode (switch 2, the default): the robot steps with the human, its lifts on the
+/// HMM's predictions. (Three of nine such runs fell in their first seconds, after predict
+/// mode took its predictions up again: `docs/tuning.md`,
+/// "`PlannerParams::switch_lift_com_outside_m`".)
+#[test]
+fn a_live_stream_walks_the_simulated_nao_in_predict_mode() {
+    let report = live_run("predict");
+    assert_eq!(report["mode"], "predict", "{report}");
+    let delay = &report["simulated"]["delay_s"];
+    let mean_s = delay["mean"].as_f64().unwrap();
+    assert!(mean_s <= 0.03, "{delay}");
 }

@@ -463,22 +463,17 @@ fn every_subject07_walk_balances_with_the_hmm_predictor() {
     // lift conditions (`PlannerParams::lift_capture_point`, `lift_measured_capture_point`)
     // lifting 0.08-0.1 s ahead of the predicted human lift made 07_05, 07_06 or 07_09 fall
     // (the robot rolled over its support sole's outer edge).
-    // The goal is 80 %. Since predict mode sets aside predictions the human contradicts
+    // Goal: 80 % of the followed lifts without delay and a mean of at most 30 ms, as with
+    // the oracle. Predict mode sets aside predictions the human contradicts
     // (`runtime::trust`: on most walks the HMM announces the first step from standing on the
-    // wrong foot, and the robot then follows on the delayed reference for a while) the loop
-    // follows 22 of 36 lifts in time with a model of subject 07 alone (61 %, open; 41 of 53
-    // without the check, with falls and near-falls under wrong predictions). The shipped
-    // model is of seven subjects, so subject 07 is one of many in it: 20 of 31 (65 %). This
-    // guards the level reached.
-    assert!(
-        100 * zero >= 60 * lifts,
-        "{zero} zero-delay lifts of {lifts}"
-    );
+    // wrong foot, and the robot then follows on the delayed reference for a while). With the
+    // shipped model of seven subjects: 24 of 30, mean 0.009 s (0.008 s without the first
+    // lift's wait for the weight after a reference switch,
+    // `PlannerParams::switch_lift_com_outside_m`). This guards the goal.
+    assert!(10 * zero >= 8 * lifts, "{zero} zero-delay lifts of {lifts}");
     assert!(lifts >= 30, "only {lifts} lifts followed");
     let mean_s = sum_s / lifts.max(1) as f64;
-    // Goal 0.03 s; 0.135 s with the prediction check and the model of seven subjects
-    // (open; one walk, 07_10, followed 1.4 s late on the delayed reference).
-    assert!(mean_s <= 0.15, "mean delay {mean_s:.3} s");
+    assert!(mean_s <= 0.03, "mean delay {mean_s:.3} s");
 }
 
 /// A gait trial of another subject and lab (biomechZoo HC030A05, C3D markers, 9 stance

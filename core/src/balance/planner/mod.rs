@@ -181,6 +181,15 @@ pub struct PlannerParams {
     /// "`PlannerParams::switch_lift_notice_s`". Last, so that recorded sessions from before
     /// it still decode (records store the parameters by position).
     pub switch_lift_notice_s: f64,
+    /// After a reference switch (live ↔ delayed) the robot's first lift waits until the
+    /// model CoM is at most this far outside the new support sole (m; negative: inside it;
+    /// a large value turns the condition off). The new plan's first lift was not previewed
+    /// before the switch, and the capture point can already be inside the sole while the
+    /// CoM still stands between the feet: lifting then set a live stream's robot rocking
+    /// until it fell. Why this default: `docs/tuning.md`,
+    /// "`PlannerParams::switch_lift_com_outside_m`". After `switch_lift_notice_s`, for the
+    /// same reason.
+    pub switch_lift_com_outside_m: f64,
 }
 
 impl Default for PlannerParams {
@@ -211,6 +220,7 @@ impl Default for PlannerParams {
             lift_requires_loaded_support: false,
             lift_measured_capture_margin_m: 0.01,
             switch_lift_notice_s: 0.0,
+            switch_lift_com_outside_m: 0.015,
         }
     }
 }
@@ -552,6 +562,11 @@ impl StancePlanner {
                 "switch_lift_notice_s",
                 params.switch_lift_notice_s,
                 params.switch_lift_notice_s >= 0.0,
+            ),
+            (
+                "switch_lift_com_outside_m",
+                params.switch_lift_com_outside_m,
+                !params.switch_lift_com_outside_m.is_nan(),
             ),
             (
                 "min_single_support_s",
@@ -1136,49 +1151,76 @@ mod tests {
     }
 
     /// A switch from the delayed to the live reference just before a predicted human lift
-    /// (the predictions come back, as when a primitive is recognised again): the new plan
-    /// lifts the robot's foot with the human, its weight still between the feet (the
-    /// delayed plan had no lift in its preview window). With `switch_lift_notice_s` set it
-    /// waits that long after the switch instead. (A live predict-mode run on the
-    /// simulated NAO fell sideways after such a lift, 40 ms after the switch.)
+    /// (the predictions come back, as when a primitive is recognised again): the new plan's
+    /// lift was not previewed, and without a condition the robot lifts its foot with the
+    /// human, its weight still between the feet. By default the first lift after the switch
+    /// waits for the model CoM to be within `switch_lift_com_outside_m` of the new support
+    /// sole; with `switch_lift_notice_s` it also waits that long. (Live predict-mode runs on
+    /// the simulated NAO fell sideways after such a lift, 35-40 ms after the switch, the CoM
+    /// 2.6 cm from the sole: 3 of 9 runs.)
     #[test]
     fn the_first_lift_after_a_reference_switch_waits_for_the_weight_to_cross() {
-        let first_lift_after_switch = |notice_s: f64| {
+        // (time from the switch to the lift, the CoM's signed distance to the support sole).
+        let first_lift_after_switch = |notice_s: f64, com_outside_m: f64| {
+            // Only the model ZMP holds the lift otherwise (the capture point's condition
+            // lets a CoM moving fast towards the sole go, as in the live runs).
             let mut p = planner_with(PlannerParams {
                 switch_lift_notice_s: notice_s,
+                switch_lift_com_outside_m: com_outside_m,
+                lift_capture_point: false,
                 ..PlannerParams::default()
             });
-            let timeline = walk(4, 0.4, 1.0);
+            // A step every 0.6 s: the robot, a preview length (1.2 s) behind, has just
+            // stood on its left foot when the human lifts onto the right one (2.8 s).
+            let timeline = walk(4, 0.4, 0.6);
             let predicted = oracle(&timeline);
+            let (wl, wr) = feet();
+            let sole = SoleGeometry::default();
             let mut switched_at = None;
             for k in 0..400 {
                 let t = k as f64 * DT;
-                // 50 ms before the human's next lift (3.0 s); the delayed robot stands.
-                if (t - 2.95).abs() < 0.5 * DT {
+                // 50 ms before the human's lift; the delayed robot stands.
+                if (t - 2.75).abs() < 0.5 * DT {
                     assert_eq!(p.robot_stance(), Stance::DS);
                     p.request_delayed_reference(false);
                 }
-                let predicted_now: &[StanceChange] = if switched_at.is_some() || t > 2.95 {
+                let predicted_now: &[StanceChange] = if switched_at.is_some() || t > 2.75 {
                     &predicted
                 } else {
                     &[]
                 };
-                p.update(&walk_input(t, &timeline, predicted_now)).unwrap();
+                let out = p.update(&walk_input(t, &timeline, predicted_now)).unwrap();
                 if switched_at.is_none() && !p.delayed_reference() {
                     switched_at = Some(t);
                 }
-                if let Some(t0) = switched_at {
-                    if p.robot_stance() != Stance::DS {
-                        return t - t0;
-                    }
+                if let (Some(t0), Some(lift)) = (switched_at, out.lift) {
+                    let w = match lift.support {
+                        Foot::Left => &wl,
+                        Foot::Right => &wr,
+                    };
+                    let poly =
+                        SupportPolygon::hull(&sole.corners_in_world(lift.support, w)).unwrap();
+                    let c = out.com_in_world;
+                    return (t - t0, poly.signed_distance_m(Vec2::new(c.x, c.y)));
                 }
             }
             panic!("no lift after the switch at {switched_at:?}");
         };
-        let waited = first_lift_after_switch(0.3);
-        assert!(waited >= 0.3 - 1e-9, "lifted {waited} s after the switch");
-        let at_once = first_lift_after_switch(0.0);
-        assert!(at_once < 0.15, "without the notice: {at_once} s");
+        // Without a condition: 30 ms after the switch, the CoM still outside the sole.
+        let (at_once, com_then) = first_lift_after_switch(0.0, 1.0);
+        assert!(at_once < 0.05, "without a condition: {at_once} s");
+        assert!(com_then < 0.0, "the CoM was {com_then} m inside the sole");
+        // Asked for the CoM 1 cm inside the sole (the test feet's soles nearly meet in the
+        // middle; the default, 1.5 cm outside, holds a lift with the weight over the other
+        // foot, as in the live runs): the lift waits for it.
+        let (waited, com) = first_lift_after_switch(0.0, -0.01);
+        assert!(
+            waited > at_once + 0.03,
+            "lifted {waited} s after the switch"
+        );
+        assert!(com >= 0.01 - 0.002, "the CoM was {com} m inside the sole");
+        let (noticed, _) = first_lift_after_switch(0.3, 1.0);
+        assert!(noticed >= 0.3 - 1e-9, "lifted {noticed} s after the switch");
     }
 
     /// A human walk from standing: `steps` single supports (left first) starting at 1 s,

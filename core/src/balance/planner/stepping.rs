@@ -71,6 +71,14 @@ impl StancePlanner {
                     if sole.signed_distance_m(zmp) < self.params.lift_margin_m {
                         break;
                     }
+                    // The first lift after a reference switch was not previewed: it waits
+                    // for the weight to be over the new support foot.
+                    if self.last_lift_t_s < self.switched_at_t_s {
+                        let c = Vec2::new(com[0].pos_m, com[1].pos_m);
+                        if sole.signed_distance_m(c) < -self.params.switch_lift_com_outside_m {
+                            break;
+                        }
+                    }
                     if let (true, Some(cp)) = (
                         capture && self.params.lift_measured_capture_point,
                         input.capture_point_measured_in_world,
