@@ -7,7 +7,8 @@
 //! a local loop produces (so the panels, plots and the 3D view show the real robot as they
 //! show the simulator), and sends the UI's operator requests (each numbered and sent
 //! [`REQUEST_REPEATS`] times: UDP may drop one, the robot applies it once) and parameter
-//! snapshots. The socket is connected to the robot's address, so the kernel drops datagrams
+//! snapshots (sent again until the robot reports them in force or refuses them, for at most
+//! 2 s). The socket is connected to the robot's address, so the kernel drops datagrams
 //! from anyone else.
 //!
 //! The robot imitates its own source (its `--source`); the workbench's clip or stream is
@@ -30,6 +31,18 @@ pub const HELLO_INTERVAL_S: f64 = 0.25;
 pub const REQUEST_REPEATS: usize = 3;
 /// The client's read timeout (s): how soon it sees the UI's requests and a stop.
 const READ_TIMEOUT_S: f64 = 0.01;
+/// A snapshot the robot has not reported in force is sent again this often (s), for at
+/// most [`SNAPSHOT_RETRY_FOR_S`] (a datagram can be lost).
+const SNAPSHOT_RETRY_S: f64 = 0.25;
+const SNAPSHOT_RETRY_FOR_S: f64 = 2.0;
+
+/// The last snapshot sent, until the robot reports it in force or refuses it.
+struct PendingSnapshot {
+    seq: u32,
+    params: RuntimeParams,
+    first_sent: Instant,
+    last_sent: Instant,
+}
 
 /// The client thread's channels.
 pub(crate) struct Client {
@@ -98,6 +111,7 @@ impl Client {
         let mut params = self.start_params;
         let mut params_since_tick = 0;
         let mut announced: Option<(u64, RuntimeParams)> = None;
+        let mut pending: Option<PendingSnapshot> = None;
         let mut send = |m: &RemoteMessage| encode(m, &mut out).is_ok() && socket.send(&out).is_ok();
         while !self.shared.stop.load(Ordering::Relaxed) {
             if last_hello.is_none_or(|t| t.elapsed().as_secs_f64() >= HELLO_INTERVAL_S) {
@@ -113,10 +127,27 @@ impl Client {
             }
             if let Some(p) = self.params.latest() {
                 seq = seq.wrapping_add(1);
+                let now = Instant::now();
+                pending = Some(PendingSnapshot {
+                    seq,
+                    params: p,
+                    first_sent: now,
+                    last_sent: now,
+                });
                 let _ = send(&RemoteMessage::Params {
                     seq,
                     params: Box::new(p),
                 });
+            } else if let Some(p) = pending.as_mut() {
+                if p.first_sent.elapsed().as_secs_f64() > SNAPSHOT_RETRY_FOR_S {
+                    pending = None;
+                } else if p.last_sent.elapsed().as_secs_f64() >= SNAPSHOT_RETRY_S {
+                    p.last_sent = Instant::now();
+                    let _ = send(&RemoteMessage::Params {
+                        seq: p.seq,
+                        params: Box::new(p.params),
+                    });
+                }
             }
             let n = match socket.recv(&mut buf) {
                 Ok(n) => n,
@@ -134,6 +165,9 @@ impl Client {
                     self.shared.ticks.fetch_add(1, Ordering::Relaxed);
                 }
                 Some(Ok(RemoteMessage::ParamsInForce { tick, params: p })) => {
+                    if pending.as_ref().is_some_and(|s| s.params == *p) {
+                        pending = None;
+                    }
                     params = *p;
                     params_since_tick = tick;
                     if announced != Some((tick, *p)) {
@@ -141,7 +175,13 @@ impl Client {
                         let _ = self.events.try_send(LoopEvent::Params { tick, params: *p });
                     }
                 }
-                Some(Ok(RemoteMessage::Refused { reason, .. })) => {
+                Some(Ok(RemoteMessage::Refused {
+                    seq: refused,
+                    reason,
+                })) => {
+                    if pending.as_ref().is_some_and(|s| s.seq == refused) {
+                        pending = None;
+                    }
                     let _ = self.events.try_send(LoopEvent::Refused { reason });
                 }
                 // Workbench → robot messages, or garbage: not for us.
