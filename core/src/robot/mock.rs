@@ -371,6 +371,9 @@ fn serve(listener: UnixListener, config: MockConfig, shared: Arc<Shared>) {
             }
         }
     };
+    // One client: stop listening, so that a client connecting again after this one's link
+    // closes is refused rather than queued on a listener nobody accepts from.
+    drop(listener);
     if stream.set_nonblocking(false).is_err() {
         return;
     }

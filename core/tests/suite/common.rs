@@ -1,5 +1,6 @@
 //! Helpers the loopback tests share: a free UDP port, a mock LoLA server with the robot in
-//! its stand pose, and a clip streamed as MVN from another thread.
+//! its stand pose, a clip streamed as MVN from another thread, and the checks of a start's
+//! stiffness ramp from the measured pose.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failure should panic with its message
 
@@ -43,4 +44,46 @@ pub fn stream_later(
         let mut tx = MvnSender::connect(&format!("127.0.0.1:{port}"), config).unwrap();
         tx.stream_clip(&clip, &stop).unwrap()
     })
+}
+
+/// The commands a robot got from a start (power-on, or a link connected again) hold its
+/// `measured` pose at first, within one 12 ms cycle's velocity limit, with stiffness near
+/// zero; stiffness then rises over the `ramp_s` ramp (never down during it, under 0.7
+/// halfway, over 0.75 after it); no command moves a joint faster than its limit.
+pub fn assert_start_ramp(
+    cmds: &[mimic_core::robot::RobotCommand],
+    measured: &JointArray,
+    limits: &mimic_core::robot::safety::JointLimits,
+    ramp_s: f64,
+) {
+    let ramp_cycles = (ramp_s / 0.012) as usize;
+    assert!(cmds.len() > ramp_cycles + 5, "{} commands", cmds.len());
+    for (j, (q, m)) in cmds[0].position_rad.iter().zip(measured).enumerate() {
+        assert!(
+            (q - m).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
+            "joint {j}: first command {q} vs measured {m}"
+        );
+    }
+    let stiffness = |k: usize| cmds[k].stiffness.iter().copied().fold(0.0f64, f64::max);
+    assert!(stiffness(0) < 0.05, "first stiffness {}", stiffness(0));
+    assert!((0..ramp_cycles).all(|k| stiffness(k + 1) >= stiffness(k) - 1e-9));
+    assert!(
+        stiffness(ramp_cycles / 2) < 0.7,
+        "{}",
+        stiffness(ramp_cycles / 2)
+    );
+    assert!(
+        stiffness(ramp_cycles + 5) > 0.75,
+        "{}",
+        stiffness(ramp_cycles + 5)
+    );
+    for w in cmds.windows(2) {
+        for (j, (a, b)) in w[0].position_rad.iter().zip(&w[1].position_rad).enumerate() {
+            assert!(
+                (b - a).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
+                "joint {j} jumps {}",
+                (b - a).abs()
+            );
+        }
+    }
 }

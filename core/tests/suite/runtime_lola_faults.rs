@@ -352,35 +352,5 @@ fn the_start_ramps_stiffness_up_from_the_measured_pose() {
     let (_, _, mock) = run_on_mock(&mut pipeline, mc, |_| {}, None);
     let cmds: Vec<_> = mock.commands.iter().map(|c| c.command).collect();
     assert!(cmds.len() >= 140, "{} commands", cmds.len());
-    // The first command is the measured pose, moved at most one cycle's velocity limit.
-    for (j, (q, m)) in cmds[0].position_rad.iter().zip(&measured).enumerate() {
-        assert!(
-            (q - m).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
-            "joint {j}: first command {q} vs measured {m}"
-        );
-    }
-    let stiffness = |k: usize| cmds[k].stiffness.iter().copied().fold(0.0f64, f64::max);
-    assert!(stiffness(0) < 0.05, "first stiffness {}", stiffness(0));
-    // Up over the ramp (83 cycles of 12 ms per second), never down during it.
-    let ramp_cycles = (ramp_s / 0.012) as usize;
-    assert!((0..ramp_cycles).all(|k| stiffness(k + 1) >= stiffness(k) - 1e-9));
-    assert!(
-        stiffness(ramp_cycles / 2) < 0.7,
-        "{}",
-        stiffness(ramp_cycles / 2)
-    );
-    assert!(
-        stiffness(ramp_cycles + 5) > 0.75,
-        "{}",
-        stiffness(ramp_cycles + 5)
-    );
-    for w in cmds.windows(2) {
-        for (j, (a, b)) in w[0].position_rad.iter().zip(&w[1].position_rad).enumerate() {
-            assert!(
-                (b - a).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
-                "joint {j} jumps {}",
-                (b - a).abs()
-            );
-        }
-    }
+    crate::common::assert_start_ramp(&cmds, &measured, &limits, ramp_s);
 }

@@ -359,33 +359,10 @@ fn a_lola_link_that_closes_is_connected_again_with_a_stiffness_ramp() {
     assert!(first_commands.iter().any(|c| max_stiffness(c) > 0.7));
     let cmds: Vec<_> = second.commands.iter().map(|c| c.command).collect();
     assert!(cmds.len() >= 190, "{} commands on the new link", cmds.len());
-    for (j, (q, m)) in cmds[0].position_rad.iter().zip(&crouch).enumerate() {
-        assert!(
-            (q - m).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
-            "joint {j}: first command {q} vs measured {m}"
-        );
-    }
-    let stiffness = |k: usize| cmds[k].stiffness.iter().copied().fold(0.0f64, f64::max);
-    assert!(stiffness(0) < 0.05, "first stiffness {}", stiffness(0));
-    let ramp_cycles = (pipeline.params().safety.stiffness_ramp_up_s / 0.012) as usize;
-    assert!((0..ramp_cycles).all(|k| stiffness(k + 1) >= stiffness(k) - 1e-9));
-    assert!(
-        stiffness(ramp_cycles / 2) < 0.7,
-        "{}",
-        stiffness(ramp_cycles / 2)
+    crate::common::assert_start_ramp(
+        &cmds,
+        &crouch,
+        &limits,
+        pipeline.params().safety.stiffness_ramp_up_s,
     );
-    assert!(
-        stiffness(ramp_cycles + 5) > 0.75,
-        "{}",
-        stiffness(ramp_cycles + 5)
-    );
-    for w in cmds.windows(2) {
-        for (j, (a, b)) in w[0].position_rad.iter().zip(&w[1].position_rad).enumerate() {
-            assert!(
-                (b - a).abs() <= limits.max_velocity_radps[j] * 0.012 + 1e-5,
-                "joint {j} jumps {}",
-                (b - a).abs()
-            );
-        }
-    }
 }
