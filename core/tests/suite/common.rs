@@ -87,3 +87,33 @@ pub fn assert_start_ramp(
         }
     }
 }
+
+/// The commands a mock LoLA got around an emergency stop made while it sent state `at`: up
+/// before (some command above 0.7 stiffness), and from the command answering the next state
+/// on (the state in flight may still be answered as before) stiffness ramps down, only
+/// down, to below 0.05, over more than 100 commands.
+pub fn assert_stops_from(commands: &[mimic_core::robot::mock::ReceivedCommand], at: u64) {
+    let max_stiffness = |c: &mimic_core::robot::mock::ReceivedCommand| {
+        c.command.stiffness.iter().copied().fold(0.0f64, f64::max)
+    };
+    let before: Vec<f64> = commands
+        .iter()
+        .filter(|c| c.after_state.is_some_and(|s| s + 1 < at))
+        .map(max_stiffness)
+        .collect();
+    assert!(before.iter().any(|&s| s > 0.7), "{before:?}");
+    let after: Vec<f64> = commands
+        .iter()
+        .filter(|c| c.after_state.is_some_and(|s| s >= at))
+        .map(max_stiffness)
+        .collect();
+    assert!(after.len() > 100, "{} commands after the stop", after.len());
+    let last_before = *before.last().unwrap();
+    assert!(
+        after[1] < last_before,
+        "{last_before} then {:?}",
+        &after[..5]
+    );
+    assert!(after.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{after:?}");
+    assert!(*after.last().unwrap() < 0.05, "{after:?}");
+}

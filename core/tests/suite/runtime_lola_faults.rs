@@ -298,37 +298,10 @@ fn the_chest_button_stops_the_robot_from_the_next_cycle() {
     assert!(pipeline.is_emergency_stopped());
     let server = std::sync::Arc::into_inner(server).unwrap();
     let commands = server.stop().commands;
-    let max_stiffness = |c: &mimic_core::robot::mock::ReceivedCommand| {
-        c.command.stiffness.iter().copied().fold(0.0f64, f64::max)
-    };
-    // Before the press the robot stood and walked with its stiffness up.
-    let before: Vec<f64> = commands
-        .iter()
-        .filter(|c| c.after_state.is_some_and(|s| s + 1 < pressed_at))
-        .map(max_stiffness)
-        .collect();
-    assert!(before.iter().any(|&s| s > 0.7), "{before:?}");
-    let after: Vec<f64> = commands
-        .iter()
-        .filter(|c| c.after_state.is_some_and(|s| s >= pressed_at))
-        .map(max_stiffness)
-        .collect();
-    assert!(
-        after.len() > 100,
-        "{} commands after the press",
-        after.len()
-    );
-    let last_before = before.last().copied().unwrap();
     // The command answering the first pressed state ramps down (the state in flight when the
     // button was pressed may still read released: at most one cycle later), and it only goes
     // down.
-    assert!(
-        after[1] < last_before,
-        "{last_before} then {:?}",
-        &after[..5]
-    );
-    assert!(after.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{after:?}");
-    assert!(*after.last().unwrap() < 0.05, "{after:?}");
+    crate::common::assert_stops_from(&commands, pressed_at);
 }
 
 /// The start on the real robot: the robot stands wherever it is (here crouched, 1.2 rad away

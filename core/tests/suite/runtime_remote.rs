@@ -196,26 +196,7 @@ fn an_emergency_stop_from_the_workbench_reaches_the_robot_on_the_next_cycle() {
     assert_eq!(stats.emergency_stops, 1, "{stats:?}");
     assert_eq!(stats.requests, 1, "repeats applied again: {stats:?}");
     assert!(stats.telemetry_sent > 100, "{stats:?}");
-    let before: Vec<f64> = commands
-        .iter()
-        .filter(|c| c.after_state.is_some_and(|s| s + 1 < stopped_at))
-        .map(max_stiffness)
-        .collect();
-    assert!(before.iter().any(|&s| s > 0.7), "{before:?}");
-    let after: Vec<f64> = commands
-        .iter()
-        .filter(|c| c.after_state.is_some_and(|s| s >= stopped_at))
-        .map(max_stiffness)
-        .collect();
-    assert!(after.len() > 100, "{} commands after the stop", after.len());
-    let last_before = *before.last().unwrap();
-    assert!(
-        after[1] < last_before,
-        "{last_before} then {:?}",
-        &after[..5]
-    );
-    assert!(after.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{after:?}");
-    assert!(*after.last().unwrap() < 0.05, "{after:?}");
+    crate::common::assert_stops_from(&commands, stopped_at);
 }
 
 /// Pinned to the workbench's socket, the channel ignores a stranger on another loopback
