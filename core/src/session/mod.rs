@@ -569,19 +569,15 @@ pub fn run(
         stop,
         reconnect_s: config.reconnect_s,
     };
-    let remote = match config.remote {
+    let (mut remote_server, mut remote_observer, remote_params) = match config.remote {
         Some(address) => {
             let (tx, rx) = crate::runtime::params_channel();
             let (server, observer) =
                 crate::runtime::remote::RemoteServer::bind(address, tx, robot.nominal_cycle_s())
                     .map_err(|e| SessionError::Remote(Box::new(e)))?;
             tracing::info!(addr = %server.local_addr(), "remote channel bound");
-            Some((server, observer, rx))
+            (Some(server), Some(observer), Some(rx))
         }
-        None => None,
-    };
-    let (mut remote_server, mut remote_observer, remote_params) = match remote {
-        Some((s, o, rx)) => (Some(s), Some(o), Some(rx)),
         None => (None, None, None),
     };
     let params_rx = remote_params.as_ref().or(params_rx);

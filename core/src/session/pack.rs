@@ -43,9 +43,10 @@ fn unique_name(path: &Path, folder: &str, taken: &mut Vec<PathBuf>) -> PathBuf {
 pub fn pack(dir: &Path, out: &Path) -> Result<Vec<PathBuf>, SessionError> {
     let original = SessionFile::load(dir)?;
     // Everything named must exist before anything is written.
-    let named: Vec<PathBuf> = original
-        .model_paths(dir)
-        .into_iter()
+    let models = original.model_paths(dir);
+    let named: Vec<PathBuf> = models
+        .iter()
+        .cloned()
         .chain(original.clip.iter().map(|c| dir.join(c)))
         .chain(original.mapping.iter().map(|m| dir.join(m)))
         .collect();
@@ -70,7 +71,7 @@ pub fn pack(dir: &Path, out: &Path) -> Result<Vec<PathBuf>, SessionError> {
     create_session_dir(out, &file)?;
     let mut written = vec![PathBuf::from(SESSION_FILE)];
     let mut taken = Vec::new();
-    for (k, model) in original.model_paths(dir).iter().enumerate() {
+    for (k, model) in models.iter().enumerate() {
         let rel = unique_name(model, "models", &mut taken);
         let named = copy_into(model, out, &rel)?;
         if k == 0 {
