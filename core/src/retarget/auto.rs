@@ -2,31 +2,43 @@
 //! humanoid nobody has mapped yet can be retargeted at once (and the result written out
 //! as TOML to edit).
 //!
-//! Rules (geometry at the zero configuration, root link at the world origin, REP-103 axes:
-//! x forward, y left, z up):
-//! * *Joint-bearing* branches contain independent joints (mimic joints, e.g. fingers that
-//!   follow a gripper, do not count). The **torso** is the first frame from the root with
-//!   at least three joint-bearing branches; if it has exactly three and one of them leads
-//!   to another frame with three or more (a waist joint between pelvis and chest), that
-//!   frame is the torso and the limbs are its branches plus the other two.
-//! * Each branch is followed while it does not branch; it ends at its last independent
-//!   joint's child link, or at the frame where it branches (a palm with fingers).
-//! * **Legs** are the two limbs whose subtrees reach lowest; **arms** the two remaining
-//!   limbs whose ends are most lateral (largest +y: left, most negative y: right);
-//!   the **head** the highest of the rest. Other limbs are not mapped.
+//! Rules (geometry at the zero configuration, root link at the origin; up is +z, which is
+//! checked; forward is found):
+//! * *Tips* are the ends of the independent-joint chains (mimic joints, e.g. fingers that
+//!   follow a gripper, do not count as joints of their own).
+//! * **Legs**: the lowest tip (its subtree reaching lowest) and the lowest tip that forks
+//!   from it with at least three joints on each side. Where they fork is the **pelvis**
+//!   (the torso frame); legs must hang down along −z from it, else the URDF is refused.
+//! * **Forward** is perpendicular to the line between the feet, on the side where the
+//!   feet's mass lies ahead of the ankles; failing that, where a knee's flexion (the side
+//!   of its larger limit) does not move the ankle; then where the sole frame lies; then
+//!   nearer the root's +x. It is written as `forward_in_root` (iCub's root x points
+//!   backwards, Poppy's forward is −y). Left is up × forward.
+//! * **Arms**: of the other tips, the ones farthest to the left and to the right (beyond
+//!   a quarter of the feet's spacing) that fork with at least two joints each. Where they
+//!   fork is the **chest**; joints between pelvis and chest are the **waist** (Unitree G1,
+//!   iCub, JVRC-1, Poppy), driven by the human chest (`T8`) through the mapping's
+//!   `chest_frame`. No such pair: the robot has no arms (Berkeley Humanoid).
+//! * **Head**: the highest remaining tip below the chest reached through a joint; none
+//!   when the head is not a joint (Unitree G1), and its target is then dropped.
+//! * Each limb is followed from its first link while its moving joints (mimic ones
+//!   included) do not branch: it ends at its last joint's child link, or where it
+//!   branches (a palm with fingers: NAO's wrist, JVRC-1's).
+//! * Joints that no limb or waist drives (fingers, grippers, toes) are locked, and so is
+//!   a joint that others mimic where it moves only the end of an arm (a gripper).
 //! * The **foot frame** is the lowest frame rigidly attached to the leg end (NAO `l_sole`),
 //!   ties broken by the smallest horizontal offset; hand and head frames are the limb ends.
-//!   When no free joint of an arm moves its hand frame origin (ROBOTIS OP3's forearm link
-//!   ends at the elbow axis), the tracked hand point is put at twice the link's centre of
-//!   mass (the far end of a uniform forearm).
-//! * A joint that other joints mimic and that moves only the end of an arm is a
-//!   **gripper** and is locked (NAO `LHand`/`RHand`).
+//!   Where the hand link reaches well beyond its origin (its mass centre farther out than
+//!   [`FOREARM_REACH`] of the shoulder distance: ROBOTIS OP3's forearm link, whose origin is
+//!   the elbow axis), the tracked hand point is put at twice the link's centre of mass
+//!   (the far end of a uniform forearm).
 //! * **Keypoints** (source paper eq. 8 segments): proximal = the last joint point before the middle
 //!   one (hip / shoulder centre), middle = the intermediate joint point closest to half
 //!   the chain's length (knee / elbow), distal = the leg end (ankle) or the tracked hand
 //!   point; the head uses its first joint and its end.
-//! * **Calibration poses** come from CLIK at set-up: N-pose = arms straight down and legs
-//!   straight down with flat feet, T-pose = arms straight out sideways.
+//! * **Calibration poses** come from CLIK at set-up with the waist and head held at zero:
+//!   N-pose = arms straight down and legs straight down with the soles as at the zero
+//!   configuration, T-pose = arms straight out sideways.
 
 use std::collections::BTreeMap;
 
@@ -34,7 +46,8 @@ use crate::kinematics::{Base, FrameId, JointCoupling, JointVec, KinematicsScratc
 use crate::spatial::{Iso3, Quat, Vec3};
 
 use super::mapping::{
-    chain, CalibrationSpec, KeypointSpec, LimbKind, LimbSide, LimbSpec, MappingFile,
+    body_world_from_root, chain, CalibrationSpec, KeypointSpec, LimbKind, LimbSide, LimbSpec,
+    MappingFile, DEFAULT_HUMAN_CHEST,
 };
 use crate::kinematics::clik::{ClikError, ClikParams, ClikSolver, Task};
 
@@ -60,79 +73,148 @@ pub enum AutoMapError {
 /// One limb found in the tree.
 #[derive(Debug, Clone)]
 struct FoundLimb {
-    /// First frame of the branch (child of the torso side).
-    branch: FrameId,
-    /// Limb end (last joint's child or branching frame).
+    /// Where the limb's chain starts (the torso side: pelvis for legs, chest otherwise).
+    root: FrameId,
+    /// Limb end (the last frame of its unbranched chain).
     end: FrameId,
-    /// Lowest z of any frame in the branch subtree at the zero configuration.
-    lowest_z: f64,
 }
 
+/// The kinematic tree with the counts the search needs.
 struct Tree {
     children: Vec<Vec<usize>>,
+    parent: Vec<Option<usize>>,
+    /// The frame's parent joint is independent.
     own: Vec<bool>,
+    /// The frame's parent joint moves (independent or mimic).
+    movable: Vec<bool>,
+    /// Independent joints in the subtree below the frame.
     below: Vec<usize>,
+    /// Movable joints in the subtree below the frame.
+    movable_below: Vec<usize>,
 }
 
 impl Tree {
     fn new(model: &RobotModel) -> Self {
         let n = model.frame_count();
         let mut children = vec![Vec::new(); n];
+        let mut parent = vec![None; n];
         let mut own = vec![false; n];
+        let mut movable = vec![false; n];
         for (i, f) in model.frames().iter().enumerate() {
             if let Some(p) = f.parent {
                 if let Some(c) = children.get_mut(p.index()) {
                     c.push(i);
                 }
+                if let Some(x) = parent.get_mut(i) {
+                    *x = Some(p.index());
+                }
             }
-            if let (Some(ji), Some(o)) = (f.parent_joint, own.get_mut(i)) {
-                *o = matches!(
-                    model.joints().get(ji).map(|j| j.coupling),
-                    Some(JointCoupling::Independent { .. })
-                );
+            let coupling = f
+                .parent_joint
+                .and_then(|ji| model.joints().get(ji))
+                .map(|j| j.coupling);
+            if let (Some(o), Some(m)) = (own.get_mut(i), movable.get_mut(i)) {
+                *o = matches!(coupling, Some(JointCoupling::Independent { .. }));
+                *m = coupling.is_some_and(|c| c.linear_map().is_some());
             }
         }
         let mut below = vec![0usize; n];
+        let mut movable_below = vec![0usize; n];
         // Frames are topologically ordered: children after parents.
         for i in (0..n).rev() {
             let add = below.get(i).copied().unwrap_or(0) + usize::from(own.get(i) == Some(&true));
-            if let Some(p) = model.frames().get(i).and_then(|f| f.parent) {
-                if let Some(b) = below.get_mut(p.index()) {
+            let add_m = movable_below.get(i).copied().unwrap_or(0)
+                + usize::from(movable.get(i) == Some(&true));
+            if let Some(p) = parent.get(i).copied().flatten() {
+                if let Some(b) = below.get_mut(p) {
                     *b += add;
+                }
+                if let Some(b) = movable_below.get_mut(p) {
+                    *b += add_m;
                 }
             }
         }
         Self {
             children,
+            parent,
             own,
+            movable,
             below,
+            movable_below,
         }
     }
 
-    fn joint_branches(&self, f: usize) -> Vec<usize> {
+    /// Children that carry a moving joint (mimic ones too) or lead to one.
+    fn movable_branches(&self, f: usize) -> Vec<usize> {
+        self.branches_where(f, |t, c| {
+            t.movable.get(c) == Some(&true) || t.movable_below.get(c).is_some_and(|b| *b > 0)
+        })
+    }
+
+    fn branches_where(&self, f: usize, keep: impl Fn(&Self, usize) -> bool) -> Vec<usize> {
         self.children
             .get(f)
-            .map(|c| {
-                c.iter()
-                    .copied()
-                    .filter(|&c| {
-                        self.own.get(c) == Some(&true) || self.below.get(c).is_some_and(|b| *b > 0)
-                    })
-                    .collect()
-            })
+            .map(|c| c.iter().copied().filter(|&c| keep(self, c)).collect())
             .unwrap_or_default()
     }
 
-    /// Follows a branch while it does not branch: (end, branches at the end).
-    fn follow(&self, start: usize) -> (usize, usize) {
+    /// Follows a limb from `start` while its moving joints do not branch: its end (the
+    /// last frame a joint moves, or a palm with fingers).
+    fn follow(&self, start: usize) -> usize {
         let mut f = start;
         loop {
-            let b = self.joint_branches(f);
-            match b.as_slice() {
+            match self.movable_branches(f).as_slice() {
                 [only] => f = *only,
-                _ => return (f, b.len()),
+                _ => return f,
             }
         }
+    }
+
+    /// Ends of the independent-joint chains: frames an independent joint moves with no
+    /// independent joint below.
+    fn tips(&self) -> Vec<usize> {
+        (0..self.children.len())
+            .filter(|&f| self.own.get(f) == Some(&true) && self.below.get(f) == Some(&0))
+            .collect()
+    }
+
+    /// `f` and its ancestors, `f` first.
+    fn up(&self, f: usize) -> Vec<usize> {
+        let mut out = vec![f];
+        let mut x = f;
+        while let Some(p) = self.parent.get(x).copied().flatten() {
+            out.push(p);
+            x = p;
+        }
+        out
+    }
+
+    fn lowest_common_ancestor(&self, a: usize, b: usize) -> usize {
+        let up_b = self.up(b);
+        self.up(a)
+            .into_iter()
+            .find(|x| up_b.contains(x))
+            .unwrap_or(0)
+    }
+
+    /// The child of `ancestor` on the way down to `f` (`f` itself if it is a child).
+    fn child_towards(&self, ancestor: usize, f: usize) -> Option<usize> {
+        let up = self.up(f);
+        let k = up.iter().position(|&x| x == ancestor)?;
+        k.checked_sub(1).and_then(|i| up.get(i).copied())
+    }
+
+    fn is_under(&self, f: usize, ancestor: usize) -> bool {
+        self.up(f).contains(&ancestor)
+    }
+
+    /// Independent joints on the way from `ancestor` down to `f`.
+    fn joints_between(&self, ancestor: usize, f: usize) -> usize {
+        self.up(f)
+            .iter()
+            .take_while(|&&x| x != ancestor)
+            .filter(|&&x| self.own.get(x) == Some(&true))
+            .count()
     }
 
     fn subtree(&self, f: usize, out: &mut Vec<usize>) {
@@ -145,122 +227,340 @@ impl Tree {
     }
 }
 
-/// Infers a mapping for `model` (see the module docs for the rules).
-pub fn auto_mapping(model: &RobotModel) -> Result<MappingFile, AutoMapError> {
+/// The humanoid found in a tree.
+#[derive(Debug, Clone)]
+struct Body {
+    /// Where the legs hang.
+    pelvis: FrameId,
+    /// Where the arms and the head hang (the pelvis when there are no arms).
+    chest: FrameId,
+    /// Left, right.
+    legs: [FoundLimb; 2],
+    /// Left, right.
+    arms: Option<[FoundLimb; 2]>,
+    head: Option<FoundLimb>,
+    /// The robot's forward direction in the root's axes (horizontal unit vector).
+    forward_in_root: Vec3,
+}
+
+/// Limbs need at least this many independent joints.
+const MIN_LEG_JOINTS: usize = 3;
+const MIN_ARM_JOINTS: usize = 2;
+
+/// Finds legs, arms, head and the forward direction (see the module docs).
+fn find_body(
+    model: &RobotModel,
+    tree: &Tree,
+    kin: &KinematicsScratch,
+) -> Result<Body, AutoMapError> {
     let not_humanoid = |message: String| AutoMapError::NotHumanoid {
         robot: model.name().to_owned(),
         message,
     };
-    let tree = Tree::new(model);
-    let mut kin = KinematicsScratch::new(model);
-    let zero = JointVec::zeros(model);
-    model.forward_kinematics(&zero, &Base::fixed_root(), &mut kin)?;
+    let name = |f: usize| model.frame_name(FrameId(f)).to_owned();
     let pos = |f: usize| -> Vec3 {
         kin.placements()
             .get(f)
             .map_or(Vec3::zeros(), |p| p.translation.vector)
     };
-
-    // Torso.
-    let mut torso = model.root().index();
-    loop {
-        let b = tree.joint_branches(torso);
-        match b.as_slice() {
-            [only] => torso = *only,
-            b if b.len() >= 3 => break,
-            b => {
-                return Err(not_humanoid(format!(
-                    "frame {:?} has {} joint-bearing branches",
-                    model.frame_name(FrameId(torso)),
-                    b.len()
-                )))
-            }
-        }
-    }
-    let mut branches = tree.joint_branches(torso);
-    if branches.len() == 3 {
-        let waist = branches.iter().position(|&b| tree.follow(b).1 >= 3);
-        if let Some(w) = waist {
-            if let Some(&wb) = branches.get(w) {
-                let (chest, _) = tree.follow(wb);
-                let mut limbs: Vec<usize> = branches
-                    .iter()
-                    .enumerate()
-                    .filter(|(i, _)| *i != w)
-                    .map(|(_, &b)| b)
-                    .collect();
-                limbs.extend(tree.joint_branches(chest));
-                torso = chest;
-                branches = limbs;
-            }
-        }
-    }
-    let mut found: Vec<FoundLimb> = Vec::new();
-    for &b in &branches {
-        let (end, _) = tree.follow(b);
+    let lowest = |f: usize| -> f64 {
         let mut sub = Vec::new();
-        tree.subtree(b, &mut sub);
-        let lowest_z = sub.iter().map(|&f| pos(f).z).fold(f64::INFINITY, f64::min);
-        found.push(FoundLimb {
-            branch: FrameId(b),
-            end: FrameId(end),
-            lowest_z,
-        });
-    }
-    if found.len() < 5 {
-        return Err(not_humanoid(format!(
-            "torso {:?} has {} limbs, five are needed (two legs, two arms, a head)",
-            model.frame_name(FrameId(torso)),
-            found.len()
-        )));
-    }
-    // Legs: the two lowest.
-    found.sort_by(|a, b| a.lowest_z.total_cmp(&b.lowest_z));
-    let mut rest = found.split_off(2);
-    let mut legs = found;
-    legs.sort_by(|a, b| pos(b.end.index()).y.total_cmp(&pos(a.end.index()).y));
-    // Arms: most lateral.
-    rest.sort_by(|a, b| pos(b.end.index()).y.total_cmp(&pos(a.end.index()).y));
-    let right_arm = rest.pop();
-    let left_arm = if rest.is_empty() {
-        None
-    } else {
-        Some(rest.remove(0))
+        tree.subtree(f, &mut sub);
+        sub.iter().map(|&x| pos(x).z).fold(f64::INFINITY, f64::min)
     };
-    rest.sort_by(|a, b| pos(b.end.index()).z.total_cmp(&pos(a.end.index()).z));
-    let head = rest.first().cloned();
-    let (Some(left_arm), Some(right_arm), Some(head), [left_leg, right_leg]) =
-        (left_arm, right_arm, head, legs.as_slice())
-    else {
-        return Err(not_humanoid("could not classify five limbs".to_owned()));
-    };
-    let _ = (left_leg.branch, right_leg.branch, head.branch);
 
-    let torso_id = FrameId(torso);
+    // Legs: the lowest tip, and the lowest one that forks from it with a leg's joints.
+    let mut tips: Vec<(usize, f64)> = tree.tips().into_iter().map(|t| (t, lowest(t))).collect();
+    tips.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let Some(&(a, _)) = tips.first() else {
+        return Err(not_humanoid("it has no joint chains".to_owned()));
+    };
+    let b = tips.iter().skip(1).map(|t| t.0).find(|&t| {
+        let lca = tree.lowest_common_ancestor(a, t);
+        tree.joints_between(lca, a) >= MIN_LEG_JOINTS && tree.joints_between(lca, t) >= MIN_LEG_JOINTS
+    });
+    let Some(b) = b else {
+        return Err(not_humanoid(format!(
+            "no second leg: no chain of {MIN_LEG_JOINTS} or more joints forks from the one to {:?}",
+            name(a)
+        )));
+    };
+    let pelvis = tree.lowest_common_ancestor(a, b);
+    let leg = |t: usize| -> Option<FoundLimb> {
+        let branch = tree.child_towards(pelvis, t)?;
+        Some(FoundLimb {
+            root: FrameId(pelvis),
+            end: FrameId(tree.follow(branch)),
+        })
+    };
+    let (Some(leg_a), Some(leg_b)) = (leg(a), leg(b)) else {
+        return Err(not_humanoid("the legs' chains could not be followed".to_owned()));
+    };
+    // Up is +z: the legs hang down from the pelvis.
+    for l in [&leg_a, &leg_b] {
+        let d = pos(pelvis) - pos(l.end.index());
+        if d.z < 0.7 * d.norm() || d.norm() < 1e-6 {
+            return Err(not_humanoid(format!(
+                "the leg to {:?} does not hang down along -z from {:?} (the URDF's up axis must be +z)",
+                name(l.end.index()),
+                name(pelvis)
+            )));
+        }
+    }
+    let across = pos(leg_a.end.index()) - pos(leg_b.end.index());
+    let across = Vec3::new(across.x, across.y, 0.0);
+    if across.norm() < 1e-4 {
+        return Err(not_humanoid("the two feet are at the same place".to_owned()));
+    }
+    let u = across.normalize();
+    let g = u.cross(&Vec3::z());
+    let s = forward_sign(model, tree, kin, [&leg_a, &leg_b], &g);
+    let forward = g * s;
+    let left = Vec3::z().cross(&forward);
+    let legs = if s > 0.0 { [leg_a, leg_b] } else { [leg_b, leg_a] };
+
+    // Arms: the tips farthest to each side that fork from each other with an arm's joints.
+    let half_feet = 0.5 * across.norm();
+    let in_legs = |t: usize| legs.iter().any(|l| {
+        tree.child_towards(pelvis, l.end.index())
+            .is_some_and(|branch| tree.is_under(t, branch))
+    });
+    let others: Vec<usize> = tips.iter().map(|t| t.0).filter(|&t| !in_legs(t)).collect();
+    let lateral = |t: usize| (pos(t) - pos(pelvis)).dot(&left);
+    let arms = find_arms(tree, &others, &lateral, 0.5 * half_feet);
+    let chest = arms.as_ref().map_or(pelvis, |(_, _, c)| *c);
+    let arms = arms.and_then(|(l, r, c)| {
+        let limb = |t: usize| -> Option<FoundLimb> {
+            Some(FoundLimb {
+                root: FrameId(c),
+                end: FrameId(tree.follow(tree.child_towards(c, t)?)),
+            })
+        };
+        Some([limb(l)?, limb(r)?])
+    });
+    // Head: the highest other tip under the chest, reached through a joint.
+    let in_arms = |t: usize| {
+        arms.iter().flatten().any(|l| {
+            tree.child_towards(chest, l.end.index())
+                .is_some_and(|branch| tree.is_under(t, branch))
+        })
+    };
+    let head = others
+        .iter()
+        .copied()
+        .filter(|&t| !in_arms(t) && tree.is_under(t, chest) && tree.joints_between(chest, t) >= 1)
+        .max_by(|&x, &y| pos(x).z.total_cmp(&pos(y).z))
+        .and_then(|t| {
+            Some(FoundLimb {
+                root: FrameId(chest),
+                end: FrameId(tree.follow(tree.child_towards(chest, t)?)),
+            })
+        });
+    Ok(Body {
+        pelvis: FrameId(pelvis),
+        chest: FrameId(chest),
+        legs,
+        arms,
+        head,
+        forward_in_root: forward,
+    })
+}
+
+/// (left tip, right tip, their common ancestor): the tips farthest out on each side
+/// (`lateral` beyond `min_lateral_m`) that fork with [`MIN_ARM_JOINTS`] joints each.
+fn find_arms(
+    tree: &Tree,
+    tips: &[usize],
+    lateral: &dyn Fn(usize) -> f64,
+    min_lateral_m: f64,
+) -> Option<(usize, usize, usize)> {
+    let mut lefts: Vec<usize> = tips.iter().copied().filter(|&t| lateral(t) > min_lateral_m).collect();
+    let mut rights: Vec<usize> =
+        tips.iter().copied().filter(|&t| lateral(t) < -min_lateral_m).collect();
+    lefts.sort_by(|&a, &b| lateral(b).total_cmp(&lateral(a)));
+    rights.sort_by(|&a, &b| lateral(a).total_cmp(&lateral(b)));
+    for &l in &lefts {
+        for &r in &rights {
+            let c = tree.lowest_common_ancestor(l, r);
+            if tree.joints_between(c, l) >= MIN_ARM_JOINTS && tree.joints_between(c, r) >= MIN_ARM_JOINTS {
+                return Some((l, r, c));
+            }
+        }
+    }
+    None
+}
+
+/// +1 if `g` is the robot's forward direction, -1 if it points backwards. Cues in order:
+/// the feet's centre of mass lies ahead of the ankles; a knee flexes the ankle backwards
+/// (its larger joint limit is the flexion); the sole frame lies ahead of the ankle; else
+/// the direction nearer the root's +x (REP-103).
+fn forward_sign(
+    model: &RobotModel,
+    tree: &Tree,
+    kin: &KinematicsScratch,
+    legs: [&FoundLimb; 2],
+    g: &Vec3,
+) -> f64 {
+    let pos = |f: usize| -> Vec3 {
+        kin.placements()
+            .get(f)
+            .map_or(Vec3::zeros(), |p| p.translation.vector)
+    };
+    let decided = |c: f64| (c.abs() > 2e-3).then(|| c.signum());
+    // The feet's mass centre: the leg end link and what is rigidly attached to it.
+    let mut com_cue = 0.0;
+    let mut sole_cue = 0.0;
+    for l in legs {
+        let end = l.end.index();
+        let ankle = pos(end);
+        let mut mass = 0.0;
+        let mut moment = Vec3::zeros();
+        let mut stack = vec![end];
+        while let Some(f) = stack.pop() {
+            if let (Some(fr), Some(p)) = (model.frames().get(f), kin.placements().get(f)) {
+                let m = fr.inertial.mass_kg;
+                if m > 0.0 {
+                    mass += m;
+                    moment += m * (p * nalgebra::Point3::from(fr.inertial.com_in_link)).coords;
+                }
+            }
+            for &c in tree.children.get(f).into_iter().flatten() {
+                if tree.movable.get(c) != Some(&true) {
+                    stack.push(c);
+                }
+            }
+        }
+        if mass > 0.0 {
+            com_cue += (moment / mass - ankle).dot(g);
+        }
+        if let Ok(sole) = lowest_rigid_frame(model, tree, kin, l.end) {
+            sole_cue += (pos(sole.index()) - ankle).dot(g);
+        }
+    }
+    if let Some(s) = decided(com_cue) {
+        return s;
+    }
+    if let Some(s) = decided(knee_cue(model, tree, kin, legs, g)) {
+        return s;
+    }
+    if let Some(s) = decided(sole_cue) {
+        return s;
+    }
+    if g.x.abs() > 1e-9 {
+        g.x.signum()
+    } else {
+        g.y.signum()
+    }
+}
+
+/// How far along `g` a small flexion of each knee moves its ankle, negated (a knee is
+/// the leg joint nearest the middle of the leg; its flexion is the side of its larger
+/// limit). Zero without finite limits.
+fn knee_cue(
+    model: &RobotModel,
+    tree: &Tree,
+    kin: &KinematicsScratch,
+    legs: [&FoundLimb; 2],
+    g: &Vec3,
+) -> f64 {
+    let mut cue = 0.0;
+    for l in legs {
+        let end = l.end.index();
+        let hip = l.root.index();
+        let frames: Vec<usize> = tree
+            .up(end)
+            .into_iter()
+            .take_while(|&f| f != hip)
+            .filter(|&f| tree.own.get(f) == Some(&true))
+            .collect();
+        let (Some(p_end), Some(p_hip)) = (kin.placements().get(end), kin.placements().get(hip))
+        else {
+            continue;
+        };
+        let (ankle, top) = (p_end.translation.vector, p_hip.translation.vector);
+        let middle = 0.5 * (ankle + top);
+        let knee = frames.iter().copied().min_by(|&a, &b| {
+            let d = |f: usize| {
+                kin.placements()
+                    .get(f)
+                    .map_or(f64::INFINITY, |p| (p.translation.vector - middle).norm())
+            };
+            d(a).total_cmp(&d(b))
+        });
+        let Some(knee) = knee else { continue };
+        let Some(joint) = model
+            .frames()
+            .get(knee)
+            .and_then(|f| f.parent_joint)
+            .and_then(|j| model.joints().get(j))
+        else {
+            continue;
+        };
+        let (lo, hi) = (joint.limits.position_min, joint.limits.position_max);
+        if !(lo.is_finite() && hi.is_finite()) || (hi.abs() - lo.abs()).abs() < 1e-3 {
+            continue;
+        }
+        let flexion = if hi.abs() > lo.abs() { 1.0 } else { -1.0 };
+        let Some(p_knee) = kin.placements().get(knee) else {
+            continue;
+        };
+        let axis = p_knee.rotation * joint.axis.into_inner();
+        let moved = flexion * axis.cross(&(ankle - p_knee.translation.vector));
+        cue -= moved.dot(g);
+    }
+    cue
+}
+
+/// Infers a mapping for `model` (see the module docs for the rules).
+pub fn auto_mapping(model: &RobotModel) -> Result<MappingFile, AutoMapError> {
+    let tree = Tree::new(model);
+    let mut kin = KinematicsScratch::new(model);
+    let zero = JointVec::zeros(model);
+    model.forward_kinematics(&zero, &Base::fixed_root(), &mut kin)?;
+    let body = find_body(model, &tree, &kin)?;
+    // Positions from here on are in the body world (x forward).
+    let world_from_root = body_world_from_root(round3(body.forward_in_root)).map_err(|e| {
+        AutoMapError::NotHumanoid {
+            robot: model.name().to_owned(),
+            message: e.to_string(),
+        }
+    })?;
+    model.forward_kinematics(&zero, &Base::new(FrameId(0), world_from_root), &mut kin)?;
+
     let mut locked: Vec<String> = Vec::new();
     let mut limbs = Vec::new();
-    for (kind, side, limb) in [
+    let [left_leg, right_leg] = &body.legs;
+    let mut found: Vec<(LimbKind, Option<LimbSide>, &FoundLimb)> = vec![
         (LimbKind::Leg, Some(LimbSide::Left), left_leg),
         (LimbKind::Leg, Some(LimbSide::Right), right_leg),
-        (LimbKind::Arm, Some(LimbSide::Left), &left_arm),
-        (LimbKind::Arm, Some(LimbSide::Right), &right_arm),
-        (LimbKind::Head, None, &head),
-    ] {
-        limbs.push(limb_spec(
-            model,
-            &tree,
-            &kin,
-            torso_id,
-            kind,
-            side,
-            limb,
-            &mut locked,
-        )?);
+    ];
+    if let Some([l, r]) = &body.arms {
+        found.push((LimbKind::Arm, Some(LimbSide::Left), l));
+        found.push((LimbKind::Arm, Some(LimbSide::Right), r));
     }
+    if let Some(h) = &body.head {
+        found.push((LimbKind::Head, None, h));
+    }
+    for (kind, side, limb) in found {
+        limbs.push(limb_spec(model, &tree, &kin, kind, side, limb, &mut locked)?);
+    }
+    // Joints the mapping does not drive are held still (fingers, toes, eyes).
+    let (_, waist) = chain(model, body.pelvis, body.chest);
+    let driven: Vec<&String> = limbs.iter().flat_map(|l| l.joints.iter()).collect();
+    for i in 0..model.dof() {
+        let n = name_of_joint(model, i);
+        if !waist.contains(&i) && !driven.contains(&&n) && !locked.contains(&n) {
+            locked.push(n);
+        }
+    }
+    let has_waist = !waist.is_empty();
     let mut file = MappingFile {
         robot: model.name().to_owned(),
-        torso_frame: model.frame_name(torso_id).to_owned(),
+        torso_frame: model.frame_name(body.pelvis).to_owned(),
         human_torso: "Pelvis".to_owned(),
+        chest_frame: has_waist.then(|| model.frame_name(body.chest).to_owned()),
+        human_chest: has_waist.then(|| DEFAULT_HUMAN_CHEST.to_owned()),
+        forward_in_root: round3(body.forward_in_root),
         locked_joints: locked,
         calibration: CalibrationSpec::default(),
         limbs,
@@ -312,7 +612,6 @@ fn limb_spec(
     model: &RobotModel,
     tree: &Tree,
     kin: &KinematicsScratch,
-    torso: FrameId,
     kind: LimbKind,
     side: Option<LimbSide>,
     limb: &FoundLimb,
@@ -331,7 +630,7 @@ fn limb_spec(
             None => stem.to_owned(),
         }
     };
-    let (path_frames, _) = chain(model, torso, limb.end);
+    let (path_frames, _) = chain(model, limb.root, limb.end);
     let free_end = free_end_of(model, kind, limb, locked);
     // End frame and tracked point.
     let (end_frame, end_point) = match kind {
@@ -340,26 +639,7 @@ fn limb_spec(
             Vec3::zeros(),
         ),
         LimbKind::Head => (limb.end, Vec3::zeros()),
-        LimbKind::Arm => {
-            let w_end = placement(limb.end)?;
-            let last_free_joint_point = placement(free_end)?.translation.vector;
-            let moved = (w_end.translation.vector - last_free_joint_point).norm() > 0.01;
-            if free_end != limb.end || moved {
-                (limb.end, Vec3::zeros())
-            } else {
-                let inertial = model
-                    .frames()
-                    .get(limb.end.index())
-                    .map(|f| f.inertial.clone());
-                let p = match inertial {
-                    Some(i) if i.mass_kg > 0.0 && i.com_in_link.norm() > 0.01 => {
-                        2.0 * i.com_in_link
-                    }
-                    _ => Vec3::zeros(),
-                };
-                (limb.end, p)
-            }
-        }
+        LimbKind::Arm => (limb.end, arm_end_point(model, kin, &path_frames, limb.end, free_end)?),
     };
     // Joint points along the chain (child frames of movable joints), then the end point.
     let mut points: Vec<(FrameId, Vec3, Vec3)> = Vec::new(); // (frame, point in frame, world)
@@ -432,7 +712,7 @@ fn limb_spec(
             ]
         }
     };
-    let (_, joints) = chain(model, torso, end_frame);
+    let (_, joints) = chain(model, limb.root, end_frame);
     let (name, human_end) = match kind {
         LimbKind::Leg => (format!("{side_word}_leg"), human("Foot")),
         LimbKind::Arm => (format!("{side_word}_arm"), human("Hand")),
@@ -452,6 +732,48 @@ fn limb_spec(
         keypoints,
     })
 }
+
+/// The tracked hand point in the arm's end frame: its origin, unless the end link reaches
+/// well beyond it (the link's mass centre lies farther out than [`FOREARM_REACH`] of the
+/// shoulder-to-origin distance, as ROBOTIS OP3's forearm link, whose origin is the elbow
+/// axis): then twice its mass centre, the far end of a uniform forearm.
+fn arm_end_point(
+    model: &RobotModel,
+    kin: &KinematicsScratch,
+    path_frames: &[FrameId],
+    end: FrameId,
+    free_end: FrameId,
+) -> Result<Vec3, AutoMapError> {
+    if free_end != end {
+        return Ok(Vec3::zeros());
+    }
+    let Some(inertial) = model.frames().get(end.index()).map(|f| &f.inertial) else {
+        return Ok(Vec3::zeros());
+    };
+    let shoulder = path_frames.iter().copied().find(|f| {
+        model
+            .frames()
+            .get(f.index())
+            .and_then(|fr| fr.parent_joint)
+            .and_then(|j| model.joints().get(j))
+            .is_some_and(|j| j.coupling.linear_map().is_some())
+    });
+    let Some(shoulder) = shoulder else {
+        return Ok(Vec3::zeros());
+    };
+    let reach = (kin.position_in_world(end)? - kin.position_in_world(shoulder)?).norm();
+    let beyond = 2.0 * inertial.com_in_link.norm();
+    if inertial.mass_kg > 0.0 && beyond > FOREARM_REACH * reach {
+        Ok(2.0 * inertial.com_in_link)
+    } else {
+        Ok(Vec3::zeros())
+    }
+}
+
+/// See [`arm_end_point`]. On the shipped URDFs the ratio is at most 0.45 where the end
+/// frame is a wrist or a palm (NAO, iCub, JVRC-1, Unitree G1) and at least 1.21 where it
+/// is a forearm (OP3, Poppy, SigmaBan).
+const FOREARM_REACH: f64 = 0.8;
 
 fn round3(v: Vec3) -> [f64; 3] {
     let r = |x: f64| (x * 1e6).round() / 1e6;
@@ -540,7 +862,19 @@ fn calibration_poses(
     file: &MappingFile,
 ) -> Result<CalibrationSpec, AutoMapError> {
     let mut kin = KinematicsScratch::new(model);
-    let base = Base::fixed_root();
+    let world_from_root = body_world_from_root(file.forward_in_root)
+        .map_err(|e| AutoMapError::NotHumanoid {
+            robot: model.name().to_owned(),
+            message: e.to_string(),
+        })?;
+    let base = Base::new(FrameId(0), world_from_root);
+    // The soles stand level as they are at the zero configuration.
+    model.forward_kinematics(&JointVec::zeros(model), &base, &mut kin)?;
+    let mut level = BTreeMap::new();
+    for limb in file.limbs.iter().filter(|l| l.kind == LimbKind::Leg) {
+        let f = model.frame_id(&limb.end_frame)?;
+        level.insert(limb.name.clone(), kin.world_from_frame(f)?.rotation);
+    }
     let mut out = CalibrationSpec::default();
     for tpose in [false, true] {
         let mut q = model.neutral();
@@ -552,8 +886,15 @@ fn calibration_poses(
                 ..ClikParams::default()
             },
         )?;
-        for name in &file.locked_joints {
-            if let Ok(i) = model.joint_index(name) {
+        // Only the legs and arms move to their poses (the waist and the head stay).
+        let posed: Vec<&String> = file
+            .limbs
+            .iter()
+            .filter(|l| l.kind != LimbKind::Head)
+            .flat_map(|l| l.joints.iter())
+            .collect();
+        for (i, name) in model.joint_names().iter().enumerate() {
+            if file.locked_joints.contains(name) || !posed.contains(&name) {
                 solver.set_joint_locked(i, true)?;
             }
         }
@@ -588,7 +929,8 @@ fn calibration_poses(
             };
             let target = first + dir * (0.999 * length) + offset;
             let task = if limb.kind == LimbKind::Leg {
-                let pose = Iso3::from_parts(target.into(), Quat::identity());
+                let rotation = level.get(&limb.name).copied().unwrap_or_else(Quat::identity);
+                let pose = Iso3::from_parts(target.into(), rotation);
                 Task::frame_pose(&limb.name, end, pose, 0).with_point_in_frame(end_point)
             } else {
                 Task::frame_position(&limb.name, end, target, 1).with_point_in_frame(end_point)
@@ -625,20 +967,38 @@ mod tests {
         v
     }
 
-    /// Same joints, end frame and keypoint frames/segments, limb by limb.
-    fn assert_equivalent(a: &Mapping, b: &Mapping) {
+    /// Same joints, end frame and keypoint frames/segments, limb by limb; except that an
+    /// auto-mapped hand may end at the palm that `b`'s hand frame (a locked gripper's
+    /// link) hangs from.
+    fn assert_equivalent(model: &RobotModel, a: &Mapping, b: &Mapping) {
         assert_eq!(a.torso_frame, b.torso_frame);
         assert_eq!(sorted(&a.locked_joints), sorted(&b.locked_joints));
-        let la: [&Limb; 5] = a.limbs();
-        let lb: [&Limb; 5] = b.limbs();
+        let la: Vec<&Limb> = a.limbs().collect();
+        let lb: Vec<&Limb> = b.limbs().collect();
+        assert_eq!(la.len(), lb.len());
+        assert_eq!(a.chest, b.chest);
         for (x, y) in la.iter().zip(lb.iter()) {
             assert_eq!(x.kind, y.kind);
             assert_eq!(x.side, y.side);
-            assert_eq!(sorted(&x.joints), sorted(&y.joints), "{}", x.name);
-            assert_eq!(x.end_frame, y.end_frame, "{}", x.name);
             assert_eq!(x.human_end, y.human_end);
+            let gripper = model.frames()[y.end_frame.index()]
+                .parent_joint
+                .and_then(|j| model.joints()[j].coupling.linear_map())
+                .map(|(i, _, _)| i)
+                .filter(|i| b.locked_joints.contains(i));
+            let palm = model.frames()[y.end_frame.index()].parent;
+            let mut yj = y.joints.clone();
+            let mut ky: Vec<_> = y.keypoints.iter().map(|k| (k.human, k.frame)).collect();
+            if x.end_frame != y.end_frame && Some(x.end_frame) == palm && gripper.is_some() {
+                yj.retain(|j| Some(*j) != gripper);
+                if let Some(last) = ky.last_mut() {
+                    last.1 = x.end_frame;
+                }
+            } else {
+                assert_eq!(x.end_frame, y.end_frame, "{}", x.name);
+            }
+            assert_eq!(sorted(&x.joints), sorted(&yj), "{}", x.name);
             let kx: Vec<_> = x.keypoints.iter().map(|k| (k.human, k.frame)).collect();
-            let ky: Vec<_> = y.keypoints.iter().map(|k| (k.human, k.frame)).collect();
             assert_eq!(kx, ky, "{}", x.name);
         }
     }
@@ -648,24 +1008,28 @@ mod tests {
         let m = RobotModel::nao_v50().unwrap();
         let auto = auto_mapping(&m).unwrap().resolve(&m).unwrap();
         let shipped = MappingFile::nao().unwrap().resolve(&m).unwrap();
-        assert_equivalent(&auto, &shipped);
+        assert_equivalent(&m, &auto, &shipped);
+        // The hands end at the wrist, where the fingers branch.
+        let arms = auto.arms.as_ref().unwrap();
+        assert_eq!(m.frame_name(arms[0].end_frame), "l_wrist");
         // The inferred N-pose hangs the arms down: hands below the shoulders.
         let mut kin = KinematicsScratch::new(&m);
         m.forward_kinematics(&auto.npose, &Base::fixed_root(), &mut kin)
             .unwrap();
-        for arm in &auto.arms {
+        for arm in arms {
             let sh = kin.position_in_world(arm.keypoints[0].frame).unwrap();
             let hand = kin.position_in_world(arm.end_frame).unwrap();
-            assert!(sh.z - hand.z > 0.18, "{}: {sh} {hand}", arm.name);
+            // Upper arm and forearm to the wrist: 0.161 m.
+            assert!(sh.z - hand.z > 0.15, "{}: {sh} {hand}", arm.name);
         }
         // The T-pose raises them (NAO's shoulder roll stops at 76 degrees).
         m.forward_kinematics(&auto.tpose, &Base::fixed_root(), &mut kin)
             .unwrap();
         let sh = kin
-            .position_in_world(auto.arms[0].keypoints[0].frame)
+            .position_in_world(arms[0].keypoints[0].frame)
             .unwrap();
-        let hand = kin.position_in_world(auto.arms[0].end_frame).unwrap();
-        assert!(hand.y - sh.y > 0.15, "{sh} {hand}");
+        let hand = kin.position_in_world(arms[0].end_frame).unwrap();
+        assert!(hand.y - sh.y > 0.13, "{sh} {hand}");
     }
 
     #[test]
@@ -674,9 +1038,9 @@ mod tests {
         let file = auto_mapping(&m).unwrap();
         let auto = file.resolve(&m).unwrap();
         let shipped = MappingFile::op3().unwrap().resolve(&m).unwrap();
-        assert_equivalent(&auto, &shipped);
+        assert_equivalent(&m, &auto, &shipped);
         // Virtual hand point beyond the elbow axis, about 0.14 m along the forearm.
-        let p = auto.arms[0].end_point_in_frame;
+        let p = auto.arms.as_ref().unwrap()[0].end_point_in_frame;
         assert!((p.norm() - 0.146).abs() < 0.01, "{p}");
         // Written out and read back, it is the same mapping.
         let text = file.to_toml_string().unwrap();
@@ -721,7 +1085,7 @@ mod tests {
         let a = auto_mapping(&m).unwrap().resolve(&m).unwrap();
         assert_eq!(a.legs[0].joints.len(), 5);
         assert_eq!(a.legs[1].joints.len(), 5);
-        assert_eq!(a.arms[0].joints.len(), 3);
+        assert_eq!(a.arms.as_ref().unwrap()[0].joints.len(), 3);
     }
 
     #[test]

@@ -3,8 +3,13 @@
 //! URDF alone by [`super::auto`].
 //!
 //! A mapping names
-//! * the robot's torso frame and the human segment whose orientation drives it;
-//! * five limbs — two legs, two arms, a head — each with the robot joints of its chain
+//! * the robot's torso frame (where the legs hang) and the human segment whose pose drives
+//!   it; for a robot with waist joints, also its chest frame (where the arms and the head
+//!   hang) and the human segment whose orientation drives that (`T8`), so that the human
+//!   torso's bend and twist go to the waist joints;
+//! * the robot's forward direction in its root link's axes (`forward_in_root`, default +x:
+//!   REP-103). Up is +z in every URDF this reads (checked by [`super::auto`]);
+//! * two legs, and two arms and a head where the robot has them, each with the robot joints of its chain
 //!   (independent joints, actuator names), the end frame whose pose is tracked (a sole, a
 //!   hand, the head) with an optional tracked point in it, the human segment whose
 //!   orientation drives the end frame, and *keypoints*: pairs (human segment origin, robot
@@ -26,9 +31,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::kinematics::{FrameId, JointVec, KinematicsError, RobotModel};
+use crate::kinematics::{Base, FrameId, JointVec, KinematicsError, KinematicsScratch, RobotModel};
 use crate::mocap::{Segment, Side};
-use crate::spatial::Vec3;
+use crate::spatial::{Iso3, Quat, Vec3};
 
 /// The shipped NAO (V40/V50) mapping.
 pub const NAO_MAPPING_TOML: &str = include_str!("../../../assets/mappings/nao.toml");
@@ -148,7 +153,7 @@ pub enum MappingError {
         /// What is wrong.
         message: &'static str,
     },
-    /// A required limb (left/right leg, left/right arm, head) is missing.
+    /// A required limb (a leg, or one arm of a pair) is missing.
     #[error("the mapping has no {what}")]
     MissingLimb {
         /// Which limb.
@@ -163,6 +168,18 @@ pub enum MappingError {
         first: String,
         /// Second limb name.
         second: String,
+    },
+    /// The forward direction is not a horizontal unit direction.
+    #[error("forward_in_root {value:?} is not a horizontal direction (x, y not both zero, z = 0)")]
+    BadForward {
+        /// Value given.
+        value: [f64; 3],
+    },
+    /// A chest segment without a chest frame, or the chest frame is the torso frame.
+    #[error("chest_frame: {message}")]
+    BadChest {
+        /// What is wrong.
+        message: &'static str,
     },
     /// A kinematics query failed.
     #[error(transparent)]
@@ -260,10 +277,21 @@ pub struct MappingFile {
     /// Robot the mapping was written for (informational).
     #[serde(default)]
     pub robot: String,
-    /// Robot torso frame (its orientation is the torso descriptor).
+    /// Robot torso frame: where the legs hang (its pose is the torso descriptor).
     pub torso_frame: String,
     /// Human segment driving the torso (usually `Pelvis`).
     pub human_torso: String,
+    /// Robot chest frame, where the arms and head hang, for a robot with waist joints
+    /// between it and the torso frame (default: none, the arms hang from the torso).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chest_frame: Option<String>,
+    /// Human segment driving the chest's orientation (default `T8`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub human_chest: Option<String>,
+    /// The robot's forward direction in its root link's axes at the zero configuration
+    /// (horizontal; default `[1, 0, 0]`).
+    #[serde(default = "default_forward", skip_serializing_if = "is_default_forward")]
+    pub forward_in_root: [f64; 3],
     /// Joints held at their start position (grippers).
     #[serde(default)]
     pub locked_joints: Vec<String>,
@@ -276,6 +304,14 @@ pub struct MappingFile {
 
 fn is_zero3(v: &[f64; 3]) -> bool {
     v.iter().all(|x| *x == 0.0)
+}
+
+fn default_forward() -> [f64; 3] {
+    [1.0, 0.0, 0.0]
+}
+
+fn is_default_forward(v: &[f64; 3]) -> bool {
+    *v == default_forward()
 }
 
 /// A keypoint checked against the robot.
@@ -310,6 +346,17 @@ pub struct Limb {
     pub keypoints: Vec<Keypoint>,
 }
 
+/// The chest of a robot with waist joints, checked against the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chest {
+    /// Chest frame (the arms and the head hang from it).
+    pub frame: FrameId,
+    /// Human segment driving its orientation.
+    pub human: Segment,
+    /// The independent joints between the torso and the chest frame, torso side first.
+    pub waist_joints: Vec<usize>,
+}
+
 /// A mapping checked against a robot model: frame ids and joint indices.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mapping {
@@ -317,6 +364,14 @@ pub struct Mapping {
     pub torso_frame: FrameId,
     /// Human segment driving the torso.
     pub human_torso: Segment,
+    /// The chest, for robots with waist joints.
+    pub chest: Option<Chest>,
+    /// The root link in the body world (x forward, y left, z up), at calibration: a yaw
+    /// from `forward_in_root` (identity for REP-103 robots).
+    pub world_from_root: Iso3,
+    /// Each sole's orientation standing level, in the body world (its orientation at the
+    /// zero configuration; identity where the sole frame is REP-103), 0 left.
+    pub level_sole_rotation: [Quat; 2],
     /// Locked joint indices.
     pub locked_joints: Vec<usize>,
     /// N-pose configuration (all joints; zero where not given).
@@ -325,22 +380,24 @@ pub struct Mapping {
     pub tpose: JointVec,
     /// Legs, index 0 left, 1 right.
     pub legs: [Limb; 2],
-    /// Arms, index 0 left, 1 right.
-    pub arms: [Limb; 2],
-    /// Head.
-    pub head: Limb,
+    /// Arms, index 0 left, 1 right (none for a robot without arms).
+    pub arms: Option<[Limb; 2]>,
+    /// Head (none for a robot without a head joint).
+    pub head: Option<Limb>,
 }
 
 impl Mapping {
-    /// All five limbs: left leg, right leg, left arm, right arm, head.
-    pub fn limbs(&self) -> [&Limb; 5] {
-        [
-            &self.legs[0],
-            &self.legs[1],
-            &self.arms[0],
-            &self.arms[1],
-            &self.head,
-        ]
+    /// The limbs: left leg, right leg, then left arm, right arm and head where mapped.
+    pub fn limbs(&self) -> impl Iterator<Item = &Limb> {
+        self.legs
+            .iter()
+            .chain(self.arms.iter().flatten())
+            .chain(self.head.iter())
+    }
+
+    /// The frame the arms and head hang from: the chest, else the torso.
+    pub fn upper_body_frame(&self) -> FrameId {
+        self.chest.as_ref().map_or(self.torso_frame, |c| c.frame)
     }
 }
 
@@ -383,6 +440,9 @@ impl MappingFile {
     pub fn resolve(&self, model: &RobotModel) -> Result<Mapping, MappingError> {
         let torso_frame = frame(model, "torso_frame", &self.torso_frame)?;
         let human_torso = segment("human_torso", &self.human_torso)?;
+        let chest = self.resolve_chest(model, torso_frame)?;
+        let upper = chest.as_ref().map_or(torso_frame, |c| c.frame);
+        let world_from_root = body_world_from_root(self.forward_in_root)?;
         let mut locked_joints = Vec::with_capacity(self.locked_joints.len());
         for j in &self.locked_joints {
             locked_joints.push(joint(model, "locked_joints", j)?);
@@ -393,7 +453,11 @@ impl MappingFile {
         let mut arms: [Option<Limb>; 2] = [None, None];
         let mut head: Option<Limb> = None;
         for spec in &self.limbs {
-            let limb = resolve_limb(model, torso_frame, spec)?;
+            let root = match spec.kind {
+                LimbKind::Leg => torso_frame,
+                LimbKind::Arm | LimbKind::Head => upper,
+            };
+            let limb = resolve_limb(model, root, spec)?;
             let (slot, what) = match (limb.kind, limb.side) {
                 (LimbKind::Leg, Some(Side::Left)) => (&mut legs[0], "left leg"),
                 (LimbKind::Leg, Some(Side::Right)) => (&mut legs[1], "right leg"),
@@ -417,20 +481,95 @@ impl MappingFile {
             *slot = Some(limb);
         }
         let [ll, rl] = legs;
-        let [la, ra] = arms;
         let need =
             |l: Option<Limb>, what: &'static str| l.ok_or(MappingError::MissingLimb { what });
+        let legs = [need(ll, "left leg")?, need(rl, "right leg")?];
+        let arms = match arms {
+            [None, None] => None,
+            [la, ra] => Some([need(la, "left arm")?, need(ra, "right arm")?]),
+        };
+        let level_sole_rotation = level_soles(model, &world_from_root, &legs)?;
         Ok(Mapping {
             torso_frame,
             human_torso,
+            chest,
+            world_from_root,
+            level_sole_rotation,
             locked_joints,
             npose,
             tpose,
-            legs: [need(ll, "left leg")?, need(rl, "right leg")?],
-            arms: [need(la, "left arm")?, need(ra, "right arm")?],
-            head: need(head, "head")?,
+            legs,
+            arms,
+            head,
         })
     }
+
+    fn resolve_chest(
+        &self,
+        model: &RobotModel,
+        torso: FrameId,
+    ) -> Result<Option<Chest>, MappingError> {
+        let Some(name) = &self.chest_frame else {
+            if self.human_chest.is_some() {
+                return Err(MappingError::BadChest {
+                    message: "human_chest is given without a chest_frame",
+                });
+            }
+            return Ok(None);
+        };
+        let f = frame(model, "chest_frame", name)?;
+        if f == torso {
+            return Err(MappingError::BadChest {
+                message: "the chest frame is the torso frame",
+            });
+        }
+        let human = segment(
+            "human_chest",
+            self.human_chest.as_deref().unwrap_or(DEFAULT_HUMAN_CHEST),
+        )?;
+        let (_, waist_joints) = chain(model, torso, f);
+        Ok(Some(Chest {
+            frame: f,
+            human,
+            waist_joints,
+        }))
+    }
+}
+
+/// The human segment that drives a chest frame unless the mapping names another.
+pub const DEFAULT_HUMAN_CHEST: &str = "T8";
+
+/// The body world's root placement from the forward direction in the root's axes.
+pub(crate) fn body_world_from_root(forward: [f64; 3]) -> Result<Iso3, MappingError> {
+    let [x, y, z] = forward;
+    let horizontal = (x * x + y * y).sqrt();
+    if !(forward.iter().all(|v| v.is_finite()) && z.abs() <= 1e-9 && horizontal > 1e-9) {
+        return Err(MappingError::BadForward { value: forward });
+    }
+    if forward == default_forward() {
+        return Ok(Iso3::identity());
+    }
+    // Rotates the forward direction onto +x.
+    let yaw = y.atan2(x);
+    Ok(Iso3::from_parts(
+        Vec3::zeros().into(),
+        Quat::from_axis_angle(&Vec3::z_axis(), -yaw),
+    ))
+}
+
+/// The soles' orientations at the zero configuration in the body world.
+fn level_soles(
+    model: &RobotModel,
+    world_from_root: &Iso3,
+    legs: &[Limb; 2],
+) -> Result<[Quat; 2], MappingError> {
+    let mut kin = KinematicsScratch::new(model);
+    let base = Base::new(FrameId(0), *world_from_root);
+    model.forward_kinematics(&JointVec::zeros(model), &base, &mut kin)?;
+    let rot = |l: &Limb| -> Result<Quat, MappingError> {
+        Ok(kin.world_from_frame(l.end_frame)?.rotation)
+    };
+    Ok([rot(&legs[0])?, rot(&legs[1])?])
 }
 
 fn frame(model: &RobotModel, element: &str, name: &str) -> Result<FrameId, MappingError> {
@@ -541,6 +680,8 @@ pub(crate) fn chain(model: &RobotModel, from: FrameId, to: FrameId) -> (Vec<Fram
     (frames, joints)
 }
 
+/// Checks one limb, whose chain starts at `torso` (the torso frame for legs, the chest
+/// frame, where there is one, for arms and the head).
 fn resolve_limb(model: &RobotModel, torso: FrameId, spec: &LimbSpec) -> Result<Limb, MappingError> {
     let el = |what: &str| format!("limb {:?} {what}", spec.name);
     let side = match (spec.kind, spec.side) {
@@ -636,15 +777,19 @@ mod tests {
         let r = m.resolve(&nao()).unwrap();
         assert_eq!(r.locked_joints.len(), 2);
         assert_eq!(r.legs[0].joints.len(), 6);
-        assert_eq!(r.arms[1].joints.len(), 6);
-        assert_eq!(r.head.joints.len(), 2);
+        assert_eq!(r.arms.as_ref().unwrap()[1].joints.len(), 6);
+        assert_eq!(r.head.as_ref().unwrap().joints.len(), 2);
+        assert!(r.chest.is_none());
+        assert_eq!(r.world_from_root, Iso3::identity());
+        assert_eq!(r.level_sole_rotation, [Quat::identity(); 2]);
         assert_eq!(r.legs[1].side, Some(Side::Right));
         let v40 = RobotModel::nao_v40().unwrap();
         m.resolve(&v40).unwrap();
         let op3 = RobotModel::robotis_op3().unwrap();
         let r = MappingFile::op3().unwrap().resolve(&op3).unwrap();
-        assert_eq!(r.arms[0].joints.len(), 3);
-        assert!((r.arms[0].end_point_in_frame - Vec3::new(0.0, 0.14, 0.0)).norm() < 1e-12);
+        let arms = r.arms.as_ref().unwrap();
+        assert_eq!(arms[0].joints.len(), 3);
+        assert!((arms[0].end_point_in_frame - Vec3::new(0.0, 0.14, 0.0)).norm() < 1e-12);
         // The NAO mapping does not fit the OP3.
         assert!(matches!(
             m.resolve(&op3),
@@ -779,11 +924,22 @@ mod tests {
                 ..
             })
         ));
+        // A robot without a head joint maps what it has; arms come in pairs.
         let cut = NAO_MAPPING_TOML.find("[[limbs]]\nname = \"head\"").unwrap();
+        let headless = resolve_nao(&NAO_MAPPING_TOML[..cut]).unwrap();
+        assert!(headless.head.is_none());
+        assert_eq!(headless.limbs().count(), 4);
+        let right_arm = NAO_MAPPING_TOML.find("[[limbs]]\nname = \"right_arm\"").unwrap();
+        let one_arm = format!("{}{}", &NAO_MAPPING_TOML[..right_arm], &NAO_MAPPING_TOML[cut..]);
         assert_eq!(
-            resolve_nao(&NAO_MAPPING_TOML[..cut]),
-            Err(MappingError::MissingLimb { what: "head" })
+            resolve_nao(&one_arm),
+            Err(MappingError::MissingLimb { what: "right arm" })
         );
+        let legs = NAO_MAPPING_TOML.find("[[limbs]]\nname = \"left_arm\"").unwrap();
+        let legs_only = resolve_nao(&NAO_MAPPING_TOML[..legs]).unwrap();
+        assert!(legs_only.arms.is_none() && legs_only.head.is_none());
+        let no_leg = NAO_MAPPING_TOML.replacen("kind = \"leg\"\nside = \"left\"", "kind = \"arm\"\nside = \"left\"", 1);
+        assert!(resolve_nao(&no_leg).is_err());
         let text = NAO_MAPPING_TOML.replace(
             "side = \"right\"\njoints = [\"RShoulderPitch\"",
             "joints = [\"RShoulderPitch\"",

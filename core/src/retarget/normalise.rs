@@ -19,8 +19,13 @@
 //!   support sole's placement, the torso target is placed so that the scaled support leg
 //!   ends exactly there (`p_torso = p_sole + R_sole k_N - Σ ... - R_torso k_0`), and every
 //!   other descriptor hangs off that torso target.
+//! * **Chest.** A robot with waist joints has a chest target too: its orientation follows
+//!   the human chest segment (offset from calibration as above), its position turns about
+//!   the first waist joint, which moves with the torso target. The arms and the head hang
+//!   off the chest target.
 //!
-//! Units: metres, radians; world Z up, x forward.
+//! Units: metres, radians; the robot's body world: Z up, x forward (the calibration places
+//! the root link by the mapping's `world_from_root`).
 
 use nalgebra as na;
 
@@ -28,7 +33,7 @@ use crate::kinematics::{Base, FrameId, JointVec, KinematicsError, KinematicsScra
 use crate::mocap::{HumanClip, HumanFrame, Segment, Side};
 use crate::spatial::{Iso3, Quat, Vec3};
 
-use super::mapping::{Limb, Mapping};
+use super::mapping::{chain, Chest, Limb, LimbKind, Mapping};
 
 /// Errors of normalisation.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -143,12 +148,27 @@ pub struct EndTarget {
 pub struct Descriptors {
     /// Torso placement target (`world_from_torso`).
     pub world_from_torso: Iso3,
+    /// Chest placement target (the torso's where the robot has no waist joints).
+    pub world_from_chest: Iso3,
     /// Feet (sole frames), index 0 left, 1 right.
     pub feet: [EndTarget; 2],
-    /// Hands, index 0 left, 1 right.
-    pub hands: [EndTarget; 2],
-    /// Head.
-    pub head: EndTarget,
+    /// Hands, index 0 left, 1 right (robots with arms).
+    pub hands: Option<[EndTarget; 2]>,
+    /// Head (robots with a head joint).
+    pub head: Option<EndTarget>,
+}
+
+/// Normalisation constants of a chest frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChestScaling {
+    /// Human segment driving the chest's orientation.
+    pub human: Segment,
+    /// `R^rh` of the chest.
+    pub orientation_offset: Quat,
+    /// The first waist joint's point in the torso frame, m.
+    pub pivot_in_torso: Vec3,
+    /// From that point to the chest origin, in the chest frame, m.
+    pub pivot_to_chest_in_chest: Vec3,
 }
 
 /// Normalisation of one clip onto one robot (constants from the calibration).
@@ -162,12 +182,14 @@ pub struct Normaliser {
     pub human_torso: Segment,
     /// `R^rh` of the torso.
     pub torso_offset: Quat,
+    /// The chest (robots with waist joints).
+    pub chest: Option<ChestScaling>,
     /// Legs (0 left, 1 right), arms, head.
     pub legs: [LimbScaling; 2],
     /// Arms, 0 left, 1 right.
-    pub arms: [LimbScaling; 2],
+    pub arms: Option<[LimbScaling; 2]>,
     /// Head.
-    pub head: LimbScaling,
+    pub head: Option<LimbScaling>,
 }
 
 /// Finds the calibration frame of a clip (see the module docs).
@@ -260,7 +282,8 @@ impl Normaliser {
             _ => &mapping.npose,
         };
         let mut kin = KinematicsScratch::new(model);
-        model.forward_kinematics(robot_q, &Base::fixed_root(), &mut kin)?;
+        let base = Base::new(FrameId(0), mapping.world_from_root);
+        model.forward_kinematics(robot_q, &base, &mut kin)?;
 
         // Heading from the hip joints.
         let lh = seg_position(human, Segment::LeftUpperLeg, "heading")?;
@@ -273,7 +296,12 @@ impl Normaliser {
         let torso_rot_robot = Quat::from_rotation_matrix(&world_from_torso.rotation);
         let torso_rot_human = seg_rotation(human, mapping.human_torso, "torso")?;
         let torso_offset = (world_rotation * torso_rot_human).inverse() * torso_rot_robot;
+        let chest = match &mapping.chest {
+            Some(c) => Some(chest_scaling(model, mapping, &kin, c, human, &world_rotation)?),
+            None => None,
+        };
         let torso_inv = world_from_torso.inverse();
+        let upper_inv = kin.placement(mapping.upper_body_frame())?.inverse();
 
         let limb = |l: &Limb| -> Result<LimbScaling, NormaliseError> {
             let mut robot_pts = Vec::with_capacity(l.keypoints.len());
@@ -304,7 +332,11 @@ impl Normaliser {
             }
             let first = robot_pts.first().copied().unwrap_or_default();
             let last = robot_pts.last().copied().unwrap_or_default();
-            let proximal_in_torso = torso_inv * na::Point3::from(first);
+            let root_inv = match l.kind {
+                LimbKind::Leg => &torso_inv,
+                LimbKind::Arm | LimbKind::Head => &upper_inv,
+            };
+            let proximal_in_torso = root_inv * na::Point3::from(first);
             let world_from_end = kin.placement(l.end_frame)?;
             let distal_in_end = world_from_end.inverse() * na::Point3::from(last);
             let end_rot_robot = Quat::from_rotation_matrix(&world_from_end.rotation);
@@ -326,9 +358,13 @@ impl Normaliser {
             world_rotation,
             human_torso: mapping.human_torso,
             torso_offset,
+            chest,
             legs: [limb(&mapping.legs[0])?, limb(&mapping.legs[1])?],
-            arms: [limb(&mapping.arms[0])?, limb(&mapping.arms[1])?],
-            head: limb(&mapping.head)?,
+            arms: match &mapping.arms {
+                Some([l, r]) => Some([limb(l)?, limb(r)?]),
+                None => None,
+            },
+            head: mapping.head.as_ref().map(limb).transpose()?,
         })
     }
 
@@ -379,17 +415,73 @@ impl Normaliser {
         let hip = ankle.coords - self.scaled_chain(leg, f)?;
         let torso_position = hip - torso_rotation * leg.proximal_in_torso;
         let world_from_torso = Iso3::from_parts(torso_position.into(), torso_rotation);
+        let world_from_chest = match &self.chest {
+            Some(c) => {
+                let rotation =
+                    self.world_rotation * seg_rotation(f, c.human, "chest")? * c.orientation_offset;
+                let pivot = world_from_torso * na::Point3::from(c.pivot_in_torso);
+                let origin = pivot.coords + rotation * c.pivot_to_chest_in_chest;
+                Iso3::from_parts(origin.into(), rotation)
+            }
+            None => world_from_torso,
+        };
+        let hands = match &self.arms {
+            Some([l, r]) => Some([
+                self.end_target(l, f, &world_from_chest)?,
+                self.end_target(r, f, &world_from_chest)?,
+            ]),
+            None => None,
+        };
+        let head = match &self.head {
+            Some(h) => Some(self.end_target(h, f, &world_from_chest)?),
+            None => None,
+        };
         Ok(Descriptors {
             world_from_torso,
+            world_from_chest,
             feet: [
                 self.end_target(&self.legs[0], f, &world_from_torso)?,
                 self.end_target(&self.legs[1], f, &world_from_torso)?,
             ],
-            hands: [
-                self.end_target(&self.arms[0], f, &world_from_torso)?,
-                self.end_target(&self.arms[1], f, &world_from_torso)?,
-            ],
-            head: self.end_target(&self.head, f, &world_from_torso)?,
+            hands,
+            head,
         })
     }
+}
+
+/// The chest's constants at calibration (`kin` holds the calibration configuration).
+fn chest_scaling(
+    model: &RobotModel,
+    mapping: &Mapping,
+    kin: &KinematicsScratch,
+    chest: &Chest,
+    human: &HumanFrame,
+    world_rotation: &Quat,
+) -> Result<ChestScaling, NormaliseError> {
+    let world_from_torso = kin.placement(mapping.torso_frame)?;
+    let world_from_chest = kin.placement(chest.frame)?;
+    // The first frame on the way to the chest that a joint moves: the waist's pivot.
+    let (frames, _) = chain(model, mapping.torso_frame, chest.frame);
+    let pivot_frame = frames
+        .iter()
+        .copied()
+        .find(|f| {
+            model
+                .frames()
+                .get(f.index())
+                .and_then(|fr| fr.parent_joint)
+                .and_then(|j| model.joints().get(j))
+                .is_some_and(|j| j.coupling.linear_map().is_some())
+        })
+        .unwrap_or(chest.frame);
+    let pivot = kin.placement(pivot_frame)?.translation.vector;
+    let chest_origin = world_from_chest.translation.vector;
+    let robot_rotation = Quat::from_rotation_matrix(&world_from_chest.rotation);
+    let human_rotation = seg_rotation(human, chest.human, "chest")?;
+    Ok(ChestScaling {
+        human: chest.human,
+        orientation_offset: (world_rotation * human_rotation).inverse() * robot_rotation,
+        pivot_in_torso: (world_from_torso.inverse() * na::Point3::from(pivot)).coords,
+        pivot_to_chest_in_chest: world_from_chest.rotation.inverse() * (chest_origin - pivot),
+    })
 }

@@ -11,9 +11,11 @@
 //!    centre of mass (level [`PRIORITY_COM`], left free for the balance layer: add it with
 //!    [`Retargeter::solver_mut`]) > swing foot pose > torso pose (orientation from the
 //!    human; position from the scaled support leg, standing in for the CoM task until
-//!    balance provides it) > hand positions > head orientation > hand orientations
+//!    balance provides it) and, on a robot with waist joints, the chest orientation > hand
+//!    positions > head orientation > hand orientations
 //!    (level [`PRIORITY_HAND_ORIENTATION`]: robot arms with fewer than six joints cannot
-//!    follow them all, and they must not spoil the hand positions).
+//!    follow them all, and they must not spoil the hand positions). A robot without arms
+//!    or without a head joint has no such tasks.
 //! 4. `iterations_per_frame` CLIK steps of `dt / iterations_per_frame`: every command is
 //!    inside the position limits and within the velocity limits (see `clik`).
 //!
@@ -230,7 +232,7 @@ pub struct RetargetReport {
     /// (frame, joint) pairs whose speed from the previous frame exceeds the limit.
     pub velocity_limit_violations: usize,
     /// Position error of the tracked points (normalised target vs achieved) per group:
-    /// `feet`, `hands`, `head`, `torso`. Metres.
+    /// `feet`, `torso`, and `hands`, `head`, `chest` where the robot has them. Metres.
     pub tracking_error_m: BTreeMap<String, Stat>,
     /// Orientation error per group, rad.
     pub tracking_error_rad: BTreeMap<String, Stat>,
@@ -293,21 +295,24 @@ impl JointTrajectory {
 pub struct FrameErrors {
     /// Feet (0 left, 1 right): m, rad.
     pub feet: [(f64, f64); 2],
-    /// Hands: m, rad.
-    pub hands: [(f64, f64); 2],
-    /// Head: m, rad.
-    pub head: (f64, f64),
+    /// Hands: m, rad (robots with arms).
+    pub hands: Option<[(f64, f64); 2]>,
+    /// Head: m, rad (robots with a head joint).
+    pub head: Option<(f64, f64)>,
     /// Torso: m, rad.
     pub torso: (f64, f64),
+    /// Chest: m, rad (robots with waist joints).
+    pub chest: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Copy)]
 struct TaskIds {
     feet: [TaskId; 2],
     torso: TaskId,
-    hands: [TaskId; 2],
-    hand_rotations: [TaskId; 2],
-    head: TaskId,
+    chest: Option<TaskId>,
+    /// Hand positions, then orientations.
+    hands: Option<[(TaskId, TaskId); 2]>,
+    head: Option<TaskId>,
 }
 
 /// Per-frame retargeting of one human onto one robot (see the module docs).
@@ -329,11 +334,13 @@ pub struct Retargeter {
     last_step: StepReport,
 }
 
-fn flat(pose: &Iso3, z: f64) -> Iso3 {
-    let yaw = heading_rad(&pose.rotation);
+/// `pose` standing level at height `z`: the sole's `level` orientation turned to the
+/// pose's heading.
+fn flat(pose: &Iso3, level: &Quat, z: f64) -> Iso3 {
+    let yaw = heading_rad(&(pose.rotation * level.inverse()));
     let mut p = pose.translation.vector;
     p.z = z;
-    Iso3::from_parts(p.into(), Quat::from_axis_angle(&Vec3::z_axis(), yaw))
+    Iso3::from_parts(p.into(), Quat::from_axis_angle(&Vec3::z_axis(), yaw) * level)
 }
 
 impl Retargeter {
@@ -380,8 +387,15 @@ impl Retargeter {
             Task::frame_pose("torso", mapping.torso_frame, id, PRIORITY_TORSO)
                 .with_axis_weights(ori),
         )?;
-        let mut hand = |i: usize| -> Result<(TaskId, TaskId), ClikError> {
-            let l = &mapping.arms[i];
+        let chest = match &mapping.chest {
+            Some(c) => Some(solver.add_task(
+                &model,
+                Task::frame_orientation("chest", c.frame, Quat::identity(), PRIORITY_TORSO)
+                    .with_axis_weights([ow; 6]),
+            )?),
+            None => None,
+        };
+        let mut hand = |l: &super::mapping::Limb| -> Result<(TaskId, TaskId), ClikError> {
             let p = solver.add_task(
                 &model,
                 Task::frame_position(&l.name, l.end_frame, Vec3::zeros(), PRIORITY_HANDS)
@@ -398,23 +412,27 @@ impl Retargeter {
             )?;
             Ok((p, r))
         };
-        let (lh, lr) = hand(0)?;
-        let (rh, rr) = hand(1)?;
-        let head = solver.add_task(
-            &model,
-            Task::frame_orientation(
-                &mapping.head.name,
-                mapping.head.end_frame,
-                Quat::identity(),
-                PRIORITY_HEAD,
-            ),
-        )?;
+        let hands = match &mapping.arms {
+            Some(arms) => Some([hand(&arms[0])?, hand(&arms[1])?]),
+            None => None,
+        };
+        let head = match &mapping.head {
+            Some(h) => Some(solver.add_task(
+                &model,
+                Task::frame_orientation(&h.name, h.end_frame, Quat::identity(), PRIORITY_HEAD),
+            )?),
+            None => None,
+        };
         let base_side = if support == [false, true] {
             Side::Right
         } else {
             Side::Left
         };
-        let base = Base::new(mapping.legs[base_side.index()].end_frame, Iso3::identity());
+        let level = mapping.level_sole_rotation[base_side.index()];
+        let base = Base::new(
+            mapping.legs[base_side.index()].end_frame,
+            Iso3::from_parts(Vec3::zeros().into(), level),
+        );
         let q = model.neutral();
         let kin = KinematicsScratch::new(&model);
         Ok(Self {
@@ -426,8 +444,8 @@ impl Retargeter {
             tasks: TaskIds {
                 feet,
                 torso,
-                hands: [lh, rh],
-                hand_rotations: [lr, rr],
+                chest,
+                hands,
                 head,
             },
             q,
@@ -531,7 +549,11 @@ impl Retargeter {
             if side != self.base_side {
                 let pose = self.sole_pose(side)?;
                 let z = self.base.world_from_base.translation.vector.z;
-                self.base = Base::new(self.mapping.legs[side.index()].end_frame, flat(&pose, z));
+                let level = &self.mapping.level_sole_rotation[side.index()];
+                self.base = Base::new(
+                    self.mapping.legs[side.index()].end_frame,
+                    flat(&pose, level, z),
+                );
                 self.base_side = side;
                 self.base_switches += 1;
             }
@@ -544,7 +566,7 @@ impl Retargeter {
             } else if self.hold[i].is_none() {
                 let pose = self.sole_pose(side)?;
                 let z = self.base.world_from_base.translation.vector.z;
-                self.hold[i] = Some(flat(&pose, z));
+                self.hold[i] = Some(flat(&pose, &self.mapping.level_sole_rotation[i], z));
             }
         }
         Ok(())
@@ -581,17 +603,18 @@ impl Retargeter {
             }
         }
         s.set_target(self.tasks.torso, FrameTarget::Pose(d.world_from_torso))?;
-        for i in 0..2 {
-            s.set_target(
-                self.tasks.hands[i],
-                FrameTarget::Position(d.hands[i].point_in_world),
-            )?;
-            s.set_target(
-                self.tasks.hand_rotations[i],
-                FrameTarget::Orientation(d.hands[i].rotation),
-            )?;
+        if let Some(id) = self.tasks.chest {
+            s.set_target(id, FrameTarget::Orientation(d.world_from_chest.rotation))?;
         }
-        s.set_target(self.tasks.head, FrameTarget::Orientation(d.head.rotation))?;
+        if let (Some(ids), Some(hands)) = (self.tasks.hands, d.hands) {
+            for ((position, rotation), t) in ids.into_iter().zip(hands) {
+                s.set_target(position, FrameTarget::Position(t.point_in_world))?;
+                s.set_target(rotation, FrameTarget::Orientation(t.rotation))?;
+            }
+        }
+        if let (Some(id), Some(t)) = (self.tasks.head, d.head) {
+            s.set_target(id, FrameTarget::Orientation(t.rotation))?;
+        }
         Ok(())
     }
 
@@ -619,18 +642,27 @@ impl Retargeter {
                 &m.legs[i].end_point_in_frame,
                 &d.feet[i],
             )?;
-            out.hands[i] = err(
-                m.arms[i].end_frame,
-                &m.arms[i].end_point_in_frame,
-                &d.hands[i],
-            )?;
         }
-        out.head = err(m.head.end_frame, &m.head.end_point_in_frame, &d.head)?;
-        let w = kin.world_from_frame(m.torso_frame)?;
-        out.torso = (
-            (w.translation.vector - d.world_from_torso.translation.vector).norm(),
-            w.rotation.angle_to(&d.world_from_torso.rotation),
-        );
+        if let (Some(arms), Some(hands)) = (&m.arms, &d.hands) {
+            out.hands = Some([
+                err(arms[0].end_frame, &arms[0].end_point_in_frame, &hands[0])?,
+                err(arms[1].end_frame, &arms[1].end_point_in_frame, &hands[1])?,
+            ]);
+        }
+        if let (Some(h), Some(t)) = (&m.head, &d.head) {
+            out.head = Some(err(h.end_frame, &h.end_point_in_frame, t)?);
+        }
+        let placement_error = |frame, target: &Iso3| -> Result<(f64, f64), KinematicsError> {
+            let w = kin.world_from_frame(frame)?;
+            Ok((
+                (w.translation.vector - target.translation.vector).norm(),
+                w.rotation.angle_to(&target.rotation),
+            ))
+        };
+        out.torso = placement_error(m.torso_frame, &d.world_from_torso)?;
+        if let Some(c) = &m.chest {
+            out.chest = Some(placement_error(c.frame, &d.world_from_chest)?);
+        }
         Ok(out)
     }
 
@@ -644,10 +676,15 @@ impl Retargeter {
             self.solver.set_weight(id, tuning.feet_weight)?;
         }
         self.solver.set_weight(t.torso, tuning.torso_weight)?;
-        for id in t.hands {
+        if let Some(id) = t.chest {
+            self.solver.set_weight(id, tuning.torso_weight)?;
+        }
+        for (id, _) in t.hands.into_iter().flatten() {
             self.solver.set_weight(id, tuning.hands_weight)?;
         }
-        self.solver.set_weight(t.head, tuning.head_weight)?;
+        if let Some(id) = t.head {
+            self.solver.set_weight(id, tuning.head_weight)?;
+        }
         self.options.clik = params;
         Ok(())
     }
@@ -785,10 +822,16 @@ pub fn retarget_clip(
         };
         add("feet", e.feet[0]);
         add("feet", e.feet[1]);
-        add("hands", e.hands[0]);
-        add("hands", e.hands[1]);
-        add("head", e.head);
+        for h in e.hands.into_iter().flatten() {
+            add("hands", h);
+        }
+        if let Some(h) = e.head {
+            add("head", h);
+        }
         add("torso", e.torso);
+        if let Some(c) = e.chest {
+            add("chest", c);
+        }
     }
     let (joint_limit_violations, velocity_limit_violations) = count_violations(model, &traj);
     let mut tracking_error_m = BTreeMap::new();
