@@ -9,10 +9,10 @@
 //! * **Legs**: the lowest tip (its subtree reaching lowest) and the lowest tip that forks
 //!   from it with at least three joints on each side. Where they fork is the **pelvis**
 //!   (the torso frame); legs must hang down along −z from it, else the URDF is refused.
-//! * **Forward** is perpendicular to the line between the feet, on the side where the
-//!   feet's mass lies ahead of the ankles; failing that, where a knee's flexion (the side
-//!   of its larger limit) does not move the ankle; then where the sole frame lies; then
-//!   nearer the root's +x. It is written as `forward_in_root` (iCub's root x points
+//! * **Forward** is perpendicular to the line between the feet, on the side a knee's
+//!   flexion (the side of its larger limit) does not move the ankle to; failing that
+//!   (symmetric or no knee limits), where the feet's mass, then their sole frames, lie
+//!   well ahead of the ankles; then nearer the root's +x. It is written as `forward_in_root` (iCub's root x points
 //!   backwards, Poppy's forward is −y). Left is up × forward.
 //! * **Arms**: of the other tips, the ones farthest to the left and to the right (beyond
 //!   a quarter of the feet's spacing) that fork with at least two joints each. Where they
@@ -277,7 +277,8 @@ fn find_body(
     };
     let b = tips.iter().skip(1).map(|t| t.0).find(|&t| {
         let lca = tree.lowest_common_ancestor(a, t);
-        tree.joints_between(lca, a) >= MIN_LEG_JOINTS && tree.joints_between(lca, t) >= MIN_LEG_JOINTS
+        tree.joints_between(lca, a) >= MIN_LEG_JOINTS
+            && tree.joints_between(lca, t) >= MIN_LEG_JOINTS
     });
     let Some(b) = b else {
         return Err(not_humanoid(format!(
@@ -294,7 +295,9 @@ fn find_body(
         })
     };
     let (Some(leg_a), Some(leg_b)) = (leg(a), leg(b)) else {
-        return Err(not_humanoid("the legs' chains could not be followed".to_owned()));
+        return Err(not_humanoid(
+            "the legs' chains could not be followed".to_owned(),
+        ));
     };
     // Up is +z: the legs hang down from the pelvis.
     for l in [&leg_a, &leg_b] {
@@ -310,21 +313,29 @@ fn find_body(
     let across = pos(leg_a.end.index()) - pos(leg_b.end.index());
     let across = Vec3::new(across.x, across.y, 0.0);
     if across.norm() < 1e-4 {
-        return Err(not_humanoid("the two feet are at the same place".to_owned()));
+        return Err(not_humanoid(
+            "the two feet are at the same place".to_owned(),
+        ));
     }
     let u = across.normalize();
     let g = u.cross(&Vec3::z());
     let s = forward_sign(model, tree, kin, [&leg_a, &leg_b], &g);
     let forward = g * s;
     let left = Vec3::z().cross(&forward);
-    let legs = if s > 0.0 { [leg_a, leg_b] } else { [leg_b, leg_a] };
+    let legs = if s > 0.0 {
+        [leg_a, leg_b]
+    } else {
+        [leg_b, leg_a]
+    };
 
     // Arms: the tips farthest to each side that fork from each other with an arm's joints.
     let half_feet = 0.5 * across.norm();
-    let in_legs = |t: usize| legs.iter().any(|l| {
-        tree.child_towards(pelvis, l.end.index())
-            .is_some_and(|branch| tree.is_under(t, branch))
-    });
+    let in_legs = |t: usize| {
+        legs.iter().any(|l| {
+            tree.child_towards(pelvis, l.end.index())
+                .is_some_and(|branch| tree.is_under(t, branch))
+        })
+    };
     let others: Vec<usize> = tips.iter().map(|t| t.0).filter(|&t| !in_legs(t)).collect();
     let lateral = |t: usize| (pos(t) - pos(pelvis)).dot(&left);
     let arms = find_arms(tree, &others, &lateral, 0.5 * half_feet);
@@ -374,15 +385,24 @@ fn find_arms(
     lateral: &dyn Fn(usize) -> f64,
     min_lateral_m: f64,
 ) -> Option<(usize, usize, usize)> {
-    let mut lefts: Vec<usize> = tips.iter().copied().filter(|&t| lateral(t) > min_lateral_m).collect();
-    let mut rights: Vec<usize> =
-        tips.iter().copied().filter(|&t| lateral(t) < -min_lateral_m).collect();
+    let mut lefts: Vec<usize> = tips
+        .iter()
+        .copied()
+        .filter(|&t| lateral(t) > min_lateral_m)
+        .collect();
+    let mut rights: Vec<usize> = tips
+        .iter()
+        .copied()
+        .filter(|&t| lateral(t) < -min_lateral_m)
+        .collect();
     lefts.sort_by(|&a, &b| lateral(b).total_cmp(&lateral(a)));
     rights.sort_by(|&a, &b| lateral(a).total_cmp(&lateral(b)));
     for &l in &lefts {
         for &r in &rights {
             let c = tree.lowest_common_ancestor(l, r);
-            if tree.joints_between(c, l) >= MIN_ARM_JOINTS && tree.joints_between(c, r) >= MIN_ARM_JOINTS {
+            if tree.joints_between(c, l) >= MIN_ARM_JOINTS
+                && tree.joints_between(c, r) >= MIN_ARM_JOINTS
+            {
                 return Some((l, r, c));
             }
         }
@@ -391,9 +411,10 @@ fn find_arms(
 }
 
 /// +1 if `g` is the robot's forward direction, -1 if it points backwards. Cues in order:
-/// the feet's centre of mass lies ahead of the ankles; a knee flexes the ankle backwards
-/// (its larger joint limit is the flexion); the sole frame lies ahead of the ankle; else
-/// the direction nearer the root's +x (REP-103).
+/// a knee flexes the ankle backwards (its larger joint limit, by [`KNEE_ASYMMETRY_RAD`],
+/// is the flexion); the feet's centre of mass lies ahead of the ankles, then their sole
+/// frames do (by more than [`FOOT_COM_CUE_LEGS`] leg lengths: SigmaBan's foot tip frame);
+/// else the direction nearer the root's +x (REP-103).
 fn forward_sign(
     model: &RobotModel,
     tree: &Tree,
@@ -406,13 +427,18 @@ fn forward_sign(
             .get(f)
             .map_or(Vec3::zeros(), |p| p.translation.vector)
     };
-    let decided = |c: f64| (c.abs() > 2e-3).then(|| c.signum());
+    let knee = knee_cue(model, tree, kin, legs, g);
+    if knee.abs() > 1e-6 {
+        return knee.signum();
+    }
     // The feet's mass centre: the leg end link and what is rigidly attached to it.
     let mut com_cue = 0.0;
     let mut sole_cue = 0.0;
+    let mut leg_m = 0.0;
     for l in legs {
         let end = l.end.index();
         let ankle = pos(end);
+        leg_m += 0.5 * (pos(l.root.index()) - ankle).norm();
         let mut mass = 0.0;
         let mut moment = Vec3::zeros();
         let mut stack = vec![end];
@@ -431,20 +457,17 @@ fn forward_sign(
             }
         }
         if mass > 0.0 {
-            com_cue += (moment / mass - ankle).dot(g);
+            com_cue += 0.5 * (moment / mass - ankle).dot(g);
         }
         if let Ok(sole) = lowest_rigid_frame(model, tree, kin, l.end) {
-            sole_cue += (pos(sole.index()) - ankle).dot(g);
+            sole_cue += 0.5 * (pos(sole.index()) - ankle).dot(g);
         }
     }
-    if let Some(s) = decided(com_cue) {
-        return s;
+    if com_cue.abs() > FOOT_COM_CUE_LEGS * leg_m {
+        return com_cue.signum();
     }
-    if let Some(s) = decided(knee_cue(model, tree, kin, legs, g)) {
-        return s;
-    }
-    if let Some(s) = decided(sole_cue) {
-        return s;
+    if sole_cue.abs() > FOOT_COM_CUE_LEGS * leg_m {
+        return sole_cue.signum();
     }
     if g.x.abs() > 1e-9 {
         g.x.signum()
@@ -452,6 +475,12 @@ fn forward_sign(
         g.y.signum()
     }
 }
+
+/// A knee's limits must differ by this much to tell its flexion, rad.
+const KNEE_ASYMMETRY_RAD: f64 = 0.3;
+/// The feet's mass centre or sole frame must lie this far ahead of the ankles, in leg
+/// lengths, to tell forward.
+const FOOT_COM_CUE_LEGS: f64 = 0.02;
 
 /// How far along `g` a small flexion of each knee moves its ankle, negated (a knee is
 /// the leg joint nearest the middle of the leg; its flexion is the side of its larger
@@ -473,13 +502,31 @@ fn knee_cue(
             .take_while(|&f| f != hip)
             .filter(|&f| tree.own.get(f) == Some(&true))
             .collect();
-        let (Some(p_end), Some(p_hip)) = (kin.placements().get(end), kin.placements().get(hip))
-        else {
+        // The leg's joints that flex it: axes across the body, i.e. normal to `g` and up.
+        let axis_of = |f: usize| -> Option<Vec3> {
+            let joint = model
+                .frames()
+                .get(f)
+                .and_then(|fr| fr.parent_joint)
+                .and_then(|j| model.joints().get(j))?;
+            Some(kin.placements().get(f)?.rotation * joint.axis.into_inner())
+        };
+        let across = g.cross(&Vec3::z());
+        let flexing: Vec<usize> = frames
+            .iter()
+            .copied()
+            .filter(|&f| axis_of(f).is_some_and(|a| a.dot(&across).abs() > 0.7))
+            .collect();
+        let (Some(p_end), Some(p_hip)) = (
+            kin.placements().get(end),
+            flexing.last().and_then(|&f| kin.placements().get(f)),
+        ) else {
             continue;
         };
+        // The hip is the first flexing joint from the pelvis (the last one walking up).
         let (ankle, top) = (p_end.translation.vector, p_hip.translation.vector);
         let middle = 0.5 * (ankle + top);
-        let knee = frames.iter().copied().min_by(|&a, &b| {
+        let knee = flexing.iter().copied().min_by(|&a, &b| {
             let d = |f: usize| {
                 kin.placements()
                     .get(f)
@@ -497,7 +544,7 @@ fn knee_cue(
             continue;
         };
         let (lo, hi) = (joint.limits.position_min, joint.limits.position_max);
-        if !(lo.is_finite() && hi.is_finite()) || (hi.abs() - lo.abs()).abs() < 1e-3 {
+        if !(lo.is_finite() && hi.is_finite()) || (hi.abs() - lo.abs()).abs() < KNEE_ASYMMETRY_RAD {
             continue;
         }
         let flexion = if hi.abs() > lo.abs() { 1.0 } else { -1.0 };
@@ -542,7 +589,15 @@ pub fn auto_mapping(model: &RobotModel) -> Result<MappingFile, AutoMapError> {
         found.push((LimbKind::Head, None, h));
     }
     for (kind, side, limb) in found {
-        limbs.push(limb_spec(model, &tree, &kin, kind, side, limb, &mut locked)?);
+        limbs.push(limb_spec(
+            model,
+            &tree,
+            &kin,
+            kind,
+            side,
+            limb,
+            &mut locked,
+        )?);
     }
     // Joints the mapping does not drive are held still (fingers, toes, eyes).
     let (_, waist) = chain(model, body.pelvis, body.chest);
@@ -639,7 +694,10 @@ fn limb_spec(
             Vec3::zeros(),
         ),
         LimbKind::Head => (limb.end, Vec3::zeros()),
-        LimbKind::Arm => (limb.end, arm_end_point(model, kin, &path_frames, limb.end, free_end)?),
+        LimbKind::Arm => (
+            limb.end,
+            arm_end_point(model, kin, &path_frames, limb.end, free_end)?,
+        ),
     };
     // Joint points along the chain (child frames of movable joints), then the end point.
     let mut points: Vec<(FrameId, Vec3, Vec3)> = Vec::new(); // (frame, point in frame, world)
@@ -862,8 +920,8 @@ fn calibration_poses(
     file: &MappingFile,
 ) -> Result<CalibrationSpec, AutoMapError> {
     let mut kin = KinematicsScratch::new(model);
-    let world_from_root = body_world_from_root(file.forward_in_root)
-        .map_err(|e| AutoMapError::NotHumanoid {
+    let world_from_root =
+        body_world_from_root(file.forward_in_root).map_err(|e| AutoMapError::NotHumanoid {
             robot: model.name().to_owned(),
             message: e.to_string(),
         })?;
@@ -929,7 +987,10 @@ fn calibration_poses(
             };
             let target = first + dir * (0.999 * length) + offset;
             let task = if limb.kind == LimbKind::Leg {
-                let rotation = level.get(&limb.name).copied().unwrap_or_else(Quat::identity);
+                let rotation = level
+                    .get(&limb.name)
+                    .copied()
+                    .unwrap_or_else(Quat::identity);
                 let pose = Iso3::from_parts(target.into(), rotation);
                 Task::frame_pose(&limb.name, end, pose, 0).with_point_in_frame(end_point)
             } else {
@@ -1025,9 +1086,7 @@ mod tests {
         // The T-pose raises them (NAO's shoulder roll stops at 76 degrees).
         m.forward_kinematics(&auto.tpose, &Base::fixed_root(), &mut kin)
             .unwrap();
-        let sh = kin
-            .position_in_world(arms[0].keypoints[0].frame)
-            .unwrap();
+        let sh = kin.position_in_world(arms[0].keypoints[0].frame).unwrap();
         let hand = kin.position_in_world(arms[0].end_frame).unwrap();
         assert!(hand.y - sh.y > 0.13, "{sh} {hand}");
     }
@@ -1102,5 +1161,155 @@ mod tests {
             auto_mapping(&m),
             Err(AutoMapError::NotHumanoid { .. })
         ));
+    }
+
+    const OP3_LINKS: [&str; 21] = [
+        "body_link",
+        "l_hip_yaw_link",
+        "l_hip_roll_link",
+        "l_hip_pitch_link",
+        "l_knee_link",
+        "l_ank_pitch_link",
+        "l_ank_roll_link",
+        "r_hip_yaw_link",
+        "r_hip_roll_link",
+        "r_hip_pitch_link",
+        "r_knee_link",
+        "r_ank_pitch_link",
+        "r_ank_roll_link",
+        "l_sho_pitch_link",
+        "l_sho_roll_link",
+        "l_el_link",
+        "r_sho_pitch_link",
+        "r_sho_roll_link",
+        "r_el_link",
+        "head_pan_link",
+        "head_tilt_link",
+    ];
+
+    /// OP3 with extra massless fixed frames (sensor frames) hung from the given links.
+    fn op3_with_frames(extra: &[(usize, [f64; 3])]) -> String {
+        let mut add = String::new();
+        for (k, (link, xyz)) in extra.iter().enumerate() {
+            let parent = OP3_LINKS[link % OP3_LINKS.len()];
+            add += &format!(
+                "<link name=\"extra_{k}\"/><joint name=\"extra_joint_{k}\" type=\"fixed\">\
+                 <parent link=\"{parent}\"/><child link=\"extra_{k}\"/>\
+                 <origin xyz=\"{} {} {}\"/></joint>",
+                xyz[0], xyz[1], xyz[2]
+            );
+        }
+        OP3_URDF.replace("</robot>", &format!("{add}</robot>"))
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+        /// Sensor frames anywhere (above the soles) change nothing of the mapping.
+        #[test]
+        fn extra_fixed_frames_map_the_same(
+            extra in proptest::collection::vec(
+                (0usize..21, [-0.02f64..0.02, -0.02f64..0.02, 0.0f64..0.03]), 0..6),
+        ) {
+            let reference = RobotModel::robotis_op3().unwrap();
+            let expected = auto_mapping(&reference).unwrap().resolve(&reference).unwrap();
+            let m = RobotModel::from_urdf_str(&op3_with_frames(&extra)).unwrap();
+            let got = auto_mapping(&m).unwrap().resolve(&m).unwrap();
+            let names = |map: &Mapping, model: &RobotModel| -> Vec<(String, Vec<String>)> {
+                map.limbs()
+                    .map(|l| {
+                        let mut j: Vec<String> =
+                            l.joints.iter().map(|&i| model.joint_names()[i].clone()).collect();
+                        j.sort();
+                        (model.frame_name(l.end_frame).to_owned(), j)
+                    })
+                    .collect()
+            };
+            proptest::prop_assert_eq!(names(&got, &m), names(&expected, &reference));
+        }
+
+        /// A joint axis flipped or a limb joint made fixed: a mapping that resolves, or a
+        /// typed error, never a panic.
+        #[test]
+        fn mutated_joints_map_or_fail_with_a_typed_error(link in 1usize..21, fix in proptest::bool::ANY) {
+            let joint = OP3_LINKS[link].trim_end_matches("_link");
+            let tag = format!("<joint name=\"{joint}\" type=\"revolute\">");
+            let text = if fix {
+                OP3_URDF.replace(&tag, &format!("<joint name=\"{joint}\" type=\"fixed\">"))
+            } else {
+                let start = OP3_URDF.find(&tag).unwrap();
+                let axis = start + OP3_URDF[start..].find("<axis xyz=\"").unwrap();
+                let at = axis + "<axis xyz=\"".len();
+                let mut t = OP3_URDF.to_owned();
+                if t[at..].starts_with('-') {
+                    t.remove(at);
+                } else {
+                    t.insert(at, '-');
+                }
+                t
+            };
+            let m = RobotModel::from_urdf_str(&text).unwrap();
+            match auto_mapping(&m) {
+                Ok(file) => {
+                    let mapped = file.resolve(&m).unwrap();
+                    proptest::prop_assert_eq!(mapped.legs.len(), 2);
+                }
+                Err(e) => proptest::prop_assert!(matches!(e, AutoMapError::NotHumanoid { .. }), "{e}"),
+            }
+        }
+    }
+
+    #[test]
+    fn legs_only_and_headless_robots_map_what_they_have() {
+        // OP3 without its head joints: the head is dropped.
+        let headless = OP3_URDF
+            .replace(
+                "<joint name=\"head_pan\" type=\"revolute\">",
+                "<joint name=\"head_pan\" type=\"fixed\">",
+            )
+            .replace(
+                "<joint name=\"head_tilt\" type=\"revolute\">",
+                "<joint name=\"head_tilt\" type=\"fixed\">",
+            );
+        let m = RobotModel::from_urdf_str(&headless).unwrap();
+        let a = auto_mapping(&m).unwrap().resolve(&m).unwrap();
+        assert!(a.head.is_none());
+        assert!(a.arms.is_some());
+        // Without arm joints: legs only (and the head).
+        let mut armless = OP3_URDF.to_owned();
+        for j in [
+            "l_sho_pitch",
+            "l_sho_roll",
+            "l_el",
+            "r_sho_pitch",
+            "r_sho_roll",
+            "r_el",
+        ] {
+            armless = armless.replace(
+                &format!("<joint name=\"{j}\" type=\"revolute\">"),
+                &format!("<joint name=\"{j}\" type=\"fixed\">"),
+            );
+        }
+        let m = RobotModel::from_urdf_str(&armless).unwrap();
+        let a = auto_mapping(&m).unwrap().resolve(&m).unwrap();
+        assert!(a.arms.is_none());
+        assert_eq!(a.legs[0].joints.len(), 6);
+    }
+
+    #[test]
+    fn a_robot_lying_down_is_refused_with_a_reason() {
+        // Hung from a new root turned a quarter turn about x: the legs point along y.
+        let tilted = OP3_URDF.replace(
+            "</robot>",
+            "<link name=\"ground\"/><joint name=\"lay\" type=\"fixed\"><parent link=\"ground\"/>\
+             <child link=\"body_link\"/><origin rpy=\"1.5708 0 0\" xyz=\"0 0 0\"/></joint></robot>",
+        );
+        let m = RobotModel::from_urdf_str(&tilted).unwrap();
+        match auto_mapping(&m) {
+            Err(AutoMapError::NotHumanoid { message, .. }) => {
+                assert!(message.contains("up axis"), "{message}")
+            }
+            other => panic!("{other:?}"),
+        }
     }
 }

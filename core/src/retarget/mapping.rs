@@ -290,7 +290,10 @@ pub struct MappingFile {
     pub human_chest: Option<String>,
     /// The robot's forward direction in its root link's axes at the zero configuration
     /// (horizontal; default `[1, 0, 0]`).
-    #[serde(default = "default_forward", skip_serializing_if = "is_default_forward")]
+    #[serde(
+        default = "default_forward",
+        skip_serializing_if = "is_default_forward"
+    )]
     pub forward_in_root: [f64; 3],
     /// Joints held at their start position (grippers).
     #[serde(default)]
@@ -929,16 +932,28 @@ mod tests {
         let headless = resolve_nao(&NAO_MAPPING_TOML[..cut]).unwrap();
         assert!(headless.head.is_none());
         assert_eq!(headless.limbs().count(), 4);
-        let right_arm = NAO_MAPPING_TOML.find("[[limbs]]\nname = \"right_arm\"").unwrap();
-        let one_arm = format!("{}{}", &NAO_MAPPING_TOML[..right_arm], &NAO_MAPPING_TOML[cut..]);
+        let right_arm = NAO_MAPPING_TOML
+            .find("[[limbs]]\nname = \"right_arm\"")
+            .unwrap();
+        let one_arm = format!(
+            "{}{}",
+            &NAO_MAPPING_TOML[..right_arm],
+            &NAO_MAPPING_TOML[cut..]
+        );
         assert_eq!(
             resolve_nao(&one_arm),
             Err(MappingError::MissingLimb { what: "right arm" })
         );
-        let legs = NAO_MAPPING_TOML.find("[[limbs]]\nname = \"left_arm\"").unwrap();
+        let legs = NAO_MAPPING_TOML
+            .find("[[limbs]]\nname = \"left_arm\"")
+            .unwrap();
         let legs_only = resolve_nao(&NAO_MAPPING_TOML[..legs]).unwrap();
         assert!(legs_only.arms.is_none() && legs_only.head.is_none());
-        let no_leg = NAO_MAPPING_TOML.replacen("kind = \"leg\"\nside = \"left\"", "kind = \"arm\"\nside = \"left\"", 1);
+        let no_leg = NAO_MAPPING_TOML.replacen(
+            "kind = \"leg\"\nside = \"left\"",
+            "kind = \"arm\"\nside = \"left\"",
+            1,
+        );
         assert!(resolve_nao(&no_leg).is_err());
         let text = NAO_MAPPING_TOML.replace(
             "side = \"right\"\njoints = [\"RShoulderPitch\"",

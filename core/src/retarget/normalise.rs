@@ -297,7 +297,14 @@ impl Normaliser {
         let torso_rot_human = seg_rotation(human, mapping.human_torso, "torso")?;
         let torso_offset = (world_rotation * torso_rot_human).inverse() * torso_rot_robot;
         let chest = match &mapping.chest {
-            Some(c) => Some(chest_scaling(model, mapping, &kin, c, human, &world_rotation)?),
+            Some(c) => Some(chest_scaling(
+                model,
+                mapping,
+                &kin,
+                c,
+                human,
+                &world_rotation,
+            )?),
             None => None,
         };
         let torso_inv = world_from_torso.inverse();

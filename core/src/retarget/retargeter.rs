@@ -240,6 +240,8 @@ pub struct RetargetReport {
     pub solve_time_us: TimeStat,
     /// Times the support base moved to the other foot.
     pub base_switches: usize,
+    /// What loading the robot changed (limits the URDF lacks).
+    pub warnings: Vec<String>,
 }
 
 /// Joint trajectories: one row per frame, independent joints in actuator order (rad).
@@ -340,7 +342,10 @@ fn flat(pose: &Iso3, level: &Quat, z: f64) -> Iso3 {
     let yaw = heading_rad(&(pose.rotation * level.inverse()));
     let mut p = pose.translation.vector;
     p.z = z;
-    Iso3::from_parts(p.into(), Quat::from_axis_angle(&Vec3::z_axis(), yaw) * level)
+    Iso3::from_parts(
+        p.into(),
+        Quat::from_axis_angle(&Vec3::z_axis(), yaw) * level,
+    )
 }
 
 impl Retargeter {
@@ -388,11 +393,13 @@ impl Retargeter {
                 .with_axis_weights(ori),
         )?;
         let chest = match &mapping.chest {
-            Some(c) => Some(solver.add_task(
-                &model,
-                Task::frame_orientation("chest", c.frame, Quat::identity(), PRIORITY_TORSO)
-                    .with_axis_weights([ow; 6]),
-            )?),
+            Some(c) => Some(
+                solver.add_task(
+                    &model,
+                    Task::frame_orientation("chest", c.frame, Quat::identity(), PRIORITY_TORSO)
+                        .with_axis_weights([ow; 6]),
+                )?,
+            ),
             None => None,
         };
         let mut hand = |l: &super::mapping::Limb| -> Result<(TaskId, TaskId), ClikError> {
@@ -861,6 +868,7 @@ pub fn retarget_clip(
             p99,
         },
         base_switches: rt.base_switches(),
+        warnings: Vec::new(),
     };
     Ok(RetargetOutput {
         trajectory: traj,
@@ -868,12 +876,35 @@ pub fn retarget_clip(
     })
 }
 
+/// Position range given to a revolute joint whose URDF has no limits, rad (a half turn
+/// each way: the IK cannot wind a joint around).
+pub const DEFAULT_POSITION_LIMIT_RAD: f64 = std::f64::consts::PI;
+/// Speed given to a joint whose URDF has none or an implausible one (above
+/// [`PLAUSIBLE_VELOCITY_MAX_RAD_S`]), rad/s.
+pub const DEFAULT_VELOCITY_LIMIT_RAD_S: f64 = 2.0 * std::f64::consts::PI;
+/// Fastest joint speed taken from a URDF as written, rad/s (iCub's torso and neck carry
+/// placeholders of 50000).
+pub const PLAUSIBLE_VELOCITY_MAX_RAD_S: f64 = 100.0;
+
+/// Loads a robot (see [`load_robot_with_warnings`]); warnings go to the log.
+pub fn load_robot(path: Option<&Path>) -> Result<RobotModel, RetargetError> {
+    let (model, warnings) = load_robot_with_warnings(path)?;
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
+    Ok(model)
+}
+
 /// Loads a robot: `None` is the embedded NAO V50; a URDF whose robot name is that of the
 /// ROBOTIS OP3 gets the Dynamixel XM430-W350 speed and torque limits instead of the
-/// URDF's placeholders (as [`RobotModel::robotis_op3`]).
-pub fn load_robot(path: Option<&Path>) -> Result<RobotModel, RetargetError> {
+/// URDF's placeholders (as [`RobotModel::robotis_op3`]). A revolute joint without position
+/// limits gets ±[`DEFAULT_POSITION_LIMIT_RAD`], a joint without a plausible speed limit
+/// [`DEFAULT_VELOCITY_LIMIT_RAD_S`]; each such change is returned as a warning.
+pub fn load_robot_with_warnings(
+    path: Option<&Path>,
+) -> Result<(RobotModel, Vec<String>), RetargetError> {
     let Some(path) = path else {
-        return Ok(RobotModel::nao_v50()?);
+        return Ok((RobotModel::nao_v50()?, Vec::new()));
     };
     let mut model = RobotModel::from_urdf_file(path)?;
     if model.name() == RobotModel::robotis_op3()?.name() {
@@ -886,7 +917,61 @@ pub fn load_robot(path: Option<&Path>) -> Result<RobotModel, RetargetError> {
             }
         }
     }
-    Ok(model)
+    let warnings = default_missing_limits(&mut model, &path.display().to_string())?;
+    Ok((model, warnings))
+}
+
+/// Gives joints without limits the stated defaults; one warning per kind of change.
+fn default_missing_limits(
+    model: &mut RobotModel,
+    source: &str,
+) -> Result<Vec<String>, RetargetError> {
+    let names: Vec<String> = model.joint_names().to_vec();
+    let (mut no_range, mut no_speed) = (Vec::new(), Vec::new());
+    for (i, name) in names.iter().enumerate() {
+        let Some(mut lim) = model.limits(i) else {
+            continue;
+        };
+        let continuous = model
+            .joints()
+            .iter()
+            .find(|j| &j.name == name)
+            .is_some_and(|j| j.kind == crate::kinematics::JointKind::Continuous);
+        let mut changed = false;
+        let bounded = lim.position_min.is_finite() && lim.position_max.is_finite();
+        if !(continuous || bounded) {
+            lim.position_min = -DEFAULT_POSITION_LIMIT_RAD;
+            lim.position_max = DEFAULT_POSITION_LIMIT_RAD;
+            no_range.push(name.clone());
+            changed = true;
+        }
+        let plausible =
+            lim.velocity_max.is_finite() && lim.velocity_max <= PLAUSIBLE_VELOCITY_MAX_RAD_S;
+        if !plausible {
+            lim.velocity_max = DEFAULT_VELOCITY_LIMIT_RAD_S;
+            no_speed.push(name.clone());
+            changed = true;
+        }
+        if changed {
+            model.set_joint_limits(name, lim)?;
+        }
+    }
+    let mut warnings = Vec::new();
+    if !no_range.is_empty() {
+        warnings.push(format!(
+            "{source}: {} joints have no position limits ({}); using ±{DEFAULT_POSITION_LIMIT_RAD:.4} rad",
+            no_range.len(),
+            no_range.join(", ")
+        ));
+    }
+    if !no_speed.is_empty() {
+        warnings.push(format!(
+            "{source}: {} joints have no speed limit or one above {PLAUSIBLE_VELOCITY_MAX_RAD_S} rad/s ({}); using {DEFAULT_VELOCITY_LIMIT_RAD_S:.4} rad/s",
+            no_speed.len(),
+            no_speed.join(", ")
+        ));
+    }
+    Ok(warnings)
 }
 
 /// Which mapping to use.
@@ -932,10 +1017,11 @@ pub fn retarget_file(
     options: &RetargetOptions,
 ) -> Result<RetargetOutput, RetargetError> {
     let clip = load_clip(motion)?;
-    let model = load_robot(robot)?;
+    let (model, warnings) = load_robot_with_warnings(robot)?;
     let (file, name) = choose_mapping(&model, mapping)?;
     let resolved = file.resolve(&model)?;
-    let output = retarget_clip(&model, &resolved, &name, &clip, options)?;
+    let mut output = retarget_clip(&model, &resolved, &name, &clip, options)?;
+    output.report.warnings = warnings;
     if let Some(p) = out {
         output.trajectory.write_csv_file(p)?;
     }

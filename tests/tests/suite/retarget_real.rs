@@ -254,3 +254,180 @@ fn bad_mapping_file_is_a_typed_error() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// What the automatic mapping must find in each shipped humanoid: (URDF under the
+/// repository, arms, head joint, waist joints, forward direction in the root's axes).
+const SHIPPED_HUMANOIDS: [(&str, bool, bool, bool, [f64; 3]); 10] = [
+    ("assets/nao/naoV50.urdf", true, true, false, [1.0, 0.0, 0.0]),
+    ("assets/nao/naoV40.urdf", true, true, false, [1.0, 0.0, 0.0]),
+    (
+        "assets/robots/robotis_op3.urdf",
+        true,
+        true,
+        false,
+        [1.0, 0.0, 0.0],
+    ),
+    (
+        "assets/robots/darwin_op.urdf",
+        true,
+        true,
+        false,
+        [1.0, 0.0, 0.0],
+    ),
+    (
+        "assets/robots/sigmaban.urdf",
+        true,
+        true,
+        false,
+        [-1.0, 0.0, 0.0],
+    ),
+    (
+        "assets/robots/unitree_g1.urdf",
+        true,
+        false,
+        true,
+        [1.0, 0.0, 0.0],
+    ),
+    (
+        "assets/robots/berkeley_humanoid.urdf",
+        false,
+        false,
+        false,
+        [1.0, 0.0, 0.0],
+    ),
+    (
+        "assets/robots/jvrc1.urdf",
+        true,
+        true,
+        true,
+        [1.0, 0.0, 0.0],
+    ),
+    // iCub's and SigmaBan's root x point backwards; Poppy faces its root's -y.
+    (
+        "assets/robots/icub_v2_5.urdf",
+        true,
+        true,
+        true,
+        [-1.0, 0.0, 0.0],
+    ),
+    (
+        "assets/robots/poppy_humanoid.urdf",
+        true,
+        true,
+        true,
+        [0.0, -1.0, 0.0],
+    ),
+];
+
+/// Median tracking errors (pooled over the walks) allowed, in leg lengths.
+const TRACKING_GOAL_LEG_LENGTHS: f64 = 0.05;
+
+/// (robot file stem, group) pairs that do not meet [`TRACKING_GOAL_LEG_LENGTHS`] yet; they
+/// are still checked for limits and reported. Open: JVRC-1's and Poppy's tracking diverges
+/// after a touchdown with the foot tilted (the base flattening then tips the body); the
+/// heads of iCub, OP3 and SigmaBan, the hands of iCub and SigmaBan are 2-6 cm off; NAO's
+/// auto-mapped head is at 5.2 % of its leg (1.05 cm).
+const KNOWN_TRACKING_GAPS: &[(&str, &str)] = &[
+    ("naoV50", "head"),
+    ("naoV40", "head"),
+    ("icub_v2_5", "hands"),
+    ("jvrc1", "feet"),
+    ("jvrc1", "torso"),
+    ("jvrc1", "hands"),
+    ("jvrc1", "head"),
+    ("poppy_humanoid", "feet"),
+    ("poppy_humanoid", "torso"),
+    ("poppy_humanoid", "hands"),
+    ("poppy_humanoid", "head"),
+    ("icub_v2_5", "head"),
+    ("robotis_op3", "head"),
+    ("sigmaban", "head"),
+    ("sigmaban", "hands"),
+];
+
+#[test]
+fn every_shipped_humanoid_retargets_the_cmu_walks_with_an_automatic_mapping() {
+    use mimic_core::retarget::normalise::Normaliser;
+    use mimic_core::retarget::retargeter::load_robot_with_warnings;
+    let clips: Vec<_> = cmu_trials().iter().map(|p| load_clip(p).unwrap()).collect();
+    let mut failures = Vec::new();
+    for (file, arms, head, waist, forward) in SHIPPED_HUMANOIDS {
+        let path = repo_root().join(file);
+        let stem = path.file_stem().unwrap().to_string_lossy().to_string();
+        let (model, warnings) = load_robot_with_warnings(Some(&path)).unwrap();
+        // SigmaBan's file has no position limits: stated defaults, with a warning.
+        assert_eq!(
+            !warnings.is_empty(),
+            stem == "sigmaban" || stem == "icub_v2_5",
+            "{stem}: {warnings:?}"
+        );
+        if stem == "sigmaban" {
+            assert!(warnings[0].contains("no position limits"), "{warnings:?}");
+        }
+        let mapping_file = auto_mapping(&model).unwrap();
+        for (a, b) in mapping_file.forward_in_root.iter().zip(forward) {
+            assert!(
+                (a - b).abs() < 1e-3,
+                "{stem}: forward {:?}",
+                mapping_file.forward_in_root
+            );
+        }
+        // Written out and read back, it is the same mapping.
+        let text = mapping_file.to_toml_string().unwrap();
+        assert_eq!(
+            MappingFile::from_toml_str(&text, &stem).unwrap(),
+            mapping_file
+        );
+        let mapping = mapping_file.resolve(&model).unwrap();
+        assert_eq!(mapping.arms.is_some(), arms, "{stem}: arms");
+        assert_eq!(mapping.head.is_some(), head, "{stem}: head");
+        assert_eq!(mapping.chest.is_some(), waist, "{stem}: waist");
+        let normaliser = Normaliser::calibrate(&model, &mapping, &clips[0]).unwrap();
+        let leg_m: f64 = normaliser.legs[0].robot_lengths_m.iter().sum();
+        let mut groups: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
+        for clip in &clips {
+            let out =
+                retarget_clip(&model, &mapping, "auto", clip, &RetargetOptions::default()).unwrap();
+            assert_eq!(
+                out.report.joint_limit_violations, 0,
+                "{stem} {}",
+                clip.meta.source
+            );
+            assert_eq!(
+                out.report.velocity_limit_violations, 0,
+                "{stem} {}",
+                clip.meta.source
+            );
+            check_limits(&model, &out.trajectory);
+            for (g, s) in &out.report.tracking_error_m {
+                assert!(s.median.is_finite() && s.max.is_finite(), "{stem} {g}");
+                groups.entry(g.clone()).or_default().push(s.median);
+            }
+        }
+        let mut expected = vec!["feet", "torso"];
+        expected.extend(arms.then_some("hands"));
+        expected.extend(head.then_some("head"));
+        expected.extend(waist.then_some("chest"));
+        expected.sort_unstable();
+        assert_eq!(
+            groups.keys().map(String::as_str).collect::<Vec<_>>(),
+            expected,
+            "{stem}"
+        );
+        let mut line = format!("{stem:20} leg {leg_m:.3} m:");
+        for (g, mut v) in groups {
+            v.sort_by(f64::total_cmp);
+            let median = v[v.len() / 2];
+            let in_legs = median / leg_m;
+            line += &format!(" {g} {median:.4} m ({in_legs:.3})");
+            let gap = KNOWN_TRACKING_GAPS.contains(&(stem.as_str(), g.as_str()));
+            if g != "chest" && !gap && in_legs > TRACKING_GOAL_LEG_LENGTHS {
+                failures.push(format!(
+                    "{stem} {g}: {median:.4} m = {in_legs:.3} leg lengths"
+                ));
+            }
+        }
+        eprintln!("{line}");
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}

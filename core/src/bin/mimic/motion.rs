@@ -249,7 +249,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
 
 pub fn retarget(a: &RetargetArgs) -> Result<()> {
     use mimic_core::retarget::retargeter::{
-        choose_mapping, load_robot, retarget_clip, MappingChoice, RetargetOptions,
+        choose_mapping, load_robot_with_warnings, retarget_clip, MappingChoice, RetargetOptions,
     };
     let choice = match &a.mapping {
         None => MappingChoice::Default,
@@ -258,20 +258,24 @@ pub fn retarget(a: &RetargetArgs) -> Result<()> {
     };
     let file = &a.file;
     let clip = load(file)?;
-    let model = load_robot(a.robot.as_deref())?;
+    let (model, warnings) = load_robot_with_warnings(a.robot.as_deref())?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
     let (map_file, map_name) = choose_mapping(&model, choice)?;
     if let Some(p) = &a.write_mapping {
         std::fs::write(p, map_file.to_toml_string()?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     let resolved = map_file.resolve(&model)?;
-    let o = retarget_clip(
+    let mut o = retarget_clip(
         &model,
         &resolved,
         &map_name,
         &clip,
         &RetargetOptions::default(),
     )?;
+    o.report.warnings = warnings;
     if let Some(p) = &a.out {
         o.trajectory.write_csv_file(p)?;
     }
