@@ -26,6 +26,9 @@
 //!   branches (a palm with fingers: NAO's wrist, JVRC-1's).
 //! * Joints that no limb or waist drives (fingers, grippers, toes) are locked, and so is
 //!   a joint that others mimic where it moves only the end of an arm (a gripper).
+//! * A knee whose URDF range reaches past straight (the side opposite its flexion) is
+//!   retargeted from straight on (`joint_ranges`): JVRC-1's zero configuration is 9° past
+//!   straight, and from there the IK settled on a backwards knee.
 //! * The **foot frame** is the lowest frame rigidly attached to the leg end (NAO `l_sole`),
 //!   ties broken by the smallest horizontal offset; hand and head frames are the limb ends.
 //!   Where the hand link reaches well beyond its origin (its mass centre farther out than
@@ -482,9 +485,91 @@ const KNEE_ASYMMETRY_RAD: f64 = 0.3;
 /// lengths, to tell forward.
 const FOOT_COM_CUE_LEGS: f64 = 0.02;
 
-/// How far along `g` a small flexion of each knee moves its ankle, negated (a knee is
-/// the leg joint nearest the middle of the leg; its flexion is the side of its larger
-/// limit). Zero without finite limits.
+/// A leg's knee at the zero configuration: the flexing joint (axis across the body)
+/// nearest the middle between the first flexing joint (the hip) and the ankle.
+struct Knee<'a> {
+    joint: &'a crate::kinematics::Joint,
+    point: Vec3,
+    axis: Vec3,
+    hip: Vec3,
+    ankle: Vec3,
+}
+
+fn find_knee<'a>(
+    model: &'a RobotModel,
+    tree: &Tree,
+    kin: &KinematicsScratch,
+    leg: &FoundLimb,
+    g: &Vec3,
+) -> Option<Knee<'a>> {
+    let end = leg.end.index();
+    let frames: Vec<usize> = tree
+        .up(end)
+        .into_iter()
+        .take_while(|&f| f != leg.root.index())
+        .filter(|&f| tree.own.get(f) == Some(&true))
+        .collect();
+    let joint_of = |f: usize| {
+        model
+            .frames()
+            .get(f)
+            .and_then(|fr| fr.parent_joint)
+            .and_then(|j| model.joints().get(j))
+    };
+    let axis_of = |f: usize| -> Option<Vec3> {
+        Some(kin.placements().get(f)?.rotation * joint_of(f)?.axis.into_inner())
+    };
+    let point_of = |f: usize| kin.placements().get(f).map(|p| p.translation.vector);
+    let across = g.cross(&Vec3::z());
+    let flexing: Vec<usize> = frames
+        .iter()
+        .copied()
+        .filter(|&f| axis_of(f).is_some_and(|a| a.dot(&across).abs() > 0.7))
+        .collect();
+    // The hip is the first flexing joint from the pelvis (the last one walking up).
+    let (ankle, hip) = (point_of(end)?, point_of(*flexing.last()?)?);
+    let middle = 0.5 * (ankle + hip);
+    let knee = flexing.iter().copied().min_by(|&a, &b| {
+        let d = |f: usize| point_of(f).map_or(f64::INFINITY, |p| (p - middle).norm());
+        d(a).total_cmp(&d(b))
+    })?;
+    Some(Knee {
+        joint: joint_of(knee)?,
+        point: point_of(knee)?,
+        axis: axis_of(knee)?,
+        hip,
+        ankle,
+    })
+}
+
+impl Knee<'_> {
+    /// +1 or -1: the sign of the knee's flexion (the side of its larger limit), if its
+    /// limits tell (by [`KNEE_ASYMMETRY_RAD`]).
+    fn flexion(&self) -> Option<f64> {
+        let (lo, hi) = (
+            self.joint.limits.position_min,
+            self.joint.limits.position_max,
+        );
+        let tells =
+            lo.is_finite() && hi.is_finite() && (hi.abs() - lo.abs()).abs() >= KNEE_ASYMMETRY_RAD;
+        tells.then(|| if hi.abs() > lo.abs() { 1.0 } else { -1.0 })
+    }
+
+    /// The joint value (from the zero configuration's 0) at which hip, knee and ankle
+    /// line up: the leg straight.
+    fn straight_rad(&self) -> f64 {
+        let a = self.axis.normalize();
+        let across = |v: Vec3| v - a * a.dot(&v);
+        let up = across(self.hip - self.point);
+        let down = across(self.ankle - self.point);
+        // Turning `down` about the axis until it points away from the hip.
+        let target = -up;
+        a.dot(&down.cross(&target)).atan2(down.dot(&target))
+    }
+}
+
+/// How far along `g` a small flexion of each knee moves its ankle, negated. Zero where
+/// the limits do not tell the flexion.
 fn knee_cue(
     model: &RobotModel,
     tree: &Tree,
@@ -493,69 +578,42 @@ fn knee_cue(
     g: &Vec3,
 ) -> f64 {
     let mut cue = 0.0;
-    for l in legs {
-        let end = l.end.index();
-        let hip = l.root.index();
-        let frames: Vec<usize> = tree
-            .up(end)
-            .into_iter()
-            .take_while(|&f| f != hip)
-            .filter(|&f| tree.own.get(f) == Some(&true))
-            .collect();
-        // The leg's joints that flex it: axes across the body, i.e. normal to `g` and up.
-        let axis_of = |f: usize| -> Option<Vec3> {
-            let joint = model
-                .frames()
-                .get(f)
-                .and_then(|fr| fr.parent_joint)
-                .and_then(|j| model.joints().get(j))?;
-            Some(kin.placements().get(f)?.rotation * joint.axis.into_inner())
-        };
-        let across = g.cross(&Vec3::z());
-        let flexing: Vec<usize> = frames
-            .iter()
-            .copied()
-            .filter(|&f| axis_of(f).is_some_and(|a| a.dot(&across).abs() > 0.7))
-            .collect();
-        let (Some(p_end), Some(p_hip)) = (
-            kin.placements().get(end),
-            flexing.last().and_then(|&f| kin.placements().get(f)),
-        ) else {
+    for leg in legs {
+        let Some(knee) = find_knee(model, tree, kin, leg, g) else {
             continue;
         };
-        // The hip is the first flexing joint from the pelvis (the last one walking up).
-        let (ankle, top) = (p_end.translation.vector, p_hip.translation.vector);
-        let middle = 0.5 * (ankle + top);
-        let knee = flexing.iter().copied().min_by(|&a, &b| {
-            let d = |f: usize| {
-                kin.placements()
-                    .get(f)
-                    .map_or(f64::INFINITY, |p| (p.translation.vector - middle).norm())
-            };
-            d(a).total_cmp(&d(b))
-        });
-        let Some(knee) = knee else { continue };
-        let Some(joint) = model
-            .frames()
-            .get(knee)
-            .and_then(|f| f.parent_joint)
-            .and_then(|j| model.joints().get(j))
-        else {
+        let Some(flexion) = knee.flexion() else {
             continue;
         };
-        let (lo, hi) = (joint.limits.position_min, joint.limits.position_max);
-        if !(lo.is_finite() && hi.is_finite()) || (hi.abs() - lo.abs()).abs() < KNEE_ASYMMETRY_RAD {
-            continue;
-        }
-        let flexion = if hi.abs() > lo.abs() { 1.0 } else { -1.0 };
-        let Some(p_knee) = kin.placements().get(knee) else {
-            continue;
-        };
-        let axis = p_knee.rotation * joint.axis.into_inner();
-        let moved = flexion * axis.cross(&(ankle - p_knee.translation.vector));
+        let moved = flexion * knee.axis.cross(&(knee.ankle - knee.point));
         cue -= moved.dot(g);
     }
     cue
+}
+
+/// The range a knee is retargeted in: its URDF limits cut at straight where they let it
+/// bend backwards (JVRC-1's zero configuration is 9° past straight, from where the IK
+/// settles on a backwards knee). `None` when nothing is cut.
+fn knee_range(knee: &Knee<'_>) -> Option<(String, [f64; 2])> {
+    let flexion = knee.flexion()?;
+    let straight = knee.straight_rad();
+    let (lo, hi) = (
+        knee.joint.limits.position_min,
+        knee.joint.limits.position_max,
+    );
+    if !(lo..=hi).contains(&straight) {
+        return None;
+    }
+    // The cut is written to a micro-radian; the URDF's own limit is kept exactly.
+    let straight = (straight * 1e6).round() / 1e6;
+    let range = if flexion > 0.0 && lo < straight - 1e-3 {
+        [straight, hi]
+    } else if flexion < 0.0 && hi > straight + 1e-3 {
+        [lo, straight]
+    } else {
+        return None;
+    };
+    Some((knee.joint.name.clone(), range))
 }
 
 /// Infers a mapping for `model` (see the module docs for the rules).
@@ -609,6 +667,13 @@ pub fn auto_mapping(model: &RobotModel) -> Result<MappingFile, AutoMapError> {
         }
     }
     let has_waist = !waist.is_empty();
+    let forward = body.forward_in_root;
+    let joint_ranges = body
+        .legs
+        .iter()
+        .filter_map(|leg| find_knee(model, &tree, &kin, leg, &(world_from_root * forward)))
+        .filter_map(|knee| knee_range(&knee))
+        .collect();
     let mut file = MappingFile {
         robot: model.name().to_owned(),
         torso_frame: model.frame_name(body.pelvis).to_owned(),
@@ -617,6 +682,7 @@ pub fn auto_mapping(model: &RobotModel) -> Result<MappingFile, AutoMapError> {
         human_chest: has_waist.then(|| DEFAULT_HUMAN_CHEST.to_owned()),
         forward_in_root: round3(body.forward_in_root),
         locked_joints: locked,
+        joint_ranges,
         calibration: CalibrationSpec::default(),
         limbs,
     };
@@ -1311,5 +1377,52 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn knees_that_bend_backwards_are_retargeted_from_straight() {
+        // JVRC-1's zero configuration is 9 degrees past straight; its URDF allows it.
+        let m =
+            RobotModel::from_urdf_str(include_str!("../../../assets/robots/jvrc1.urdf")).unwrap();
+        let file = auto_mapping(&m).unwrap();
+        for knee in ["L_KNEE", "R_KNEE"] {
+            let [lo, hi] = file.joint_ranges[knee];
+            assert!((lo - 0.163).abs() < 0.002, "{knee}: {lo}");
+            assert_eq!(
+                hi,
+                m.limits(m.joint_index(knee).unwrap()).unwrap().position_max
+            );
+        }
+        let mapped = file.resolve(&m).unwrap();
+        assert_eq!(mapped.joint_ranges.len(), 2);
+        // The retargeter keeps to the range.
+        let rt_model = {
+            let mut mm = m.clone();
+            for &(i, lo, hi) in &mapped.joint_ranges {
+                let mut l = mm.limits(i).unwrap();
+                l.position_min = lo;
+                l.position_max = hi;
+                mm.set_joint_limits(&m.joint_names()[i].clone(), l).unwrap();
+            }
+            mm
+        };
+        assert!(
+            rt_model
+                .neutral()
+                .get(m.joint_index("L_KNEE").unwrap())
+                .unwrap()
+                > 0.16
+        );
+        // A range outside the joint's limits is refused.
+        let mut bad = file.clone();
+        bad.joint_ranges.insert("L_KNEE".into(), [-1.0, 1.0]);
+        assert!(matches!(
+            bad.resolve(&m),
+            Err(crate::retarget::mapping::MappingError::BadRange { .. })
+        ));
+        // NAO's knee allows 5 degrees past straight: cut at straight (0) too.
+        let nao = RobotModel::nao_v50().unwrap();
+        let ranges = auto_mapping(&nao).unwrap().joint_ranges;
+        assert!(ranges["LKneePitch"][0].abs() < 1e-6, "{ranges:?}");
     }
 }

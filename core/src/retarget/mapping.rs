@@ -169,6 +169,14 @@ pub enum MappingError {
         /// Second limb name.
         second: String,
     },
+    /// A joint range that is empty, not finite, or outside the joint's URDF limits.
+    #[error("joint_ranges.{joint}: {range:?} is not a range within the joint's limits")]
+    BadRange {
+        /// Joint name.
+        joint: String,
+        /// Range given, rad.
+        range: [f64; 2],
+    },
     /// The forward direction is not a horizontal unit direction.
     #[error("forward_in_root {value:?} is not a horizontal direction (x, y not both zero, z = 0)")]
     BadForward {
@@ -298,6 +306,10 @@ pub struct MappingFile {
     /// Joints held at their start position (grippers).
     #[serde(default)]
     pub locked_joints: Vec<String>,
+    /// Position ranges `[lower, upper]` (rad) the retargeter keeps joints in, within
+    /// their URDF limits: a knee that the URDF lets bend backwards past straight.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub joint_ranges: BTreeMap<String, [f64; 2]>,
     /// Calibration poses.
     #[serde(default)]
     pub calibration: CalibrationSpec,
@@ -377,6 +389,8 @@ pub struct Mapping {
     pub level_sole_rotation: [Quat; 2],
     /// Locked joint indices.
     pub locked_joints: Vec<usize>,
+    /// Narrower position ranges: (joint index, lower, upper), rad.
+    pub joint_ranges: Vec<(usize, f64, f64)>,
     /// N-pose configuration (all joints; zero where not given).
     pub npose: JointVec,
     /// T-pose configuration.
@@ -450,6 +464,20 @@ impl MappingFile {
         for j in &self.locked_joints {
             locked_joints.push(joint(model, "locked_joints", j)?);
         }
+        let mut joint_ranges = Vec::with_capacity(self.joint_ranges.len());
+        for (name, &[lo, hi]) in &self.joint_ranges {
+            let i = joint(model, "joint_ranges", name)?;
+            let lim = model.limits(i);
+            let inside =
+                lim.is_some_and(|l| lo >= l.position_min - 1e-9 && hi <= l.position_max + 1e-9);
+            if !(lo.is_finite() && hi.is_finite() && lo < hi && inside) {
+                return Err(MappingError::BadRange {
+                    joint: name.clone(),
+                    range: [lo, hi],
+                });
+            }
+            joint_ranges.push((i, lo, hi));
+        }
         let npose = pose(model, "calibration.npose", &self.calibration.npose)?;
         let tpose = pose(model, "calibration.tpose", &self.calibration.tpose)?;
         let mut legs: [Option<Limb>; 2] = [None, None];
@@ -499,6 +527,7 @@ impl MappingFile {
             world_from_root,
             level_sole_rotation,
             locked_joints,
+            joint_ranges,
             npose,
             tpose,
             legs,

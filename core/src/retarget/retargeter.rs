@@ -371,6 +371,15 @@ impl Retargeter {
                 value: ow,
             });
         }
+        let mut model = model;
+        for &(i, lo, hi) in &mapping.joint_ranges {
+            let name = model.joint_names().get(i).cloned().unwrap_or_default();
+            if let Some(mut lim) = model.limits(i) {
+                lim.position_min = lo;
+                lim.position_max = hi;
+                model.set_joint_limits(&name, lim)?;
+            }
+        }
         let mut solver = ClikSolver::new(&model, options.clik)?;
         for &j in &mapping.locked_joints {
             solver.set_joint_locked(j, true)?;

@@ -323,23 +323,18 @@ const SHIPPED_HUMANOIDS: [(&str, bool, bool, bool, [f64; 3]); 10] = [
 const TRACKING_GOAL_LEG_LENGTHS: f64 = 0.05;
 
 /// (robot file stem, group) pairs that do not meet [`TRACKING_GOAL_LEG_LENGTHS`] yet; they
-/// are still checked for limits and reported. Open: JVRC-1's and Poppy's tracking diverges
-/// after a touchdown with the foot tilted (the base flattening then tips the body); the
-/// heads of iCub, OP3 and SigmaBan, the hands of iCub and SigmaBan are 2-6 cm off; NAO's
-/// auto-mapped head is at 5.2 % of its leg (1.05 cm).
+/// are still checked for limits and reported. Open: Poppy's body and arms drift off (its
+/// legs have no ankle roll, its arms point sideways at zero and its N-pose comes out
+/// asymmetric); the heads of iCub, OP3 and SigmaBan and the hands of iCub and SigmaBan are
+/// 2-6 cm off; NAO's auto-mapped head is at the goal's edge (1.02 cm, 5.02 %).
 const KNOWN_TRACKING_GAPS: &[(&str, &str)] = &[
     ("naoV50", "head"),
     ("naoV40", "head"),
-    ("icub_v2_5", "hands"),
-    ("jvrc1", "feet"),
-    ("jvrc1", "torso"),
-    ("jvrc1", "hands"),
-    ("jvrc1", "head"),
-    ("poppy_humanoid", "feet"),
     ("poppy_humanoid", "torso"),
     ("poppy_humanoid", "hands"),
     ("poppy_humanoid", "head"),
     ("icub_v2_5", "head"),
+    ("icub_v2_5", "hands"),
     ("robotis_op3", "head"),
     ("sigmaban", "head"),
     ("sigmaban", "hands"),
