@@ -1,7 +1,8 @@
 //! Offline analysis of a loaded clip, computed once per clip on a background thread so
 //! that scrubbing is a table look-up:
-//! * **retargeting**: the core retargeter over the whole clip ([`retarget_clip`], NAO V50
-//!   with its shipped mapping): the robot pose for any playhead frame;
+//! * **retargeting**: the core retargeter over the whole clip ([`retarget_clip`]) onto the
+//!   viewed robot ([`ViewedRobot`]: NAO V50 with its shipped mapping, or any humanoid URDF
+//!   with its automatic mapping): the robot pose for any playhead frame;
 //! * **recognition and prediction**: the core [`Predictor`] run causally frame by frame over
 //!   the clip (as the control loop would see it): per frame the window log-likelihood of
 //!   every primitive, the recognised primitive, its Viterbi state, phase and velocity
@@ -25,8 +26,10 @@ use mimic_core::primitives::{
     reproduce_primitive, PredictedChange, Predictor, PredictorOptions, PrimitiveDatabase,
     PrimitiveModel, Recognition, ReproducedTrajectory,
 };
-use mimic_core::retarget::mapping::MappingFile;
-use mimic_core::retarget::retargeter::{retarget_clip, RetargetOptions};
+use mimic_core::retarget::mapping::{Mapping, MappingFile};
+use mimic_core::retarget::retargeter::{
+    choose_mapping, load_robot_with_warnings, retarget_clip, MappingChoice, RetargetOptions,
+};
 
 use crate::state::{frame_index, repo_root};
 
@@ -165,21 +168,91 @@ pub struct ClipAnalysis {
     pub hmm_error: Option<String>,
 }
 
-/// Retargets a whole clip onto the NAO V50.
+/// The robot the 3D view shows: NAO V50 (the control loop's robot) or another humanoid,
+/// which is retargeted kinematically.
+#[derive(Clone, Debug)]
+pub struct ViewedRobot {
+    /// Its URDF (`None`: the embedded NAO V50).
+    pub path: Option<PathBuf>,
+    /// Its kinematics (stated default limits where the URDF has none).
+    pub model: RobotModel,
+    /// The mapping: NAO's and OP3's shipped ones, else the automatic one.
+    pub mapping: Mapping,
+    /// Which mapping (`shipped:…` or `auto`).
+    pub mapping_name: String,
+    /// What loading changed (limits the URDF lacks).
+    pub warnings: Vec<String>,
+}
+
+impl ViewedRobot {
+    /// NAO V50 with its shipped mapping.
+    pub fn nao() -> Result<ViewedRobot, AnalysisError> {
+        let model = RobotModel::nao_v50()?;
+        let mapping = MappingFile::nao().and_then(|f| f.resolve(&model))?;
+        Ok(ViewedRobot {
+            path: None,
+            model,
+            mapping,
+            mapping_name: "shipped:assets/mappings/nao.toml".to_owned(),
+            warnings: Vec::new(),
+        })
+    }
+
+    /// A humanoid URDF with its default mapping (shipped for NAO and OP3, else automatic).
+    pub fn load(path: &Path) -> Result<ViewedRobot, AnalysisError> {
+        let (model, warnings) = load_robot_with_warnings(Some(path))?;
+        let (file, mapping_name) = choose_mapping(&model, MappingChoice::Default)?;
+        let mapping = file.resolve(&model)?;
+        Ok(ViewedRobot {
+            path: Some(path.to_owned()),
+            model,
+            mapping,
+            mapping_name,
+            warnings,
+        })
+    }
+
+    /// Whether this is the control loop's robot (the embedded NAO).
+    pub fn is_loop_robot(&self) -> bool {
+        self.path.is_none()
+    }
+}
+
+/// The humanoid URDFs shipped in `assets/robots/`, sorted.
+pub fn shipped_robots() -> Vec<PathBuf> {
+    let dir = repo_root().join("assets/robots");
+    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .map(|e| e.path())
+                .filter(|p| p.extension().is_some_and(|x| x == "urdf"))
+                .collect()
+        })
+        .unwrap_or_default();
+    out.sort();
+    out
+}
+
+/// Retargets a whole clip onto `robot`.
 pub fn retarget_whole_clip(
     clip: &HumanClip,
     stance: &StanceParams,
+    robot: &ViewedRobot,
 ) -> Result<RetargetedClip, AnalysisError> {
-    let model = RobotModel::nao_v50()?;
-    let mapping = MappingFile::nao().and_then(|f| f.resolve(&model))?;
     let options = RetargetOptions {
         stance: *stance,
         ..RetargetOptions::default()
     };
-    let out = retarget_clip(&model, &mapping, "nao", clip, &options)?;
+    let out = retarget_clip(
+        &robot.model,
+        &robot.mapping,
+        &robot.mapping_name,
+        clip,
+        &options,
+    )?;
     Ok(RetargetedClip {
         t_s: out.trajectory.t_s,
-        dof: model.dof(),
+        dof: robot.model.dof(),
         positions: out.trajectory.positions,
     })
 }
@@ -334,11 +407,12 @@ impl AnalysisJob {
         clip: Arc<HumanClip>,
         stance: StanceParams,
         db: Option<Arc<PrimitiveDatabase>>,
+        robot: Arc<ViewedRobot>,
     ) -> AnalysisJob {
         let (tx, rx) = mpsc::channel();
         let job = move || {
             let mut a = ClipAnalysis::default();
-            match retarget_whole_clip(&clip, &stance) {
+            match retarget_whole_clip(&clip, &stance, &robot) {
                 Ok(r) => a.retargeted = Some(r),
                 Err(e) => a.retarget_error = Some(e.to_string()),
             }

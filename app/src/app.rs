@@ -509,8 +509,16 @@ impl WorkbenchApp {
                         _ => "holding / standing",
                     }
                 ),
-                (crate::robot_view::PoseSource::Retargeted, _) => "NAO - retargeted".to_owned(),
-                _ => "NAO".to_owned(),
+                (crate::robot_view::PoseSource::Retargeted, _)
+                    if self.state.viewing_loop_robot() =>
+                {
+                    "NAO - retargeted".to_owned()
+                }
+                (crate::robot_view::PoseSource::Retargeted, _) => {
+                    format!("{} - retargeted", r.model_name)
+                }
+                _ if self.state.viewing_loop_robot() => "NAO".to_owned(),
+                _ => r.model_name.clone(),
             },
             None => "NAO (model not loaded)".to_owned(),
         };

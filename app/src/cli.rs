@@ -1,7 +1,7 @@
 //! Command line of `mimic-workbench`:
 //!
 //! ```text
-//! mimic-workbench [--session DIR | --clip FILE] [--robot sim|lola|lola:PATH|mock|none]
+//! mimic-workbench [--session DIR | --clip FILE] [--robot sim|lola|lola:PATH|mock|none] [--robot-model URDF]
 //!                 [--snapshot OUT.png [--time T] [--size WxH] [--view side-by-side|overlay|demo|ui]
 //!                  [--simulate]]
 //! ```
@@ -60,6 +60,10 @@ pub struct Args {
     /// remote:IP:PORT (watch and steer a `mimic run --remote` on the robot) or none.
     #[arg(long, default_value = "sim", value_parser = parse_robot)]
     pub robot: RobotChoice,
+    /// Robot model the 3D view shows and the clip is retargeted onto: any humanoid URDF
+    /// (automatic mapping; default: NAO V50, the control loop's robot).
+    #[arg(long)]
+    pub robot_model: Option<PathBuf>,
     /// Snapshot: run the simulated control loop over the clip up to --time first.
     #[arg(long)]
     pub simulate: bool,
@@ -118,6 +122,12 @@ impl Args {
 /// Runs the snapshot: loads, seeks, renders, writes the PNG.
 pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
     let mut state = WorkbenchState::open(args.source());
+    if let Some(urdf) = &args.robot_model {
+        state.set_viewed_robot(Some(urdf));
+        if let Some(e) = &state.viewed_robot_error {
+            anyhow::bail!("--robot-model {}: {e}", urdf.display());
+        }
+    }
     if let Some(e) = state.load_error.as_ref() {
         anyhow::bail!("{e}");
     }
@@ -171,6 +181,12 @@ pub fn run_snapshot(args: &Args, out: &std::path::Path) -> anyhow::Result<()> {
 /// Opens the window.
 pub fn run_window(args: &Args) -> anyhow::Result<()> {
     let mut state = WorkbenchState::open(args.source());
+    if let Some(urdf) = &args.robot_model {
+        state.set_viewed_robot(Some(urdf));
+        if let Some(e) = &state.viewed_robot_error {
+            anyhow::bail!("--robot-model {}: {e}", urdf.display());
+        }
+    }
     if let RobotChoice::Loop(backend) = args.robot.clone() {
         if let Err(e) = state.start_loop(backend) {
             // The window opens anyway; the robot panel shows why.

@@ -24,6 +24,8 @@ pub struct RobotLinkPose {
     pub mass_kg: f64,
     /// Its centre of mass in the link frame, m.
     pub com_in_link: Vec3,
+    /// Not drawn: a sensor or camera frame (fixed, with no mass below it), or a finger.
+    pub decorative: bool,
 }
 
 /// Where the drawn joint positions come from (shown in the robot panel).
@@ -67,10 +69,15 @@ pub struct RobotView {
     /// Where the robot stands: `None` puts the lowest sole on the ground under the torso at
     /// the origin; `Some` places the torso there (the simulated robot's true torso pose).
     pub world_from_torso: Option<Iso3>,
-    kin: nao_fk::Kinematics,
+    /// Index in `links` of the torso (the mapping's torso frame).
+    pub torso_link: usize,
+    /// Indices in `links` of the soles (the mapping's foot frames), left first.
+    pub sole_links: [usize; 2],
+    kin: view_fk::Kinematics,
 }
 
-/// Links that only carry sensors or fingers: not drawn.
+/// NAO's links that only carry sensors or fingers: not drawn (other robots' sensor frames
+/// are found by their lack of mass, see [`RobotLinkPose::decorative`]).
 fn is_decorative(name: &str) -> bool {
     name.ends_with("_frame")
         || name.contains("Finger")
@@ -84,15 +91,14 @@ impl RobotView {
     /// Puts the lowest sole on the ground with the torso above the origin.
     pub fn stand_on_ground(&mut self) {
         let lowest = self
-            .links
+            .sole_links
             .iter()
-            .filter(|l| l.name.ends_with("sole"))
+            .filter_map(|&i| self.links.get(i))
             .map(|l| l.world_from_link.translation.vector.z)
             .fold(f64::INFINITY, f64::min);
         let torso = self
             .links
-            .iter()
-            .find(|l| l.name == "torso")
+            .get(self.torso_link)
             .map(|l| l.world_from_link.translation.vector)
             .unwrap_or_else(Vec3::zeros);
         if lowest.is_finite() {
@@ -113,7 +119,7 @@ impl RobotView {
         self.height_m = head_top.unwrap_or_else(|| {
             self.links
                 .iter()
-                .filter(|l| !is_decorative(&l.name))
+                .filter(|l| !l.decorative)
                 .map(|l| l.world_from_link.translation.vector.z)
                 .fold(0.0, f64::max)
         });
@@ -122,8 +128,7 @@ impl RobotView {
     /// Ground point under the torso.
     pub fn centre_in_world(&self) -> [f32; 2] {
         self.links
-            .iter()
-            .find(|l| l.name == "torso")
+            .get(self.torso_link)
             .map(|l| {
                 let p = l.world_from_link.translation.vector;
                 [p.x as f32, p.y as f32]
@@ -135,7 +140,19 @@ impl RobotView {
     /// from the core's URDF model and forward kinematics. `None` when the model is not
     /// available (the robot panel says so).
     pub fn nao() -> Option<RobotView> {
-        nao_fk::nao_neutral()
+        let robot = crate::analysis::ViewedRobot::nao().ok()?;
+        Self::of_robot(&robot)
+    }
+
+    /// Any humanoid at its neutral pose, soles on the ground at the origin: the mapping
+    /// names its torso and soles.
+    pub fn of_robot(robot: &crate::analysis::ViewedRobot) -> Option<RobotView> {
+        let m = &robot.mapping;
+        view_fk::neutral(
+            robot.model.clone(),
+            m.torso_frame.index(),
+            [m.legs[0].end_frame.index(), m.legs[1].end_frame.index()],
+        )
     }
 
     /// Sets the joints (model order; a shorter slice leaves the rest) and recomputes the
@@ -201,11 +218,7 @@ impl RobotView {
         self.kin.last_placement = self.world_from_torso;
         match self.world_from_torso {
             Some(w) => {
-                let Some(fk_torso) = self
-                    .links
-                    .iter()
-                    .find(|l| l.name == "torso")
-                    .map(|l| l.world_from_link)
+                let Some(fk_torso) = self.links.get(self.torso_link).map(|l| l.world_from_link)
                 else {
                     return self.stand_on_ground();
                 };
@@ -219,7 +232,7 @@ impl RobotView {
     }
 }
 
-mod nao_fk {
+mod view_fk {
     use super::{RobotLinkPose, RobotView};
     use mimic_core::kinematics::{JointVec, KinematicsScratch, RobotModel};
     use mimic_core::robot::{joint_index, JOINT_COUNT};
@@ -262,8 +275,8 @@ mod nao_fk {
         }
     }
 
-    pub(super) fn nao_neutral() -> Option<RobotView> {
-        let model = RobotModel::nao_v50().ok()?;
+    /// `model` at its neutral pose; `torso` and `soles` are frame indices.
+    pub(super) fn neutral(model: RobotModel, torso: usize, soles: [usize; 2]) -> Option<RobotView> {
         let q = model.neutral();
         let mut scratch = KinematicsScratch::new(&model);
         model.forward_kinematics_fixed(&q, &mut scratch).ok()?;
@@ -277,6 +290,10 @@ mod nao_fk {
                 .parent_joint
                 .and_then(|j| model.joints().get(j))
                 .is_some_and(|j| j.kind.is_movable());
+            // A fixed frame with no mass below it is a sensor or camera frame (iCub's skin
+            // patches), unless it is a sole.
+            let sole = soles.contains(&links.len());
+            let sensor = !movable && f.subtree_mass_kg < 1e-3 && !sole;
             links.push(RobotLinkPose {
                 name: f.name.clone(),
                 parent: f.parent.map(|p| p.index()),
@@ -284,6 +301,7 @@ mod nao_fk {
                 movable,
                 mass_kg: f.inertial.mass_kg,
                 com_in_link: f.inertial.com_in_link,
+                decorative: sensor || super::is_decorative(&f.name),
             });
         }
         let lola_of_model = model
@@ -300,6 +318,8 @@ mod nao_fk {
             height_m: 0.0,
             pose_source: super::PoseSource::Neutral,
             world_from_torso: None,
+            torso_link: torso,
+            sole_links: soles,
             kin: Kinematics {
                 neutral: q.as_slice().to_vec(),
                 q: q.clone(),
@@ -355,7 +375,7 @@ fn in_link(link: &RobotLinkPose, p: &Vec3) -> Vec3 {
 fn drawn_children(links: &[RobotLinkPose], i: usize, out: &mut Vec<usize>) {
     out.clear();
     for (k, l) in links.iter().enumerate() {
-        if l.parent == Some(i) && !is_decorative(&l.name) {
+        if l.parent == Some(i) && !l.decorative {
             out.push(k);
         }
     }
@@ -369,7 +389,7 @@ pub fn link_shapes(links: &[RobotLinkPose], out: &mut Vec<(usize, LinkShape)>) {
     out.clear();
     let mut children = Vec::with_capacity(8);
     let torso = (0..links.len())
-        .filter(|&i| links.get(i).is_some_and(|l| !is_decorative(&l.name)))
+        .filter(|&i| links.get(i).is_some_and(|l| !l.decorative))
         .max_by_key(|&i| {
             drawn_children(links, i, &mut children);
             children.len()
@@ -382,7 +402,7 @@ pub fn link_shapes(links: &[RobotLinkPose], out: &mut Vec<(usize, LinkShape)>) {
         .and_then(|t| links.get(t))
         .map_or(0.0, |l| l.world_from_link.translation.vector.z);
     for (i, l) in links.iter().enumerate() {
-        if is_decorative(&l.name) {
+        if l.decorative {
             continue;
         }
         drawn_children(links, i, &mut children);

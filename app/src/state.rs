@@ -500,6 +500,11 @@ pub struct WorkbenchState {
     pub traces: Traces,
     /// The robot model and its current link poses, when a robot model is available.
     pub robot: Option<RobotView>,
+    /// The robot the 3D view shows and the clip is retargeted onto (NAO V50, the control
+    /// loop's robot, unless another humanoid URDF is chosen).
+    pub viewed_robot: Option<Arc<crate::analysis::ViewedRobot>>,
+    /// Why the last robot model chosen could not be loaded.
+    pub viewed_robot_error: Option<String>,
     /// Predicted stance track from the primitive predictor, once the analysis is ready.
     pub predicted: Option<StanceTrack>,
     /// The primitive database (bundled models, or the session's `model`).
@@ -583,6 +588,8 @@ impl WorkbenchState {
             human_frame: None,
             traces: Traces::default(),
             robot: RobotView::nao(),
+            viewed_robot: crate::analysis::ViewedRobot::nao().ok().map(Arc::new),
+            viewed_robot_error: None,
             predicted: None,
             database,
             database_error,
@@ -707,14 +714,51 @@ impl WorkbenchState {
     fn start_analysis(&mut self) {
         self.analysis = ClipAnalysis::default();
         self.predicted = None;
+        let Some(robot) = self.viewed_robot.clone() else {
+            self.analysis_job = None;
+            return;
+        };
         self.analysis_job = self.loaded.as_ref().map(|l| {
             AnalysisJob::spawn(
                 &l.path,
                 Arc::clone(&l.clip),
                 self.params.applied.stance,
                 self.database.clone(),
+                robot,
             )
         });
+    }
+
+    /// Shows another robot in the 3D view (`None`: NAO V50), the loaded clip retargeted
+    /// onto it with its mapping (NAO and OP3 shipped, else automatic). The control loop
+    /// keeps driving its NAO; its commands are drawn only on the NAO. On an error the
+    /// current robot stays and `viewed_robot_error` says why.
+    pub fn set_viewed_robot(&mut self, urdf: Option<&Path>) {
+        let loaded = match urdf {
+            None => crate::analysis::ViewedRobot::nao(),
+            Some(p) => crate::analysis::ViewedRobot::load(p),
+        };
+        let robot = match loaded {
+            Ok(r) => r,
+            Err(e) => {
+                self.viewed_robot_error = Some(e.to_string());
+                return;
+            }
+        };
+        let Some(view) = RobotView::of_robot(&robot) else {
+            self.viewed_robot_error = Some(format!("{}: no view of its links", robot.model.name()));
+            return;
+        };
+        self.viewed_robot_error = None;
+        self.robot = Some(view);
+        self.viewed_robot = Some(Arc::new(robot));
+        self.start_analysis();
+        self.frame_cameras();
+    }
+
+    /// Whether the viewed robot is the control loop's (the loop's commands are drawn).
+    pub fn viewing_loop_robot(&self) -> bool {
+        self.viewed_robot.as_ref().is_none_or(|r| r.is_loop_robot())
     }
 
     fn take_analysis(&mut self, a: ClipAnalysis) {
@@ -1141,11 +1185,13 @@ impl WorkbenchState {
         let Some(r) = self.robot.as_mut() else {
             return;
         };
+        let loop_robot = self.viewed_robot.as_ref().is_none_or(|v| v.is_loop_robot());
         let live = self
             .loop_view
             .latest
             .filter(|_| self.control.is_some() && (self.playback.playing || self.live.is_some()))
-            .or(self.pinned_tick);
+            .or(self.pinned_tick)
+            .filter(|_| loop_robot);
         match live {
             Some(t) => {
                 r.world_from_torso = t.world_from_torso;

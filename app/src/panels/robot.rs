@@ -239,6 +239,48 @@ impl RobotPanel {
     }
 }
 
+impl RobotPanel {
+    /// The robot the 3D view shows: NAO (the control loop's) or a shipped humanoid URDF,
+    /// retargeted from the clip with its automatic mapping.
+    fn model_picker_ui(ui: &mut egui::Ui, state: &mut WorkbenchState) {
+        let current = state.viewed_robot.as_ref().and_then(|v| v.path.clone());
+        let label = |p: &Option<std::path::PathBuf>| match p {
+            None => "NAO V50 (the control loop's robot)".to_owned(),
+            Some(p) => p.file_stem().map_or_else(
+                || p.display().to_string(),
+                |s| s.to_string_lossy().into_owned(),
+            ),
+        };
+        let mut chosen: Option<Option<std::path::PathBuf>> = None;
+        ui.horizontal(|ui| {
+            let name = ui.label("robot model");
+            egui::ComboBox::from_id_salt("robot_model")
+                .selected_text(label(&current))
+                .show_ui(ui, |ui| {
+                    let mut options = vec![None];
+                    options.extend(crate::analysis::shipped_robots().into_iter().map(Some));
+                    for o in options {
+                        let selected = o == current;
+                        if ui.selectable_label(selected, label(&o)).clicked() && !selected {
+                            chosen = Some(o);
+                        }
+                    }
+                })
+                .response
+                .labelled_by(name.id);
+        });
+        if let Some(p) = chosen {
+            state.set_viewed_robot(p.as_deref());
+        }
+        if !state.viewing_loop_robot() {
+            ui.label("kinematic retargeting of the clip (the control loop drives the NAO)");
+        }
+        if let Some(e) = &state.viewed_robot_error {
+            ui.colored_label(ui.visuals().error_fg_color, e);
+        }
+    }
+}
+
 impl Panel for RobotPanel {
     fn title(&self) -> &'static str {
         "Robot"
@@ -248,6 +290,7 @@ impl Panel for RobotPanel {
         self.backend_ui(ui, state);
         Self::safety_ui(ui, state);
         ui.separator();
+        Self::model_picker_ui(ui, state);
         let Some(r) = state.robot.as_ref() else {
             ui.label("no robot model loaded (the NAO URDF did not load)");
             return;
@@ -260,6 +303,35 @@ impl Panel for RobotPanel {
                 format!("{} / {:.3} kg", r.joint_names.len(), r.mass_kg),
             );
             row_ui(ui, "pose", r.pose_source.label());
+            if let Some(v) = state.viewed_robot.as_ref() {
+                row_ui(ui, "mapping", v.mapping_name.as_str());
+                let m = &v.mapping;
+                let has = |b: bool, what: &str| {
+                    if b {
+                        what.to_owned()
+                    } else {
+                        format!("no {what}")
+                    }
+                };
+                row_ui(
+                    ui,
+                    "body",
+                    format!(
+                        "2 legs, {}, {}, {}",
+                        has(m.arms.is_some(), "arms"),
+                        has(m.head.is_some(), "head joint"),
+                        has(m.chest.is_some(), "waist")
+                    ),
+                );
+                for w in &v.warnings {
+                    ui.label(
+                        egui::RichText::new(w)
+                            .small()
+                            .color(ui.visuals().warn_fg_color),
+                    );
+                    ui.end_row();
+                }
+            }
         });
         egui::CollapsingHeader::new("joint positions")
             .default_open(false)

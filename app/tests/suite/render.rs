@@ -289,3 +289,77 @@ fn the_simulated_loop_draws_zmp_com_traces_and_the_robot_support_polygon() {
         "ZMP marker/trace: {zmp_before} -> {zmp_after}"
     );
 }
+
+#[test]
+fn any_shipped_humanoid_is_drawn_retargeted_from_its_own_geometry() {
+    let mut r = HeadlessRenderer::new().expect("adapter");
+    let mut state = test_state();
+    let nao_links = state.robot.as_ref().expect("nao").links.len();
+    for (file, name) in [
+        ("assets/robots/unitree_g1.urdf", "g1_29dof"),
+        ("assets/robots/icub_v2_5.urdf", "iCub"),
+        ("assets/robots/berkeley_humanoid.urdf", "onshape"),
+    ] {
+        state.set_viewed_robot(Some(&mimic_workbench::state::repo_root().join(file)));
+        assert_eq!(state.viewed_robot_error, None, "{file}");
+        assert!(!state.viewing_loop_robot());
+        state.wait_for_analysis();
+        assert_eq!(state.analysis.retarget_error, None, "{file}");
+        state.seek(1.2);
+        let view = state.robot.as_ref().expect("view");
+        assert_eq!(view.model_name, name);
+        assert_ne!(view.links.len(), nao_links, "{file}: its own links");
+        assert_eq!(
+            view.pose_source,
+            mimic_workbench::robot_view::PoseSource::Retargeted,
+            "{file}"
+        );
+        // It stands: the lower sole on the ground, the torso above it.
+        let z = |i: usize| view.links[i].world_from_link.translation.vector.z;
+        let sole = z(view.sole_links[0]).min(z(view.sole_links[1]));
+        assert!(sole.abs() < 1e-6, "{file}: sole at {sole}");
+        assert!(
+            z(view.torso_link) > 0.3,
+            "{file}: torso at {}",
+            z(view.torso_link)
+        );
+        // Sensor frames (iCub's 180 skin patches) are not drawn.
+        let mut shapes = Vec::new();
+        mimic_workbench::robot_view::link_shapes(&view.links, &mut shapes);
+        assert!(shapes.len() < 60, "{file}: {} shapes", shapes.len());
+        assert!(shapes.len() > 10, "{file}: {} shapes", shapes.len());
+        // The robot half shows it, moving with the clip.
+        let img = r.render_state(&state, SIZE).expect("render");
+        let stem = std::path::Path::new(file)
+            .file_stem()
+            .unwrap()
+            .to_string_lossy()
+            .to_string();
+        img.save(out_dir().join(format!("robot_{stem}.png")))
+            .expect("png");
+        let half = SIZE[0] / 2;
+        let bright = count(&img, half, SIZE[0], 0, SIZE[1], |p| {
+            p.iter().all(|c| *c > 170)
+        });
+        assert!(bright > 3000, "{file}: {bright} light px of robot");
+        let q = view.q.clone();
+        state.seek(2.0);
+        let q2 = &state.robot.as_ref().expect("view").q;
+        assert!(
+            q.iter().zip(q2).any(|(a, b)| (a - b).abs() > 0.05),
+            "{file}: it moves"
+        );
+    }
+    // A file that is not a URDF leaves the robot as it is and says why.
+    let before = state.robot.as_ref().map(|v| v.model_name.clone());
+    state.set_viewed_robot(Some(std::path::Path::new("/nonexistent/robot.urdf")));
+    assert!(state
+        .viewed_robot_error
+        .as_deref()
+        .is_some_and(|e| e.contains("robot.urdf")));
+    assert_eq!(state.robot.as_ref().map(|v| v.model_name.clone()), before);
+    // Back to the NAO.
+    state.set_viewed_robot(None);
+    assert!(state.viewing_loop_robot());
+    assert_eq!(state.robot.as_ref().expect("nao").links.len(), nao_links);
+}
