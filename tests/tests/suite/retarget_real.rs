@@ -328,6 +328,7 @@ const TRACKING_GOAL_LEG_LENGTHS: f64 = 0.05;
 /// asymmetric); the heads of iCub, OP3 and SigmaBan and the hands of iCub and SigmaBan are
 /// 2-6 cm off; NAO's auto-mapped head is at the goal's edge (1.02 cm, 5.02 %).
 const KNOWN_TRACKING_GAPS: &[(&str, &str)] = &[
+    ("poppy_humanoid", "chest"),
     ("naoV50", "head"),
     ("naoV40", "head"),
     ("poppy_humanoid", "torso"),
@@ -380,6 +381,8 @@ fn every_shipped_humanoid_retargets_the_cmu_walks_with_an_automatic_mapping() {
         let normaliser = Normaliser::calibrate(&model, &mapping, &clips[0]).unwrap();
         let leg_m: f64 = normaliser.legs[0].robot_lengths_m.iter().sum();
         let mut groups: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
+        let mut chest_rad = Vec::new();
+        let mut waist_range_rad = 0.0f64;
         for clip in &clips {
             let out =
                 retarget_clip(&model, &mapping, "auto", clip, &RetargetOptions::default()).unwrap();
@@ -398,6 +401,32 @@ fn every_shipped_humanoid_retargets_the_cmu_walks_with_an_automatic_mapping() {
                 assert!(s.median.is_finite() && s.max.is_finite(), "{stem} {g}");
                 groups.entry(g.clone()).or_default().push(s.median);
             }
+            // The human chest's bend and twist go to the waist joints.
+            if let Some(chest) = &mapping.chest {
+                chest_rad.push(out.report.tracking_error_rad["chest"].median);
+                let n = model.dof();
+                for &j in &chest.waist_joints {
+                    let values =
+                        (0..out.trajectory.t_s.len()).map(|i| out.trajectory.positions[i * n + j]);
+                    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                        (a.min(v), b.max(v))
+                    });
+                    waist_range_rad = waist_range_rad.max(hi - lo);
+                }
+            }
+        }
+        if waist && !KNOWN_TRACKING_GAPS.contains(&(stem.as_str(), "chest")) {
+            chest_rad.sort_by(f64::total_cmp);
+            let median = chest_rad[chest_rad.len() / 2];
+            eprintln!("{stem}: chest orientation {median:.3} rad median, waist joints move up to {waist_range_rad:.3} rad");
+            assert!(
+                median < 0.05,
+                "{stem}: chest orientation error {median} rad"
+            );
+            assert!(
+                waist_range_rad > 0.05,
+                "{stem}: the waist joints do not move ({waist_range_rad} rad)"
+            );
         }
         let mut expected = vec!["feet", "torso"];
         expected.extend(arms.then_some("hands"));
