@@ -19,7 +19,10 @@
 //!   fork is the **chest**; joints between pelvis and chest are the **waist** (Unitree G1,
 //!   iCub, JVRC-1, Poppy), driven by the human chest (`T8`) through the mapping's
 //!   `chest_frame`. No such pair: the robot has no arms (Berkeley Humanoid).
-//! * **Head**: the highest remaining tip below the chest reached through a joint; none
+//! * An arm's or the head's own chain starts where its tips leave the torso chain, so a
+//!   limb may hang from any link between pelvis and chest; its keypoints lie on its own
+//!   chain, while its joints may include waist joints above it.
+//! * **Head**: the highest remaining tip on the torso reached through a joint; none
 //!   when the head is not a joint (Unitree G1), and its target is then dropped.
 //! * Each limb is followed from its first link while its moving joints (mimic ones
 //!   included) do not branch: it ends at its last joint's child link, or where it
@@ -78,6 +81,9 @@ pub enum AutoMapError {
 struct FoundLimb {
     /// Where the limb's chain starts (the torso side: pelvis for legs, chest otherwise).
     root: FrameId,
+    /// The first frame of the limb's own chain (below it, only this limb): its keypoints
+    /// lie from here on, while its joints may include torso-chain joints above.
+    branch: FrameId,
     /// Limb end (the last frame of its unbranched chain).
     end: FrameId,
 }
@@ -294,6 +300,7 @@ fn find_body(
         let branch = tree.child_towards(pelvis, t)?;
         Some(FoundLimb {
             root: FrameId(pelvis),
+            branch: FrameId(branch),
             end: FrameId(tree.follow(branch)),
         })
     };
@@ -341,33 +348,51 @@ fn find_body(
     };
     let others: Vec<usize> = tips.iter().map(|t| t.0).filter(|&t| !in_legs(t)).collect();
     let lateral = |t: usize| (pos(t) - pos(pelvis)).dot(&left);
-    let arms = find_arms(tree, &others, &lateral, 0.5 * half_feet);
+    let min_lateral_m = 0.5 * half_feet;
+    let arms = find_arms(tree, &others, &lateral, min_lateral_m);
     let chest = arms.as_ref().map_or(pelvis, |(_, _, c)| *c);
-    let arms = arms.and_then(|(l, r, c)| {
-        let limb = |t: usize| -> Option<FoundLimb> {
-            Some(FoundLimb {
-                root: FrameId(c),
-                end: FrameId(tree.follow(tree.child_towards(c, t)?)),
+    // An arm's own chain starts where its tips leave the torso chain: the highest frame
+    // below the chest whose tips are all on its side (the arm may hang from a link of the
+    // torso chain below the chest, beside the head).
+    let all_tips: Vec<usize> = tips.iter().map(|t| t.0).collect();
+    let arm_branches: Option<[usize; 2]> = arms.and_then(|(l, r, c)| {
+        let side = |t: usize| lateral(t).signum();
+        let branch = |t: usize| {
+            own_branch(tree, &all_tips, c, t, &|x| {
+                side(x) == side(t) && lateral(x).abs() > min_lateral_m
             })
         };
-        Some([limb(l)?, limb(r)?])
+        Some([branch(l)?, branch(r)?])
     });
-    // Head: the highest other tip under the chest, reached through a joint.
-    let in_arms = |t: usize| {
-        arms.iter().flatten().any(|l| {
-            tree.child_towards(chest, l.end.index())
-                .is_some_and(|branch| tree.is_under(t, branch))
+    let arms = arm_branches.map(|b| {
+        b.map(|branch| FoundLimb {
+            root: FrameId(chest),
+            branch: FrameId(branch),
+            end: FrameId(tree.follow(branch)),
         })
+    });
+    // Head: the highest other tip on the torso, reached through a joint.
+    let in_arms = |t: usize| {
+        arm_branches
+            .iter()
+            .flatten()
+            .any(|&branch| tree.is_under(t, branch))
     };
+    // It may hang from the chest or from a link of the torso chain below it.
+    let head_root = |t: usize| tree.lowest_common_ancestor(chest, t);
+    let on_torso = |t: usize| tree.is_under(t, pelvis) || tree.is_under(t, chest);
     let head = others
         .iter()
         .copied()
-        .filter(|&t| !in_arms(t) && tree.is_under(t, chest) && tree.joints_between(chest, t) >= 1)
+        .filter(|&t| !in_arms(t) && on_torso(t) && tree.joints_between(head_root(t), t) >= 1)
         .max_by(|&x, &y| pos(x).z.total_cmp(&pos(y).z))
         .and_then(|t| {
+            let belongs = |x: usize| !in_arms(x) && !in_legs(x);
+            let branch = own_branch(tree, &all_tips, head_root(t), t, &belongs)?;
             Some(FoundLimb {
                 root: FrameId(chest),
-                end: FrameId(tree.follow(tree.child_towards(chest, t)?)),
+                branch: FrameId(branch),
+                end: FrameId(tree.follow(branch)),
             })
         });
     Ok(Body {
@@ -378,6 +403,32 @@ fn find_body(
         head,
         forward_in_root: forward,
     })
+}
+
+/// The highest frame on the way from `root` (excluded) down to tip `t` under which every
+/// tip `belongs` to `t`'s limb; `None` if `t` is not under `root`.
+fn own_branch(
+    tree: &Tree,
+    tips: &[usize],
+    root: usize,
+    t: usize,
+    belongs: &dyn Fn(usize) -> bool,
+) -> Option<usize> {
+    let up = tree.up(t);
+    let k = up.iter().position(|&x| x == root)?;
+    let mut branch = *up.get(k.checked_sub(1)?)?;
+    // Walking down from the root's child: the first frame whose tips are all the limb's.
+    for &f in up.iter().take(k).rev() {
+        branch = f;
+        let own = tips
+            .iter()
+            .filter(|&&x| tree.is_under(x, f))
+            .all(|&x| belongs(x));
+        if own {
+            break;
+        }
+    }
+    Some(branch)
 }
 
 /// (left tip, right tip, their common ancestor): the tips farthest out on each side
@@ -767,7 +818,8 @@ fn limb_spec(
     };
     // Joint points along the chain (child frames of movable joints), then the end point.
     let mut points: Vec<(FrameId, Vec3, Vec3)> = Vec::new(); // (frame, point in frame, world)
-    for &f in &path_frames {
+    let own = |f: FrameId| tree.is_under(f.index(), limb.branch.index());
+    for &f in path_frames.iter().filter(|&&f| own(f)) {
         let movable = model
             .frames()
             .get(f.index())

@@ -455,3 +455,59 @@ fn every_shipped_humanoid_retargets_the_cmu_walks_with_an_automatic_mapping() {
     }
     assert!(failures.is_empty(), "{failures:?}");
 }
+
+/// Limbs hung from other links of the torso chain map and retarget within the limits:
+/// JVRC-1's three waist joints coincide at the zero configuration, so every choice of the
+/// link that each arm and the head hang from gives the same geometry and another tree.
+#[test]
+fn limbs_moved_along_the_torso_chain_still_map_and_retarget() {
+    let text = std::fs::read_to_string(repo_root().join("assets/robots/jvrc1.urdf")).unwrap();
+    let clip = load_clip(&cmu_trials()[0]).unwrap();
+    let clip = clip.stretch(0.0, 2.0);
+    let links = ["WAIST_Y_S", "WAIST_P_S", "WAIST_R_S"];
+    let parent_of = |joint: &str| {
+        let start = text.find(&format!("<joint name=\"{joint}\"")).unwrap();
+        let p = start + text[start..].find("<parent link=\"WAIST_R_S\"/>").unwrap();
+        (p, "<parent link=\"WAIST_R_S\"/>".len())
+    };
+    let spots = [
+        parent_of("NECK_Y"),
+        parent_of("R_SHOULDER_P"),
+        parent_of("L_SHOULDER_P"),
+    ];
+    let mut off = 0;
+    for combo in 0..27usize {
+        let choice = [combo % 3, (combo / 3) % 3, combo / 9];
+        // Replace from the last spot backwards so earlier offsets stay valid.
+        let mut order: Vec<usize> = (0..3).collect();
+        order.sort_by_key(|&k| std::cmp::Reverse(spots[k].0));
+        let mut t = text.clone();
+        for k in order {
+            let (at, len) = spots[k];
+            t.replace_range(
+                at..at + len,
+                &format!("<parent link=\"{}\"/>", links[choice[k]]),
+            );
+        }
+        let model = RobotModel::from_urdf_str(&t).unwrap();
+        let file = auto_mapping(&model).unwrap_or_else(|e| panic!("{choice:?}: {e}"));
+        let mapping = file.resolve(&model).unwrap();
+        assert!(
+            mapping.arms.is_some() && mapping.head.is_some(),
+            "{choice:?}"
+        );
+        let out =
+            retarget_clip(&model, &mapping, "auto", &clip, &RetargetOptions::default()).unwrap();
+        assert_eq!(out.report.joint_limit_violations, 0, "{choice:?}");
+        assert_eq!(out.report.velocity_limit_violations, 0, "{choice:?}");
+        check_limits(&model, &out.trajectory);
+        // Tracking is reported, not asserted: a shoulder that hangs below the chest frame
+        // moves with waist joints that the chest target does not know of (open).
+        let hands = out.report.tracking_error_m["hands"].median;
+        if hands >= 0.05 {
+            off += 1;
+        }
+        eprintln!("parents {choice:?}: hands {hands:.4} m median");
+    }
+    eprintln!("{off} of 27 trees with the hands 5 cm or more off");
+}
