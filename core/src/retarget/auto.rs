@@ -52,8 +52,8 @@ use crate::kinematics::{Base, FrameId, JointCoupling, JointVec, KinematicsScratc
 use crate::spatial::{Iso3, Quat, Vec3};
 
 use super::mapping::{
-    body_world_from_root, chain, CalibrationSpec, KeypointSpec, LimbKind, LimbSide, LimbSpec,
-    MappingFile, DEFAULT_HUMAN_CHEST,
+    body_world_from_root, chain, moved_by_joint, CalibrationSpec, KeypointSpec, LimbKind, LimbSide,
+    LimbSpec, MappingFile, DEFAULT_HUMAN_CHEST,
 };
 use crate::kinematics::clik::{ClikError, ClikParams, ClikSolver, Task};
 
@@ -820,13 +820,7 @@ fn limb_spec(
     let mut points: Vec<(FrameId, Vec3, Vec3)> = Vec::new(); // (frame, point in frame, world)
     let own = |f: FrameId| tree.is_under(f.index(), limb.branch.index());
     for &f in path_frames.iter().filter(|&&f| own(f)) {
-        let movable = model
-            .frames()
-            .get(f.index())
-            .and_then(|fr| fr.parent_joint)
-            .and_then(|j| model.joints().get(j))
-            .is_some_and(|j| j.coupling.linear_map().is_some());
-        if movable {
+        if moved_by_joint(model, f) {
             points.push((f, Vec3::zeros(), placement(f)?.translation.vector));
         }
     }
@@ -926,14 +920,10 @@ fn arm_end_point(
     let Some(inertial) = model.frames().get(end.index()).map(|f| &f.inertial) else {
         return Ok(Vec3::zeros());
     };
-    let shoulder = path_frames.iter().copied().find(|f| {
-        model
-            .frames()
-            .get(f.index())
-            .and_then(|fr| fr.parent_joint)
-            .and_then(|j| model.joints().get(j))
-            .is_some_and(|j| j.coupling.linear_map().is_some())
-    });
+    let shoulder = path_frames
+        .iter()
+        .copied()
+        .find(|&f| moved_by_joint(model, f));
     let Some(shoulder) = shoulder else {
         return Ok(Vec3::zeros());
     };
@@ -1014,8 +1004,8 @@ fn lowest_rigid_frame(
                 .frames()
                 .get(c)
                 .and_then(|fr| fr.parent_joint)
-                .and_then(|j| model.joints().get(j))
-                .is_some_and(|j| j.coupling.linear_map().is_none());
+                .is_some()
+                && !moved_by_joint(model, FrameId(c));
             if !fixed {
                 continue;
             }

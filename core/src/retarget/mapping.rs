@@ -658,6 +658,17 @@ fn pose(
     Ok(q)
 }
 
+/// Whether a joint moves `frame` relative to its parent (independent or mimic; false for
+/// fixed joints and the root).
+pub(crate) fn moved_by_joint(model: &RobotModel, frame: FrameId) -> bool {
+    model
+        .frames()
+        .get(frame.index())
+        .and_then(|fr| fr.parent_joint)
+        .and_then(|j| model.joints().get(j))
+        .is_some_and(|j| j.coupling.linear_map().is_some())
+}
+
 /// Frames from `frame` up to the root, `frame` first.
 pub(crate) fn ancestors(model: &RobotModel, frame: FrameId) -> Vec<FrameId> {
     let mut out = vec![frame];

@@ -33,7 +33,7 @@ use crate::kinematics::{Base, FrameId, JointVec, KinematicsError, KinematicsScra
 use crate::mocap::{HumanClip, HumanFrame, Segment, Side};
 use crate::spatial::{Iso3, Quat, Vec3};
 
-use super::mapping::{chain, Chest, Limb, LimbKind, Mapping};
+use super::mapping::{chain, moved_by_joint, Chest, Limb, LimbKind, Mapping};
 
 /// Errors of normalisation.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -472,14 +472,7 @@ fn chest_scaling(
     let pivot_frame = frames
         .iter()
         .copied()
-        .find(|f| {
-            model
-                .frames()
-                .get(f.index())
-                .and_then(|fr| fr.parent_joint)
-                .and_then(|j| model.joints().get(j))
-                .is_some_and(|j| j.coupling.linear_map().is_some())
-        })
+        .find(|&f| moved_by_joint(model, f))
         .unwrap_or(chest.frame);
     let pivot = kin.placement(pivot_frame)?.translation.vector;
     let chest_origin = world_from_chest.translation.vector;
