@@ -1182,10 +1182,10 @@ impl WorkbenchState {
     /// Sets the robot's pose: the loop's last command while playing, else the retargeted
     /// pose at the playhead, else neutral.
     pub fn refresh_robot_pose(&mut self) {
+        let loop_robot = self.viewing_loop_robot();
         let Some(r) = self.robot.as_mut() else {
             return;
         };
-        let loop_robot = self.viewed_robot.as_ref().is_none_or(|v| v.is_loop_robot());
         let live = self
             .loop_view
             .latest

@@ -252,6 +252,13 @@ struct Body {
     forward_in_root: Vec3,
 }
 
+/// Frame `f`'s origin from the last forward kinematics (the origin for an unknown frame).
+fn frame_position(kin: &KinematicsScratch, f: usize) -> Vec3 {
+    kin.placements()
+        .get(f)
+        .map_or(Vec3::zeros(), |p| p.translation.vector)
+}
+
 /// Limbs need at least this many independent joints.
 const MIN_LEG_JOINTS: usize = 3;
 const MIN_ARM_JOINTS: usize = 2;
@@ -267,11 +274,7 @@ fn find_body(
         message,
     };
     let name = |f: usize| model.frame_name(FrameId(f)).to_owned();
-    let pos = |f: usize| -> Vec3 {
-        kin.placements()
-            .get(f)
-            .map_or(Vec3::zeros(), |p| p.translation.vector)
-    };
+    let pos = |f: usize| frame_position(kin, f);
     let lowest = |f: usize| -> f64 {
         let mut sub = Vec::new();
         tree.subtree(f, &mut sub);
@@ -476,11 +479,7 @@ fn forward_sign(
     legs: [&FoundLimb; 2],
     g: &Vec3,
 ) -> f64 {
-    let pos = |f: usize| -> Vec3 {
-        kin.placements()
-            .get(f)
-            .map_or(Vec3::zeros(), |p| p.translation.vector)
-    };
+    let pos = |f: usize| frame_position(kin, f);
     let knee = knee_cue(model, tree, kin, legs, g);
     if knee.abs() > 1e-6 {
         return knee.signum();
